@@ -1,0 +1,1 @@
+"""Command-line interface: `hagil <command>`; each command lives in its own module."""

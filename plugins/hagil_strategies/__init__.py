@@ -1,0 +1,1 @@
+"""Built-in continual-learning strategies, registered in the ``hagil.strategies`` entry-point group."""

@@ -1,0 +1,15 @@
+"""Fine-tuning on new data only: the lower bound that shows what forgetting looks like."""
+
+from __future__ import annotations
+
+from hagil_service.strategies import Strategy, StrategyParams
+
+
+class FinetuneParams(StrategyParams):
+    pass
+
+
+class Finetune(Strategy):
+    name = "finetune"
+    Params = FinetuneParams
+    uses_memory = False

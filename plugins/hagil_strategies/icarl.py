@@ -1,0 +1,83 @@
+"""iCaRL (Rebuffi et al. 2017) as HAGIL uses it: herding exemplars, distillation, NEM classifier."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import torch
+import torch.nn.functional as F
+from pydantic import Field
+
+from hagil_service.nn import HagilNet
+from hagil_service.strategies import Strategy, StrategyParams, TaskContext
+from hagil_strategies._distill import bce_distillation, frozen_copy, kd_distillation
+
+
+class ICaRLParams(StrategyParams):
+    distillation: bool = Field(True, description="distil the frozen previous model (off = 'iCaRL -kdl')")
+    distillation_loss: Literal["bce", "kd"] = Field(
+        "bce", description="'bce': FACIL's per-old-class sigmoid BCE; 'kd': softened KL (Hinton)"
+    )
+    kd_weight: float = Field(1.0, ge=0, description="weight of the distillation term (FACIL's lamb)")
+    kd_temperature: float = Field(2.0, gt=0, description="temperature of the 'kd' loss")
+    nem: bool = Field(True, description="nearest-exemplar-mean classifier (off = softmax of the head)")
+    nem_temperature: float = Field(
+        0.05, gt=0, description="softmax temperature turning NEM distances into scores (ranking unaffected)"
+    )
+
+
+class ICaRL(Strategy):
+    """Classification + distillation on new data and exemplars; predicts by nearest exemplar mean."""
+
+    name = "icarl"
+    Params = ICaRLParams
+    params: ICaRLParams
+
+    def __init__(self, params: ICaRLParams | None = None) -> None:
+        super().__init__(params)
+        self.class_means: torch.Tensor | None = None  # C x F, L2-normalised
+        self._old: HagilNet | None = None
+
+    def before_task(self, ctx: TaskContext) -> None:
+        self._old = frozen_copy(ctx.net) if ctx.task_index > 0 and self.params.distillation else None
+
+    def loss(self, ctx: TaskContext, xb: torch.Tensor, yb: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+        loss = F.cross_entropy(logits, yb)
+        if self._old is not None:
+            with torch.no_grad():
+                old_logits = self._old(xb)
+            if self.params.distillation_loss == "bce":
+                kd = bce_distillation(logits, old_logits)
+            else:
+                kd = kd_distillation(logits, old_logits, self.params.kd_temperature)
+            loss = loss + self.params.kd_weight * kd
+        return loss
+
+    def after_task(self, ctx: TaskContext) -> None:
+        self._old = None
+        self.update_memory(ctx)
+        self.class_means = self.exemplar_means(ctx.net, ctx)
+
+    @torch.no_grad()
+    def exemplar_means(self, net: HagilNet, ctx: TaskContext) -> torch.Tensor:
+        """Per class, the re-normalised mean of the L2-normalised features of its exemplars."""
+        net.eval()
+        means = torch.zeros(ctx.num_classes, net.feature_dim)
+        for c in ctx.memory.classes:
+            f = F.normalize(net.features(torch.from_numpy(ctx.memory.features[c])), dim=1)
+            means[c] = F.normalize(f.mean(dim=0), dim=0)
+        return means
+
+    @torch.no_grad()
+    def scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
+        if not self.params.nem or self.class_means is None:
+            return torch.softmax(net(x), dim=1)
+        f = F.normalize(net.features(x), dim=1)
+        dist2 = torch.cdist(f, self.class_means).square()
+        return torch.softmax(-dist2 / self.params.nem_temperature, dim=1)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"class_means": self.class_means}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.class_means = state.get("class_means")

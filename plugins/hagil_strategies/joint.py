@@ -1,0 +1,41 @@
+"""Joint training: keep every sample seen and retrain on all of them (the upper bound)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from hagil_service.strategies import Strategy, StrategyParams, TaskContext
+
+
+class JointParams(StrategyParams):
+    pass
+
+
+class Joint(Strategy):
+    """Continues from the previous weights on all data seen so far, as FACIL's joint does."""
+
+    name = "joint"
+    Params = JointParams
+    uses_memory = False
+
+    def __init__(self, params: JointParams | None = None) -> None:
+        super().__init__(params)
+        self.seen_x = torch.zeros(0)
+        self.seen_y = torch.zeros(0, dtype=torch.long)
+
+    def training_set(self, ctx: TaskContext) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.seen_x.numel() == 0:
+            return ctx.x, ctx.y
+        return torch.cat([self.seen_x, ctx.x]), torch.cat([self.seen_y, ctx.y])
+
+    def after_task(self, ctx: TaskContext) -> None:
+        self.seen_x, self.seen_y = self.training_set(ctx)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"seen_x": self.seen_x, "seen_y": self.seen_y}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.seen_x = state["seen_x"]
+        self.seen_y = state["seen_y"]
