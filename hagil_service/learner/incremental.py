@@ -91,7 +91,9 @@ class IncrementalLearner:
         self.feature_spec = FeatureSpec.parse(cfg.features, cfg.feature_dims, cfg.feature_normalization)
         self.extractor = FeatureExtractor(self.feature_spec)
         self.strategy = load_strategy(cfg.strategy, cfg.strategy_params)
-        self.net = HagilNet(self.feature_spec.size, 0, cfg.net)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            self.net = HagilNet(self.feature_spec.size, 0, cfg.net)
         self.net.eval()
         self.memory = ExemplarMemory(cfg.memory)
         self.class_names: list[str] = []

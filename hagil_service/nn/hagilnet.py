@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
@@ -71,12 +73,49 @@ class HagilNet(nn.Module):
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Penultimate activations: what herding and the NEM classifier work on."""
+        if not self.training and not torch.is_grad_enabled():
+            for weight_t, bias in self._folded():
+                x = torch.relu(torch.addmm(bias, x, weight_t))
+            return x
         return self.body(x)
+
+    def train(self, mode: bool = True) -> HagilNet:
+        self._fold_cache: list[tuple[torch.Tensor, torch.Tensor]] | None = None
+        return super().train(mode)
+
+    def load_state_dict(self, *args: Any, **kwargs: Any) -> Any:
+        self._fold_cache = None
+        return super().load_state_dict(*args, **kwargs)
+
+    def _folded(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Eval-mode body as (W^T, b) per layer with batch norm folded in: 2 ops a layer, not 4.
+
+        Weights only change in training mode (or through load_state_dict), and every switch of
+        mode drops the cache, so the folded copy is always that of the current weights.
+        """
+        if getattr(self, "_fold_cache", None) is None:
+            folded = []
+            with torch.no_grad():
+                mods = list(self.body)
+                for i, mod in enumerate(mods):
+                    if not isinstance(mod, nn.Linear):
+                        continue
+                    w, b = mod.weight.detach().clone(), mod.bias.detach().clone()
+                    nxt = mods[i + 1] if i + 1 < len(mods) else None
+                    if isinstance(nxt, nn.BatchNorm1d):
+                        assert nxt.running_var is not None and nxt.running_mean is not None
+                        scale = nxt.weight / torch.sqrt(nxt.running_var + nxt.eps)
+                        w = w * scale[:, None]
+                        b = (b - nxt.running_mean) * scale + nxt.bias
+                    folded.append((w.t().contiguous(), b))
+            self._fold_cache = folded
+        assert self._fold_cache is not None
+        return self._fold_cache
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.head is None:
             raise RuntimeError("HagilNet has no classes yet")
-        return self.head(self.body(x))
+        return self.head(self.features(x))
 
     def forward_with_features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.head is None:

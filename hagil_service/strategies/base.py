@@ -96,7 +96,13 @@ class Strategy:
         mx, my = ctx.memory.arrays()
         return torch.cat([ctx.x, torch.from_numpy(mx)]), torch.cat([ctx.y, torch.from_numpy(my)])
 
-    def loss(self, ctx: TaskContext, xb: torch.Tensor, yb: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    def prepare_training(self, ctx: TaskContext, x: torch.Tensor, y: torch.Tensor) -> None:
+        """Runs once on the full training set before the first epoch (e.g. cache old-model outputs)."""
+
+    def loss(
+        self, ctx: TaskContext, idx: torch.Tensor, xb: torch.Tensor, yb: torch.Tensor, logits: torch.Tensor
+    ) -> torch.Tensor:
+        """Loss of one mini-batch; ``idx`` indexes the batch's rows in the training set."""
         return F.cross_entropy(logits, yb)
 
     def after_task(self, ctx: TaskContext) -> None:
@@ -127,7 +133,9 @@ class Strategy:
         x, y = self.training_set(ctx)
         n = x.shape[0]
         epochs = self.epochs_for(ctx)
-        opt = torch.optim.Adam(net.parameters(), lr=p.lr, weight_decay=p.weight_decay)
+        self.prepare_training(ctx, x, y)
+        # The fused kernel updates all parameters in one call: about 4x less optimiser time here.
+        opt = torch.optim.Adam(net.parameters(), lr=p.lr, weight_decay=p.weight_decay, fused=True)
         sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
             opt, mode="min", factor=1.0 / p.lr_factor, patience=p.lr_patience
         )
@@ -146,7 +154,7 @@ class Strategy:
                 idx = perm[s:e]
                 xb, yb = x[idx], y[idx]
                 logits = net(xb)
-                loss = self.loss(ctx, xb, yb, logits)
+                loss = self.loss(ctx, idx, xb, yb, logits)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

@@ -36,16 +36,21 @@ class ICaRL(Strategy):
     def __init__(self, params: ICaRLParams | None = None) -> None:
         super().__init__(params)
         self.class_means: torch.Tensor | None = None  # C x F, L2-normalised
-        self._old: HagilNet | None = None
+        self._old_logits: torch.Tensor | None = None
 
-    def before_task(self, ctx: TaskContext) -> None:
-        self._old = frozen_copy(ctx.net) if ctx.task_index > 0 and self.params.distillation else None
-
-    def loss(self, ctx: TaskContext, xb: torch.Tensor, yb: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
-        loss = F.cross_entropy(logits, yb)
-        if self._old is not None:
+    def prepare_training(self, ctx: TaskContext, x: torch.Tensor, y: torch.Tensor) -> None:
+        # The previous model is frozen and in eval mode: its outputs are fixed, so compute them once.
+        self._old_logits = None
+        if ctx.task_index > 0 and self.params.distillation:
             with torch.no_grad():
-                old_logits = self._old(xb)
+                self._old_logits = frozen_copy(ctx.net)(x)[:, : ctx.num_old]
+
+    def loss(
+        self, ctx: TaskContext, idx: torch.Tensor, xb: torch.Tensor, yb: torch.Tensor, logits: torch.Tensor
+    ) -> torch.Tensor:
+        loss = F.cross_entropy(logits, yb)
+        if self._old_logits is not None:
+            old_logits = self._old_logits[idx]
             if self.params.distillation_loss == "bce":
                 kd = bce_distillation(logits, old_logits)
             else:
@@ -54,7 +59,7 @@ class ICaRL(Strategy):
         return loss
 
     def after_task(self, ctx: TaskContext) -> None:
-        self._old = None
+        self._old_logits = None
         self.update_memory(ctx)
         self.class_means = self.exemplar_means(ctx.net, ctx)
 
@@ -73,7 +78,7 @@ class ICaRL(Strategy):
         if not self.params.nem or self.class_means is None:
             return torch.softmax(net(x), dim=1)
         f = F.normalize(net.features(x), dim=1)
-        dist2 = torch.cdist(f, self.class_means).square()
+        dist2 = 2.0 - 2.0 * (f @ self.class_means.t())  # both sides have unit norm
         return torch.softmax(-dist2 / self.params.nem_temperature, dim=1)
 
     def state_dict(self) -> dict[str, Any]:

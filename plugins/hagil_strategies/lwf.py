@@ -14,7 +14,6 @@ import torch
 import torch.nn.functional as F
 from pydantic import Field
 
-from hagil_service.nn import HagilNet
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
 from hagil_strategies._distill import frozen_copy, kd_distillation
 
@@ -35,22 +34,26 @@ class LwF(Strategy):
 
     def __init__(self, params: LwFParams | None = None) -> None:
         super().__init__(params)
-        self._old: HagilNet | None = None
+        self._old_logits: torch.Tensor | None = None
 
-    def before_task(self, ctx: TaskContext) -> None:
-        self._old = frozen_copy(ctx.net) if ctx.task_index > 0 else None
+    def prepare_training(self, ctx: TaskContext, x: torch.Tensor, y: torch.Tensor) -> None:
+        self._old_logits = None
+        if ctx.task_index > 0:
+            with torch.no_grad():
+                self._old_logits = frozen_copy(ctx.net)(x)[:, : ctx.num_old]
 
-    def loss(self, ctx: TaskContext, xb: torch.Tensor, yb: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    def loss(
+        self, ctx: TaskContext, idx: torch.Tensor, xb: torch.Tensor, yb: torch.Tensor, logits: torch.Tensor
+    ) -> torch.Tensor:
         if self.params.ce_scope == "task":
             lo, hi = ctx.num_old, ctx.num_classes
             loss = F.cross_entropy(logits[:, lo:hi], yb - lo)
         else:
             loss = F.cross_entropy(logits, yb)
-        if self._old is not None:
-            with torch.no_grad():
-                old_logits = self._old(xb)
-            loss = loss + self.params.kd_weight * kd_distillation(logits, old_logits, self.params.kd_temperature)
+        if self._old_logits is not None:
+            kd = kd_distillation(logits, self._old_logits[idx], self.params.kd_temperature)
+            loss = loss + self.params.kd_weight * kd
         return loss
 
     def after_task(self, ctx: TaskContext) -> None:
-        self._old = None
+        self._old_logits = None

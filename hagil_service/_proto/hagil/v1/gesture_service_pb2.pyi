@@ -1,0 +1,451 @@
+import datetime
+
+from google.protobuf import struct_pb2 as _struct_pb2
+from google.protobuf import timestamp_pb2 as _timestamp_pb2
+from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class LandmarkArray(_message.Message):
+    __slots__ = ("dims", "values")
+    DIMS_FIELD_NUMBER: _ClassVar[int]
+    VALUES_FIELD_NUMBER: _ClassVar[int]
+    dims: int
+    values: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, dims: _Optional[int] = ..., values: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class ImageInput(_message.Message):
+    __slots__ = ("data", "name")
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    data: bytes
+    name: str
+    def __init__(self, data: _Optional[bytes] = ..., name: _Optional[str] = ...) -> None: ...
+
+class PredictRequest(_message.Message):
+    __slots__ = ("model_id", "version", "images", "landmarks", "top_k")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_FIELD_NUMBER: _ClassVar[int]
+    LANDMARKS_FIELD_NUMBER: _ClassVar[int]
+    TOP_K_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    images: _containers.RepeatedCompositeFieldContainer[ImageInput]
+    landmarks: LandmarkArray
+    top_k: int
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., top_k: _Optional[int] = ...) -> None: ...
+
+class ClassScore(_message.Message):
+    __slots__ = ("label", "score")
+    LABEL_FIELD_NUMBER: _ClassVar[int]
+    SCORE_FIELD_NUMBER: _ClassVar[int]
+    label: str
+    score: float
+    def __init__(self, label: _Optional[str] = ..., score: _Optional[float] = ...) -> None: ...
+
+class BoundingBox(_message.Message):
+    __slots__ = ("x_min", "y_min", "x_max", "y_max")
+    X_MIN_FIELD_NUMBER: _ClassVar[int]
+    Y_MIN_FIELD_NUMBER: _ClassVar[int]
+    X_MAX_FIELD_NUMBER: _ClassVar[int]
+    Y_MAX_FIELD_NUMBER: _ClassVar[int]
+    x_min: float
+    y_min: float
+    x_max: float
+    y_max: float
+    def __init__(self, x_min: _Optional[float] = ..., y_min: _Optional[float] = ..., x_max: _Optional[float] = ..., y_max: _Optional[float] = ...) -> None: ...
+
+class HandPrediction(_message.Message):
+    __slots__ = ("input_index", "label", "score", "top_k", "landmarks", "world_landmarks", "handedness", "handedness_score", "bbox", "detection_score", "raw_label", "smoothed_frames")
+    INPUT_INDEX_FIELD_NUMBER: _ClassVar[int]
+    LABEL_FIELD_NUMBER: _ClassVar[int]
+    SCORE_FIELD_NUMBER: _ClassVar[int]
+    TOP_K_FIELD_NUMBER: _ClassVar[int]
+    LANDMARKS_FIELD_NUMBER: _ClassVar[int]
+    WORLD_LANDMARKS_FIELD_NUMBER: _ClassVar[int]
+    HANDEDNESS_FIELD_NUMBER: _ClassVar[int]
+    HANDEDNESS_SCORE_FIELD_NUMBER: _ClassVar[int]
+    BBOX_FIELD_NUMBER: _ClassVar[int]
+    DETECTION_SCORE_FIELD_NUMBER: _ClassVar[int]
+    RAW_LABEL_FIELD_NUMBER: _ClassVar[int]
+    SMOOTHED_FRAMES_FIELD_NUMBER: _ClassVar[int]
+    input_index: int
+    label: str
+    score: float
+    top_k: _containers.RepeatedCompositeFieldContainer[ClassScore]
+    landmarks: LandmarkArray
+    world_landmarks: LandmarkArray
+    handedness: str
+    handedness_score: float
+    bbox: BoundingBox
+    detection_score: float
+    raw_label: str
+    smoothed_frames: int
+    def __init__(self, input_index: _Optional[int] = ..., label: _Optional[str] = ..., score: _Optional[float] = ..., top_k: _Optional[_Iterable[_Union[ClassScore, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., world_landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., handedness: _Optional[str] = ..., handedness_score: _Optional[float] = ..., bbox: _Optional[_Union[BoundingBox, _Mapping]] = ..., detection_score: _Optional[float] = ..., raw_label: _Optional[str] = ..., smoothed_frames: _Optional[int] = ...) -> None: ...
+
+class PredictResponse(_message.Message):
+    __slots__ = ("model_id", "model_version", "hands", "images_without_hand", "backend")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
+    HANDS_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_WITHOUT_HAND_FIELD_NUMBER: _ClassVar[int]
+    BACKEND_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    model_version: int
+    hands: _containers.RepeatedCompositeFieldContainer[HandPrediction]
+    images_without_hand: _containers.RepeatedScalarFieldContainer[int]
+    backend: str
+    def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ..., images_without_hand: _Optional[_Iterable[int]] = ..., backend: _Optional[str] = ...) -> None: ...
+
+class StreamConfig(_message.Message):
+    __slots__ = ("model_id", "version", "smoothing_window", "top_k")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    SMOOTHING_WINDOW_FIELD_NUMBER: _ClassVar[int]
+    TOP_K_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    smoothing_window: int
+    top_k: int
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., smoothing_window: _Optional[int] = ..., top_k: _Optional[int] = ...) -> None: ...
+
+class VideoFrame(_message.Message):
+    __slots__ = ("image", "landmarks", "timestamp_ms")
+    IMAGE_FIELD_NUMBER: _ClassVar[int]
+    LANDMARKS_FIELD_NUMBER: _ClassVar[int]
+    TIMESTAMP_MS_FIELD_NUMBER: _ClassVar[int]
+    image: bytes
+    landmarks: LandmarkArray
+    timestamp_ms: int
+    def __init__(self, image: _Optional[bytes] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., timestamp_ms: _Optional[int] = ...) -> None: ...
+
+class StreamPredictRequest(_message.Message):
+    __slots__ = ("config", "frame")
+    CONFIG_FIELD_NUMBER: _ClassVar[int]
+    FRAME_FIELD_NUMBER: _ClassVar[int]
+    config: StreamConfig
+    frame: VideoFrame
+    def __init__(self, config: _Optional[_Union[StreamConfig, _Mapping]] = ..., frame: _Optional[_Union[VideoFrame, _Mapping]] = ...) -> None: ...
+
+class StreamPredictResponse(_message.Message):
+    __slots__ = ("frame_index", "timestamp_ms", "model_version", "hands")
+    FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
+    TIMESTAMP_MS_FIELD_NUMBER: _ClassVar[int]
+    MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
+    HANDS_FIELD_NUMBER: _ClassVar[int]
+    frame_index: int
+    timestamp_ms: int
+    model_version: int
+    hands: _containers.RepeatedCompositeFieldContainer[HandPrediction]
+    def __init__(self, frame_index: _Optional[int] = ..., timestamp_ms: _Optional[int] = ..., model_version: _Optional[int] = ..., hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ...) -> None: ...
+
+class ClassSamples(_message.Message):
+    __slots__ = ("name", "images", "landmarks")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_FIELD_NUMBER: _ClassVar[int]
+    LANDMARKS_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    images: _containers.RepeatedCompositeFieldContainer[ImageInput]
+    landmarks: LandmarkArray
+    def __init__(self, name: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ...) -> None: ...
+
+class AddClassRequest(_message.Message):
+    __slots__ = ("model_id", "classes", "base_model_id", "base_version", "holdout_fraction", "note")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    CLASSES_FIELD_NUMBER: _ClassVar[int]
+    BASE_MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    BASE_VERSION_FIELD_NUMBER: _ClassVar[int]
+    HOLDOUT_FRACTION_FIELD_NUMBER: _ClassVar[int]
+    NOTE_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    classes: _containers.RepeatedCompositeFieldContainer[ClassSamples]
+    base_model_id: str
+    base_version: int
+    holdout_fraction: float
+    note: str
+    def __init__(self, model_id: _Optional[str] = ..., classes: _Optional[_Iterable[_Union[ClassSamples, _Mapping]]] = ..., base_model_id: _Optional[str] = ..., base_version: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ...) -> None: ...
+
+class AddClassProgress(_message.Message):
+    __slots__ = ("stage", "job_id", "queue_position", "images_done", "images_total", "epoch", "epochs", "loss", "message", "version")
+    class Stage(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        STAGE_UNSPECIFIED: _ClassVar[AddClassProgress.Stage]
+        QUEUED: _ClassVar[AddClassProgress.Stage]
+        EXTRACTING: _ClassVar[AddClassProgress.Stage]
+        TRAINING: _ClassVar[AddClassProgress.Stage]
+        EVALUATING: _ClassVar[AddClassProgress.Stage]
+        COMMITTED: _ClassVar[AddClassProgress.Stage]
+    STAGE_UNSPECIFIED: AddClassProgress.Stage
+    QUEUED: AddClassProgress.Stage
+    EXTRACTING: AddClassProgress.Stage
+    TRAINING: AddClassProgress.Stage
+    EVALUATING: AddClassProgress.Stage
+    COMMITTED: AddClassProgress.Stage
+    STAGE_FIELD_NUMBER: _ClassVar[int]
+    JOB_ID_FIELD_NUMBER: _ClassVar[int]
+    QUEUE_POSITION_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_DONE_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_TOTAL_FIELD_NUMBER: _ClassVar[int]
+    EPOCH_FIELD_NUMBER: _ClassVar[int]
+    EPOCHS_FIELD_NUMBER: _ClassVar[int]
+    LOSS_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    stage: AddClassProgress.Stage
+    job_id: str
+    queue_position: int
+    images_done: int
+    images_total: int
+    epoch: int
+    epochs: int
+    loss: float
+    message: str
+    version: VersionInfo
+    def __init__(self, stage: _Optional[_Union[AddClassProgress.Stage, str]] = ..., job_id: _Optional[str] = ..., queue_position: _Optional[int] = ..., images_done: _Optional[int] = ..., images_total: _Optional[int] = ..., epoch: _Optional[int] = ..., epochs: _Optional[int] = ..., loss: _Optional[float] = ..., message: _Optional[str] = ..., version: _Optional[_Union[VersionInfo, _Mapping]] = ...) -> None: ...
+
+class LabelledSamples(_message.Message):
+    __slots__ = ("label", "images", "landmarks")
+    LABEL_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_FIELD_NUMBER: _ClassVar[int]
+    LANDMARKS_FIELD_NUMBER: _ClassVar[int]
+    label: str
+    images: _containers.RepeatedCompositeFieldContainer[ImageInput]
+    landmarks: LandmarkArray
+    def __init__(self, label: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ...) -> None: ...
+
+class EvaluateRequest(_message.Message):
+    __slots__ = ("model_id", "version", "samples")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    samples: _containers.RepeatedCompositeFieldContainer[LabelledSamples]
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., samples: _Optional[_Iterable[_Union[LabelledSamples, _Mapping]]] = ...) -> None: ...
+
+class ClassMetrics(_message.Message):
+    __slots__ = ("label", "samples", "correct", "accuracy", "precision", "recall")
+    LABEL_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    CORRECT_FIELD_NUMBER: _ClassVar[int]
+    ACCURACY_FIELD_NUMBER: _ClassVar[int]
+    PRECISION_FIELD_NUMBER: _ClassVar[int]
+    RECALL_FIELD_NUMBER: _ClassVar[int]
+    label: str
+    samples: int
+    correct: int
+    accuracy: float
+    precision: float
+    recall: float
+    def __init__(self, label: _Optional[str] = ..., samples: _Optional[int] = ..., correct: _Optional[int] = ..., accuracy: _Optional[float] = ..., precision: _Optional[float] = ..., recall: _Optional[float] = ...) -> None: ...
+
+class TaskMetrics(_message.Message):
+    __slots__ = ("task_index", "classes", "samples", "accuracy")
+    TASK_INDEX_FIELD_NUMBER: _ClassVar[int]
+    CLASSES_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    ACCURACY_FIELD_NUMBER: _ClassVar[int]
+    task_index: int
+    classes: _containers.RepeatedScalarFieldContainer[str]
+    samples: int
+    accuracy: float
+    def __init__(self, task_index: _Optional[int] = ..., classes: _Optional[_Iterable[str]] = ..., samples: _Optional[int] = ..., accuracy: _Optional[float] = ...) -> None: ...
+
+class EvaluateResponse(_message.Message):
+    __slots__ = ("model_id", "model_version", "samples", "correct", "accuracy", "per_class", "confusion_labels", "confusion_matrix", "per_task", "images_without_hand")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    CORRECT_FIELD_NUMBER: _ClassVar[int]
+    ACCURACY_FIELD_NUMBER: _ClassVar[int]
+    PER_CLASS_FIELD_NUMBER: _ClassVar[int]
+    CONFUSION_LABELS_FIELD_NUMBER: _ClassVar[int]
+    CONFUSION_MATRIX_FIELD_NUMBER: _ClassVar[int]
+    PER_TASK_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_WITHOUT_HAND_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    model_version: int
+    samples: int
+    correct: int
+    accuracy: float
+    per_class: _containers.RepeatedCompositeFieldContainer[ClassMetrics]
+    confusion_labels: _containers.RepeatedScalarFieldContainer[str]
+    confusion_matrix: _containers.RepeatedScalarFieldContainer[int]
+    per_task: _containers.RepeatedCompositeFieldContainer[TaskMetrics]
+    images_without_hand: int
+    def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., samples: _Optional[int] = ..., correct: _Optional[int] = ..., accuracy: _Optional[float] = ..., per_class: _Optional[_Iterable[_Union[ClassMetrics, _Mapping]]] = ..., confusion_labels: _Optional[_Iterable[str]] = ..., confusion_matrix: _Optional[_Iterable[int]] = ..., per_task: _Optional[_Iterable[_Union[TaskMetrics, _Mapping]]] = ..., images_without_hand: _Optional[int] = ...) -> None: ...
+
+class AccuracyFigures(_message.Message):
+    __slots__ = ("overall", "new_classes", "old_classes", "per_class", "samples", "has_overall", "has_new_classes", "has_old_classes")
+    class PerClassEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
+    OVERALL_FIELD_NUMBER: _ClassVar[int]
+    NEW_CLASSES_FIELD_NUMBER: _ClassVar[int]
+    OLD_CLASSES_FIELD_NUMBER: _ClassVar[int]
+    PER_CLASS_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    HAS_OVERALL_FIELD_NUMBER: _ClassVar[int]
+    HAS_NEW_CLASSES_FIELD_NUMBER: _ClassVar[int]
+    HAS_OLD_CLASSES_FIELD_NUMBER: _ClassVar[int]
+    overall: float
+    new_classes: float
+    old_classes: float
+    per_class: _containers.ScalarMap[str, float]
+    samples: int
+    has_overall: bool
+    has_new_classes: bool
+    has_old_classes: bool
+    def __init__(self, overall: _Optional[float] = ..., new_classes: _Optional[float] = ..., old_classes: _Optional[float] = ..., per_class: _Optional[_Mapping[str, float]] = ..., samples: _Optional[int] = ..., has_overall: _Optional[bool] = ..., has_new_classes: _Optional[bool] = ..., has_old_classes: _Optional[bool] = ...) -> None: ...
+
+class VersionInfo(_message.Message):
+    __slots__ = ("model_id", "version", "kind", "parent_version", "parent_model_id", "created_at", "content_hash", "size_bytes", "class_names", "new_classes", "num_tasks", "strategy", "strategy_params", "features", "feature_dims", "feature_normalization", "backend", "backend_version", "train_seconds", "total_seconds", "epochs", "train_samples", "accuracy", "current", "note")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    PARENT_VERSION_FIELD_NUMBER: _ClassVar[int]
+    PARENT_MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    CREATED_AT_FIELD_NUMBER: _ClassVar[int]
+    CONTENT_HASH_FIELD_NUMBER: _ClassVar[int]
+    SIZE_BYTES_FIELD_NUMBER: _ClassVar[int]
+    CLASS_NAMES_FIELD_NUMBER: _ClassVar[int]
+    NEW_CLASSES_FIELD_NUMBER: _ClassVar[int]
+    NUM_TASKS_FIELD_NUMBER: _ClassVar[int]
+    STRATEGY_FIELD_NUMBER: _ClassVar[int]
+    STRATEGY_PARAMS_FIELD_NUMBER: _ClassVar[int]
+    FEATURES_FIELD_NUMBER: _ClassVar[int]
+    FEATURE_DIMS_FIELD_NUMBER: _ClassVar[int]
+    FEATURE_NORMALIZATION_FIELD_NUMBER: _ClassVar[int]
+    BACKEND_FIELD_NUMBER: _ClassVar[int]
+    BACKEND_VERSION_FIELD_NUMBER: _ClassVar[int]
+    TRAIN_SECONDS_FIELD_NUMBER: _ClassVar[int]
+    TOTAL_SECONDS_FIELD_NUMBER: _ClassVar[int]
+    EPOCHS_FIELD_NUMBER: _ClassVar[int]
+    TRAIN_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    ACCURACY_FIELD_NUMBER: _ClassVar[int]
+    CURRENT_FIELD_NUMBER: _ClassVar[int]
+    NOTE_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    kind: str
+    parent_version: int
+    parent_model_id: str
+    created_at: _timestamp_pb2.Timestamp
+    content_hash: str
+    size_bytes: int
+    class_names: _containers.RepeatedScalarFieldContainer[str]
+    new_classes: _containers.RepeatedScalarFieldContainer[str]
+    num_tasks: int
+    strategy: str
+    strategy_params: _struct_pb2.Struct
+    features: str
+    feature_dims: int
+    feature_normalization: str
+    backend: str
+    backend_version: str
+    train_seconds: float
+    total_seconds: float
+    epochs: int
+    train_samples: int
+    accuracy: AccuracyFigures
+    current: bool
+    note: str
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., kind: _Optional[str] = ..., parent_version: _Optional[int] = ..., parent_model_id: _Optional[str] = ..., created_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., content_hash: _Optional[str] = ..., size_bytes: _Optional[int] = ..., class_names: _Optional[_Iterable[str]] = ..., new_classes: _Optional[_Iterable[str]] = ..., num_tasks: _Optional[int] = ..., strategy: _Optional[str] = ..., strategy_params: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ..., features: _Optional[str] = ..., feature_dims: _Optional[int] = ..., feature_normalization: _Optional[str] = ..., backend: _Optional[str] = ..., backend_version: _Optional[str] = ..., train_seconds: _Optional[float] = ..., total_seconds: _Optional[float] = ..., epochs: _Optional[int] = ..., train_samples: _Optional[int] = ..., accuracy: _Optional[_Union[AccuracyFigures, _Mapping]] = ..., current: _Optional[bool] = ..., note: _Optional[str] = ...) -> None: ...
+
+class ModelInfo(_message.Message):
+    __slots__ = ("model_id", "current_version", "num_versions", "class_names", "strategy", "backend", "updated_at", "pending_jobs")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    CURRENT_VERSION_FIELD_NUMBER: _ClassVar[int]
+    NUM_VERSIONS_FIELD_NUMBER: _ClassVar[int]
+    CLASS_NAMES_FIELD_NUMBER: _ClassVar[int]
+    STRATEGY_FIELD_NUMBER: _ClassVar[int]
+    BACKEND_FIELD_NUMBER: _ClassVar[int]
+    UPDATED_AT_FIELD_NUMBER: _ClassVar[int]
+    PENDING_JOBS_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    current_version: int
+    num_versions: int
+    class_names: _containers.RepeatedScalarFieldContainer[str]
+    strategy: str
+    backend: str
+    updated_at: _timestamp_pb2.Timestamp
+    pending_jobs: int
+    def __init__(self, model_id: _Optional[str] = ..., current_version: _Optional[int] = ..., num_versions: _Optional[int] = ..., class_names: _Optional[_Iterable[str]] = ..., strategy: _Optional[str] = ..., backend: _Optional[str] = ..., updated_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., pending_jobs: _Optional[int] = ...) -> None: ...
+
+class ListModelsRequest(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class ListModelsResponse(_message.Message):
+    __slots__ = ("models",)
+    MODELS_FIELD_NUMBER: _ClassVar[int]
+    models: _containers.RepeatedCompositeFieldContainer[ModelInfo]
+    def __init__(self, models: _Optional[_Iterable[_Union[ModelInfo, _Mapping]]] = ...) -> None: ...
+
+class ListVersionsRequest(_message.Message):
+    __slots__ = ("model_id",)
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    def __init__(self, model_id: _Optional[str] = ...) -> None: ...
+
+class ListVersionsResponse(_message.Message):
+    __slots__ = ("versions",)
+    VERSIONS_FIELD_NUMBER: _ClassVar[int]
+    versions: _containers.RepeatedCompositeFieldContainer[VersionInfo]
+    def __init__(self, versions: _Optional[_Iterable[_Union[VersionInfo, _Mapping]]] = ...) -> None: ...
+
+class GetVersionRequest(_message.Message):
+    __slots__ = ("model_id", "version")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ...) -> None: ...
+
+class RollbackRequest(_message.Message):
+    __slots__ = ("model_id", "version", "note")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    NOTE_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    note: str
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., note: _Optional[str] = ...) -> None: ...
+
+class ListClassesRequest(_message.Message):
+    __slots__ = ("model_id", "version")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ...) -> None: ...
+
+class ClassInfo(_message.Message):
+    __slots__ = ("name", "task_index", "exemplars")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    TASK_INDEX_FIELD_NUMBER: _ClassVar[int]
+    EXEMPLARS_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    task_index: int
+    exemplars: int
+    def __init__(self, name: _Optional[str] = ..., task_index: _Optional[int] = ..., exemplars: _Optional[int] = ...) -> None: ...
+
+class ListClassesResponse(_message.Message):
+    __slots__ = ("model_id", "model_version", "classes")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
+    CLASSES_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    model_version: int
+    classes: _containers.RepeatedCompositeFieldContainer[ClassInfo]
+    def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., classes: _Optional[_Iterable[_Union[ClassInfo, _Mapping]]] = ...) -> None: ...
