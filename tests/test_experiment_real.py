@@ -10,6 +10,7 @@ import pytest
 from hagil_service.data import load_dataset
 from hagil_service.experiments import ExperimentConfig, SplitConfig, make_split, run_experiment
 from hagil_service.learner import LearnerConfig
+
 from helpers_core import SHARED
 
 MASSEY = SHARED / "massey_asl_mediapipe" / "landmarks.npz"
@@ -55,14 +56,43 @@ def test_icarl_stays_close_to_joint_on_massey():
 @pytest.mark.parametrize("strategy", ["il2m", "lwf"])
 def test_cli_experiment_writes_the_documented_json(tmp_path, strategy):
     out = tmp_path / "r.json"
-    cmd = [sys.executable, "-m", "hagil_service.cli.main", "experiment", "--dataset", str(MASSEY),
-           "--strategy", strategy, "--test-subjects", "3,4", "--runs", "2", "--max-classes", "6",
-           "--epochs-first", "20", "--epochs-incremental", "5", "--json", str(out), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hagil_service.cli.main",
+        "experiment",
+        "--dataset",
+        str(MASSEY),
+        "--strategy",
+        strategy,
+        "--test-subjects",
+        "3,4",
+        "--runs",
+        "2",
+        "--max-classes",
+        "6",
+        "--epochs-first",
+        "20",
+        "--epochs-incremental",
+        "5",
+        "--json",
+        str(out),
+        "--quiet",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     report = json.loads(out.read_text())
-    for key in ("strategy", "dataset", "runs", "num_classes", "final_accuracy", "accuracy_per_task",
-                "acc_matrix", "incremental_train_seconds", "first_task_train_seconds"):
+    for key in (
+        "strategy",
+        "dataset",
+        "runs",
+        "num_classes",
+        "final_accuracy",
+        "accuracy_per_task",
+        "acc_matrix",
+        "incremental_train_seconds",
+        "first_task_train_seconds",
+    ):
         assert key in report
     assert report["strategy"] == strategy and report["runs"] == 2 and report["num_classes"] == 6
     assert len(report["accuracy_per_task"]["mean"]) == 5
@@ -72,10 +102,21 @@ def test_cli_experiment_writes_the_documented_json(tmp_path, strategy):
 
 
 def test_cli_reports_bad_input_without_a_traceback(tmp_path):
-    cmd = [sys.executable, "-m", "hagil_service.cli.main", "experiment", "--dataset", str(MASSEY),
-           "--strategy", "nope", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hagil_service.cli.main",
+        "experiment",
+        "--dataset",
+        str(MASSEY),
+        "--strategy",
+        "nope",
+        "--quiet",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "unknown strategy 'nope'" in proc.stderr and "Traceback" not in proc.stderr
-    proc = subprocess.run(cmd[:-3] + ["--param", "bogus=1", "--quiet"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        cmd[:-3] + ["--param", "bogus=1", "--quiet"], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 2 and "bogus" in proc.stderr

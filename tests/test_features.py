@@ -43,7 +43,10 @@ def test_each_representation_matches_loop_reference(part, dims):
 
 
 def test_sizes_match_the_paper():
-    sizes = {p: FeatureSpec.parse(p).size for p in ["Raw", "WristDiff", "WristEuclidean", "AllDiff", "AllEuclidean"]}
+    sizes = {
+        p: FeatureSpec.parse(p).size
+        for p in ["Raw", "WristDiff", "WristEuclidean", "AllDiff", "AllEuclidean"]
+    }
     assert sizes == {"Raw": 42, "WristDiff": 40, "WristEuclidean": 20, "AllDiff": 420, "AllEuclidean": 210}
     assert FeatureSpec.parse().size == 670
 
@@ -51,7 +54,9 @@ def test_sizes_match_the_paper():
 def test_combination_concatenates_in_the_given_order():
     lm = np.random.default_rng(2).uniform(0, 1, size=(3, 21, 2)).astype(np.float32)
     got = FeatureExtractor(FeatureSpec.parse("AllEuclidean+WristDiff+AllDiff"))(lm)
-    want = np.concatenate([reference(lm, "AllEuclidean"), reference(lm, "WristDiff"), reference(lm, "AllDiff")], 1)
+    want = np.concatenate(
+        [reference(lm, "AllEuclidean"), reference(lm, "WristDiff"), reference(lm, "AllDiff")], 1
+    )
     np.testing.assert_allclose(got, want, atol=1e-5)
 
 

@@ -3,6 +3,7 @@ import pytest
 
 from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
 from hagil_service.learner import IncrementalLearner, LearnerConfig
+
 from helpers_core import synthetic_gestures
 
 FAST = {"epochs_first": 20, "epochs_incremental": 10}

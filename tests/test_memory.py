@@ -31,8 +31,12 @@ def test_herding_prefix_is_a_smaller_selection_and_mean_tracks():
     sel = herding_select(f, 10)
     assert herding_select(f, 4).tolist() == sel[:4].tolist()
     herd_err = np.linalg.norm(f[sel].mean(0) - f.mean(0))
-    rand_err = np.mean([np.linalg.norm(f[np.random.default_rng(s).choice(80, 10, replace=False)].mean(0) - f.mean(0))
-                        for s in range(50)])
+    rand_err = np.mean(
+        [
+            np.linalg.norm(f[np.random.default_rng(s).choice(80, 10, replace=False)].mean(0) - f.mean(0))
+            for s in range(50)
+        ]
+    )
     assert herd_err < rand_err
 
 
@@ -45,7 +49,9 @@ def test_random_selection_is_deterministic_under_a_seed():
 def test_total_budget_shrinks_old_classes():
     mem = ExemplarMemory(MemoryConfig(per_class=None, total=12))
     for c in range(2):
-        mem.add_class(c, np.arange(60, dtype=np.float32).reshape(20, 3) + c, np.zeros((20, 21, 2)), np.arange(6))
+        mem.add_class(
+            c, np.arange(60, dtype=np.float32).reshape(20, 3) + c, np.zeros((20, 21, 2)), np.arange(6)
+        )
     mem.shrink_to_budget()
     assert len(mem) == 12
     mem.add_class(2, np.zeros((20, 3), np.float32), np.zeros((20, 21, 2)), np.arange(4))

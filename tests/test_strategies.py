@@ -8,6 +8,7 @@ import torch
 from hagil_service.errors import InvalidInputError, NotFoundError
 from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.strategies import available_strategies, load_strategy
+
 from helpers_core import synthetic_gestures
 
 FAST = {"epochs_first": 30, "epochs_incremental": 15}
@@ -58,7 +59,9 @@ def test_third_party_strategy_registers_without_touching_this_repo(tmp_path, mon
     monkeypatch.syspath_prepend(str(tmp_path))
     assert "smoothed" in available_strategies()
     data = synthetic_gestures(3, 20, seed=5)
-    learner = IncrementalLearner(LearnerConfig(strategy="smoothed", strategy_params={"label_smoothing": "0.2"}))
+    learner = IncrementalLearner(
+        LearnerConfig(strategy="smoothed", strategy_params={"label_smoothing": "0.2"})
+    )
     assert learner.strategy.params.label_smoothing == 0.2
     learner.learn({k: data[k] for k in ("g0", "g1")})
     learner.learn({"g2": data["g2"]})

@@ -90,7 +90,9 @@ def learner_config(args: argparse.Namespace) -> LearnerConfig:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="run the class-incremental protocol on a landmark dataset")
-    p.add_argument("--dataset", required=True, type=Path, help="landmark .npz (or a folder holding landmarks.npz)")
+    p.add_argument(
+        "--dataset", required=True, type=Path, help="landmark .npz (or a folder holding landmarks.npz)"
+    )
     add_learner_arguments(p)
     g = p.add_argument_group("protocol")
     g.add_argument("--first-classes", type=int, default=2)
@@ -125,7 +127,9 @@ def run(args: argparse.Namespace) -> int:
     )
     strategy_class(cfg.learner.strategy)  # fail fast on an unknown name
     total = cfg.runs * count_tasks(len(data.class_names), cfg)
-    with tqdm(total=total, desc=f"{cfg.learner.strategy} on {data.name}", unit="task", disable=args.quiet) as bar:
+    with tqdm(
+        total=total, desc=f"{cfg.learner.strategy} on {data.name}", unit="task", disable=args.quiet
+    ) as bar:
         result = run_experiment(data, cfg, progress=bar.update)
     summary = result.summary()
     if args.json:
@@ -133,10 +137,11 @@ def run(args: argparse.Namespace) -> int:
         args.json.write_text(json.dumps(summary, indent=2))
     fa, inc = summary["final_accuracy"], summary["incremental_train_seconds"]
     print(
-        f"{summary['strategy']} on {summary['dataset']} ({summary['split']}, {summary['num_classes']} classes, "
-        f"{summary['runs']} runs): final accuracy {fa['mean']:.2f} +- {fa['std']:.2f} %, "
+        f"{summary['strategy']} on {summary['dataset']} ({summary['split']}, "
+        f"{summary['num_classes']} classes, {summary['runs']} runs): final accuracy {fa['mean']:.2f} +- {fa['std']:.2f} %, "
         f"forgetting {summary['final_forgetting']['mean']:.2f}, "
-        f"median train time per incremental task {inc['median'] * 1000:.0f} ms, wall {result.wall_seconds:.1f} s"
+        f"median train time per incremental task {inc['median'] * 1000:.0f} ms, "
+        f"wall {result.wall_seconds:.1f} s"
     )
     return 0
 

@@ -6,6 +6,7 @@ Averages over tasks are unweighted (as FACIL): the 2-class first task counts lik
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ def task_metrics(true: np.ndarray, pred: np.ndarray, tasks: list[list[int]]) -> 
     return TaskMetrics(per_task, float(np.nanmean(per_task)), old, new)
 
 
-def summarize_matrix(acc: np.ndarray) -> dict[str, object]:
+def summarize_matrix(acc: np.ndarray) -> dict[str, Any]:
     """From a T x T matrix a[t,k] (nan above the diagonal): A_t per t and final forgetting."""
     t_count = acc.shape[0]
     average = [float(np.nanmean(acc[t, : t + 1])) for t in range(t_count)]

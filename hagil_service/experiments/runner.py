@@ -118,7 +118,10 @@ def run_single(
     classes = sorted(np.unique(split.train.labels).tolist())
     if cfg.max_classes is not None:
         classes = sorted(rng.permutation(classes)[: cfg.max_classes].tolist())
-    tasks = [[classes[i] for i in t] for t in make_tasks(len(classes), cfg.first_classes, cfg.classes_per_task, rng)]
+    tasks = [
+        [classes[i] for i in t]
+        for t in make_tasks(len(classes), cfg.first_classes, cfg.classes_per_task, rng)
+    ]
     learner = IncrementalLearner(cfg.learner.model_copy(update={"seed": cfg.seed * 1000 + run}))
     name_to_idx = {n: i for i, n in enumerate(split.train.class_names)}
     t_count = len(tasks)
@@ -168,13 +171,18 @@ def run_experiment(
     split = make_split(data, cfg.split, cfg.seed)
     num_classes = len(np.unique(split.train.labels))
     result = ExperimentResult(
-        cfg.model_dump(mode="json"), data.name, split.description, min(num_classes, cfg.max_classes or num_classes)
+        cfg.model_dump(mode="json"),
+        data.name,
+        split.description,
+        min(num_classes, cfg.max_classes or num_classes),
     )
     workers = cfg.workers or (os.cpu_count() or 1)
     workers = max(1, min(workers, cfg.runs))
     if workers == 1:
         for run in range(cfg.runs):
-            result.runs.append(run_single(split, cfg, run, on_task=(lambda: progress(1)) if progress else None))
+            result.runs.append(
+                run_single(split, cfg, run, on_task=(lambda: progress(1)) if progress else None)
+            )
     else:
         ctx = mp.get_context("spawn")
         q = ctx.Manager().Queue()

@@ -9,7 +9,7 @@ millisecond, with no Python loop over landmarks or pairs.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -98,8 +98,8 @@ class FeatureSpec:
         return {"parts": list(self.parts), "dims": self.dims, "normalization": self.normalization}
 
     @classmethod
-    def from_dict(cls, d: dict[str, object]) -> FeatureSpec:
-        return cls.parse("+".join(d["parts"]), int(d["dims"]), str(d["normalization"]))  # type: ignore[arg-type]
+    def from_dict(cls, d: dict[str, Any]) -> FeatureSpec:
+        return cls.parse("+".join(d["parts"]), int(d["dims"]), str(d["normalization"]))
 
 
 def _difference_matrix(first: np.ndarray, second: np.ndarray, dims: int) -> np.ndarray:

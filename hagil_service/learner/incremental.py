@@ -138,7 +138,9 @@ class IncrementalLearner:
         first = self.num_classes
         new_idx = list(range(first, first + len(names)))
         lms = np.concatenate([arrays[n] for n in names])
-        ys = np.concatenate([np.full(len(arrays[n]), i, np.int64) for n, i in zip(names, new_idx, strict=True)])
+        ys = np.concatenate(
+            [np.full(len(arrays[n]), i, np.int64) for n, i in zip(names, new_idx, strict=True)]
+        )
         x = torch.from_numpy(self.extractor(lms))
         task_index = len(self.tasks)
         seed = self.config.seed * 100_003 + task_index

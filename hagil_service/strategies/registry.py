@@ -20,7 +20,9 @@ def available_strategies() -> list[str]:
 def strategy_class(name: str) -> type[Strategy]:
     matches = [ep for ep in entry_points(group=STRATEGY_GROUP) if ep.name == name]
     if not matches:
-        raise NotFoundError(f"unknown strategy {name!r}; installed: {', '.join(available_strategies()) or 'none'}")
+        raise NotFoundError(
+            f"unknown strategy {name!r}; installed: {', '.join(available_strategies()) or 'none'}"
+        )
     cls = matches[0].load()
     if not (isinstance(cls, type) and issubclass(cls, Strategy)):
         raise NotFoundError(f"entry point {name!r} of {STRATEGY_GROUP} is not a Strategy subclass")
