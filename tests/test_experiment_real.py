@@ -25,6 +25,16 @@ def test_subject_split_holds_out_whole_people():
     assert len(split.train) + len(split.test) == len(data)
 
 
+def test_validation_split_comes_out_of_training_only():
+    data = load_dataset(MASSEY)
+    split = make_split(data, SplitConfig(kind="subjects", test_subjects=[3, 4], val_fraction=0.1), seed=1)
+    assert split.val is not None and set(split.val.subjects.tolist()) <= {1, 2, 5}
+    assert 0.08 < len(split.val) / (len(split.val) + len(split.train)) < 0.12
+    assert len(split.train) + len(split.val) + len(split.test) == len(data)
+    files = set(split.train.extra["files"].tolist())
+    assert not files & set(split.val.extra["files"].tolist())
+
+
 def test_frame_block_split_keeps_neighbouring_frames_together():
     data = load_dataset(BORIS)
     split = make_split(data, SplitConfig(kind="frame-blocks", blocks=5))

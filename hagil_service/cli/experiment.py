@@ -102,6 +102,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--max-classes", type=int, default=None, help="use a random subset of classes")
     g.add_argument("--test-subjects", type=int_list, default=None, help="subjects held out, e.g. 3,4")
     g.add_argument("--split", default=None, choices=("auto", "subjects", "frame-blocks", "random"))
+    g.add_argument("--val-fraction", type=float, default=0.0, help="share of training kept for validation")
     p.add_argument("--json", type=Path, default=None, help="write the full report here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -112,7 +113,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     data = load_dataset(args.dataset)
-    split = SplitConfig(kind=args.split or ("subjects" if args.test_subjects else "auto"))
+    split = SplitConfig(
+        kind=args.split or ("subjects" if args.test_subjects else "auto"), val_fraction=args.val_fraction
+    )
     if args.test_subjects:
         split = split.model_copy(update={"test_subjects": args.test_subjects})
     cfg = ExperimentConfig(

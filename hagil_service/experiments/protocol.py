@@ -24,6 +24,9 @@ class SplitConfig(BaseModel):
     blocks: int = Field(5, ge=2, description="frame-blocks: contiguous blocks per class")
     test_blocks: list[int] = Field(default_factory=lambda: [-1], description="frame-blocks: held-out blocks")
     test_fraction: float = Field(0.2, gt=0, lt=1, description="random: share held out per class")
+    val_fraction: float = Field(
+        0.0, ge=0, lt=1, description="share of each class's training samples kept apart for validation"
+    )
 
 
 @dataclass
@@ -31,6 +34,7 @@ class Split:
     train: LandmarkDataset
     test: LandmarkDataset
     description: str
+    val: LandmarkDataset | None = None
 
 
 def _auto_subjects(subjects: np.ndarray) -> list[int]:
@@ -84,7 +88,16 @@ def make_split(data: LandmarkDataset, cfg: SplitConfig, seed: int = 0) -> Split:
     missing = set(np.unique(data.labels).tolist()) - set(np.unique(train.labels).tolist())
     if missing:
         raise InvalidInputError(f"split leaves classes {sorted(missing)} without training samples")
-    return Split(train, data.subset(test), desc)
+    val = None
+    if cfg.val_fraction > 0:
+        rng = np.random.default_rng(seed + 1)
+        is_val = np.zeros(len(train), dtype=bool)
+        for c in np.unique(train.labels):
+            idx = rng.permutation(np.flatnonzero(train.labels == c))
+            is_val[idx[: int(len(idx) * cfg.val_fraction)]] = True
+        train, val = train.subset(~is_val), train.subset(is_val)
+        desc += f", {cfg.val_fraction:.0%} of training kept for validation"
+    return Split(train, data.subset(test), desc, val)
 
 
 def make_tasks(num_classes: int, first: int, per_task: int, rng: np.random.Generator) -> list[list[int]]:

@@ -43,6 +43,7 @@ class RunResult:
     old_accuracy: list[float]
     new_accuracy: list[float]
     train_seconds: list[float]
+    val_accuracy: float | None = None  # pooled accuracy on the validation split after the last task
 
 
 @dataclass
@@ -88,6 +89,11 @@ class ExperimentResult:
                 "std": float(np.std([s["final_forgetting"] for s in per_run])),
             },
             "acc_matrix": np.nanmean(mats, axis=0).tolist() if len(self.runs) else [],
+            "final_val_accuracy": (
+                {"mean": float(np.mean(vals)), "std": float(np.std(vals))}
+                if (vals := [r.val_accuracy for r in self.runs if r.val_accuracy is not None])
+                else None
+            ),
             "first_task_train_seconds": {"median": float(np.median(train[:, 0]))},
             "incremental_train_seconds": {
                 "median": float(np.median(train[:, 1:])) if train.shape[1] > 1 else 0.0,
@@ -142,7 +148,12 @@ def run_single(
         if on_task is not None:
             on_task()
     order = [split.train.class_names[c] for t in tasks for c in t]
-    return RunResult(run, order, acc.tolist(), old, new, seconds)
+    val_acc = None
+    if split.val is not None and len(split.val):
+        vmask = np.isin(split.val.labels, classes)
+        vpred = np.array([name_to_idx[n] for n in learner.predict(split.val.landmarks[vmask]).names])
+        val_acc = float((vpred == split.val.labels[vmask]).mean() * 100)
+    return RunResult(run, order, acc.tolist(), old, new, seconds, val_acc)
 
 
 _progress_queue: Any = None
