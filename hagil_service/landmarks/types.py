@@ -79,7 +79,11 @@ class HandDetection:
             world[:, 0] = -world[:, 0]
         x0, y0, x1, y1 = self.bbox
         return replace(
-            self, landmarks=lm, world_landmarks=world, bbox=(1.0 - x1, y0, 1.0 - x0, y1), mirrored=not self.mirrored
+            self,
+            landmarks=lm,
+            world_landmarks=world,
+            bbox=(1.0 - x1, y0, 1.0 - x0, y1),
+            mirrored=not self.mirrored,
         )
 
     def to_dict(self) -> dict[str, object]:
