@@ -1,0 +1,263 @@
+"""ModelRegistry: commit, look up, roll back, export/import and garbage-collect model versions.
+
+A commit writes the version's files first (content-addressed, each one atomically) and then, in one
+catalogue transaction, inserts the version and makes it current. A crash before the transaction
+leaves only unreferenced files (``gc`` removes them); a crash inside it rolls it back. Either way the
+previous version stays current and intact, never a half version.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import threading
+import time
+import zipfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
+from hagil_service.registry.sqlite import SQLiteCatalogue
+from hagil_service.registry.storage import BlobStore, Catalogue, LocalBlobStore, content_hash
+from hagil_service.registry.types import (
+    ModelRecord,
+    RetentionPolicy,
+    VersionMeta,
+    VersionRecord,
+    validate_model_id,
+)
+
+LEARNER = "learner"
+"""The artifact every version has: the learner state (weights, exemplar memory, class names)."""
+EXPORT_FORMAT = "hagil-version/1"
+CATALOGUE_FILE = "registry.sqlite3"
+BLOB_DIR = "blobs"
+
+
+@dataclass
+class GcReport:
+    deleted_versions: list[tuple[str, int]] = field(default_factory=list)
+    deleted_blobs: int = 0
+    freed_bytes: int = 0
+    dry_run: bool = False
+
+
+class ModelRegistry:
+    """The catalogue plus the blob store, and the rules that keep versions immutable."""
+
+    def __init__(
+        self, catalogue: Catalogue, blobs: BlobStore, clock: Callable[[], float] = time.time
+    ) -> None:
+        self.catalogue = catalogue
+        self.blobs = blobs
+        self._clock = clock
+        self._gc_lock = threading.Lock()
+
+    @classmethod
+    def open(cls, data_dir: str | Path) -> ModelRegistry:
+        """The embedded registry: ``<data_dir>/registry.sqlite3`` and ``<data_dir>/blobs/``."""
+        root = Path(data_dir)
+        root.mkdir(parents=True, exist_ok=True)
+        return cls(SQLiteCatalogue(root / CATALOGUE_FILE), LocalBlobStore(root / BLOB_DIR))
+
+    def close(self) -> None:
+        self.catalogue.close()
+
+    # ----- writes ----------------------------------------------------------------------------------
+    def commit(
+        self,
+        model_id: str,
+        meta: VersionMeta,
+        artifacts: Mapping[str, bytes],
+        *,
+        expect_current: int | None = None,
+    ) -> VersionRecord:
+        """Store a new version and make it current (atomically; see the module docstring).
+
+        ``expect_current`` guards against lost updates: when given, the commit fails with
+        FailedPreconditionError if the model's current version is no longer that one.
+        """
+        validate_model_id(model_id)
+        if LEARNER not in artifacts:
+            raise InvalidInputError(f"a version needs a {LEARNER!r} artifact")
+        hashes = {name: self.blobs.put(bytes(data)) for name, data in artifacts.items()}
+        with self._gc_lock:  # gc in this process must not take the fresh files for orphans
+            return self.catalogue.insert_version(
+                model_id,
+                meta,
+                content_hash=hashes[LEARNER],
+                size_bytes=sum(len(d) for d in artifacts.values()),
+                artifacts=hashes,
+                created_at=self._clock(),
+                expect_current=expect_current,
+            )
+
+    def set_current(self, model_id: str, version: int, note: str = "") -> VersionRecord:
+        """Make ``version`` current again by committing a copy of it as a new version (a rollback).
+
+        The copy shares the files of the original (same content hash), so a rollback costs no space.
+        """
+        model = self.get_model(model_id)
+        target = self.get(model_id, version)
+        if target.version == model.current_version:
+            raise FailedPreconditionError(f"version {version} of model {model_id!r} is already current")
+        meta = VersionMeta(
+            **{
+                **target.model_dump(include=set(VersionMeta.model_fields)),
+                "kind": "rollback",
+                "parent_model_id": "",
+                "parent_version": target.version,
+                "new_classes": [],
+                "train_seconds": 0.0,
+                "total_seconds": 0.0,
+                "note": note,
+                "extra": {"rolled_back_from": model.current_version},
+            }
+        )
+        with self._gc_lock:
+            return self.catalogue.insert_version(
+                model_id,
+                meta,
+                content_hash=target.content_hash,
+                size_bytes=target.size_bytes,
+                artifacts=dict(target.artifacts),
+                created_at=self._clock(),
+                expect_current=model.current_version,
+            )
+
+    rollback = set_current
+
+    # ----- reads -----------------------------------------------------------------------------------
+    def get_model(self, model_id: str) -> ModelRecord:
+        model = self.catalogue.get_model(model_id)
+        if model is None:
+            raise NotFoundError(f"model {model_id!r} does not exist")
+        return model
+
+    def get(self, model_id: str, version: int | None = None) -> VersionRecord:
+        """A version of a model; ``None`` or 0 means its current version."""
+        model = self.get_model(model_id)
+        number = model.current_version if not version else int(version)
+        if number == 0:
+            raise FailedPreconditionError(f"model {model_id!r} has no version yet")
+        record = self.catalogue.get_version(model_id, number)
+        if record is None:
+            raise NotFoundError(
+                f"model {model_id!r} has no version {number} (current: {model.current_version}; "
+                "it may have been removed by gc)"
+            )
+        return record
+
+    def list_models(self) -> list[ModelRecord]:
+        return self.catalogue.list_models()
+
+    def list_versions(self, model_id: str) -> list[VersionRecord]:
+        self.get_model(model_id)
+        return self.catalogue.list_versions(model_id)
+
+    def read_artifact(self, record: VersionRecord, name: str = LEARNER) -> bytes:
+        """The bytes of one artifact of a version, checked against its hash."""
+        digest = record.artifacts.get(name)
+        if digest is None:
+            raise NotFoundError(f"version {record.version} of {record.model_id!r} has no artifact {name!r}")
+        return self.blobs.get(digest)
+
+    # ----- retention -------------------------------------------------------------------------------
+    def gc(self, policy: RetentionPolicy | None = None, *, dry_run: bool = False) -> GcReport:
+        """Remove versions the policy does not keep, then files no version references."""
+        policy = policy or RetentionPolicy()
+        report = GcReport(dry_run=dry_run)
+        now = self._clock()
+        with self._gc_lock:
+            for model in self.catalogue.list_models():
+                versions = self.catalogue.list_versions(model.model_id)
+                keep = {model.current_version}
+                keep.update(v.version for v in versions[-policy.keep_last :])
+                if policy.keep_within_days is not None:
+                    horizon = now - policy.keep_within_days * 86400
+                    keep.update(v.version for v in versions if v.created_at >= horizon)
+                doomed = [v.version for v in versions if v.version not in keep]
+                report.deleted_versions.extend((model.model_id, v) for v in doomed)
+                if not dry_run:
+                    self.catalogue.delete_versions(model.model_id, doomed)
+            referenced = self.catalogue.referenced_blobs()
+            if dry_run:
+                doomed_versions = set(report.deleted_versions)
+                still = set()
+                for model in self.catalogue.list_models():
+                    for v in self.catalogue.list_versions(model.model_id):
+                        if (model.model_id, v.version) not in doomed_versions:
+                            still.update(v.artifacts.values())
+                referenced = still
+            wall = time.time()  # file times are wall-clock, whatever clock dates the versions
+            for digest, mtime, size in list(self.blobs.list_blobs()):
+                if digest in referenced or mtime > wall - policy.orphan_grace_seconds:
+                    continue
+                report.deleted_blobs += 1
+                report.freed_bytes += size
+                if not dry_run:
+                    self.blobs.delete(digest)
+            if not dry_run and isinstance(self.blobs, LocalBlobStore):
+                self.blobs.clean_tmp(wall - policy.orphan_grace_seconds)
+        return report
+
+    # ----- exchange --------------------------------------------------------------------------------
+    def export_version(
+        self, model_id: str, version: int | None, dest: str | Path | BinaryIO
+    ) -> VersionRecord:
+        """Write one version (metadata and every artifact) to a self-contained zip file."""
+        record = self.get(model_id, version)
+        manifest = {"format": EXPORT_FORMAT, "record": record.model_dump(mode="json")}
+        with zipfile.ZipFile(dest, "w", compression=zipfile.ZIP_STORED) as zf:
+            zf.writestr("manifest.json", json.dumps(manifest, indent=2, sort_keys=True))
+            for name in sorted(record.artifacts):
+                zf.writestr(f"artifacts/{name}", self.read_artifact(record, name))
+        return record
+
+    def import_version(
+        self, src: str | Path | BinaryIO | bytes, model_id: str | None = None, note: str = ""
+    ) -> VersionRecord:
+        """Commit an exported version as the new current version of ``model_id`` (default: its own)."""
+        if isinstance(src, bytes):
+            src = io.BytesIO(src)
+        try:
+            zf = zipfile.ZipFile(src)
+        except (zipfile.BadZipFile, OSError) as exc:
+            raise InvalidInputError(f"not an exported hagil version: {exc}") from None
+        with zf:
+            try:
+                manifest = json.loads(zf.read("manifest.json"))
+            except (KeyError, ValueError) as exc:
+                raise InvalidInputError(f"exported version has no readable manifest.json: {exc}") from None
+            if manifest.get("format") != EXPORT_FORMAT:
+                raise InvalidInputError(f"unsupported export format {manifest.get('format')!r}")
+            source = VersionRecord.model_validate(manifest["record"])
+            artifacts = {}
+            for name, digest in source.artifacts.items():
+                try:
+                    data = zf.read(f"artifacts/{name}")
+                except KeyError:
+                    raise InvalidInputError(f"exported version lacks artifact {name!r}") from None
+                if content_hash(data) != digest:
+                    raise InvalidInputError(f"artifact {name!r} does not match its hash {digest}")
+                artifacts[name] = data
+        meta = VersionMeta(
+            **{
+                **source.model_dump(include=set(VersionMeta.model_fields)),
+                "kind": "import",
+                "parent_model_id": "",
+                "parent_version": 0,
+                "note": note or source.note,
+                "extra": {
+                    **source.extra,
+                    "imported_from": {
+                        "model_id": source.model_id,
+                        "version": source.version,
+                        "content_hash": source.content_hash,
+                    },
+                },
+            }
+        )
+        return self.commit(model_id or source.model_id, meta, artifacts)

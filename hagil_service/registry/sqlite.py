@@ -1,0 +1,211 @@
+"""The embedded catalogue: one SQLite file (standard library), WAL mode, fully synchronous commits."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from hagil_service.errors import FailedPreconditionError
+from hagil_service.registry.storage import Catalogue, VersionConflictError
+from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
+
+SCHEMA_VERSION = 1
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS models (
+    model_id        TEXT PRIMARY KEY,
+    current_version INTEGER NOT NULL DEFAULT 0,
+    next_version    INTEGER NOT NULL DEFAULT 1,
+    created_at      REAL NOT NULL,
+    updated_at      REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS versions (
+    model_id     TEXT NOT NULL REFERENCES models(model_id),
+    version      INTEGER NOT NULL,
+    created_at   REAL NOT NULL,
+    content_hash TEXT NOT NULL,
+    size_bytes   INTEGER NOT NULL,
+    meta         TEXT NOT NULL,
+    PRIMARY KEY (model_id, version)
+);
+CREATE TABLE IF NOT EXISTS artifacts (
+    model_id TEXT NOT NULL,
+    version  INTEGER NOT NULL,
+    name     TEXT NOT NULL,
+    blob     TEXT NOT NULL,
+    PRIMARY KEY (model_id, version, name),
+    FOREIGN KEY (model_id, version) REFERENCES versions(model_id, version) ON DELETE CASCADE
+);
+CREATE INDEX IF NOT EXISTS artifacts_blob ON artifacts(blob);
+"""
+
+
+class SQLiteCatalogue(Catalogue):
+    """Catalogue in ``path``. One connection guarded by a lock; other processes (the CLI) may open the
+    same file, SQLite's own locking keeps them consistent."""
+
+    def __init__(self, path: str | Path, timeout: float = 30.0) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.RLock()
+        self._db = sqlite3.connect(self.path, timeout=timeout, isolation_level=None, check_same_thread=False)
+        self._db.row_factory = sqlite3.Row
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        with self._tx():
+            found = self._db.execute("PRAGMA user_version").fetchone()[0]
+            if found > SCHEMA_VERSION:
+                raise FailedPreconditionError(
+                    f"{self.path} has registry schema {found}; this hagil-service reads up to "
+                    f"{SCHEMA_VERSION}"
+                )
+            for stmt in filter(str.strip, _SCHEMA.split(";")):
+                self._db.execute(stmt)
+            self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+
+    @contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        """BEGIN IMMEDIATE ... COMMIT; any exception rolls the whole transaction back."""
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._db.execute("COMMIT")
+
+    def _query(self, sql: str, args: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
+        with self._lock:
+            return self._db.execute(sql, args).fetchall()
+
+    # ----- writes ----------------------------------------------------------------------------------
+    def insert_version(
+        self,
+        model_id: str,
+        meta: VersionMeta,
+        *,
+        content_hash: str,
+        size_bytes: int,
+        artifacts: dict[str, str],
+        created_at: float,
+        expect_current: int | None,
+    ) -> VersionRecord:
+        with self._tx() as db:
+            row = db.execute(
+                "SELECT current_version, next_version FROM models WHERE model_id = ?", (model_id,)
+            ).fetchone()
+            current = 0 if row is None else int(row["current_version"])
+            if expect_current is not None and current != expect_current:
+                raise VersionConflictError(
+                    f"model {model_id!r} changed meanwhile: its current version is {current}, "
+                    f"expected {expect_current}"
+                )
+            if row is None:
+                db.execute(
+                    "INSERT INTO models (model_id, created_at, updated_at) VALUES (?, ?, ?)",
+                    (model_id, created_at, created_at),
+                )
+                number = 1
+            else:
+                number = int(row["next_version"])
+            record = VersionRecord(
+                **meta.model_dump(),
+                model_id=model_id,
+                version=number,
+                created_at=created_at,
+                content_hash=content_hash,
+                size_bytes=size_bytes,
+                artifacts=dict(artifacts),
+            )
+            db.execute(
+                "INSERT INTO versions (model_id, version, created_at, content_hash, size_bytes, meta)"
+                " VALUES (?, ?, ?, ?, ?, ?)",
+                (model_id, number, created_at, content_hash, size_bytes, meta.model_dump_json()),
+            )
+            db.executemany(
+                "INSERT INTO artifacts (model_id, version, name, blob) VALUES (?, ?, ?, ?)",
+                [(model_id, number, name, blob) for name, blob in sorted(artifacts.items())],
+            )
+            db.execute(
+                "UPDATE models SET current_version = ?, next_version = ?, updated_at = ? WHERE model_id = ?",
+                (number, number + 1, created_at, model_id),
+            )
+            return record
+
+    def delete_versions(self, model_id: str, versions: list[int]) -> None:
+        if not versions:
+            return
+        with self._tx() as db:
+            row = db.execute("SELECT current_version FROM models WHERE model_id = ?", (model_id,)).fetchone()
+            if row is not None and int(row["current_version"]) in versions:
+                raise FailedPreconditionError(f"version {row['current_version']} of {model_id!r} is current")
+            db.executemany(
+                "DELETE FROM versions WHERE model_id = ? AND version = ?", [(model_id, v) for v in versions]
+            )
+
+    # ----- reads -----------------------------------------------------------------------------------
+    def _record(self, row: sqlite3.Row, artifacts: dict[str, str]) -> VersionRecord:
+        meta = json.loads(row["meta"])
+        return VersionRecord(
+            **meta,
+            model_id=row["model_id"],
+            version=int(row["version"]),
+            created_at=float(row["created_at"]),
+            content_hash=row["content_hash"],
+            size_bytes=int(row["size_bytes"]),
+            artifacts=artifacts,
+        )
+
+    def _artifacts(self, model_id: str) -> dict[int, dict[str, str]]:
+        out: dict[int, dict[str, str]] = {}
+        for r in self._query("SELECT version, name, blob FROM artifacts WHERE model_id = ?", (model_id,)):
+            out.setdefault(int(r["version"]), {})[r["name"]] = r["blob"]
+        return out
+
+    def get_version(self, model_id: str, version: int) -> VersionRecord | None:
+        rows = self._query("SELECT * FROM versions WHERE model_id = ? AND version = ?", (model_id, version))
+        if not rows:
+            return None
+        arts = self._query(
+            "SELECT name, blob FROM artifacts WHERE model_id = ? AND version = ?", (model_id, version)
+        )
+        return self._record(rows[0], {r["name"]: r["blob"] for r in arts})
+
+    def _model(self, row: sqlite3.Row) -> ModelRecord:
+        return ModelRecord(
+            model_id=row["model_id"],
+            current_version=int(row["current_version"]),
+            num_versions=int(row["num_versions"]),
+            created_at=float(row["created_at"]),
+            updated_at=float(row["updated_at"]),
+        )
+
+    _MODELS = (
+        "SELECT m.*, (SELECT COUNT(*) FROM versions v WHERE v.model_id = m.model_id) AS num_versions"
+        " FROM models m"
+    )
+
+    def get_model(self, model_id: str) -> ModelRecord | None:
+        rows = self._query(self._MODELS + " WHERE m.model_id = ?", (model_id,))
+        return self._model(rows[0]) if rows else None
+
+    def list_models(self) -> list[ModelRecord]:
+        return [self._model(r) for r in self._query(self._MODELS + " ORDER BY m.model_id")]
+
+    def list_versions(self, model_id: str) -> list[VersionRecord]:
+        arts = self._artifacts(model_id)
+        rows = self._query("SELECT * FROM versions WHERE model_id = ? ORDER BY version", (model_id,))
+        return [self._record(r, arts.get(int(r["version"]), {})) for r in rows]
+
+    def referenced_blobs(self) -> set[str]:
+        return {r["blob"] for r in self._query("SELECT DISTINCT blob FROM artifacts")}
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()

@@ -1,0 +1,171 @@
+"""Storage interfaces of the registry and the local, content-addressed blob store.
+
+The registry needs two things from storage: a catalogue that can insert a version and move the
+model's current pointer in one transaction (``Catalogue``), and a place for immutable bytes keyed by
+their hash (``BlobStore``). A PostgreSQL catalogue and an object-store blob store can replace the
+embedded ones to let several replicas share a registry.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import uuid
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from pathlib import Path
+
+from hagil_service.errors import FailedPreconditionError, HagilError, NotFoundError
+from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
+
+HASH_PREFIX = "sha256:"
+
+
+class IntegrityError(HagilError):
+    """Stored bytes no longer match their content hash (disk corruption, manual edits)."""
+
+
+class VersionConflictError(FailedPreconditionError):
+    """A commit expected another current version: the model changed meanwhile (a lost update)."""
+
+
+def content_hash(data: bytes) -> str:
+    return HASH_PREFIX + hashlib.sha256(data).hexdigest()
+
+
+class Catalogue(ABC):
+    """Metadata of models and versions. Every method is atomic; implementations must be thread-safe."""
+
+    @abstractmethod
+    def insert_version(
+        self,
+        model_id: str,
+        meta: VersionMeta,
+        *,
+        content_hash: str,
+        size_bytes: int,
+        artifacts: dict[str, str],
+        created_at: float,
+        expect_current: int | None,
+    ) -> VersionRecord:
+        """Give the version the model's next number, store it and make it current, in one transaction.
+
+        Creates the model when it does not exist. ``expect_current`` (when not None) must equal the
+        current version (0: the model has none), else FailedPreconditionError and nothing changes.
+        """
+
+    @abstractmethod
+    def get_version(self, model_id: str, version: int) -> VersionRecord | None: ...
+
+    @abstractmethod
+    def get_model(self, model_id: str) -> ModelRecord | None: ...
+
+    @abstractmethod
+    def list_models(self) -> list[ModelRecord]: ...
+
+    @abstractmethod
+    def list_versions(self, model_id: str) -> list[VersionRecord]:
+        """Oldest first."""
+
+    @abstractmethod
+    def delete_versions(self, model_id: str, versions: list[int]) -> None:
+        """Remove versions (never the current one). Their numbers are not reused."""
+
+    @abstractmethod
+    def referenced_blobs(self) -> set[str]:
+        """Hashes of every blob some version still uses."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release connections."""
+
+
+class BlobStore(ABC):
+    """Immutable bytes addressed by their content hash."""
+
+    @abstractmethod
+    def put(self, data: bytes) -> str:
+        """Store ``data`` durably and return its hash; storing the same bytes twice is a no-op."""
+
+    @abstractmethod
+    def get(self, digest: str) -> bytes:
+        """The bytes of ``digest``, checked against it (IntegrityError when they no longer match)."""
+
+    @abstractmethod
+    def delete(self, digest: str) -> None: ...
+
+    @abstractmethod
+    def list_blobs(self) -> Iterator[tuple[str, float, int]]:
+        """(hash, modification time, size) of every stored blob."""
+
+
+class LocalBlobStore(BlobStore):
+    """Files ``<root>/<aa>/<hex>``: written to a temporary file, fsynced, then renamed into place.
+
+    A rename within one file system is atomic, so a reader (or a crash) sees either no file or the
+    whole file, never part of one.
+    """
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        self.tmp = self.root / ".tmp"
+        self.tmp.mkdir(parents=True, exist_ok=True)
+
+    def _path(self, digest: str) -> Path:
+        if not digest.startswith(HASH_PREFIX) or len(digest) != len(HASH_PREFIX) + 64:
+            raise NotFoundError(f"not a blob hash: {digest!r}")
+        hexd = digest[len(HASH_PREFIX) :]
+        return self.root / hexd[:2] / hexd
+
+    def put(self, data: bytes) -> str:
+        digest = content_hash(data)
+        path = self._path(digest)
+        if path.exists() and path.stat().st_size == len(data):
+            os.utime(path)  # fresh again: gc must not take it for an orphan while a commit reuses it
+            return digest
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.tmp / f"{uuid.uuid4().hex}.part"
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+        return digest
+
+    def get(self, digest: str) -> bytes:
+        path = self._path(digest)
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            raise IntegrityError(f"blob {digest} is missing from {self.root}") from None
+        if content_hash(data) != digest:
+            raise IntegrityError(f"blob {digest} is corrupt: its bytes no longer match the hash ({path})")
+        return data
+
+    def delete(self, digest: str) -> None:
+        self._path(digest).unlink(missing_ok=True)
+
+    def list_blobs(self) -> Iterator[tuple[str, float, int]]:
+        for sub in sorted(self.root.iterdir()):
+            if not sub.is_dir() or len(sub.name) != 2:
+                continue
+            for f in sorted(sub.iterdir()):
+                st = f.stat()
+                yield HASH_PREFIX + f.name, st.st_mtime, st.st_size
+
+    def clean_tmp(self, older_than: float) -> int:
+        """Remove temporary files left by a crash mid-write; returns how many."""
+        removed = 0
+        for f in self.tmp.iterdir():
+            if f.stat().st_mtime < older_than:
+                f.unlink(missing_ok=True)
+                removed += 1
+        return removed
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
