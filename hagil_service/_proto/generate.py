@@ -21,9 +21,7 @@ OUT_ROOT = Path(__file__).resolve().parent
 PACKAGE = "hagil_service._proto"
 _IMPORT = re.compile(r"^(from|import) hagil\.v1", re.MULTILINE)
 # Lines that only record which grpcio-tools / protobuf produced the file.
-_STAMPS = re.compile(
-    r"^(GRPC_GENERATED_VERSION = .*|# Protobuf Python Version: .*|    \d+,)$", re.MULTILINE
-)
+_STAMPS = re.compile(r"^(GRPC_GENERATED_VERSION = .*|# Protobuf Python Version: .*|    \d+,)$", re.MULTILINE)
 
 
 def proto_files() -> list[Path]:
@@ -90,7 +88,9 @@ def stale_files() -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="only report whether the checked-in code is current")
+    parser.add_argument(
+        "--check", action="store_true", help="only report whether the checked-in code is stale"
+    )
     args = parser.parse_args(argv)
     if args.check:
         stale = stale_files()

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from hagil_service import __version__
 from hagil_service.errors import HagilError
 
-COMMANDS = ("experiment", "bench", "extract")
+COMMANDS = ("experiment", "bench", "extract", "serve", "registry", "client", "reproduce")
 
 
 def build_parser() -> argparse.ArgumentParser:

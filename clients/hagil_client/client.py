@@ -1,0 +1,368 @@
+"""HagilClient: a typed, synchronous client for GestureService, with retries on UNAVAILABLE.
+
+Unary calls are retried with exponential backoff and jitter while the server is UNAVAILABLE (not
+up yet, restarting, draining), within the call's deadline. AddClass is retried only until the
+server has accepted the job (its first progress message), so a job is never submitted twice.
+StreamPredict is not retried: the frames already sent cannot be replayed.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import grpc
+import numpy as np
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from hagil_client.errors import HagilRpcError, UnavailableError, from_grpc
+from hagil_client.types import (
+    ClassInfo,
+    Evaluation,
+    FramePrediction,
+    ModelInfo,
+    Prediction,
+    Progress,
+    VersionInfo,
+)
+from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
+
+DEFAULT_TARGET = "127.0.0.1:50051"
+DEFAULT_MODEL = "default"
+SERVICE_NAME = "hagil.v1.GestureService"
+ImageLike = bytes | str | os.PathLike[str]
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """Retry while the server says UNAVAILABLE: up to ``max_attempts`` tries in all."""
+
+    max_attempts: int = 6
+    initial_backoff: float = 0.2
+    max_backoff: float = 3.0
+    multiplier: float = 2.0
+    retry_on: frozenset[grpc.StatusCode] = frozenset({grpc.StatusCode.UNAVAILABLE})
+
+
+NO_RETRY = RetryPolicy(max_attempts=1)
+
+
+@dataclass
+class Samples:
+    """Samples of one class: image files or bytes, and/or landmarks (N x 21 x 2|3)."""
+
+    images: Sequence[ImageLike] = field(default_factory=list)
+    landmarks: np.ndarray | None = None
+
+
+SamplesLike = Samples | np.ndarray | Sequence[ImageLike]
+
+
+def _image_input(image: ImageLike, index: int) -> pb.ImageInput:
+    if isinstance(image, bytes | bytearray | memoryview):
+        return pb.ImageInput(data=bytes(image), name=f"#{index}")
+    path = Path(image)
+    return pb.ImageInput(data=path.read_bytes(), name=path.name)
+
+
+def _landmark_array(landmarks: np.ndarray) -> pb.LandmarkArray:
+    arr = np.asarray(landmarks, dtype=np.float32)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[1] != 21 or arr.shape[2] not in (2, 3):
+        raise ValueError(f"landmarks must have shape (N, 21, 2|3) or (21, 2|3), got {np.shape(landmarks)}")
+    return pb.LandmarkArray(dims=arr.shape[2], values=arr.ravel().tolist())
+
+
+def _samples(value: SamplesLike) -> Samples:
+    if isinstance(value, Samples):
+        return value
+    if isinstance(value, np.ndarray):
+        return Samples(landmarks=value)
+    return Samples(images=list(value))
+
+
+def _fill(msg: Any, samples: Samples) -> None:
+    msg.images.extend(_image_input(img, i) for i, img in enumerate(samples.images))
+    if samples.landmarks is not None:
+        msg.landmarks.CopyFrom(_landmark_array(samples.landmarks))
+
+
+class HagilClient:
+    """One channel to a server; thread-safe (gRPC channels are). Use as a context manager or close()."""
+
+    def __init__(
+        self,
+        target: str | None = None,
+        *,
+        timeout: float | None = 30.0,
+        retry: RetryPolicy = RetryPolicy(),  # noqa: B008 - frozen, shared safely
+        credentials: grpc.ChannelCredentials | None = None,
+        metadata: Sequence[tuple[str, str]] = (),
+        max_message_bytes: int = 64 * 1024 * 1024,
+    ) -> None:
+        self.target = target or os.environ.get("HAGIL_TARGET") or DEFAULT_TARGET
+        self.timeout = timeout
+        self.retry = retry
+        self.metadata = tuple(metadata)
+        options = [
+            ("grpc.max_receive_message_length", max_message_bytes),
+            ("grpc.max_send_message_length", max_message_bytes),
+            ("grpc.enable_retries", 0),  # retries are ours, with the rules above
+        ]
+        if credentials is not None:
+            self.channel = grpc.secure_channel(self.target, credentials, options=options)
+        else:
+            self.channel = grpc.insecure_channel(self.target, options=options)
+        self.stub = pb_grpc.GestureServiceStub(self.channel)
+        self._health = health_pb2_grpc.HealthStub(self.channel)
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def __enter__(self) -> HagilClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----- plumbing --------------------------------------------------------------------------------
+    def _deadline(self, timeout: float | None) -> float | None:
+        t = self.timeout if timeout is None else timeout
+        return None if t is None or t <= 0 else time.monotonic() + t
+
+    def _backoffs(self, deadline: float | None) -> Iterator[float]:
+        """Sleep before each retry, full jitter; stops when attempts or time run out."""
+        p, backoff = self.retry, self.retry.initial_backoff
+        for _ in range(p.max_attempts - 1):
+            sleep = random.uniform(0.5, 1.0) * backoff
+            if deadline is not None and time.monotonic() + sleep >= deadline:
+                return
+            yield sleep
+            backoff = min(backoff * p.multiplier, p.max_backoff)
+
+    @staticmethod
+    def _remaining(deadline: float | None) -> float | None:
+        return None if deadline is None else max(0.001, deadline - time.monotonic())
+
+    def _unary(self, method: Callable[..., T], request: Any, timeout: float | None) -> T:
+        deadline = self._deadline(timeout)
+        backoffs = self._backoffs(deadline)
+        while True:
+            try:
+                return method(request, timeout=self._remaining(deadline), metadata=self.metadata)
+            except grpc.RpcError as exc:
+                if exc.code() not in self.retry.retry_on:
+                    raise from_grpc(exc) from None
+                sleep = next(backoffs, None)
+                if sleep is None:
+                    raise from_grpc(exc) from None
+                time.sleep(sleep)
+
+    def _server_stream(
+        self, method: Callable[..., Any], request: Any, timeout: float | None
+    ) -> Iterator[Any]:
+        deadline = self._deadline(timeout)
+        backoffs = self._backoffs(deadline)
+        while True:
+            call = method(request, timeout=self._remaining(deadline), metadata=self.metadata)
+            try:
+                first = next(call)
+                break
+            except StopIteration:
+                return
+            except grpc.RpcError as exc:
+                if exc.code() not in self.retry.retry_on:
+                    raise from_grpc(exc) from None
+                sleep = next(backoffs, None)
+                if sleep is None:
+                    raise from_grpc(exc) from None
+                time.sleep(sleep)
+        try:
+            yield first
+            yield from call
+        except grpc.RpcError as exc:
+            raise from_grpc(exc) from None
+        finally:
+            call.cancel()
+
+    # ----- health ----------------------------------------------------------------------------------
+    def health(self, service: str = SERVICE_NAME, timeout: float | None = 5.0) -> str:
+        """ "SERVING", "NOT_SERVING", ... of the service (grpc.health.v1)."""
+        resp = self._unary(self._health.Check, health_pb2.HealthCheckRequest(service=service), timeout)
+        return health_pb2.HealthCheckResponse.ServingStatus.Name(resp.status)
+
+    def wait_until_serving(self, timeout: float = 60.0) -> None:
+        """Block until the server reports SERVING (it is NOT_SERVING while its models load)."""
+        deadline = time.monotonic() + timeout
+        last: Exception | None = None
+        while time.monotonic() < deadline:
+            try:
+                if self.health(timeout=min(5.0, max(0.1, deadline - time.monotonic()))) == "SERVING":
+                    return
+            except HagilRpcError as exc:
+                last = exc
+            time.sleep(0.1)
+        raise UnavailableError(f"{self.target} not SERVING after {timeout:.0f} s ({last or 'NOT_SERVING'})")
+
+    # ----- prediction ------------------------------------------------------------------------------
+    def predict(
+        self,
+        images: Sequence[ImageLike] | ImageLike | None = None,
+        landmarks: np.ndarray | None = None,
+        *,
+        model_id: str = DEFAULT_MODEL,
+        version: int = 0,
+        top_k: int = 0,
+        timeout: float | None = None,
+    ) -> Prediction:
+        """Classify the hands in images (files or encoded bytes), or landmark rows, not both."""
+        req = pb.PredictRequest(model_id=model_id, version=version, top_k=top_k)
+        if images is not None:
+            if isinstance(images, bytes | str | os.PathLike):
+                images = [images]
+            req.images.extend(_image_input(img, i) for i, img in enumerate(images))
+        if landmarks is not None:
+            req.landmarks.CopyFrom(_landmark_array(landmarks))
+        return Prediction.from_proto(self._unary(self.stub.Predict, req, timeout))
+
+    def predict_raw(self, request: pb.PredictRequest, timeout: float | None = None) -> pb.PredictResponse:
+        """Predict with a prepared request (benchmarks: no conversion on the hot path)."""
+        return self._unary(self.stub.Predict, request, timeout)
+
+    def stream_predict(
+        self,
+        frames: Iterable[bytes | np.ndarray | tuple[bytes | np.ndarray, int]],
+        *,
+        model_id: str = DEFAULT_MODEL,
+        version: int = 0,
+        smoothing_window: int = 0,
+        top_k: int = 0,
+        timeout: float | None = None,
+    ) -> Iterator[FramePrediction]:
+        """One FramePrediction per frame: encoded images or landmark arrays, optionally
+        ``(frame, timestamp_ms)``; frames are sent as the iterator yields them."""
+
+        def requests() -> Iterator[pb.StreamPredictRequest]:
+            yield pb.StreamPredictRequest(
+                config=pb.StreamConfig(
+                    model_id=model_id, version=version, smoothing_window=smoothing_window, top_k=top_k
+                )
+            )
+            for item in frames:
+                frame, ts = item if isinstance(item, tuple) else (item, 0)
+                vf = pb.VideoFrame(timestamp_ms=ts)
+                if isinstance(frame, np.ndarray):
+                    vf.landmarks.CopyFrom(_landmark_array(frame))
+                else:
+                    vf.image = bytes(frame)
+                yield pb.StreamPredictRequest(frame=vf)
+
+        call = self.stub.StreamPredict(requests(), timeout=timeout, metadata=self.metadata)
+        try:
+            for resp in call:
+                yield FramePrediction.from_proto(resp)
+        except grpc.RpcError as exc:
+            raise from_grpc(exc) from None
+        finally:
+            call.cancel()
+
+    # ----- teaching --------------------------------------------------------------------------------
+    def add_class_stream(
+        self,
+        classes: Mapping[str, SamplesLike],
+        *,
+        model_id: str = DEFAULT_MODEL,
+        base_model_id: str = "",
+        base_version: int = 0,
+        holdout_fraction: float | None = None,
+        note: str = "",
+        timeout: float | None = 0,
+    ) -> Iterator[Progress]:
+        """Teach new classes; yields progress, the last item (stage "committed") has ``version``.
+
+        ``timeout`` 0 (the default) waits as long as training takes.
+        """
+        req = pb.AddClassRequest(
+            model_id=model_id, base_model_id=base_model_id, base_version=base_version, note=note
+        )
+        if holdout_fraction is not None:
+            req.holdout_fraction = holdout_fraction
+        for name, value in classes.items():
+            c = req.classes.add(name=name)
+            _fill(c, _samples(value))
+        for msg in self._server_stream(self.stub.AddClass, req, timeout):
+            yield Progress.from_proto(msg)
+
+    def add_class(
+        self,
+        classes: Mapping[str, SamplesLike],
+        *,
+        on_progress: Callable[[Progress], None] | None = None,
+        **kwargs: Any,
+    ) -> VersionInfo:
+        """Teach new classes and wait for the new version (``on_progress`` sees every step)."""
+        version = None
+        for progress in self.add_class_stream(classes, **kwargs):
+            if on_progress is not None:
+                on_progress(progress)
+            if progress.version is not None:
+                version = progress.version
+        if version is None:
+            raise HagilRpcError("AddClass ended without committing a version", grpc.StatusCode.INTERNAL)
+        return version
+
+    def evaluate(
+        self,
+        samples: Mapping[str, SamplesLike],
+        *,
+        model_id: str = DEFAULT_MODEL,
+        version: int = 0,
+        timeout: float | None = None,
+    ) -> Evaluation:
+        """Accuracy of a version on labelled samples: {true label: images or landmarks}."""
+        req = pb.EvaluateRequest(model_id=model_id, version=version)
+        for label, value in samples.items():
+            s = req.samples.add(label=label)
+            _fill(s, _samples(value))
+        return Evaluation.from_proto(self._unary(self.stub.Evaluate, req, timeout))
+
+    # ----- catalogue -------------------------------------------------------------------------------
+    def list_models(self, timeout: float | None = None) -> list[ModelInfo]:
+        resp = self._unary(self.stub.ListModels, pb.ListModelsRequest(), timeout)
+        return [ModelInfo.from_proto(m) for m in resp.models]
+
+    def list_versions(self, model_id: str = DEFAULT_MODEL, timeout: float | None = None) -> list[VersionInfo]:
+        """Oldest first."""
+        resp = self._unary(self.stub.ListVersions, pb.ListVersionsRequest(model_id=model_id), timeout)
+        return [VersionInfo.from_proto(v) for v in resp.versions]
+
+    def get_version(
+        self, model_id: str = DEFAULT_MODEL, version: int = 0, timeout: float | None = None
+    ) -> VersionInfo:
+        resp = self._unary(
+            self.stub.GetVersion, pb.GetVersionRequest(model_id=model_id, version=version), timeout
+        )
+        return VersionInfo.from_proto(resp)
+
+    def rollback(
+        self, version: int, model_id: str = DEFAULT_MODEL, note: str = "", timeout: float | None = None
+    ) -> VersionInfo:
+        """Make ``version`` current again (committed as a new version)."""
+        req = pb.RollbackRequest(model_id=model_id, version=version, note=note)
+        return VersionInfo.from_proto(self._unary(self.stub.Rollback, req, timeout))
+
+    def list_classes(
+        self, model_id: str = DEFAULT_MODEL, version: int = 0, timeout: float | None = None
+    ) -> tuple[int, list[ClassInfo]]:
+        """(version, classes) of a model version."""
+        req = pb.ListClassesRequest(model_id=model_id, version=version)
+        resp = self._unary(self.stub.ListClasses, req, timeout)
+        return resp.model_version, [ClassInfo(c.name, c.task_index, c.exemplars) for c in resp.classes]

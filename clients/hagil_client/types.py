@@ -1,0 +1,297 @@
+"""Typed results of the client (plain dataclasses; accuracy figures are fractions in [0, 1])."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+
+STAGE_NAMES = {v: k.lower() for k, v in pb.AddClassProgress.Stage.items()}
+
+
+def _landmarks(msg: pb.LandmarkArray) -> np.ndarray | None:
+    if not msg.values:
+        return None
+    dims = msg.dims or 3
+    return np.asarray(msg.values, dtype=np.float32).reshape(-1, 21, dims)
+
+
+@dataclass
+class Hand:
+    input_index: int
+    label: str
+    score: float
+    top_k: list[tuple[str, float]]
+    handedness: str = ""
+    handedness_score: float = 0.0
+    bbox: tuple[float, float, float, float] | None = None
+    detection_score: float = 1.0
+    landmarks: np.ndarray | None = None  # 21 x 3 (image inputs)
+    world_landmarks: np.ndarray | None = None
+    raw_label: str = ""
+    smoothed_frames: int = 0
+
+    @classmethod
+    def from_proto(cls, m: pb.HandPrediction) -> Hand:
+        lm = _landmarks(m.landmarks)
+        wl = _landmarks(m.world_landmarks)
+        return cls(
+            input_index=m.input_index,
+            label=m.label,
+            score=m.score,
+            top_k=[(c.label, c.score) for c in m.top_k],
+            handedness=m.handedness,
+            handedness_score=m.handedness_score,
+            bbox=(m.bbox.x_min, m.bbox.y_min, m.bbox.x_max, m.bbox.y_max) if m.HasField("bbox") else None,
+            detection_score=m.detection_score,
+            landmarks=None if lm is None else lm[0],
+            world_landmarks=None if wl is None else wl[0],
+            raw_label=m.raw_label,
+            smoothed_frames=m.smoothed_frames,
+        )
+
+
+@dataclass
+class Prediction:
+    model_id: str
+    model_version: int
+    hands: list[Hand]
+    images_without_hand: list[int] = field(default_factory=list)
+    backend: str = ""
+
+    @classmethod
+    def from_proto(cls, m: pb.PredictResponse) -> Prediction:
+        return cls(
+            m.model_id,
+            m.model_version,
+            [Hand.from_proto(h) for h in m.hands],
+            list(m.images_without_hand),
+            m.backend,
+        )
+
+
+@dataclass
+class FramePrediction:
+    frame_index: int
+    timestamp_ms: int
+    model_version: int
+    hands: list[Hand]
+
+    @classmethod
+    def from_proto(cls, m: pb.StreamPredictResponse) -> FramePrediction:
+        return cls(m.frame_index, m.timestamp_ms, m.model_version, [Hand.from_proto(h) for h in m.hands])
+
+
+@dataclass
+class AccuracyFigures:
+    overall: float | None
+    new_classes: float | None
+    old_classes: float | None
+    per_class: dict[str, float]
+    samples: int
+
+    @classmethod
+    def from_proto(cls, m: pb.AccuracyFigures) -> AccuracyFigures:
+        return cls(
+            m.overall if m.has_overall else None,
+            m.new_classes if m.has_new_classes else None,
+            m.old_classes if m.has_old_classes else None,
+            dict(sorted(m.per_class.items())),
+            m.samples,
+        )
+
+
+def _time(ts: Any) -> datetime | None:
+    if not ts.seconds and not ts.nanos:
+        return None
+    return datetime.fromtimestamp(ts.seconds + ts.nanos / 1e9, tz=UTC)
+
+
+@dataclass
+class VersionInfo:
+    model_id: str
+    version: int
+    kind: str
+    parent_version: int
+    parent_model_id: str
+    created_at: datetime | None
+    content_hash: str
+    size_bytes: int
+    class_names: list[str]
+    new_classes: list[str]
+    num_tasks: int
+    strategy: str
+    strategy_params: dict[str, Any]
+    features: str
+    feature_dims: int
+    feature_normalization: str
+    backend: str
+    backend_version: str
+    train_seconds: float
+    total_seconds: float
+    epochs: int
+    train_samples: int
+    accuracy: AccuracyFigures
+    current: bool
+    note: str
+
+    @classmethod
+    def from_proto(cls, m: pb.VersionInfo) -> VersionInfo:
+        from google.protobuf.json_format import MessageToDict
+
+        return cls(
+            model_id=m.model_id,
+            version=m.version,
+            kind=m.kind,
+            parent_version=m.parent_version,
+            parent_model_id=m.parent_model_id,
+            created_at=_time(m.created_at),
+            content_hash=m.content_hash,
+            size_bytes=m.size_bytes,
+            class_names=list(m.class_names),
+            new_classes=list(m.new_classes),
+            num_tasks=m.num_tasks,
+            strategy=m.strategy,
+            strategy_params=MessageToDict(m.strategy_params),
+            features=m.features,
+            feature_dims=m.feature_dims,
+            feature_normalization=m.feature_normalization,
+            backend=m.backend,
+            backend_version=m.backend_version,
+            train_seconds=m.train_seconds,
+            total_seconds=m.total_seconds,
+            epochs=m.epochs,
+            train_samples=m.train_samples,
+            accuracy=AccuracyFigures.from_proto(m.accuracy),
+            current=m.current,
+            note=m.note,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["created_at"] = self.created_at.isoformat() if self.created_at else None
+        return d
+
+
+@dataclass
+class Progress:
+    """One AddClass progress message; ``version`` is set on the last one (stage "committed")."""
+
+    stage: str  # queued, extracting, training, evaluating, committed
+    job_id: str
+    queue_position: int = 0
+    images_done: int = 0
+    images_total: int = 0
+    epoch: int = 0
+    epochs: int = 0
+    loss: float = 0.0
+    message: str = ""
+    version: VersionInfo | None = None
+
+    @classmethod
+    def from_proto(cls, m: pb.AddClassProgress) -> Progress:
+        return cls(
+            stage=STAGE_NAMES.get(m.stage, "unknown"),
+            job_id=m.job_id,
+            queue_position=m.queue_position,
+            images_done=m.images_done,
+            images_total=m.images_total,
+            epoch=m.epoch,
+            epochs=m.epochs,
+            loss=m.loss,
+            message=m.message,
+            version=VersionInfo.from_proto(m.version) if m.HasField("version") else None,
+        )
+
+
+@dataclass
+class ClassMetrics:
+    label: str
+    samples: int
+    correct: int
+    accuracy: float
+    precision: float
+    recall: float
+
+
+@dataclass
+class TaskMetrics:
+    task_index: int
+    classes: list[str]
+    samples: int
+    accuracy: float
+
+
+@dataclass
+class Evaluation:
+    model_id: str
+    model_version: int
+    samples: int
+    correct: int
+    accuracy: float
+    per_class: list[ClassMetrics]
+    labels: list[str]
+    confusion_matrix: list[list[int]]  # rows = true, columns = predicted, in ``labels`` order
+    per_task: list[TaskMetrics]
+    images_without_hand: int
+
+    @classmethod
+    def from_proto(cls, m: pb.EvaluateResponse) -> Evaluation:
+        n = len(m.confusion_labels)
+        flat = list(m.confusion_matrix)
+        return cls(
+            model_id=m.model_id,
+            model_version=m.model_version,
+            samples=m.samples,
+            correct=m.correct,
+            accuracy=m.accuracy,
+            per_class=[
+                ClassMetrics(c.label, c.samples, c.correct, c.accuracy, c.precision, c.recall)
+                for c in m.per_class
+            ],
+            labels=list(m.confusion_labels),
+            confusion_matrix=[flat[i * n : (i + 1) * n] for i in range(n)],
+            per_task=[TaskMetrics(t.task_index, list(t.classes), t.samples, t.accuracy) for t in m.per_task],
+            images_without_hand=m.images_without_hand,
+        )
+
+
+@dataclass
+class ModelInfo:
+    model_id: str
+    current_version: int
+    num_versions: int
+    class_names: list[str]
+    strategy: str
+    backend: str
+    updated_at: datetime | None
+    pending_jobs: int
+
+    @classmethod
+    def from_proto(cls, m: pb.ModelInfo) -> ModelInfo:
+        return cls(
+            m.model_id,
+            m.current_version,
+            m.num_versions,
+            list(m.class_names),
+            m.strategy,
+            m.backend,
+            _time(m.updated_at),
+            m.pending_jobs,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["updated_at"] = self.updated_at.isoformat() if self.updated_at else None
+        return d
+
+
+@dataclass
+class ClassInfo:
+    name: str
+    task_index: int
+    exemplars: int

@@ -1,0 +1,158 @@
+"""`hagil registry list|show|export|import|gc`: the model registry on disk, without a server.
+
+Reads the same config as `hagil serve` (for the data dir and the retention policy). A running
+server keeps its current versions in memory, so an `import` into its data dir takes effect when
+it restarts; roll back through the service (`hagil client rollback`) to switch a live server.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("registry", help="list, show, export, import and gc model versions")
+    p.add_argument("--config", type=Path, help="YAML or TOML config (default: $HAGIL_CONFIG)")
+    p.add_argument("--data-dir", type=Path, help="registry directory (config: storage.data_dir)")
+    sub = p.add_subparsers(dest="registry_command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("list", help="models, or one model's versions (newest last)")
+    s.add_argument("model", nargs="?")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_list)
+
+    s = sub.add_parser("show", help="one version's full record as JSON")
+    s.add_argument("model")
+    s.add_argument("version", nargs="?", type=int, default=0, help="default: current")
+    s.set_defaults(func=cmd_show)
+
+    s = sub.add_parser("export", help="write a version to a self-contained .zip")
+    s.add_argument("model")
+    s.add_argument("--version", type=int, default=0, help="default: current")
+    s.add_argument("-o", "--output", type=Path, required=True)
+    s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("import", help="commit an exported version as a model's new current version")
+    s.add_argument("file", type=Path)
+    s.add_argument("--model", help="target model id (default: the exported one)")
+    s.add_argument("--note", default="")
+    s.set_defaults(func=cmd_import)
+
+    s = sub.add_parser("gc", help="apply the retention policy: drop old versions and unused files")
+    s.add_argument("--keep-last", type=int, help="newest versions kept per model (config: storage.retention)")
+    s.add_argument("--keep-days", type=float, help="also keep versions younger than this")
+    s.add_argument("--orphan-grace", type=float, help="seconds before an unreferenced file may go")
+    s.add_argument("--dry-run", action="store_true")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_gc)
+
+
+def _open(args: argparse.Namespace) -> Any:
+    from hagil_service.config import load_settings
+    from hagil_service.registry import ModelRegistry
+
+    settings = load_settings(args.config, storage={"data_dir": args.data_dir})
+    args.settings = settings
+    return ModelRegistry.open(settings.storage.data_dir)
+
+
+def _when(ts: float) -> str:
+    return datetime.fromtimestamp(ts, tz=UTC).strftime("%Y-%m-%d %H:%M:%S")
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    reg = _open(args)
+    try:
+        if args.model is None:
+            models = reg.list_models()
+            if args.json:
+                print(json.dumps({"models": [m.model_dump() for m in models]}, indent=2))
+            for m in [] if args.json else models:
+                print(
+                    f"{m.model_id}: current {m.current_version}, {m.num_versions} version(s), "
+                    f"updated {_when(m.updated_at)}"
+                )
+            return 0
+        current = reg.get_model(args.model).current_version
+        versions = reg.list_versions(args.model)
+        if args.json:
+            print(json.dumps({"versions": [v.model_dump(mode="json") for v in versions]}, indent=2))
+            return 0
+        for v in versions:
+            acc = "" if v.accuracy.overall is None else f", held-out {100 * v.accuracy.overall:.1f}%"
+            what = f"+{','.join(v.new_classes)}" if v.kind == "train" else f"{v.kind} of {v.parent_version}"
+            mark = "*" if v.version == current else " "
+            print(
+                f"{mark} {v.version}: {what}, {len(v.class_names)} classes{acc}, "
+                f"{_when(v.created_at)}, {v.content_hash[:19]}"
+            )
+        return 0
+    finally:
+        reg.close()
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    reg = _open(args)
+    try:
+        print(json.dumps(reg.get(args.model, args.version).model_dump(mode="json"), indent=2))
+        return 0
+    finally:
+        reg.close()
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    reg = _open(args)
+    try:
+        record = reg.export_version(args.model, args.version, args.output)
+        print(f"exported {record.model_id} version {record.version} ({record.content_hash}) to {args.output}")
+        return 0
+    finally:
+        reg.close()
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    reg = _open(args)
+    try:
+        record = reg.import_version(args.file, args.model, args.note)
+        print(f"imported as {record.model_id} version {record.version} ({record.content_hash})")
+        return 0
+    finally:
+        reg.close()
+
+
+def cmd_gc(args: argparse.Namespace) -> int:
+    reg = _open(args)
+    try:
+        policy = args.settings.storage.retention
+        updates = {
+            "keep_last": args.keep_last,
+            "keep_within_days": args.keep_days,
+            "orphan_grace_seconds": args.orphan_grace,
+        }
+        policy = policy.model_validate(
+            {**policy.model_dump(), **{k: v for k, v in updates.items() if v is not None}}
+        )
+        report = reg.gc(policy, dry_run=args.dry_run)
+        data = {
+            "dry_run": report.dry_run,
+            "deleted_versions": [{"model_id": m, "version": v} for m, v in report.deleted_versions],
+            "deleted_files": report.deleted_blobs,
+            "freed_bytes": report.freed_bytes,
+        }
+        if args.json:
+            print(json.dumps(data, indent=2))
+        else:
+            verb = "would remove" if report.dry_run else "removed"
+            print(
+                f"{verb} {len(report.deleted_versions)} version(s) and {report.deleted_blobs} file(s), "
+                f"{report.freed_bytes / 1e6:.1f} MB",
+                file=sys.stdout,
+            )
+        return 0
+    finally:
+        reg.close()

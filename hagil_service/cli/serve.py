@@ -1,0 +1,67 @@
+"""`hagil serve`: run the gRPC server until SIGTERM or Ctrl-C, then drain and stop cleanly."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import threading
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "serve",
+        help="run the gRPC service (Predict, AddClass, Evaluate, registry)",
+        description="Serve GestureService on HOST:PORT. Defaults: 127.0.0.1:50051, registry in ./data, "
+        "iCaRL, MediaPipe. Settings come from --config (YAML or TOML), HAGIL_* variables and these flags.",
+    )
+    p.add_argument("--config", type=Path, help="YAML or TOML config file (default: $HAGIL_CONFIG)")
+    p.add_argument("--host", help="listen address (config: server.host)")
+    p.add_argument("--port", type=int, help="listen port, 0 for any free one (config: server.port)")
+    p.add_argument("--data-dir", type=Path, help="registry directory (config: storage.data_dir)")
+    p.add_argument("--port-file", type=Path, help="once serving, write {host, port, pid} as JSON here")
+    p.add_argument("--log-level", help="DEBUG, INFO, WARNING (config: log_level)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hagil_service.config import load_settings
+
+    settings = load_settings(
+        args.config,
+        server={"host": args.host, "port": args.port},
+        storage={"data_dir": args.data_dir},
+        log_level=args.log_level,
+    )
+    logging.basicConfig(
+        level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    from hagil_service.service.server import HagilServer
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        logging.getLogger("hagil.server").info("received %s", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    server = HagilServer(settings)
+    try:
+        port = server.start()
+        if args.port_file:
+            _write_port_file(args.port_file, settings.server.host, port)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        server.stop()
+    return 0
+
+
+def _write_port_file(path: Path, host: str, port: int) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"host": host, "port": port, "pid": os.getpid()}))
+    os.replace(tmp, path)

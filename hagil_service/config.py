@@ -1,0 +1,208 @@
+"""Service configuration: one YAML or TOML file plus ``HAGIL_...`` environment variables.
+
+Precedence, highest first: explicit overrides (command-line flags), environment variables, the
+config file, the defaults below. Nested keys use ``__`` in variable names, e.g.
+``HAGIL_SERVER__PORT=50052`` or ``HAGIL_MODEL_DEFAULTS__STRATEGY=lwf``. The file is named by
+``--config`` or ``HAGIL_CONFIG``. The defaults alone give a working server: loopback port 50051,
+registry in ``./data``, iCaRL with the paper's parameters, the MediaPipe backend.
+
+This module imports neither torch nor grpc, so tools that only read the config stay light.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+    YamlConfigSettingsSource,
+)
+
+from hagil_service.errors import InvalidInputError
+from hagil_service.features import DEFAULT_FEATURES
+from hagil_service.registry.types import RetentionPolicy, validate_model_id
+
+_CONFIG_FILE: contextvars.ContextVar[Path | None] = contextvars.ContextVar("hagil_config_file", default=None)
+MiB = 1024 * 1024
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ServerSettings(_Section):
+    host: str = Field("127.0.0.1", description="listen address; 0.0.0.0 or [::] to accept other machines")
+    port: int = Field(50051, ge=0, le=65535, description="0 picks a free port")
+    grpc_threads: int = Field(64, ge=2, description="RPC handler threads (each open stream holds one)")
+    grace_seconds: float = Field(
+        20.0, ge=0, description="on SIGTERM, how long in-flight calls and training get"
+    )
+    reflection: bool = Field(True, description="serve grpc.reflection.v1alpha")
+
+
+class StorageSettings(_Section):
+    kind: Literal["sqlite"] = Field("sqlite", description="catalogue backend (embedded SQLite + files)")
+    data_dir: Path = Field(Path("data"), description="registry catalogue and version files")
+    retention: RetentionPolicy = Field(default_factory=RetentionPolicy)
+    gc_after_commit: bool = Field(False, description="apply the retention policy after every commit")
+
+
+class BackendSettings(_Section):
+    name: str = Field("mediapipe", description="entry point in hagil.landmark_backends")
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class ModelSettings(_Section):
+    """How a new model learns. Applied when a model is created; its versions then record it."""
+
+    strategy: str = Field("icarl", description="entry point in hagil.strategies")
+    strategy_params: dict[str, Any] = Field(default_factory=dict)
+    features: str = DEFAULT_FEATURES
+    feature_dims: int = Field(2, ge=2, le=3)
+    feature_normalization: Literal["none", "scale"] = "none"
+    net: dict[str, Any] = Field(default_factory=dict, description="HagilNet fields (hidden, dropout, ...)")
+    memory: dict[str, Any] = Field(default_factory=dict, description="exemplar memory fields")
+    seed: int = 0
+    backend: BackendSettings = Field(default_factory=BackendSettings)
+
+    def learner_fields(self) -> dict[str, Any]:
+        """The fields of ``LearnerConfig`` (validated there, where the strategy is known)."""
+        return self.model_dump(exclude={"backend"})
+
+
+class TrainingSettings(_Section):
+    isolation: Literal["process", "thread"] = Field(
+        "process", description="'process': train in worker processes, so serving keeps its CPU and GIL"
+    )
+    workers: int = Field(1, ge=1, description="jobs (of different models) that train at the same time")
+    torch_threads: int = Field(1, ge=1, description="torch threads per training worker")
+    nice: int = Field(10, ge=0, le=19, description="CPU niceness of training workers (process isolation)")
+    holdout_fraction: float = Field(
+        0.2, ge=0.0, lt=1.0, description="share of new samples kept to measure accuracy"
+    )
+
+
+class PredictionSettings(_Section):
+    top_k: int = Field(3, ge=1, description="(class, score) pairs per hand when a request says 0")
+    max_batch: int = Field(1024, ge=1, description="hands of concurrent calls scored in one forward pass")
+    torch_threads: int = Field(1, ge=1, description="torch intra-op threads of the serving process")
+    version_cache: int = Field(4, ge=0, description="non-current versions kept loaded for pinned requests")
+
+
+class LimitsSettings(_Section):
+    max_message_bytes: int = Field(64 * MiB, ge=1024, description="largest request or response")
+    max_image_bytes: int = Field(16 * MiB, ge=1)
+    max_image_pixels: int = Field(50_000_000, ge=1)
+    max_images_per_request: int = Field(2000, ge=1)
+    max_landmarks_per_request: int = Field(100_000, ge=1, description="landmark rows (hands) per request")
+    max_classes_per_request: int = Field(100, ge=1)
+    max_classes_per_model: int = Field(1000, ge=1)
+    max_queue_per_model: int = Field(16, ge=1, description="AddClass jobs waiting or running per model")
+    max_concurrent_rpcs: int | None = Field(None, ge=1, description="beyond this, RESOURCE_EXHAUSTED")
+
+
+class HagilSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="HAGIL_", env_nested_delimiter="__", extra="forbid")
+
+    server: ServerSettings = Field(default_factory=ServerSettings)
+    storage: StorageSettings = Field(default_factory=StorageSettings)
+    model_defaults: ModelSettings = Field(default_factory=ModelSettings)
+    models: dict[str, dict[str, Any]] = Field(
+        default_factory=dict, description="per model id, fields that override model_defaults"
+    )
+    training: TrainingSettings = Field(default_factory=TrainingSettings)
+    prediction: PredictionSettings = Field(default_factory=PredictionSettings)
+    limits: LimitsSettings = Field(default_factory=LimitsSettings)
+    log_level: str = "INFO"
+
+    @model_validator(mode="after")
+    def _check_models(self) -> HagilSettings:
+        for model_id in self.models:
+            validate_model_id(model_id)
+            self.model_settings(model_id)
+        return self
+
+    def model_settings(self, model_id: str) -> ModelSettings:
+        """model_defaults with the overrides of ``models[model_id]`` merged in (nested dicts merged)."""
+        override = self.models.get(model_id)
+        if not override:
+            return self.model_defaults
+        return ModelSettings.model_validate(_deep_merge(self.model_defaults.model_dump(), override))
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        path = _CONFIG_FILE.get()
+        if path is not None:
+            if path.suffix.lower() == ".toml":
+                sources.append(TomlConfigSettingsSource(settings_cls, toml_file=path))
+            else:
+                sources.append(YamlConfigSettingsSource(settings_cls, yaml_file=path))
+        return tuple(sources)
+
+
+def _deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_settings(config_file: str | Path | None = None, **overrides: Any) -> HagilSettings:
+    """Settings from the file (or ``$HAGIL_CONFIG``), the environment and ``overrides``.
+
+    ``overrides`` are nested dicts (``server={"port": 0}``) merged over the other sources; a value of
+    None is dropped, so unset command-line flags can be passed straight through.
+    """
+    path_str = config_file or os.environ.get("HAGIL_CONFIG") or None
+    path = Path(path_str) if path_str else None
+    if path is not None:
+        if not path.is_file():
+            raise InvalidInputError(f"config file not found: {path}")
+        if path.suffix.lower() not in (".yaml", ".yml", ".toml"):
+            raise InvalidInputError(f"config file must be .yaml, .yml or .toml, got {path.name}")
+    clean = _drop_none(overrides)
+    token = _CONFIG_FILE.set(path)
+    try:
+        return HagilSettings(**clean)
+    except ValidationError as exc:
+        where = f" ({path})" if path else ""
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'config'}: {e['msg']}" for e in exc.errors()
+        )
+        raise InvalidInputError(f"invalid configuration{where}: {problems}") from None
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"invalid configuration: {exc}") from None
+    except Exception as exc:  # a YAML / TOML syntax error
+        raise InvalidInputError(f"cannot read config file {path}: {exc}") from None
+    finally:
+        _CONFIG_FILE.reset(token)
+
+
+def _drop_none(d: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            value = _drop_none(value)
+            if not value:
+                continue
+        if value is not None:
+            out[key] = value
+    return out

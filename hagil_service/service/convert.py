@@ -1,0 +1,226 @@
+"""Protobuf messages <-> core types. No torch, no business logic: shapes and field names only."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+from google.protobuf import struct_pb2, timestamp_pb2
+
+from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+from hagil_service.errors import InvalidInputError
+from hagil_service.registry.types import AccuracyFigures, VersionRecord
+from hagil_service.service.evaluation import EvaluationResult
+from hagil_service.service.types import (
+    STAGES,
+    AddClassSpec,
+    ClassSummary,
+    FrameResult,
+    HandResult,
+    ImageData,
+    JobEvent,
+    ModelSummary,
+    PredictResult,
+    SampleSet,
+)
+
+NUM_LANDMARKS = 21
+_STAGE = {name: pb.AddClassProgress.Stage.Value(name.upper()) for name in STAGES}
+
+
+def model_id_of(value: str) -> str:
+    return value or "default"
+
+
+def landmarks_from_proto(msg: pb.LandmarkArray, what: str = "landmarks") -> np.ndarray | None:
+    """N x 21 x dims float32, or None when the message is empty."""
+    n_values = len(msg.values)
+    if n_values == 0:
+        return None
+    dims = msg.dims or 3
+    if dims not in (2, 3):
+        raise InvalidInputError(f"{what}: dims must be 2 or 3, got {msg.dims}")
+    per_hand = NUM_LANDMARKS * dims
+    if n_values % per_hand:
+        raise InvalidInputError(
+            f"{what}: {n_values} values is not a whole number of hands of 21 x {dims} = {per_hand} values"
+        )
+    arr = np.fromiter(msg.values, dtype=np.float32, count=n_values)
+    return arr.reshape(-1, NUM_LANDMARKS, dims)
+
+
+def landmarks_to_proto(arr: np.ndarray, out: pb.LandmarkArray) -> None:
+    a = np.asarray(arr, dtype=np.float32)
+    out.dims = int(a.shape[-1])
+    out.values.extend(a.ravel().tolist())
+
+
+def images_from_proto(images: Iterable[pb.ImageInput]) -> list[ImageData]:
+    return [ImageData(bytes(img.data), img.name) for img in images]
+
+
+def samples_from_proto(name: str, images: Iterable[pb.ImageInput], landmarks: pb.LandmarkArray) -> SampleSet:
+    return SampleSet(name, images_from_proto(images), landmarks_from_proto(landmarks, f"class {name!r}"))
+
+
+def add_class_spec(req: pb.AddClassRequest) -> AddClassSpec:
+    return AddClassSpec(
+        model_id=model_id_of(req.model_id),
+        classes=[samples_from_proto(c.name, c.images, c.landmarks) for c in req.classes],
+        base_model_id=req.base_model_id,
+        base_version=req.base_version,
+        holdout_fraction=req.holdout_fraction if req.HasField("holdout_fraction") else None,
+        note=req.note,
+    )
+
+
+def hand_to_proto(hand: HandResult, out: pb.HandPrediction) -> None:
+    out.input_index = hand.input_index
+    out.label = hand.label
+    out.score = hand.score
+    for label, score in zip(hand.top_labels, hand.top_scores, strict=True):
+        out.top_k.add(label=label, score=score)
+    if hand.landmarks is not None:
+        landmarks_to_proto(hand.landmarks, out.landmarks)
+    if hand.world_landmarks is not None:
+        landmarks_to_proto(hand.world_landmarks, out.world_landmarks)
+    out.handedness = hand.handedness
+    out.handedness_score = hand.handedness_score
+    if hand.bbox is not None:
+        out.bbox.x_min, out.bbox.y_min, out.bbox.x_max, out.bbox.y_max = hand.bbox
+    out.detection_score = hand.detection_score
+    out.raw_label = hand.raw_label
+    out.smoothed_frames = hand.smoothed_frames
+
+
+def predict_to_proto(result: PredictResult) -> pb.PredictResponse:
+    resp = pb.PredictResponse(
+        model_id=result.model_id,
+        model_version=result.model_version,
+        images_without_hand=result.images_without_hand,
+        backend=result.backend,
+    )
+    for hand in result.hands:
+        hand_to_proto(hand, resp.hands.add())
+    return resp
+
+
+def frame_to_proto(frame: FrameResult) -> pb.StreamPredictResponse:
+    resp = pb.StreamPredictResponse(
+        frame_index=frame.frame_index, timestamp_ms=frame.timestamp_ms, model_version=frame.model_version
+    )
+    for hand in frame.hands:
+        hand_to_proto(hand, resp.hands.add())
+    return resp
+
+
+def _timestamp(seconds: float) -> timestamp_pb2.Timestamp:
+    ts = timestamp_pb2.Timestamp()
+    if seconds:
+        ts.FromNanoseconds(int(seconds * 1e9))
+    return ts
+
+
+def accuracy_to_proto(acc: AccuracyFigures, out: pb.AccuracyFigures) -> None:
+    out.samples = acc.samples
+    for field in ("overall", "new_classes", "old_classes"):
+        value = getattr(acc, field)
+        setattr(out, f"has_{field}", value is not None)
+        setattr(out, field, value or 0.0)
+    for name, value in acc.per_class.items():
+        out.per_class[name] = value
+
+
+def version_to_proto(record: VersionRecord, current: int = 0) -> pb.VersionInfo:
+    params = struct_pb2.Struct()
+    params.update(record.strategy_params)
+    info = pb.VersionInfo(
+        model_id=record.model_id,
+        version=record.version,
+        kind=record.kind,
+        parent_version=record.parent_version,
+        parent_model_id=record.parent_model_id,
+        created_at=_timestamp(record.created_at),
+        content_hash=record.content_hash,
+        size_bytes=record.size_bytes,
+        class_names=record.class_names,
+        new_classes=record.new_classes,
+        num_tasks=len(record.tasks),
+        strategy=record.strategy,
+        strategy_params=params,
+        features=record.features,
+        feature_dims=record.feature_dims,
+        feature_normalization=record.feature_normalization,
+        backend=record.backend,
+        backend_version=record.backend_version,
+        train_seconds=record.train_seconds,
+        total_seconds=record.total_seconds,
+        epochs=record.epochs,
+        train_samples=record.train_samples,
+        current=record.version == current,
+        note=record.note,
+    )
+    accuracy_to_proto(record.accuracy, info.accuracy)
+    return info
+
+
+def event_to_proto(event: JobEvent, current: int = 0) -> pb.AddClassProgress:
+    msg = pb.AddClassProgress(
+        stage=_STAGE[event.stage],
+        job_id=event.job_id,
+        queue_position=event.queue_position,
+        images_done=event.images_done,
+        images_total=event.images_total,
+        epoch=event.epoch,
+        epochs=event.epochs,
+        loss=event.loss,
+        message=event.message,
+    )
+    if event.version is not None:
+        msg.version.CopyFrom(version_to_proto(event.version, event.version.version))
+    return msg
+
+
+def evaluation_to_proto(result: EvaluationResult) -> pb.EvaluateResponse:
+    resp = pb.EvaluateResponse(
+        model_id=result.model_id,
+        model_version=result.model_version,
+        samples=result.samples,
+        correct=result.correct,
+        accuracy=result.accuracy,
+        confusion_labels=result.labels,
+        confusion_matrix=result.confusion.ravel().tolist(),
+        images_without_hand=result.images_without_hand,
+    )
+    for c in result.per_class:
+        resp.per_class.add(
+            label=c.label,
+            samples=c.samples,
+            correct=c.correct,
+            accuracy=c.accuracy,
+            precision=c.precision,
+            recall=c.recall,
+        )
+    for t in result.per_task:
+        resp.per_task.add(task_index=t.task_index, classes=t.classes, samples=t.samples, accuracy=t.accuracy)
+    return resp
+
+
+def model_to_proto(model: ModelSummary) -> pb.ModelInfo:
+    return pb.ModelInfo(
+        model_id=model.model_id,
+        current_version=model.current_version,
+        num_versions=model.num_versions,
+        class_names=model.class_names,
+        strategy=model.strategy,
+        backend=model.backend,
+        updated_at=_timestamp(model.updated_at),
+        pending_jobs=model.pending_jobs,
+    )
+
+
+def classes_to_proto(model_id: str, version: int, classes: list[ClassSummary]) -> pb.ListClassesResponse:
+    resp = pb.ListClassesResponse(model_id=model_id, model_version=version)
+    for c in classes:
+        resp.classes.add(name=c.name, task_index=c.task_index, exemplars=c.exemplars)
+    return resp

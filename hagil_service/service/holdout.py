@@ -1,0 +1,54 @@
+"""Held-out samples: split off when a class is taught, stored with each version, reused later.
+
+Each version stores the held-out landmarks of every class it knows, so the accuracy a version
+reports covers its old classes too (how much it forgot), not only the classes it just learned.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Mapping
+
+import numpy as np
+
+from hagil_service.errors import InvalidInputError
+
+HoldoutSet = dict[str, np.ndarray]
+"""Class name -> held-out landmarks (N x 21 x 2|3)."""
+
+
+def split_holdout(
+    samples: Mapping[str, np.ndarray], fraction: float, rng: np.random.Generator
+) -> tuple[dict[str, np.ndarray], HoldoutSet]:
+    """Per class, keep ``round(n * fraction)`` random samples out of training (at least one when the
+    fraction is positive and the class has two or more samples; always at least one for training)."""
+    train: dict[str, np.ndarray] = {}
+    held: HoldoutSet = {}
+    for name, arr in samples.items():
+        n = len(arr)
+        k = 0
+        if fraction > 0 and n >= 2:
+            k = min(max(1, round(n * fraction)), n - 1)
+        order = rng.permutation(n)
+        train[name] = arr[order[k:]]
+        if k:
+            held[name] = arr[order[:k]]
+    return train, held
+
+
+def holdout_to_bytes(holdout: Mapping[str, np.ndarray]) -> bytes:
+    names = list(holdout)
+    buf = io.BytesIO()
+    arrays = {f"c{i}": np.asarray(holdout[n], dtype=np.float32) for i, n in enumerate(names)}
+    np.savez(buf, names=np.array(json.dumps(names)), **arrays)  # type: ignore[arg-type]
+    return buf.getvalue()
+
+
+def holdout_from_bytes(data: bytes) -> HoldoutSet:
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            names = json.loads(str(z["names"]))
+            return {n: z[f"c{i}"] for i, n in enumerate(names)}
+    except Exception as exc:  # a foreign or damaged file
+        raise InvalidInputError(f"not a held-out sample set: {exc}") from None

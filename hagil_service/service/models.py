@@ -1,0 +1,142 @@
+"""A version loaded for serving, and the combining predictor that batches concurrent calls.
+
+``LoadedVersion`` is immutable once built: the manager swaps whole objects, so a call that picked
+one up keeps using it to the end even if a newer version becomes current meanwhile.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from hagil_service.features import validate_landmarks
+from hagil_service.learner import IncrementalLearner
+from hagil_service.registry.types import VersionRecord
+
+
+class _Pending:
+    __slots__ = ("error", "event", "lead", "result", "rows", "x")
+
+    def __init__(self, x: np.ndarray) -> None:
+        self.x = x
+        self.rows = len(x)
+        self.event = threading.Event()
+        self.lead = False
+        self.result: np.ndarray | None = None
+        self.error: BaseException | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.result is not None or self.error is not None
+
+
+class CombiningPredictor:
+    """Flat combining: callers that arrive while a forward pass runs are scored together in the next.
+
+    The first caller runs at once (no added latency when alone); callers that find it busy queue up,
+    and whoever leads scores the whole queue (up to ``max_batch`` rows) in one call. When the leader's
+    own rows are done it hands the lead to the oldest waiter, so no caller serves others for long.
+    """
+
+    def __init__(self, fn: Callable[[np.ndarray], np.ndarray], max_batch: int = 1024) -> None:
+        self._fn = fn
+        self._max_batch = max(1, max_batch)
+        self._lock = threading.Lock()
+        self._queue: list[_Pending] = []
+        self._busy = False
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        item = _Pending(x)
+        with self._lock:
+            self._queue.append(item)
+            leader = not self._busy
+            self._busy = True
+        if not leader:
+            item.event.wait()
+            if not item.lead:
+                return self._result(item)
+        while not item.done:
+            with self._lock:
+                batch, rows = [], 0
+                while self._queue and (not batch or rows + self._queue[0].rows <= self._max_batch):
+                    nxt = self._queue.pop(0)
+                    batch.append(nxt)
+                    rows += nxt.rows
+            self._run(batch)
+        with self._lock:
+            if self._queue:
+                self._queue[0].lead = True
+                self._queue[0].event.set()
+            else:
+                self._busy = False
+        return self._result(item)
+
+    def _run(self, batch: list[_Pending]) -> None:
+        try:
+            if len(batch) == 1:
+                batch[0].result = self._fn(batch[0].x)
+            else:
+                out = self._fn(np.concatenate([b.x for b in batch]))
+                start = 0
+                for b in batch:
+                    b.result = out[start : start + b.rows]
+                    start += b.rows
+        except Exception as exc:
+            if len(batch) == 1:
+                batch[0].error = exc
+            else:  # score each on its own, so one bad input fails only its own call
+                for b in batch:
+                    self._run([b])
+                return
+        for b in batch:
+            b.event.set()
+
+    @staticmethod
+    def _result(item: _Pending) -> np.ndarray:
+        if item.error is not None:
+            raise item.error
+        assert item.result is not None
+        return item.result
+
+
+@dataclass(frozen=True)
+class TopK:
+    labels: list[str]  # best first
+    scores: list[float]
+
+
+class LoadedVersion:
+    """One version in memory: its record, its learner, and a combining predictor over the learner."""
+
+    def __init__(self, record: VersionRecord, learner: IncrementalLearner, max_batch: int = 1024) -> None:
+        self.record = record
+        self.learner = learner
+        self.class_names = list(learner.class_names)
+        self.dims = learner.feature_spec.dims
+        self._predict = CombiningPredictor(learner.scores, max_batch)
+        if self.class_names:  # warm caches (folded weights) before the first request
+            learner.scores(np.zeros((1, 21, self.dims), np.float32))
+
+    @property
+    def model_id(self) -> str:
+        return self.record.model_id
+
+    @property
+    def version(self) -> int:
+        return self.record.version
+
+    def scores(self, landmarks: np.ndarray) -> np.ndarray:
+        """N x C class scores; rows of concurrent calls go through one forward pass."""
+        lm = validate_landmarks(landmarks, self.dims)[:, :, : self.dims]
+        return self._predict(np.ascontiguousarray(lm))
+
+    def top_k(self, scores: np.ndarray, k: int) -> list[TopK]:
+        k = max(1, min(k, scores.shape[1]))
+        order = np.argsort(-scores, axis=1, kind="stable")[:, :k]
+        names = self.class_names
+        return [
+            TopK([names[i] for i in row], [float(s) for s in scores[r, row]]) for r, row in enumerate(order)
+        ]

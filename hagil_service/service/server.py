@@ -1,0 +1,125 @@
+"""The gRPC server: GestureService, grpc.health.v1 and reflection around one ModelManager.
+
+Start-up order: bind and start serving health (NOT_SERVING), load the models, then SERVING, so
+orchestrators can probe the port while a large registry loads. Shutdown order: health goes
+NOT_SERVING, new calls are refused, in-flight calls get ``grace`` seconds, queued AddClass jobs are
+dropped (UNAVAILABLE) and a running one may finish and commit within the same grace.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from concurrent import futures
+
+import grpc
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+
+from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
+from hagil_service.config import HagilSettings
+from hagil_service.errors import FailedPreconditionError
+from hagil_service.service.interceptors import default_interceptors
+from hagil_service.service.manager import ModelManager
+from hagil_service.service.servicer import SERVICE_NAME, GestureServicer
+
+log = logging.getLogger("hagil.server")
+SERVING = health_pb2.HealthCheckResponse.SERVING
+NOT_SERVING = health_pb2.HealthCheckResponse.NOT_SERVING
+
+
+def _address(host: str, port: int) -> str:
+    if ":" in host and not host.startswith("["):
+        host = f"[{host}]"
+    return f"{host}:{port}"
+
+
+class HagilServer:
+    """Owns the grpc.Server and the ModelManager; ``start`` then ``wait``/``stop``.
+
+    ``interceptors`` default to ``default_interceptors(settings)``; ``credentials`` (TLS) default to
+    an insecure port.
+    """
+
+    def __init__(
+        self,
+        settings: HagilSettings,
+        manager: ModelManager | None = None,
+        interceptors: Sequence[grpc.ServerInterceptor] | None = None,
+        credentials: grpc.ServerCredentials | None = None,
+    ) -> None:
+        self.settings = settings
+        self.manager = manager or ModelManager(settings)
+        self.interceptors = list(default_interceptors(settings) if interceptors is None else interceptors)
+        self.credentials = credentials
+        self.health = health.HealthServicer(
+            experimental_non_blocking=True,
+            experimental_thread_pool=futures.ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix="hagil-health"
+            ),
+        )
+        self.port = 0
+        self._server: grpc.Server | None = None
+        self._stopped = threading.Event()
+
+    def start(self) -> int:
+        """Bind, serve health as NOT_SERVING, load the models, then SERVING; returns the bound port."""
+        s, lim = self.settings.server, self.settings.limits
+        options = [
+            ("grpc.max_receive_message_length", lim.max_message_bytes),
+            ("grpc.max_send_message_length", lim.max_message_bytes),
+            ("grpc.so_reuseport", 0),
+        ]
+        server = grpc.server(
+            futures.ThreadPoolExecutor(max_workers=s.grpc_threads, thread_name_prefix="hagil-rpc"),
+            interceptors=self.interceptors,
+            options=options,
+            maximum_concurrent_rpcs=lim.max_concurrent_rpcs,
+        )
+        pb_grpc.add_GestureServiceServicer_to_server(GestureServicer(self.manager), server)
+        health_pb2_grpc.add_HealthServicer_to_server(self.health, server)
+        for name in ("", SERVICE_NAME):
+            self.health.set(name, NOT_SERVING)
+        if s.reflection:
+            reflection.enable_server_reflection(
+                (SERVICE_NAME, health.SERVICE_NAME, reflection.SERVICE_NAME), server
+            )
+        address = _address(s.host, s.port)
+        try:
+            if self.credentials is not None:
+                port = server.add_secure_port(address, self.credentials)
+            else:
+                port = server.add_insecure_port(address)
+        except RuntimeError as exc:
+            raise FailedPreconditionError(f"cannot listen on {address}: {exc}") from None
+        if not port:
+            raise FailedPreconditionError(f"cannot listen on {address} (in use, or not a local address)")
+        self.port = port
+        server.start()
+        self._server = server
+        log.info("listening on %s (loading models)", _address(s.host, port))
+        t0 = time.perf_counter()
+        self.manager.start()
+        for name in ("", SERVICE_NAME):
+            self.health.set(name, SERVING)
+        log.info("serving on %s after %.1f s", _address(s.host, port), time.perf_counter() - t0)
+        return port
+
+    def stop(self, grace: float | None = None) -> None:
+        """Drain: NOT_SERVING, refuse new calls, let in-flight calls and training finish within grace."""
+        if self._server is None or self._stopped.is_set():
+            return
+        grace = self.settings.server.grace_seconds if grace is None else grace
+        log.info("shutting down (grace %.0f s)", grace)
+        self.health.enter_graceful_shutdown()
+        done = self._server.stop(grace)
+        self.manager.shutdown(grace)
+        done.wait(grace + 1)
+        self._stopped.set()
+        log.info("stopped")
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until ``stop`` has finished; True when stopped."""
+        return self._stopped.wait(timeout)

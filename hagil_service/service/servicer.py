@@ -1,0 +1,170 @@
+"""GestureService over gRPC: translates messages to ModelManager calls and errors to status codes.
+
+Deliberately thin: no torch, no state beyond the manager. Every method goes through ``_guarded``,
+which maps the core's errors to their status codes and turns anything unexpected into INTERNAL
+with an error id that the server log repeats, so no client ever sees a bare UNKNOWN.
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import logging
+import uuid
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Any, TypeVar
+
+import grpc
+
+from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
+from hagil_service.errors import InvalidInputError
+from hagil_service.service import convert
+from hagil_service.service.errors import status_name
+
+if TYPE_CHECKING:
+    from hagil_service.service.manager import ModelManager
+
+log = logging.getLogger("hagil.rpc")
+F = TypeVar("F", bound=Callable[..., Any])
+SERVICE_NAME = pb.DESCRIPTOR.services_by_name["GestureService"].full_name
+
+
+def abort_with(context: grpc.ServicerContext, exc: BaseException, method: str) -> None:
+    """Abort the call with the status code of ``exc`` (INTERNAL, logged with an id, for a bug)."""
+    name = status_name(exc)
+    if name is not None:
+        context.abort(grpc.StatusCode[name], str(exc) or type(exc).__name__)
+    error_id = uuid.uuid4().hex[:10]
+    log.error("%s failed with an unexpected error (error id %s)", method, error_id, exc_info=exc)
+    context.abort(
+        grpc.StatusCode.INTERNAL,
+        f"internal error {error_id} ({type(exc).__name__}); the server log has the details",
+    )
+
+
+def _guarded(fn: F) -> F:
+    """Map exceptions of a unary or streaming handler to status codes."""
+    method = fn.__name__
+    if inspect.isgeneratorfunction(fn):
+
+        @functools.wraps(fn)
+        def stream(self: Any, request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
+            try:
+                yield from fn(self, request, context)
+            except Exception as exc:
+                abort_with(context, exc, method)
+
+        stream.__hagil_guarded__ = True  # type: ignore[attr-defined]
+        return stream  # type: ignore[return-value]
+
+    @functools.wraps(fn)
+    def unary(self: Any, request: Any, context: grpc.ServicerContext) -> Any:
+        try:
+            return fn(self, request, context)
+        except Exception as exc:
+            abort_with(context, exc, method)
+
+    unary.__hagil_guarded__ = True  # type: ignore[attr-defined]
+    return unary  # type: ignore[return-value]
+
+
+class GestureServicer(pb_grpc.GestureServiceServicer):
+    def __init__(self, manager: ModelManager) -> None:
+        self.manager = manager
+
+    @_guarded
+    def Predict(self, request: pb.PredictRequest, context: grpc.ServicerContext) -> pb.PredictResponse:
+        model_id = convert.model_id_of(request.model_id)
+        landmarks = convert.landmarks_from_proto(request.landmarks)
+        if request.images and landmarks is not None:
+            raise InvalidInputError("send images or landmarks in one PredictRequest, not both")
+        if landmarks is not None:
+            result = self.manager.predict_landmarks(model_id, landmarks, request.version, request.top_k)
+        elif request.images:
+            images = convert.images_from_proto(request.images)
+            result = self.manager.predict_images(model_id, images, request.version, request.top_k)
+        else:
+            raise InvalidInputError("PredictRequest has neither images nor landmarks")
+        return convert.predict_to_proto(result)
+
+    @_guarded
+    def StreamPredict(
+        self, request_iterator: Iterator[pb.StreamPredictRequest], context: grpc.ServicerContext
+    ) -> Iterator[pb.StreamPredictResponse]:
+        stream = None
+        try:
+            for index, req in enumerate(request_iterator):
+                kind = req.WhichOneof("kind")
+                if kind == "config":
+                    if stream is not None:
+                        raise InvalidInputError(
+                            f"message {index}: StreamConfig must come first, and only once"
+                        )
+                    cfg = req.config
+                    stream = self.manager.open_stream(
+                        convert.model_id_of(cfg.model_id), cfg.version, cfg.smoothing_window, cfg.top_k
+                    )
+                    continue
+                if kind != "frame":
+                    raise InvalidInputError(f"message {index} has neither a config nor a frame")
+                if stream is None:
+                    stream = self.manager.open_stream("default")
+                frame = req.frame
+                landmarks = convert.landmarks_from_proto(frame.landmarks, f"frame {stream.frame_index}")
+                result = stream.process(frame.image or None, landmarks, frame.timestamp_ms)
+                yield convert.frame_to_proto(result)
+        finally:
+            if stream is not None:
+                stream.close()
+
+    @_guarded
+    def AddClass(
+        self, request: pb.AddClassRequest, context: grpc.ServicerContext
+    ) -> Iterator[pb.AddClassProgress]:
+        job = self.manager.submit_add_class(convert.add_class_spec(request))
+        context.add_callback(job.cancel)  # the caller left: drop the job if it has not started
+        for event in job.events():
+            yield convert.event_to_proto(event)
+
+    @_guarded
+    def Evaluate(self, request: pb.EvaluateRequest, context: grpc.ServicerContext) -> pb.EvaluateResponse:
+        samples = [convert.samples_from_proto(s.label, s.images, s.landmarks) for s in request.samples]
+        result = self.manager.evaluate(convert.model_id_of(request.model_id), samples, request.version)
+        return convert.evaluation_to_proto(result)
+
+    @_guarded
+    def ListModels(
+        self, request: pb.ListModelsRequest, context: grpc.ServicerContext
+    ) -> pb.ListModelsResponse:
+        return pb.ListModelsResponse(models=[convert.model_to_proto(m) for m in self.manager.list_models()])
+
+    @_guarded
+    def ListVersions(
+        self, request: pb.ListVersionsRequest, context: grpc.ServicerContext
+    ) -> pb.ListVersionsResponse:
+        model_id = convert.model_id_of(request.model_id)
+        current = self.manager.current_version(model_id)
+        versions = self.manager.list_versions(model_id)
+        return pb.ListVersionsResponse(versions=[convert.version_to_proto(v, current) for v in versions])
+
+    @_guarded
+    def GetVersion(self, request: pb.GetVersionRequest, context: grpc.ServicerContext) -> pb.VersionInfo:
+        model_id = convert.model_id_of(request.model_id)
+        record = self.manager.get_version(model_id, request.version)
+        return convert.version_to_proto(record, self.manager.current_version(model_id))
+
+    @_guarded
+    def Rollback(self, request: pb.RollbackRequest, context: grpc.ServicerContext) -> pb.VersionInfo:
+        if not request.version:
+            raise InvalidInputError("RollbackRequest.version must name the version to make current")
+        record = self.manager.rollback(convert.model_id_of(request.model_id), request.version, request.note)
+        return convert.version_to_proto(record, record.version)
+
+    @_guarded
+    def ListClasses(
+        self, request: pb.ListClassesRequest, context: grpc.ServicerContext
+    ) -> pb.ListClassesResponse:
+        model_id = convert.model_id_of(request.model_id)
+        version, classes = self.manager.list_classes(model_id, request.version)
+        return convert.classes_to_proto(model_id, version, classes)

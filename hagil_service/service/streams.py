@@ -1,0 +1,120 @@
+"""StreamPredict's per-stream state: backend tracking id, timestamps, and label smoothing."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+import uuid
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hagil_service.errors import InvalidInputError
+from hagil_service.service.types import FrameResult, HandResult, ImageData
+
+if TYPE_CHECKING:
+    from hagil_service.service.manager import ModelManager
+
+
+class PredictStream:
+    """One video stream. Not thread-safe: a stream's frames arrive in order on one RPC.
+
+    Smoothing averages each hand's class scores over its last ``window`` frames. Hands are matched
+    across frames by handedness when each is unique in the frame, else by position; a hand missing
+    from a frame starts afresh, and so does every hand when the model version changes.
+    """
+
+    def __init__(
+        self,
+        manager: ModelManager,
+        model_id: str,
+        version: int = 0,
+        smoothing_window: int = 0,
+        top_k: int = 0,
+    ) -> None:
+        self.manager = manager
+        self.model_id = model_id
+        self.version = version
+        self.window = max(1, smoothing_window)
+        self.top_k = top_k
+        self.stream_id = f"stream-{uuid.uuid4().hex[:12]}"
+        self.frame_index = 0
+        self._last_ts = -1
+        self._t0 = time.monotonic()
+        self._history: dict[str, deque[np.ndarray]] = {}
+        self._history_version = -1
+        self._backend: Any = None
+        self._on_close: list[Callable[[], None]] = []
+
+    def _timestamp(self, timestamp_ms: int) -> int:
+        if timestamp_ms <= 0:
+            ts = max(int((time.monotonic() - self._t0) * 1000), self._last_ts + 1)
+        else:
+            ts = int(timestamp_ms)
+            if ts <= self._last_ts:
+                raise InvalidInputError(
+                    f"frame {self.frame_index}: timestamp {ts} ms is not after the previous frame's "
+                    f"{self._last_ts} ms"
+                )
+        self._last_ts = ts
+        return ts
+
+    def process(
+        self, image: bytes | None = None, landmarks: np.ndarray | None = None, timestamp_ms: int = 0
+    ) -> FrameResult:
+        if (image is None) == (landmarks is None):
+            raise InvalidInputError(f"frame {self.frame_index}: send either an image or landmarks")
+        ts = self._timestamp(timestamp_ms)
+        if image is not None:
+            if self._backend is None:
+                self._backend = self.manager.backend_for(self.model_id)
+                if hasattr(self._backend, "close_stream"):
+                    backend, sid = self._backend, self.stream_id
+                    self._on_close.append(lambda: backend.close_stream(sid))
+            result = self.manager.predict_images(
+                self.model_id,
+                [ImageData(image, f"frame {self.frame_index}")],
+                self.version,
+                self.top_k,
+                video=(self._backend, ts, self.stream_id),
+            )
+        else:
+            assert landmarks is not None
+            result = self.manager.predict_landmarks(self.model_id, landmarks, self.version, self.top_k)
+        hands = self._smooth(result.model_version, result.hands, result.scores)
+        frame = FrameResult(self.frame_index, ts, result.model_version, hands)
+        self.frame_index += 1
+        return frame
+
+    def _smooth(self, version: int, hands: list[HandResult], scores: np.ndarray | None) -> list[HandResult]:
+        if self.window <= 1 or scores is None:
+            return hands
+        if version != self._history_version:
+            self._history.clear()
+            self._history_version = version
+        sides = [h.handedness for h in hands]
+        keys = [s if s and sides.count(s) == 1 else f"#{i}" for i, s in enumerate(sides)]
+        for stale in set(self._history) - set(keys):
+            del self._history[stale]
+        loaded = self.manager.serving(self.model_id, version)
+        k = self.top_k or self.manager.settings.prediction.top_k
+        out = []
+        for hand, key, row in zip(hands, keys, scores, strict=True):
+            hist = self._history.setdefault(key, deque(maxlen=self.window))
+            hist.append(row)
+            mean = np.mean(np.stack(hist), axis=0, keepdims=True)
+            top = loaded.top_k(mean, k)[0]
+            hand.raw_label = hand.label
+            hand.label, hand.score = top.labels[0], top.scores[0]
+            hand.top_labels, hand.top_scores = top.labels, top.scores
+            hand.smoothed_frames = len(hist)
+            out.append(hand)
+        return out
+
+    def close(self) -> None:
+        for fn in self._on_close:
+            with contextlib.suppress(Exception):  # the backend may already be closed at shutdown
+                fn()
+        self._on_close.clear()

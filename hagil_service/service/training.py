@@ -1,0 +1,255 @@
+"""Where AddClass jobs train: in worker processes (the default) or in the calling thread.
+
+Training runs in separate processes so that serving keeps its CPU and, above all, the GIL: a
+training loop in the serving process would hold the GIL for milliseconds at a time and push
+Predict's tail latency up. Workers are started once (spawn, so no torch state is forked), run at a
+lower CPU priority, and stream per-epoch progress back over a pipe. A worker that dies fails only
+its job (nothing is committed) and is replaced.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import queue
+import threading
+import time
+import traceback
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from hagil_service.errors import HagilError
+from hagil_service.service.errors import ERROR_BY_NAME, AbortedError, UnavailableError
+
+log = logging.getLogger("hagil.training")
+
+ProgressFn = Callable[[int, int, float], None]
+
+
+@dataclass
+class TrainRequest:
+    """One task to learn. ``base`` is the learner state to continue from (None: a new learner with
+    ``learner_config``)."""
+
+    base: bytes | None
+    learner_config: dict[str, Any]
+    samples: dict[str, np.ndarray]
+
+
+@dataclass
+class TrainResult:
+    learner: bytes
+    report: dict[str, Any]  # TaskReport fields
+
+
+def train_task(request: TrainRequest, progress: ProgressFn | None = None) -> TrainResult:
+    """Learn one task; runs in a worker process or inline."""
+    from hagil_service.learner import IncrementalLearner, LearnerConfig
+
+    if request.base is not None:
+        learner = IncrementalLearner.from_bytes(request.base)
+    else:
+        learner = IncrementalLearner(LearnerConfig.model_validate(request.learner_config))
+    report = learner.learn(request.samples, progress=progress)
+    return TrainResult(learner.to_bytes(), asdict(report))
+
+
+class TrainingExecutor(ABC):
+    @abstractmethod
+    def train(self, request: TrainRequest, progress: ProgressFn | None = None) -> TrainResult:
+        """Train (blocking the caller until done); raises what training raised."""
+
+    def start(self) -> None:  # noqa: B027 - optional hook
+        """Get ready (e.g. start worker processes) without blocking."""
+
+    def close(self, timeout: float = 0.0) -> None:  # noqa: B027 - optional hook
+        """Let running jobs finish for up to ``timeout`` seconds, then stop them."""
+
+
+class InlineExecutor(TrainingExecutor):
+    """Trains in the calling thread: no isolation, no start-up cost (tests, debugging)."""
+
+    def __init__(self, torch_threads: int | None = None) -> None:
+        self._lock = threading.Lock()  # torch's training is not re-entrant across threads
+
+    def train(self, request: TrainRequest, progress: ProgressFn | None = None) -> TrainResult:
+        with self._lock:
+            return train_task(request, progress)
+
+
+# ----- worker processes -------------------------------------------------------------------------------
+def _worker_main(conn: Connection, torch_threads: int, nice: int) -> None:
+    """Body of a worker process: receive TrainRequests, answer progress, then a result or an error."""
+    if nice:
+        with contextlib.suppress(OSError):
+            os.nice(nice)
+    import torch
+
+    torch.set_num_threads(torch_threads)
+    import hagil_service.learner  # noqa: F401 - pay the import before the first job
+
+    conn.send(("ready", os.getpid()))
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg is None:
+            return
+        request: TrainRequest = msg
+
+        def progress(epoch: int, epochs: int, loss: float) -> None:
+            conn.send(("progress", epoch, epochs, float(loss)))
+
+        try:
+            result = train_task(request, progress)
+        except Exception as exc:
+            conn.send(("error", type(exc).__name__, str(exc), traceback.format_exc()))
+        else:
+            conn.send(("done", result))
+
+
+class _Worker:
+    def __init__(self, index: int, torch_threads: int, nice: int) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(
+            target=_worker_main, args=(child, torch_threads, nice), name=f"hagil-train-{index}", daemon=True
+        )
+        self.process.start()
+        child.close()
+        self.ready = False
+
+    def _recv(self, closing: threading.Event) -> tuple[Any, ...]:
+        while not self.conn.poll(0.2):
+            if not self.process.is_alive():
+                code = self.process.exitcode
+                if closing.is_set():
+                    raise UnavailableError("server shutting down: training stopped, nothing was committed")
+                raise AbortedError(
+                    f"the training worker died (exit code {code}); nothing was committed, resend the request"
+                )
+        try:
+            return self.conn.recv()
+        except (EOFError, OSError):
+            raise AbortedError(
+                "lost the training worker; nothing was committed, resend the request"
+            ) from None
+
+    def run(
+        self, request: TrainRequest, progress: ProgressFn | None, closing: threading.Event
+    ) -> TrainResult:
+        while not self.ready:
+            msg = self._recv(closing)
+            self.ready = msg[0] == "ready"
+        self.conn.send(request)
+        while True:
+            msg = self._recv(closing)
+            if msg[0] == "progress":
+                if progress is not None:
+                    progress(msg[1], msg[2], msg[3])
+            elif msg[0] == "done":
+                return msg[1]
+            elif msg[0] == "error":
+                _, name, text, tb = msg
+                cls = ERROR_BY_NAME.get(name)
+                if cls is not None:
+                    raise cls(text)
+                log.error("training failed in worker %s:\n%s", self.process.pid, tb)
+                raise RuntimeError(f"training failed: {name}: {text}")
+
+    def stop(self, timeout: float) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            self.conn.send(None)
+        self.process.join(timeout)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join(5)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(5)
+        self.conn.close()
+
+
+class ProcessExecutor(TrainingExecutor):
+    """A pool of ``workers`` persistent worker processes; a job waits for a free one."""
+
+    def __init__(self, workers: int = 1, torch_threads: int = 1, nice: int = 10) -> None:
+        self.size = workers
+        self.torch_threads = torch_threads
+        self.nice = nice
+        self._idle: queue.Queue[_Worker] = queue.Queue()
+        self._all: list[_Worker] = []
+        self._lock = threading.Lock()
+        self._closing = threading.Event()
+        self._count = 0
+
+    def _spawn(self) -> _Worker:
+        with self._lock:
+            self._count += 1
+            worker = _Worker(self._count, self.torch_threads, self.nice)
+            self._all.append(worker)
+            return worker
+
+    def start(self) -> None:
+        for _ in range(self.size):
+            self._idle.put(self._spawn())
+
+    def train(self, request: TrainRequest, progress: ProgressFn | None = None) -> TrainResult:
+        if self._closing.is_set():
+            raise UnavailableError("server shutting down: not starting new training")
+        if not self._all:
+            self.start()
+        worker = self._idle.get()
+        if self._closing.is_set():
+            self._idle.put(worker)
+            raise UnavailableError("server shutting down: not starting new training")
+        try:
+            result = worker.run(request, progress, self._closing)
+        except HagilError:
+            if not worker.process.is_alive():
+                worker = self._replace(worker)
+            raise
+        finally:
+            if worker is not None:
+                self._idle.put(worker)
+        return result
+
+    def _replace(self, dead: _Worker) -> _Worker:
+        with self._lock:
+            self._all.remove(dead)
+        dead.stop(0)
+        if self._closing.is_set():
+            return dead
+        log.warning("training worker %s died; starting a new one", dead.process.pid)
+        return self._spawn()
+
+    def close(self, timeout: float = 0.0) -> None:
+        """Idle workers stop at once; busy ones get up to ``timeout`` seconds to finish their job."""
+        self._closing.set()
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            workers = list(self._all)
+        for _ in workers:
+            try:
+                w = self._idle.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                break
+            w.stop(2)
+        for w in workers:  # busy past the deadline: stop them (their jobs fail as UNAVAILABLE)
+            if w.process.is_alive():
+                w.stop(0)
+
+
+def make_executor(isolation: str, workers: int, torch_threads: int, nice: int) -> TrainingExecutor:
+    if isolation == "thread":
+        return InlineExecutor(torch_threads)
+    return ProcessExecutor(workers, torch_threads, nice)

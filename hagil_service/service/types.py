@@ -1,0 +1,116 @@
+"""Plain request and result types of the core (numpy and bytes, no protobuf, no torch)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hagil_service.registry.types import VersionRecord
+
+
+@dataclass
+class ImageData:
+    """Encoded image bytes; ``name`` only labels error messages."""
+
+    data: bytes
+    name: str = ""
+
+    def describe(self, index: int) -> str:
+        return f"image {self.name!r}" if self.name else f"image #{index}"
+
+
+@dataclass
+class SampleSet:
+    """Samples of one class: images and/or landmark rows (N x 21 x 2|3)."""
+
+    name: str
+    images: list[ImageData] = field(default_factory=list)
+    landmarks: np.ndarray | None = None
+
+    @property
+    def count(self) -> int:
+        return len(self.images) + (0 if self.landmarks is None else len(self.landmarks))
+
+
+@dataclass
+class AddClassSpec:
+    model_id: str
+    classes: list[SampleSet]
+    base_model_id: str = ""
+    base_version: int = 0
+    holdout_fraction: float | None = None
+    note: str = ""
+
+
+@dataclass
+class HandResult:
+    input_index: int
+    label: str
+    score: float
+    top_labels: list[str]
+    top_scores: list[float]
+    landmarks: np.ndarray | None = None  # 21 x 3, image inputs only
+    world_landmarks: np.ndarray | None = None
+    handedness: str = ""
+    handedness_score: float = 0.0
+    bbox: tuple[float, float, float, float] | None = None
+    detection_score: float = 1.0
+    raw_label: str = ""
+    smoothed_frames: int = 0
+
+
+@dataclass
+class PredictResult:
+    model_id: str
+    model_version: int
+    hands: list[HandResult]
+    images_without_hand: list[int] = field(default_factory=list)
+    backend: str = ""
+    scores: np.ndarray | None = None  # hands x classes, for smoothing; not sent to clients
+
+
+@dataclass
+class FrameResult:
+    frame_index: int
+    timestamp_ms: int
+    model_version: int
+    hands: list[HandResult]
+
+
+@dataclass
+class ClassSummary:
+    name: str
+    task_index: int
+    exemplars: int
+
+
+@dataclass
+class ModelSummary:
+    model_id: str
+    current_version: int
+    num_versions: int
+    class_names: list[str]
+    strategy: str
+    backend: str
+    updated_at: float
+    pending_jobs: int
+
+
+STAGES = ("queued", "extracting", "training", "evaluating", "committed")
+
+
+@dataclass(frozen=True)
+class JobEvent:
+    """One step of an AddClass job, as streamed to its caller."""
+
+    stage: str  # one of STAGES
+    job_id: str
+    queue_position: int = 0
+    images_done: int = 0
+    images_total: int = 0
+    epoch: int = 0
+    epochs: int = 0
+    loss: float = 0.0
+    message: str = ""
+    version: VersionRecord | None = None
