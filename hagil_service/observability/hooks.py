@@ -1,0 +1,85 @@
+"""The points where the ModelManager tells observers what happened (metrics, Rerun, logs).
+
+The manager holds one ``ServiceObserver`` (a no-op by default) and calls it after the work is done,
+on the calling thread: implementations must return quickly and never raise into the request (the
+group below logs and swallows their errors). Version changes go through
+``ModelManager.add_listener``, which already exists for this purpose.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from hagil_service.service.evaluation import EvaluationResult
+    from hagil_service.service.types import ImageData, PredictResult
+
+log = logging.getLogger("hagil.observability")
+
+
+class ServiceObserver:
+    """Does nothing; subclasses override what they need."""
+
+    def predicted(
+        self,
+        result: PredictResult,
+        images: Sequence[ImageData] = (),
+        landmarks: np.ndarray | None = None,
+    ) -> None:
+        """A Predict (or one StreamPredict frame) was answered; ``images`` or ``landmarks`` were its input."""
+
+    def evaluated(self, result: EvaluationResult, tasks: Sequence[Sequence[str]]) -> None:
+        """An Evaluate finished; ``tasks`` are the class names of each task of the evaluated version."""
+
+    def job_started(self, model_id: str) -> None:
+        """An AddClass job left the queue and started (extraction, training, evaluation, commit)."""
+
+    def job_finished(self, model_id: str, outcome: str, seconds: float) -> None:
+        """A started job ended: ``outcome`` is "succeeded" or "failed"; ``seconds`` since it started."""
+
+
+class ObserverGroup(ServiceObserver):
+    """Fans each call out to several observers; one that raises is logged and the rest still run."""
+
+    def __init__(self, observers: Sequence[ServiceObserver] = ()) -> None:
+        self.observers = list(observers)
+
+    def add(self, observer: ServiceObserver) -> None:
+        self.observers.append(observer)
+
+    def predicted(
+        self,
+        result: PredictResult,
+        images: Sequence[ImageData] = (),
+        landmarks: np.ndarray | None = None,
+    ) -> None:
+        for o in self.observers:
+            try:
+                o.predicted(result, images, landmarks)
+            except Exception:
+                log.exception("observer %s failed in predicted()", type(o).__name__)
+
+    def evaluated(self, result: EvaluationResult, tasks: Sequence[Sequence[str]]) -> None:
+        for o in self.observers:
+            try:
+                o.evaluated(result, tasks)
+            except Exception:
+                log.exception("observer %s failed in evaluated()", type(o).__name__)
+
+    def job_started(self, model_id: str) -> None:
+        for o in self.observers:
+            try:
+                o.job_started(model_id)
+            except Exception:
+                log.exception("observer %s failed in job_started()", type(o).__name__)
+
+    def job_finished(self, model_id: str, outcome: str, seconds: float) -> None:
+        for o in self.observers:
+            try:
+                o.job_finished(model_id, outcome, seconds)
+            except Exception:
+                log.exception("observer %s failed in job_finished()", type(o).__name__)

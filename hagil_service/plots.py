@@ -1,0 +1,115 @@
+"""Figures a person reads without the JSON: accuracy per task over increments, and confusion matrices.
+
+The accuracy-per-task figure is the one ``hagil reproduce`` draws (``reproduce.report``), so the
+paper's figures, ``hagil experiment --plot`` and anything else share one look; this module adds the
+single-panel, several-strategies entry point and the confusion matrix (for Evaluate).
+Matplotlib runs on the Agg backend: no display needed.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from hagil_service.errors import InvalidInputError  # noqa: E402
+
+
+def load_summaries(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
+    """``hagil experiment --json`` reports, checked to hold an accuracy-per-task curve."""
+    out = []
+    for p in paths:
+        try:
+            summary = json.loads(Path(p).read_text())
+        except (OSError, ValueError) as exc:
+            raise InvalidInputError(f"cannot read experiment report {p}: {exc}") from None
+        if not isinstance(summary, dict) or "accuracy_per_task" not in summary:
+            raise InvalidInputError(f"{p} is not a `hagil experiment --json` report")
+        out.append(summary)
+    return out
+
+
+def accuracy_per_task_plot(
+    summaries: Sequence[Mapping[str, Any]],
+    out: str | Path,
+    title: str | None = None,
+    labels: Sequence[str] | None = None,
+) -> Path:
+    """A_t against classes learned, mean and std band over runs, one curve per summary.
+
+    ``summaries`` are ``hagil experiment`` reports (``ExperimentResult.summary()``); ``labels``
+    default to their strategy names (with the dataset when the summaries mix datasets).
+    """
+    from hagil_service.reproduce.report import accuracy_per_task_figure
+
+    if not summaries:
+        raise ValueError("no summaries to plot")
+    datasets = {s.get("dataset") for s in summaries}
+    if labels is None:
+        labels = [
+            str(s["strategy"]) if len(datasets) == 1 else f"{s['strategy']} ({s.get('dataset')})"
+            for s in summaries
+        ]
+    if len(labels) != len(summaries):
+        raise ValueError(f"{len(labels)} labels for {len(summaries)} summaries")
+    if title is None:
+        first = summaries[0]
+        runs = sorted({int(s.get("runs", 0)) for s in summaries})
+        title = (
+            f"Accuracy per task on {', '.join(sorted(map(str, datasets)))}\n"
+            f"mean ± std over {'/'.join(map(str, runs))} runs, {first.get('split', '')}"
+        )
+    curves = [(label, dict(s)) for label, s in zip(labels, summaries, strict=True)]
+    return accuracy_per_task_figure(Path(out), [("", curves)], title, bands=True)
+
+
+def confusion_matrix_plot(
+    matrix: Sequence[Sequence[float]] | np.ndarray,
+    labels: Sequence[str],
+    out: str | Path,
+    title: str | None = None,
+    normalize: bool = True,
+) -> Path:
+    """Rows = true class, columns = predicted; cells in percent of the row when ``normalize``.
+
+    Counts are written in the cells when there are few enough classes to read them (<= 30).
+    """
+    cm = np.asarray(matrix, dtype=float)
+    n = len(labels)
+    if cm.shape != (n, n):
+        raise ValueError(f"confusion matrix is {cm.shape}, expected {n} x {n} for {n} labels")
+    rows = cm.sum(axis=1, keepdims=True)
+    shown = np.divide(cm * 100, rows, out=np.zeros_like(cm), where=rows > 0) if normalize else cm
+    total = cm.sum()
+    accuracy = float(np.trace(cm) / total * 100) if total else float("nan")
+    side = float(min(max(4.5, 0.42 * n + 2.5), 22.0))
+    fig, ax = plt.subplots(figsize=(side + 1.2, side))
+    im = ax.imshow(shown, cmap="Blues", vmin=0, vmax=100 if normalize else None)
+    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="% of the true class" if normalize else "samples")
+    ax.set_xticks(np.arange(n), labels, rotation=90 if n > 8 else 0, fontsize=8)
+    ax.set_yticks(np.arange(n), labels, fontsize=8)
+    ax.set_xlabel("predicted class")
+    ax.set_ylabel("true class")
+    if n <= 30:
+        threshold = (100 if normalize else shown.max() or 1) / 2
+        for i in range(n):
+            for j in range(n):
+                if cm[i, j]:
+                    ax.text(
+                        j, i, f"{int(cm[i, j])}", ha="center", va="center", fontsize=7,
+                        color="white" if shown[i, j] > threshold else "black",
+                    )  # fmt: skip
+    ax.set_title(title or f"Confusion matrix: accuracy {accuracy:.1f} % on {int(total)} samples", fontsize=10)
+    fig.tight_layout()
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
