@@ -104,6 +104,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--split", default=None, choices=("auto", "subjects", "frame-blocks", "random"))
     g.add_argument("--val-fraction", type=float, default=0.0, help="share of training kept for validation")
     p.add_argument("--json", type=Path, default=None, help="write the full report here")
+    p.add_argument("--plot", type=Path, default=None, help="draw accuracy per task (mean, std band) to a PNG")
+    p.add_argument(
+        "--plot-with", type=Path, action="append", default=[], metavar="REPORT.json",
+        help="earlier --json reports drawn on the same --plot axes (compare strategies)",
+    )  # fmt: skip
+    p.add_argument("--rerun", type=Path, default=None, help="log the runs to a Rerun recording (.rrd)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -112,6 +118,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hagil_service.plots import load_summaries
+
+    others = load_summaries(args.plot_with)  # before the runs: a bad path fails fast
     data = load_dataset(args.dataset)
     split = SplitConfig(
         kind=args.split or ("subjects" if args.test_subjects else "auto"), val_fraction=args.val_fraction
@@ -146,6 +155,14 @@ def run(args: argparse.Namespace) -> int:
         f"median train time per incremental task {inc['median'] * 1000:.0f} ms, "
         f"wall {result.wall_seconds:.1f} s"
     )
+    if args.plot:
+        from hagil_service.plots import accuracy_per_task_plot
+
+        print(f"plot: {accuracy_per_task_plot([summary, *others], args.plot)}")
+    if args.rerun:
+        from hagil_service.observability.rerun_log import save_experiment
+
+        print(f"rerun recording: {save_experiment(args.rerun, [summary])} (open with `rerun {args.rerun}`)")
     return 0
 
 
