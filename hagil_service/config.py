@@ -108,6 +108,30 @@ class LimitsSettings(_Section):
     max_concurrent_rpcs: int | None = Field(None, ge=1, description="beyond this, RESOURCE_EXHAUSTED")
 
 
+class RerunSettings(_Section):
+    """Rerun recording of sampled predictions, accuracy per increment and exemplars."""
+
+    mode: Literal["off", "save", "connect", "serve"] = Field(
+        "off", description="save: to `path`; connect: to a viewer at `url`; serve: web viewer on `web_port`"
+    )
+    path: Path = Field(Path("hagil.rrd"), description="recording file (mode save)")
+    url: str = Field("rerun+http://127.0.0.1:9876/proxy", description="viewer to stream to (mode connect)")
+    grpc_port: int = Field(9876, ge=1, le=65535, description="in-process Rerun gRPC server (mode serve)")
+    web_port: int = Field(9090, ge=1, le=65535, description="web viewer over HTTP (mode serve)")
+    sample_every: int = Field(10, ge=1, description="log every Nth Predict / StreamPredict frame")
+    queue_size: int = Field(
+        64, ge=1, description="sampled predictions waiting to be logged; more are dropped"
+    )
+
+
+class ObservabilitySettings(_Section):
+    metrics_port: int | None = Field(
+        None, ge=0, le=65535, description="serve Prometheus /metrics here (0: any free port); unset: off"
+    )
+    metrics_host: str | None = Field(None, description="address of /metrics (default: server.host)")
+    rerun: RerunSettings = Field(default_factory=RerunSettings)
+
+
 class HagilSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="HAGIL_", env_nested_delimiter="__", extra="forbid")
 
@@ -120,6 +144,7 @@ class HagilSettings(BaseSettings):
     training: TrainingSettings = Field(default_factory=TrainingSettings)
     prediction: PredictionSettings = Field(default_factory=PredictionSettings)
     limits: LimitsSettings = Field(default_factory=LimitsSettings)
+    observability: ObservabilitySettings = Field(default_factory=ObservabilitySettings)
     log_level: str = "INFO"
 
     @model_validator(mode="after")

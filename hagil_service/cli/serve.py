@@ -24,6 +24,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data-dir", type=Path, help="registry directory (config: storage.data_dir)")
     p.add_argument("--port-file", type=Path, help="once serving, write {host, port, pid} as JSON here")
     p.add_argument("--log-level", help="DEBUG, INFO, WARNING (config: log_level)")
+    o = p.add_argument_group("observability")
+    o.add_argument(
+        "--metrics-port", type=int, help="serve Prometheus /metrics on this port, 0 for any free one "
+        "(config: observability.metrics_port; default off)",
+    )  # fmt: skip
+    r = o.add_mutually_exclusive_group()
+    r.add_argument("--rerun-save", type=Path, metavar="FILE.rrd", help="record to a Rerun file")
+    r.add_argument(
+        "--rerun-connect", metavar="URL", help="stream to a Rerun viewer, rerun+http://HOST:9876/proxy"
+    )
+    r.add_argument("--rerun-serve", action="store_true", help="serve the Rerun web viewer (port 9090)")
+    o.add_argument("--rerun-sample-every", type=int, help="log every Nth prediction (default 10)")
     p.set_defaults(func=run)
 
 
@@ -35,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         server={"host": args.host, "port": args.port},
         storage={"data_dir": args.data_dir},
         log_level=args.log_level,
+        observability={"metrics_port": args.metrics_port, "rerun": _rerun_overrides(args)},
     )
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
@@ -53,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         port = server.start()
         if args.port_file:
-            _write_port_file(args.port_file, settings.server.host, port)
+            _write_port_file(args.port_file, settings.server.host, port, server.observability.metrics_port)
         while not stop.wait(0.5):
             pass
     finally:
@@ -61,7 +74,21 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_port_file(path: Path, host: str, port: int) -> None:
+def _rerun_overrides(args: argparse.Namespace) -> dict[str, object]:
+    out: dict[str, object] = {"sample_every": args.rerun_sample_every}
+    if args.rerun_save:
+        out.update(mode="save", path=args.rerun_save)
+    elif args.rerun_connect:
+        out.update(mode="connect", url=args.rerun_connect)
+    elif args.rerun_serve:
+        out["mode"] = "serve"
+    return out
+
+
+def _write_port_file(path: Path, host: str, port: int, metrics_port: int | None = None) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps({"host": host, "port": port, "pid": os.getpid()}))
+    info: dict[str, object] = {"host": host, "port": port, "pid": os.getpid()}
+    if metrics_port is not None:
+        info["metrics_port"] = metrics_port
+    tmp.write_text(json.dumps(info))
     os.replace(tmp, path)

@@ -21,7 +21,15 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any
 
 import grpc
-from prometheus_client import REGISTRY, CollectorRegistry, Counter, Gauge, Histogram, Info
+from prometheus_client import (
+    REGISTRY,
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+    Info,
+    disable_created_metrics,
+)
 from prometheus_client.core import GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
@@ -36,6 +44,7 @@ if TYPE_CHECKING:
     from hagil_service.service.types import ImageData, PredictResult
 
 log = logging.getLogger("hagil.metrics")
+disable_created_metrics()  # no *_created series: half the output, and Prometheus does not need them
 
 RPC_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 300)
 STAGE_BUCKETS = (1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25)
@@ -151,11 +160,11 @@ class _RpcMetrics:
 
     __slots__ = ("_by_code", "in_flight", "labels", "received", "sent")
 
-    def __init__(self, service: str, rpc: str) -> None:
+    def __init__(self, service: str, rpc: str, stream_in: bool, stream_out: bool) -> None:
         self.labels = (service, rpc)
         self.in_flight = RPC_IN_FLIGHT.labels(service, rpc)
-        self.received = RPC_RECEIVED.labels(service, rpc)
-        self.sent = RPC_SENT.labels(service, rpc)
+        self.received = RPC_RECEIVED.labels(service, rpc) if stream_in else None
+        self.sent = RPC_SENT.labels(service, rpc) if stream_out else None
         self._by_code: dict[str, tuple[Any, Any]] = {}
 
     def done(self, code: str, seconds: float) -> None:
@@ -180,12 +189,15 @@ class MetricsInterceptor(grpc.ServerInterceptor):
         self._methods: dict[str, _RpcMetrics] = {}
         self._lock = threading.Lock()
 
-    def _metrics(self, method: str) -> _RpcMetrics:
+    def _metrics(self, method: str, handler: grpc.RpcMethodHandler) -> _RpcMetrics:
         m = self._methods.get(method)
         if m is None:
             service, _, rpc = method.lstrip("/").rpartition("/")
+            new = _RpcMetrics(
+                service or "unknown", rpc or method, handler.request_streaming, handler.response_streaming
+            )
             with self._lock:
-                m = self._methods.setdefault(method, _RpcMetrics(service or "unknown", rpc or method))
+                m = self._methods.setdefault(method, new)
         return m
 
     def intercept_service(
@@ -196,7 +208,7 @@ class MetricsInterceptor(grpc.ServerInterceptor):
         handler = continuation(handler_call_details)
         if handler is None:  # unknown method: gRPC answers UNIMPLEMENTED itself
             return None
-        m = self._metrics(handler_call_details.method)
+        m = self._metrics(handler_call_details.method, handler)
         serde = {
             "request_deserializer": handler.request_deserializer,
             "response_serializer": handler.response_serializer,
@@ -212,16 +224,16 @@ class MetricsInterceptor(grpc.ServerInterceptor):
         return handler
 
 
-def _counted(requests: Iterator[Any], m: _RpcMetrics) -> Iterator[Any]:
+def _counted(requests: Iterator[Any], counter: Any) -> Iterator[Any]:
     for r in requests:
-        m.received.inc()
+        counter.inc()
         yield r
 
 
 def _unary(behavior: Callable[..., Any], m: _RpcMetrics, stream_in: bool) -> Callable[..., Any]:
     def handle(request: Any, context: grpc.ServicerContext) -> Any:
         if stream_in:
-            request = _counted(request, m)
+            request = _counted(request, m.received)
         m.in_flight.inc()
         t0 = time.perf_counter()
         code = "OK"
@@ -242,13 +254,15 @@ def _unary(behavior: Callable[..., Any], m: _RpcMetrics, stream_in: bool) -> Cal
 def _streaming(behavior: Callable[..., Iterator[Any]], m: _RpcMetrics, stream_in: bool) -> Callable[..., Any]:
     def handle(request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
         if stream_in:
-            request = _counted(request, m)
+            request = _counted(request, m.received)
         m.in_flight.inc()
         t0 = time.perf_counter()
         code = ""
         try:
+            sent = m.sent
+            assert sent is not None
             for response in behavior(request, context):
-                m.sent.inc()
+                sent.inc()
                 yield response
         except GeneratorExit:  # the client went away, gRPC closed the stream
             code = "CANCELLED"
@@ -445,10 +459,3 @@ class ManagerCollector(Collector):
             if mid in evaluated:
                 accuracy.add_metric([mid, "evaluate"], evaluated[mid][1])
         yield from (version, classes, exemplars, accuracy, queue, info, updated)
-
-
-def register_manager(manager: ModelManager, registry: CollectorRegistry = REGISTRY) -> MetricsObserver:
-    """Attach the per-model collector to ``registry``; returns the observer to hand to the manager."""
-    observer = MetricsObserver(manager)
-    registry.register(ManagerCollector(manager, observer))
-    return observer

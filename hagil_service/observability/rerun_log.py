@@ -421,7 +421,9 @@ class RerunLogger(ServiceObserver):
             item = self._queue.get()
             if item is _STOP:
                 return
-            kind, payload = item  # type: ignore[misc]
+            assert isinstance(item, tuple)
+            kind: str = item[0]
+            payload: Any = item[1]
             try:
                 self.rec.reset_time()
                 handlers[kind](payload)

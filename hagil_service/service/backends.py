@@ -9,6 +9,7 @@ from typing import Any
 
 from hagil_service.config import BackendSettings
 from hagil_service.errors import FailedPreconditionError, HagilError
+from hagil_service.observability.metrics import instrument_backend
 
 log = logging.getLogger("hagil.backends")
 
@@ -25,7 +26,7 @@ class BackendPool:
         with self._lock:
             backend = self._backends.get(key)
             if backend is None:
-                backend = self._load(settings)
+                backend = instrument_backend(self._load(settings))  # extraction time, images without hand
                 self._backends[key] = backend
             return backend
 

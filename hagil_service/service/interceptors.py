@@ -12,10 +12,11 @@ from collections.abc import Callable
 import grpc
 
 from hagil_service.config import HagilSettings
+from hagil_service.observability.service import metrics_interceptor
 
 InterceptorFactory = Callable[[HagilSettings], "grpc.ServerInterceptor | None"]
 
-INTERCEPTOR_FACTORIES: list[InterceptorFactory] = []
+INTERCEPTOR_FACTORIES: list[InterceptorFactory] = [metrics_interceptor]
 """Factories called once per server; one that returns None adds nothing (e.g. feature turned off)."""
 
 

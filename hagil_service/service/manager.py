@@ -34,6 +34,7 @@ from hagil_service.errors import (
 )
 from hagil_service.features import validate_landmarks
 from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionMeta, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
 from hagil_service.service.backends import BackendPool
@@ -91,6 +92,7 @@ class ModelManager:
         self._slots_lock = threading.Lock()
         self._state = "new"  # new -> loading -> ready -> stopping -> stopped
         self._listeners: list[Callable[[str, VersionRecord], None]] = []
+        self.observer = ServiceObserver()  # metrics / Rerun hooks (observability.hooks); no-op default
 
     # ----- life cycle ------------------------------------------------------------------------------
     @property
@@ -232,7 +234,9 @@ class ModelManager:
             HandResult(i, t.labels[0], t.scores[0], t.labels, t.scores)
             for i, t in enumerate(loaded.top_k(scores, self._top_k(top_k)))
         ]
-        return PredictResult(model_id, loaded.version, hands, scores=scores)
+        result = PredictResult(model_id, loaded.version, hands, scores=scores)
+        self.observer.predicted(result, landmarks=landmarks)
+        return result
 
     def predict_images(
         self,
@@ -259,6 +263,7 @@ class ModelManager:
             found.extend((i, h) for h in hands)
         result = PredictResult(model_id, loaded.version, [], empty, _backend_name(backend))
         if not found:
+            self.observer.predicted(result, images)
             return result
         scores = loaded.scores(np.stack([h.landmarks for _, h in found]))
         for (i, det), top in zip(found, loaded.top_k(scores, self._top_k(top_k)), strict=True):
@@ -278,6 +283,7 @@ class ModelManager:
                 )
             )
         result.scores = scores
+        self.observer.predicted(result, images)
         return result
 
     def open_stream(
@@ -368,7 +374,7 @@ class ModelManager:
         order = list(dict.fromkeys(s.name for s in samples if s.name in index))
         order = [n for n in order if (true == index[n]).any()]
         correct, per_class, cm, per_task = score_predictions(true, pred, names, loaded.learner.tasks, order)
-        return EvaluationResult(
+        result = EvaluationResult(
             model_id=model_id,
             model_version=loaded.version,
             samples=len(true),
@@ -380,6 +386,8 @@ class ModelManager:
             per_task=per_task,
             images_without_hand=no_hand,
         )
+        self.observer.evaluated(result, loaded.learner.tasks)
+        return result
 
     # ----- catalogue -------------------------------------------------------------------------------
     def list_models(self) -> list[ModelSummary]:
@@ -545,15 +553,19 @@ class ModelManager:
                     return
                 job = slot.queue[0]
             if job.try_start():
+                self.observer.job_started(slot.model_id)
+                t0 = time.perf_counter()
                 try:
                     record = self._run_job(slot, job)
                 except BaseException as exc:
+                    self.observer.job_finished(slot.model_id, "failed", time.perf_counter() - t0)
                     if not isinstance(exc, HagilError):
                         log.exception("model %s: job %s failed", slot.model_id, job.id)
                     else:
                         log.info("model %s: job %s failed: %s", slot.model_id, job.id, exc)
                     job.fail(exc)
                 else:
+                    self.observer.job_finished(slot.model_id, "succeeded", time.perf_counter() - t0)
                     job.finish(record)
             with slot.lock:
                 slot.queue.popleft()

@@ -14,6 +14,7 @@ import numpy as np
 
 from hagil_service.features import validate_landmarks
 from hagil_service.learner import IncrementalLearner
+from hagil_service.observability.metrics import timed_scorer
 from hagil_service.registry.types import VersionRecord
 
 
@@ -116,7 +117,7 @@ class LoadedVersion:
         self.learner = learner
         self.class_names = list(learner.class_names)
         self.dims = learner.feature_spec.dims
-        self._predict = CombiningPredictor(learner.scores, max_batch)
+        self._predict = CombiningPredictor(timed_scorer(learner), max_batch)  # learner.scores, timed
         if self.class_names:  # warm caches (folded weights) before the first request
             learner.scores(np.zeros((1, 21, self.dims), np.float32))
 

@@ -21,6 +21,7 @@ from grpc_reflection.v1alpha import reflection
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError
+from hagil_service.observability.service import Observability
 from hagil_service.service.interceptors import default_interceptors
 from hagil_service.service.manager import ModelManager
 from hagil_service.service.servicer import SERVICE_NAME, GestureServicer
@@ -52,6 +53,7 @@ class HagilServer:
     ) -> None:
         self.settings = settings
         self.manager = manager or ModelManager(settings)
+        self.observability = Observability(settings, self.manager)  # /metrics, Rerun (off by default)
         self.interceptors = list(default_interceptors(settings) if interceptors is None else interceptors)
         self.credentials = credentials
         self.health = health.HealthServicer(
@@ -97,11 +99,13 @@ class HagilServer:
         if not port:
             raise FailedPreconditionError(f"cannot listen on {address} (in use, or not a local address)")
         self.port = port
+        self.observability.start()  # /metrics before serving, so a port file can name both ports
         server.start()
         self._server = server
         log.info("listening on %s (loading models)", _address(s.host, port))
         t0 = time.perf_counter()
         self.manager.start()
+        self.observability.models_loaded()
         for name in ("", SERVICE_NAME):
             self.health.set(name, SERVING)
         log.info("serving on %s after %.1f s", _address(s.host, port), time.perf_counter() - t0)
@@ -117,6 +121,7 @@ class HagilServer:
         done = self._server.stop(grace)
         self.manager.shutdown(grace)
         done.wait(grace + 1)
+        self.observability.close()
         self._stopped.set()
         log.info("stopped")
 
