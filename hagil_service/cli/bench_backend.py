@@ -80,7 +80,10 @@ def _latency(images: ImageSet, idx: np.ndarray, params: dict[str, Any]) -> dict[
 
     for k in range(min(5, len(idx))):  # warm-up: first calls allocate
         run_backend(k), run_bare(padded[k]), run_bare(decoded[k])
-    t_backend, t_input, t_raw, hit_raw = [], [], [], 0
+    t_backend: list[float] = []
+    t_input: list[float] = []
+    t_raw: list[float] = []
+    hit_raw = 0
     for k in range(len(idx)):
         calls = [
             (t_backend, lambda k=k: run_backend(k)),
@@ -155,6 +158,12 @@ def run(args: argparse.Namespace) -> int:
         out["throughput_1_worker_img_s"] = one.summary["images_per_s"]
         out[f"throughput_{args.workers}_workers_img_s"] = many.summary["images_per_s"]
         out["throughput_speedup"] = many.summary["images_per_s"] / one.summary["images_per_s"]
+        # Cores actually obtained and CPU per image: on a shared machine the speedup is capped by the
+        # cores other processes leave free, while equal CPU per image shows the workers do not contend.
+        out["cores_used_1_worker"] = one.summary["cores_used"]
+        out[f"cores_used_{args.workers}_workers"] = many.summary["cores_used"]
+        out["cpu_ms_per_image_1_worker"] = one.summary["cpu_ms_per_image"]
+        out[f"cpu_ms_per_image_{args.workers}_workers"] = many.summary["cpu_ms_per_image"]
         out["parallel_rows_identical"] = bool(
             np.array_equal(one.arrays["landmarks"], many.arrays["landmarks"])
         )

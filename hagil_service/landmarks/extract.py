@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import multiprocessing
 import os
+import resource
 import statistics
 import time
 from collections.abc import Callable, Iterator
@@ -208,7 +209,7 @@ def extract_images(
     n = len(images)
     results: list[ImageResult | None] = [None] * n
     root = str(images.root)
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), _cpu_seconds()
     if workers == 1:
         worker = _Worker(backend, params)
         version, described = worker.backend.version, worker.backend.describe()
@@ -247,11 +248,20 @@ def extract_images(
                         results[r.index] = r
                     if progress:
                         progress(count)
-    wall = time.perf_counter() - t_start
+    wall, cpu = time.perf_counter() - t_start, _cpu_seconds() - cpu_start
     final = [r for r in results if r is not None]
     return ExtractOutput(
-        _arrays(images, final), _summary(images, final, wall, workers, backend, version, described), final
+        _arrays(images, final),
+        _summary(images, final, wall, cpu, workers, backend, version, described),
+        final,
     )
+
+
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its reaped children (the worker processes, once joined)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _arrays(images: ImageSet, results: list[ImageResult]) -> dict[str, np.ndarray]:
@@ -273,6 +283,7 @@ def _summary(
     images: ImageSet,
     results: list[ImageResult],
     wall: float,
+    cpu: float,
     workers: int,
     backend: str,
     version: str,
@@ -303,6 +314,9 @@ def _summary(
         "median_ms_per_image": statistics.median(ms) if ms else None,
         "p90_ms_per_image": float(np.percentile(ms, 90)) if ms else None,
         "wall_s": wall,
+        "cpu_s": cpu,
+        "cores_used": cpu / wall if wall > 0 else None,
+        "cpu_ms_per_image": 1e3 * cpu / len(results) if results else None,
         "images_per_s": len(results) / wall if wall > 0 else None,
         "classes": len(images.class_names),
         "classes_without_rows": [
