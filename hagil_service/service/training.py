@@ -131,18 +131,20 @@ class _Worker:
     def _recv(self, closing: threading.Event) -> tuple[Any, ...]:
         while not self.conn.poll(0.2):
             if not self.process.is_alive():
-                code = self.process.exitcode
-                if closing.is_set():
-                    raise UnavailableError("server shutting down: training stopped, nothing was committed")
-                raise AbortedError(
-                    f"the training worker died (exit code {code}); nothing was committed, resend the request"
-                )
+                raise self._lost(closing)
         try:
             return self.conn.recv()
-        except (EOFError, OSError):
-            raise AbortedError(
-                "lost the training worker; nothing was committed, resend the request"
-            ) from None
+        except (EOFError, OSError):  # the pipe closed: the process is gone or going
+            self.process.join(2)
+            raise self._lost(closing) from None
+
+    def _lost(self, closing: threading.Event) -> HagilError:
+        if closing.is_set():
+            return UnavailableError("server shutting down: training stopped, nothing was committed")
+        return AbortedError(
+            f"the training worker died (exit code {self.process.exitcode}); nothing was committed, "
+            "resend the request"
+        )
 
     def run(
         self, request: TrainRequest, progress: ProgressFn | None, closing: threading.Event
