@@ -412,11 +412,6 @@ class RerunLogger(ServiceObserver):
 
     # --- consumer side (the rerun thread) ---
     def _run(self) -> None:
-        handlers: dict[str, Callable[[Any], None]] = {
-            "predict": self._log_predict,
-            "version": self._log_version,
-            "evaluate": self._log_evaluation,
-        }
         while True:
             item = self._queue.get()
             if item is _STOP:
@@ -426,7 +421,8 @@ class RerunLogger(ServiceObserver):
             payload: Any = item[1]
             try:
                 self.rec.reset_time()
-                handlers[kind](payload)
+                handler: Callable[[Any], None] = getattr(self, f"_log_{kind}")
+                handler(payload)
                 LOGGED.labels(kind).inc()
             except Exception:
                 log.exception("rerun: logging a %s event failed", kind)
@@ -490,7 +486,7 @@ class RerunLogger(ServiceObserver):
             ),
         )
 
-    def _log_evaluation(self, payload: tuple[Any, ...]) -> None:
+    def _log_evaluate(self, payload: tuple[Any, ...]) -> None:
         import rerun as rr
 
         result, tasks = payload
