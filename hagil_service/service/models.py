@@ -50,16 +50,21 @@ class CombiningPredictor:
         self._busy = False
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        item = _Pending(x)
         with self._lock:
-            self._queue.append(item)
-            leader = not self._busy
-            self._busy = True
-        if not leader:
-            item.event.wait()
-            if not item.lead:
-                return self._result(item)
-        while not item.done:
+            if self._busy:
+                item: _Pending | None = _Pending(x)
+                self._queue.append(item)
+            else:
+                self._busy, item = True, None
+        if item is None:  # nobody else here: score our own rows, no queue, no event
+            try:
+                return self._fn(x)
+            finally:
+                self._release()
+        item.event.wait()
+        if not item.lead:
+            return self._result(item)
+        while not item.done:  # we lead: score the queue (our rows among them) in batches
             with self._lock:
                 batch, rows = [], 0
                 while self._queue and (not batch or rows + self._queue[0].rows <= self._max_batch):
@@ -67,13 +72,17 @@ class CombiningPredictor:
                     batch.append(nxt)
                     rows += nxt.rows
             self._run(batch)
+        self._release()
+        return self._result(item)
+
+    def _release(self) -> None:
+        """Hand the lead to the oldest waiter, or go idle."""
         with self._lock:
             if self._queue:
                 self._queue[0].lead = True
                 self._queue[0].event.set()
             else:
                 self._busy = False
-        return self._result(item)
 
     def _run(self, batch: list[_Pending]) -> None:
         try:
@@ -131,8 +140,19 @@ class LoadedVersion:
 
     def scores(self, landmarks: np.ndarray) -> np.ndarray:
         """N x C class scores; rows of concurrent calls go through one forward pass."""
-        lm = validate_landmarks(landmarks, self.dims)[:, :, : self.dims]
-        return self._predict(np.ascontiguousarray(lm))
+        lm = np.asarray(landmarks, dtype=np.float32)
+        if lm.ndim == 2:
+            lm = lm[None]
+        if (
+            lm.ndim != 3
+            or lm.shape[0] == 0
+            or lm.shape[1] != 21
+            or lm.shape[2] not in (2, 3)
+            or lm.shape[2] < self.dims
+        ):
+            validate_landmarks(landmarks, self.dims)  # raises, naming the problem
+        # Values (NaN, infinity) are checked by the learner's feature extractor.
+        return self._predict(np.ascontiguousarray(lm[:, :, : self.dims]))
 
     def top_k(self, scores: np.ndarray, k: int) -> list[TopK]:
         k = max(1, min(k, scores.shape[1]))

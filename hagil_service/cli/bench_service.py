@@ -1,0 +1,319 @@
+"""Service: Predict latency and throughput over loopback gRPC, JPEG vs in-process, p99 while training.
+
+Run from the repository root (the defaults point at ../shared/datasets):
+
+    hagil bench service                   # starts its own server on a free port, temporary data dir
+    hagil bench service --target H:P      # an already running server (teaches model "bench-*")
+
+Figures, all on this machine with the server and the clients sharing its cores:
+- Predict from landmarks, one hand per call, one client: p50 / p99 (target <= 1 ms / <= 5 ms);
+- throughput with 16 concurrent clients (in 4 processes), one hand per call and a batch of 8 hands
+  per call (target >= 2,000 predictions/s, batching allowed);
+- Predict from a 200 x 200 JPEG against the same backend in this process (decode + detect) on the
+  same photos: ratio of the medians (target <= 1.2);
+- Predict p99 while an AddClass trains (landmarks, in the server's training worker) against its p99
+  when idle, measured back to back (target <= 3x).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DEFAULT_LANDMARKS = Path("../shared/datasets/massey_asl_mediapipe/landmarks.npz")
+DEFAULT_IMAGES = Path("../shared/datasets/massey_asl_photos")
+CLASSES = ("a", "b", "c", "d", "l", "o", "v", "w", "y", "5")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--target", help="HOST:PORT of a running server (default: start one)")
+    p.add_argument("--landmarks", type=Path, default=DEFAULT_LANDMARKS, help="landmark dataset .npz")
+    p.add_argument("--images", type=Path, default=DEFAULT_IMAGES, help="<class>/<jpeg> folder (200 x 200)")
+    p.add_argument("--requests", type=int, default=3000, help="calls in each latency run")
+    p.add_argument("--clients", type=int, default=16, help="concurrent clients in the throughput run")
+    p.add_argument("--processes", type=int, default=4, help="client processes they are spread over")
+    p.add_argument("--batch", type=int, default=8, help="hands per call in the batched throughput run")
+    p.add_argument("--seconds", type=float, default=5.0, help="length of each throughput run")
+    p.add_argument("--jpeg-images", type=int, default=60, help="photos in the JPEG comparison (0: skip)")
+    p.add_argument("--train-epochs", type=int, default=400, help="epochs of the AddClass run during Predict")
+    p.add_argument("--skip-training", action="store_true", help="no p99-during-AddClass run")
+    p.add_argument("--json", type=Path, default=None, help="also write the figures here")
+
+
+# ----- server ---------------------------------------------------------------------------------------
+class _Server:
+    """`hagil serve` on a free loopback port with a temporary data dir (or nothing, for --target)."""
+
+    def __init__(self, epochs: int) -> None:
+        self.tmp = tempfile.TemporaryDirectory(prefix="hagil-bench-")
+        root = Path(self.tmp.name)
+        config = root / "hagil.yaml"
+        config.write_text(
+            json.dumps(  # JSON is YAML
+                {
+                    "storage": {"data_dir": str(root / "data")},
+                    "model_defaults": {"strategy_params": {"epochs_first": 30, "epochs_incremental": epochs}},
+                }
+            )
+        )
+        port_file = root / "port.json"
+        self.log = (root / "server.log").open("wb")
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hagil_service.cli.main",
+                "serve",
+                "--config",
+                str(config),
+                "--port",
+                "0",
+                "--port-file",
+                str(port_file),
+                "--log-level",
+                "WARNING",
+            ],
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+        )
+        deadline = time.monotonic() + 180
+        while not port_file.exists():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"bench server did not start; log: {root / 'server.log'}")
+            time.sleep(0.1)
+        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
+
+    def close(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self.log.close()
+        self.tmp.cleanup()
+
+
+# ----- measurements ---------------------------------------------------------------------------------
+def _percentiles(seconds: list[float]) -> dict[str, float]:
+    ms = np.asarray(seconds) * 1000
+    return {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)), "n": len(ms)}
+
+
+def _latencies(stub: Any, requests: list[Any], n: int, stop: threading.Event | None = None) -> list[float]:
+    out = []
+    for i in range(n):
+        if stop is not None and stop.is_set():
+            break
+        t0 = time.perf_counter()
+        stub.Predict(requests[i % len(requests)], timeout=10)
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def _throughput_worker(
+    target: str, threads: int, payloads: list[bytes], start: float, seconds: float, q: Any
+) -> None:
+    """One client process: ``threads`` clients, each with its own channel, calling in a loop."""
+    import grpc
+
+    from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+    from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
+
+    requests = [pb.PredictRequest.FromString(p) for p in payloads]
+    counts = [0] * threads
+    hands = len(requests[0].landmarks.values) // 42
+
+    def client(k: int) -> None:
+        with grpc.insecure_channel(target) as channel:
+            stub = pb_grpc.GestureServiceStub(channel)
+            for r in requests[:5]:
+                stub.Predict(r, timeout=10)
+            while time.time() < start:
+                time.sleep(0.001)
+            i = k
+            while time.time() < start + seconds:
+                stub.Predict(requests[i % len(requests)], timeout=10)
+                counts[k] += 1
+                i += 1
+
+    ts = [threading.Thread(target=client, args=(k,)) for k in range(threads)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    q.put((sum(counts), sum(counts) * hands))
+
+
+def _throughput(
+    target: str, clients: int, processes: int, payloads: list[bytes], seconds: float
+) -> dict[str, float]:
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    processes = max(1, min(processes, clients))
+    share = [clients // processes + (1 if i < clients % processes else 0) for i in range(processes)]
+    start = time.time() + 6.0  # every process has imported grpc and warmed up by then
+    procs = [
+        ctx.Process(target=_throughput_worker, args=(target, n, payloads, start, seconds, q)) for n in share
+    ]
+    for p in procs:
+        p.start()
+    results = [q.get(timeout=seconds + 120) for _ in procs]
+    for p in procs:
+        p.join(30)
+    calls, hands = sum(r[0] for r in results), sum(r[1] for r in results)
+    return {"calls_per_s": calls / seconds, "predictions_per_s": hands / seconds}
+
+
+def _landmark_requests(pb: Any, lm: np.ndarray, model: str, batch: int) -> list[Any]:
+    out = []
+    for i in range(0, len(lm) - batch + 1, batch):
+        chunk = lm[i : i + batch].astype(np.float32)
+        out.append(
+            pb.PredictRequest(
+                model_id=model, landmarks=pb.LandmarkArray(dims=3, values=chunk.ravel().tolist())
+            )
+        )
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import grpc
+
+    from hagil_client import HagilClient
+    from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+    from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
+    from hagil_service.cli.bench import emit
+
+    with np.load(args.landmarks, allow_pickle=False) as z:
+        lm, labels, names, subjects = (
+            z["landmarks"],
+            z["labels"],
+            [str(c) for c in z["class_names"]],
+            z["subjects"],
+        )
+
+    def rows(cls: str, subj: tuple[int, ...], limit: int) -> np.ndarray:
+        return lm[(labels == names.index(cls)) & np.isin(subjects, subj)][:limit]
+
+    server = None if args.target else _Server(args.train_epochs)
+    target = args.target or server.target  # type: ignore[union-attr]
+    model = f"bench-{os.getpid()}"
+    results: dict[str, Any] = {"target": target, "cpus": os.cpu_count()}
+    try:
+        with HagilClient(target, timeout=600) as client:
+            client.wait_until_serving(120)
+            t0 = time.perf_counter()
+            client.add_class({c: rows(c, (1, 2), 30) for c in CLASSES}, model_id=model)
+            results["first_addclass_s"] = time.perf_counter() - t0
+            channel = grpc.insecure_channel(target)
+            stub = pb_grpc.GestureServiceStub(channel)
+            probe = np.concatenate([rows(c, (3, 4, 5), 40) for c in CLASSES])
+            single = _landmark_requests(pb, probe, model, 1)
+
+            # 1. one client, one hand per call
+            _latencies(stub, single, 300)
+            lat = _percentiles(_latencies(stub, single, args.requests))
+            results.update({f"predict_landmarks_1client_{k}": v for k, v in lat.items()})
+
+            # 2. many clients
+            for batch in (1, args.batch):
+                payloads = [r.SerializeToString() for r in _landmark_requests(pb, probe, model, batch)]
+                tp = _throughput(target, args.clients, args.processes, payloads, args.seconds)
+                results[f"throughput_{args.clients}clients_batch{batch}_predictions_per_s"] = tp[
+                    "predictions_per_s"
+                ]
+                results[f"throughput_{args.clients}clients_batch{batch}_calls_per_s"] = tp["calls_per_s"]
+
+            # 3. JPEG: the service against the same backend in this process, on the same photos
+            if args.jpeg_images:
+                results.update(_jpeg(stub, pb, model, args.images, args.jpeg_images))
+
+            # 4. p99 while AddClass trains, against idle p99 measured right before
+            if not args.skip_training:
+                idle = _percentiles(_latencies(stub, single, args.requests))
+                stop = threading.Event()
+                during: list[float] = []
+
+                def probe_loop() -> None:
+                    during.extend(_latencies(stub, single, 10**9, stop))
+
+                training = threading.Event()
+                t = threading.Thread(target=probe_loop)
+
+                def seen(p: Any) -> None:
+                    if p.stage == "training" and p.epoch and not training.is_set():
+                        training.set()
+                        t.start()
+
+                t0 = time.perf_counter()
+                client.add_class(
+                    {"q": rows("q", (1, 2), 30), "k": rows("k", (1, 2), 30)}, model_id=model, on_progress=seen
+                )
+                stop.set()
+                t.join(60)
+                busy = _percentiles(during)
+                results.update(
+                    {
+                        "addclass_seconds": time.perf_counter() - t0,
+                        "predict_idle_p99_ms": idle["p99_ms"],
+                        "predict_idle_p50_ms": idle["p50_ms"],
+                        "predict_during_addclass_p99_ms": busy["p99_ms"],
+                        "predict_during_addclass_p50_ms": busy["p50_ms"],
+                        "predict_during_addclass_n": busy["n"],
+                        "addclass_p99_ratio": busy["p99_ms"] / idle["p99_ms"],
+                    }
+                )
+            channel.close()
+    finally:
+        if server is not None:
+            server.close()
+    emit(results, args.json)
+    return 0
+
+
+def _jpeg(stub: Any, pb: Any, model: str, images: Path, count: int) -> dict[str, float]:
+    from hagil_service.config import BackendSettings
+    from hagil_service.landmarks import decode_image, load_backend
+
+    files = sorted(p for p in images.glob("*/*.jpeg"))
+    files = [files[i] for i in np.linspace(0, len(files) - 1, min(count, len(files))).round().astype(int)]
+    blobs = [f.read_bytes() for f in files]
+    settings = BackendSettings()  # the server's default backend and parameters
+    backend = load_backend(settings.name, settings.params)
+    requests = [
+        pb.PredictRequest(model_id=model, images=[pb.ImageInput(data=b, name=f.name)])
+        for b, f in zip(blobs, files, strict=True)
+    ]
+    local, remote = [], []
+    for r in requests[:5]:
+        stub.Predict(r, timeout=30)
+        backend.detect(decode_image(r.images[0].data))
+    for _round in range(2):  # interleaved rounds, so drift in machine load hits both alike
+        for blob in blobs:
+            t0 = time.perf_counter()
+            backend.detect(decode_image(blob))
+            local.append(time.perf_counter() - t0)
+        for r in requests:
+            t0 = time.perf_counter()
+            stub.Predict(r, timeout=30)
+            remote.append(time.perf_counter() - t0)
+    backend.close()
+    lp, rp = float(np.median(local)) * 1000, float(np.median(remote)) * 1000
+    return {
+        "jpeg_backend_inprocess_p50_ms": lp,
+        "jpeg_predict_p50_ms": rp,
+        "jpeg_ratio": rp / lp,
+        "jpeg_images": len(blobs),
+    }
