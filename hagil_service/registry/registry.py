@@ -185,7 +185,7 @@ class ModelRegistry:
             referenced = self.catalogue.referenced_blobs()
             if dry_run:
                 doomed_versions = set(report.deleted_versions)
-                still = set()
+                still: set[str] = set()
                 for model in self.catalogue.list_models():
                     for v in self.catalogue.list_versions(model.model_id):
                         if (model.model_id, v.version) not in doomed_versions:

@@ -51,11 +51,12 @@ class CombiningPredictor:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         with self._lock:
+            item: _Pending | None = None
             if self._busy:
-                item: _Pending | None = _Pending(x)
+                item = _Pending(x)
                 self._queue.append(item)
             else:
-                self._busy, item = True, None
+                self._busy = True
         if item is None:  # nobody else here: score our own rows, no queue, no event
             try:
                 return self._fn(x)
@@ -66,7 +67,8 @@ class CombiningPredictor:
             return self._result(item)
         while not item.done:  # we lead: score the queue (our rows among them) in batches
             with self._lock:
-                batch, rows = [], 0
+                batch: list[_Pending] = []
+                rows = 0
                 while self._queue and (not batch or rows + self._queue[0].rows <= self._max_batch):
                     nxt = self._queue.pop(0)
                     batch.append(nxt)
