@@ -28,18 +28,25 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".webp", ".bmp")
 
 
 # ----- inputs ---------------------------------------------------------------------------------------
-def image_files(folder: Path, limit: int | None = None) -> list[Path]:
+def image_files(folder: Path, limit: int | None = None, pattern: str | None = None) -> list[Path]:
+    """Image files of ``folder`` in name order, only those matching ``pattern`` (a glob) when given."""
     if not folder.is_dir():
         raise SystemExit(f"not a folder: {folder}")
-    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    files = sorted(
+        p
+        for p in folder.iterdir()
+        if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and (pattern is None or p.match(pattern))
+    )
     return files[:limit] if limit else files
 
 
-def class_folders(root: Path, names: Sequence[str] | None = None) -> dict[str, Path]:
+def class_folders(
+    root: Path, names: Sequence[str] | None = None, pattern: str | None = None
+) -> dict[str, Path]:
     """Sub-folders of ``root`` that hold images, by class name (only ``names`` when given)."""
     if not root.is_dir():
         raise SystemExit(f"not a folder: {root}")
-    found = {p.name: p for p in sorted(root.iterdir()) if p.is_dir() and image_files(p)}
+    found = {p.name: p for p in sorted(root.iterdir()) if p.is_dir() and image_files(p, pattern=pattern)}
     if names:
         missing = [n for n in names if n not in found]
         if missing:
@@ -208,11 +215,12 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
     elif args.images:
         if len(args.images) == len(names):
             classes = {
-                n: Samples(images=image_files(d, args.limit)) for n, d in zip(names, args.images, strict=True)
+                n: Samples(images=image_files(d, args.limit, args.glob))
+                for n, d in zip(names, args.images, strict=True)
             }
         elif len(args.images) == 1:
-            folders = class_folders(args.images[0], names)
-            classes = {n: Samples(images=image_files(d, args.limit)) for n, d in folders.items()}
+            folders = class_folders(args.images[0], names, args.glob)
+            classes = {n: Samples(images=image_files(d, args.limit, args.glob)) for n, d in folders.items()}
         else:
             raise SystemExit("add-class: pair each --name with one --images DIR, or give one --images ROOT")
         empty = [n for n, s in classes.items() if not s.images]
@@ -253,8 +261,8 @@ def cmd_evaluate(client: HagilClient, args: argparse.Namespace) -> int:
     if bool(args.images) == bool(args.landmarks):
         raise SystemExit("evaluate: give --images ROOT or --landmarks F.npz")
     if args.images:
-        folders = class_folders(args.images, args.name or None)
-        samples: dict[str, Any] = {n: image_files(d, args.limit) for n, d in folders.items()}
+        folders = class_folders(args.images, args.name or None, args.glob)
+        samples: dict[str, Any] = {n: image_files(d, args.limit, args.glob) for n, d in folders.items()}
     else:
         samples = dict(npz_classes(args.landmarks, args.name or None, args.limit))
     result = client.evaluate(samples, model_id=args.model, version=args.version)
@@ -372,6 +380,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--landmarks", type=Path, help=".npz dataset (landmarks, labels, class_names)")
     p.add_argument("--limit", type=int, help="at most this many images / rows per class")
+    p.add_argument("--glob", help="only image files whose name matches this pattern, e.g. 'hand[12]_*'")
     p.add_argument("--holdout", type=float, help="share of samples held out to measure accuracy")
     p.add_argument("--base-model", help="create the model from this existing model")
     p.add_argument("--base-version", type=int, default=0)
@@ -383,6 +392,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--landmarks", type=Path, help=".npz dataset (landmarks, labels, class_names)")
     p.add_argument("--name", action="append", help="only these classes")
     p.add_argument("--limit", type=int, help="at most this many images / rows per class")
+    p.add_argument("--glob", help="only image files whose name matches this pattern, e.g. 'hand5_*'")
     p.add_argument("--version", type=int, default=0)
 
     command("models", cmd_models, "list the models")
