@@ -40,6 +40,11 @@ def image_files(folder: Path, limit: int | None = None, pattern: str | None = No
     return files[:limit] if limit else files
 
 
+def has_class_folders(root: Path) -> bool:
+    """Whether ``root`` is a ROOT of class folders (a sub-folder holds images) rather than one class."""
+    return root.is_dir() and any(p.is_dir() and image_files(p) for p in root.iterdir())
+
+
 def class_folders(
     root: Path, names: Sequence[str] | None = None, pattern: str | None = None
 ) -> dict[str, Path]:
@@ -213,14 +218,14 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
             raise SystemExit("add-class: give --images or --landmarks, not both")
         classes = {n: Samples(landmarks=a) for n, a in npz_classes(args.landmarks, names, args.limit).items()}
     elif args.images:
-        if len(args.images) == len(names):
+        if len(args.images) == 1 and has_class_folders(args.images[0]):  # ROOT/<class>/<images>
+            folders = class_folders(args.images[0], names, args.glob)
+            classes = {n: Samples(images=image_files(d, args.limit, args.glob)) for n, d in folders.items()}
+        elif len(args.images) == len(names):  # --name N --images DIR pairs
             classes = {
                 n: Samples(images=image_files(d, args.limit, args.glob))
                 for n, d in zip(names, args.images, strict=True)
             }
-        elif len(args.images) == 1:
-            folders = class_folders(args.images[0], names, args.glob)
-            classes = {n: Samples(images=image_files(d, args.limit, args.glob)) for n, d in folders.items()}
         else:
             raise SystemExit("add-class: pair each --name with one --images DIR, or give one --images ROOT")
         empty = [n for n, s in classes.items() if not s.images]
