@@ -28,6 +28,7 @@ from pydantic_settings import (
 from hagil_service.errors import InvalidInputError
 from hagil_service.features import DEFAULT_FEATURES
 from hagil_service.registry.types import RetentionPolicy, validate_model_id
+from hagil_service.security.settings import SecuritySettings
 
 _CONFIG_FILE: contextvars.ContextVar[Path | None] = contextvars.ContextVar("hagil_config_file", default=None)
 MiB = 1024 * 1024
@@ -106,6 +107,11 @@ class LimitsSettings(_Section):
     max_classes_per_model: int = Field(1000, ge=1)
     max_queue_per_model: int = Field(16, ge=1, description="AddClass jobs waiting or running per model")
     max_concurrent_rpcs: int | None = Field(None, ge=1, description="beyond this, RESOURCE_EXHAUSTED")
+    max_models: int = Field(1000, ge=1, description="models one server holds; AddClass creating more fails")
+    max_jobs_per_server: int = Field(
+        64, ge=1, description="AddClass jobs queued or running on the server (each holds its samples)"
+    )
+    max_note_chars: int = Field(4096, ge=0, description="length of an AddClass or Rollback note")
 
 
 class RerunSettings(_Section):
@@ -145,6 +151,7 @@ class HagilSettings(BaseSettings):
     prediction: PredictionSettings = Field(default_factory=PredictionSettings)
     limits: LimitsSettings = Field(default_factory=LimitsSettings)
     observability: ObservabilitySettings = Field(default_factory=ObservabilitySettings)
+    security: SecuritySettings = Field(default_factory=SecuritySettings)
     log_level: str = "INFO"
 
     @model_validator(mode="after")

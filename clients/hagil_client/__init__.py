@@ -1,5 +1,6 @@
 """Python client of the hagil-service gRPC API (``hagil.v1.GestureService``)."""
 
+from hagil_client.auth import bearer, tls_credentials
 from hagil_client.client import DEFAULT_TARGET, NO_RETRY, HagilClient, RetryPolicy, Samples
 from hagil_client.errors import (
     AbortedError,
@@ -11,7 +12,9 @@ from hagil_client.errors import (
     InternalError,
     InvalidArgumentError,
     NotFoundError,
+    PermissionDeniedError,
     ResourceExhaustedError,
+    UnauthenticatedError,
     UnavailableError,
 )
 from hagil_client.types import (
@@ -48,12 +51,16 @@ __all__ = [
     "InvalidArgumentError",
     "ModelInfo",
     "NotFoundError",
+    "PermissionDeniedError",
     "Prediction",
     "Progress",
     "ResourceExhaustedError",
     "RetryPolicy",
     "Samples",
     "TaskMetrics",
+    "UnauthenticatedError",
     "UnavailableError",
     "VersionInfo",
+    "bearer",
+    "tls_credentials",
 ]

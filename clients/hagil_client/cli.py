@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from hagil_client.auth import bearer, tls_credentials, token_from
 from hagil_client.client import DEFAULT_MODEL, HagilClient, Samples
 from hagil_client.errors import HagilRpcError
 from hagil_client.types import Evaluation, Prediction, Progress, VersionInfo
@@ -355,6 +356,17 @@ def _common(p: argparse.ArgumentParser, suppress: bool) -> None:
         "--json", action="store_true", default=d if suppress else False, help="machine-readable output"
     )
     p.add_argument("--timeout", type=float, default=d if suppress else None, help="seconds per call")
+    p.add_argument(
+        "--token-file",
+        type=Path,
+        default=d if suppress else None,
+        help="file holding the bearer token (default: $HAGIL_TOKEN; never pass a token as an argument)",
+    )
+    p.add_argument(
+        "--tls-ca", type=Path, default=d if suppress else None, help="use TLS, trusting this CA (PEM)"
+    )
+    p.add_argument("--tls-cert", type=Path, default=d if suppress else None, help="client cert (mTLS)")
+    p.add_argument("--tls-key", type=Path, default=d if suppress else None, help="client key (mTLS)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -420,8 +432,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    token = token_from(args.token_file)
+    tls = args.tls_ca or args.tls_cert
     try:
-        with HagilClient(args.target, timeout=args.timeout or 30.0) as client:
+        credentials = tls_credentials(args.tls_ca, args.tls_cert, args.tls_key) if tls else None
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"hagil client: TLS: {exc}") from None
+    try:
+        with HagilClient(
+            args.target,
+            timeout=args.timeout or 30.0,
+            credentials=credentials,
+            metadata=bearer(token) if token else (),
+        ) as client:
             return int(args.client_func(client, args))
     except HagilRpcError as exc:
         print(f"hagil client {args.client_command}: {exc}", file=sys.stderr)

@@ -60,6 +60,18 @@ class InternalError(HagilRpcError):
     code = grpc.StatusCode.INTERNAL
 
 
+class UnauthenticatedError(HagilRpcError):
+    """No, malformed or unknown credentials."""
+
+    code = grpc.StatusCode.UNAUTHENTICATED
+
+
+class PermissionDeniedError(HagilRpcError):
+    """Valid credentials without the role, or the model scope, the call needs."""
+
+    code = grpc.StatusCode.PERMISSION_DENIED
+
+
 class CancelledError(HagilRpcError):
     code = grpc.StatusCode.CANCELLED
 
@@ -78,6 +90,8 @@ _BY_CODE: dict[grpc.StatusCode, type[HagilRpcError]] = {
         DataLossError,
         InternalError,
         CancelledError,
+        UnauthenticatedError,
+        PermissionDeniedError,
     )
 }
 

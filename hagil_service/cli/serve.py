@@ -24,6 +24,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data-dir", type=Path, help="registry directory (config: storage.data_dir)")
     p.add_argument("--port-file", type=Path, help="once serving, write {host, port, pid} as JSON here")
     p.add_argument("--log-level", help="DEBUG, INFO, WARNING (config: log_level)")
+    p.add_argument(
+        "--allow-insecure-no-auth",
+        action="store_true",
+        default=None,
+        help="listen on a non-loopback address without tokens or mutual TLS (anyone on the network may "
+        "teach); config: security.allow_insecure_no_auth. See docs/SECURITY.md",
+    )
     o = p.add_argument_group("observability")
     o.add_argument(
         "--metrics-port", type=int, help="serve Prometheus /metrics on this port, 0 for any free one "
@@ -48,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
         storage={"data_dir": args.data_dir},
         log_level=args.log_level,
         observability={"metrics_port": args.metrics_port, "rerun": _rerun_overrides(args)},
+        security={"allow_insecure_no_auth": args.allow_insecure_no_auth},
     )
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
+from hagil_service.registry.faults import fault_point, storage_errors
 from hagil_service.registry.sqlite import SQLiteCatalogue
 from hagil_service.registry.storage import BlobStore, Catalogue, LocalBlobStore, content_hash
 from hagil_service.registry.types import (
@@ -82,8 +83,10 @@ class ModelRegistry:
         validate_model_id(model_id)
         if LEARNER not in artifacts:
             raise InvalidInputError(f"a version needs a {LEARNER!r} artifact")
-        hashes = {name: self.blobs.put(bytes(data)) for name, data in artifacts.items()}
-        with self._gc_lock:  # gc in this process must not take the fresh files for orphans
+        with storage_errors(f"committing a version of {model_id!r}"):
+            hashes = {name: self.blobs.put(bytes(data)) for name, data in artifacts.items()}
+            fault_point("commit.after_blobs")
+        with self._gc_lock, storage_errors(f"committing a version of {model_id!r}"):
             return self.catalogue.insert_version(
                 model_id,
                 meta,
@@ -116,7 +119,7 @@ class ModelRegistry:
                 "extra": {"rolled_back_from": model.current_version},
             }
         )
-        with self._gc_lock:
+        with self._gc_lock, storage_errors(f"rolling back {model_id!r}"):
             return self.catalogue.insert_version(
                 model_id,
                 meta,

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from hagil_service.errors import FailedPreconditionError
+from hagil_service.registry.faults import fault_point
 from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
 
@@ -136,6 +137,7 @@ class SQLiteCatalogue(Catalogue):
                 "UPDATE models SET current_version = ?, next_version = ?, updated_at = ? WHERE model_id = ?",
                 (number, number + 1, created_at, model_id),
             )
+            fault_point("catalogue.commit")
             return record
 
     def delete_versions(self, model_id: str, versions: list[int]) -> None:

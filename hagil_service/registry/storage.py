@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from hagil_service.errors import FailedPreconditionError, HagilError, NotFoundError
+from hagil_service.registry.faults import fault_point
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
 
 HASH_PREFIX = "sha256:"
@@ -124,6 +125,7 @@ class LocalBlobStore(BlobStore):
             return digest
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.tmp / f"{uuid.uuid4().hex}.part"
+        fault_point("blob.write")
         with open(tmp, "wb") as f:
             f.write(data)
             f.flush()

@@ -13,10 +13,16 @@ import grpc
 
 from hagil_service.config import HagilSettings
 from hagil_service.observability.service import metrics_interceptor
+from hagil_service.security.auth import auth_interceptor
+from hagil_service.service.limits import deadline_interceptor
 
 InterceptorFactory = Callable[[HagilSettings], "grpc.ServerInterceptor | None"]
 
-INTERCEPTOR_FACTORIES: list[InterceptorFactory] = [metrics_interceptor]
+INTERCEPTOR_FACTORIES: list[InterceptorFactory] = [
+    metrics_interceptor,
+    auth_interceptor,
+    deadline_interceptor,
+]
 """Factories called once per server; one that returns None adds nothing (e.g. feature turned off)."""
 
 

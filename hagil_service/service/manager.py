@@ -42,6 +42,7 @@ from hagil_service.service.errors import UnavailableError
 from hagil_service.service.evaluation import EvaluationResult, holdout_figures, score_predictions
 from hagil_service.service.holdout import HoldoutSet, holdout_from_bytes, holdout_to_bytes, split_holdout
 from hagil_service.service.jobs import Job
+from hagil_service.service.limits import admit_job, check_note
 from hagil_service.service.models import LoadedVersion
 from hagil_service.service.streams import PredictStream
 from hagil_service.service.training import TrainingExecutor, TrainRequest, make_executor
@@ -447,6 +448,7 @@ class ModelManager:
     def rollback(self, model_id: str, version: int, note: str = "") -> VersionRecord:
         """Make ``version`` current again (as a new version); loaded before anything is committed."""
         self._require("ready")
+        check_note(self.settings.limits, note)
         slot = self._slot(model_id)
         with slot.lock:
             target = self.registry.get(model_id, version)
@@ -499,7 +501,7 @@ class ModelManager:
                     f"(limit {self.settings.limits.max_queue_per_model}); try again later"
                 )
             job = Job(spec)
-            slot.queue.append(job)
+            admit_job(self, slot, job)  # server-wide limits (models, jobs), then queued
             job.emit("queued", queue_position=len(slot.queue) - 1)
             if slot.worker is None:
                 slot.worker = threading.Thread(

@@ -22,6 +22,8 @@ from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError
 from hagil_service.observability.service import Observability
+from hagil_service.security.exposure import check_exposure
+from hagil_service.security.tls import server_credentials
 from hagil_service.service.interceptors import default_interceptors
 from hagil_service.service.manager import ModelManager
 from hagil_service.service.servicer import SERVICE_NAME, GestureServicer
@@ -41,7 +43,7 @@ class HagilServer:
     """Owns the grpc.Server and the ModelManager; ``start`` then ``wait``/``stop``.
 
     ``interceptors`` default to ``default_interceptors(settings)``; ``credentials`` (TLS) default to
-    an insecure port.
+    those of ``settings.security.tls``, an insecure port when it names no certificate.
     """
 
     def __init__(
@@ -55,7 +57,9 @@ class HagilServer:
         self.manager = manager or ModelManager(settings)
         self.observability = Observability(settings, self.manager)  # /metrics, Rerun (off by default)
         self.interceptors = list(default_interceptors(settings) if interceptors is None else interceptors)
-        self.credentials = credentials
+        self.credentials = (
+            credentials if credentials is not None else server_credentials(settings.security.tls)
+        )
         self.health = health.HealthServicer(
             experimental_non_blocking=True,
             experimental_thread_pool=futures.ThreadPoolExecutor(
@@ -88,6 +92,7 @@ class HagilServer:
             reflection.enable_server_reflection(
                 (SERVICE_NAME, health.SERVICE_NAME, reflection.SERVICE_NAME), server
             )
+        check_exposure(s.host, self.settings.security)  # no unauthenticated non-loopback listener
         address = _address(s.host, s.port)
         try:
             if self.credentials is not None:

@@ -1,0 +1,101 @@
+"""Storage failures of the registry's write path: clear errors, and fault points to test them.
+
+``storage_errors`` turns what the OS or SQLite raise while a commit writes (disk full, read-only or
+vanished data directory, I/O errors) into errors with a status code and a message saying that
+nothing was committed: RESOURCE_EXHAUSTED when the disk is full, FAILED_PRECONDITION otherwise.
+The version that was current stays current and keeps serving.
+
+``fault_point`` marks places on the write path where tests inject failures or delays. It does
+nothing unless the ``HAGIL_FAULTS`` environment variable (or ``set_faults``) configures it, as
+``point=action[,point=action...]`` with ``action`` one of ``sleep:SECONDS``, ``enospc``, ``erofs``,
+``eio``. Points: ``blob.write`` (before a file is written), ``commit.after_blobs`` (files written,
+catalogue not yet touched), ``catalogue.commit`` (inside the catalogue transaction, just before
+COMMIT). A reached point prints ``hagil-fault: POINT ACTION`` on stderr, so a test driving a server
+process knows where it is. Never set ``HAGIL_FAULTS`` in production.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import sqlite3
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from hagil_service.errors import FailedPreconditionError, InvalidInputError, ResourceExhaustedError
+
+POINTS = ("blob.write", "commit.after_blobs", "catalogue.commit")
+_ERRNO = {"enospc": errno.ENOSPC, "erofs": errno.EROFS, "eio": errno.EIO}
+_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+_SQLITE_FULL = 13
+
+
+class StorageFullError(ResourceExhaustedError):
+    """The registry's disk (or quota) is full; nothing was committed."""
+
+
+class StorageUnavailableError(FailedPreconditionError):
+    """The registry's storage cannot be written (read-only, missing, I/O error); nothing was committed."""
+
+
+def parse_faults(spec: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        point, sep, action = item.partition("=")
+        if not sep or point not in POINTS:
+            raise InvalidInputError(f"HAGIL_FAULTS: {item!r} is not POINT=ACTION with POINT in {POINTS}")
+        if action not in _ERRNO and not action.startswith("sleep:"):
+            raise InvalidInputError(f"HAGIL_FAULTS: unknown action {action!r}")
+        if action.startswith("sleep:"):
+            float(action[6:])
+        out[point] = action
+    return out
+
+
+_faults: dict[str, str] = parse_faults(os.environ.get("HAGIL_FAULTS", ""))
+
+
+def set_faults(spec: str | dict[str, str] | None) -> None:
+    """Configure fault points in this process (tests); None or "" turns them all off."""
+    global _faults
+    _faults = parse_faults(spec) if isinstance(spec, str) else dict(spec or {})
+
+
+def fault_point(name: str) -> None:
+    """Inject the configured fault at ``name`` (a no-op unless configured)."""
+    if not _faults:
+        return
+    action = _faults.get(name)
+    if action is None:
+        return
+    print(f"hagil-fault: {name} {action}", file=sys.stderr, flush=True)
+    if action.startswith("sleep:"):
+        time.sleep(float(action[6:]))
+        return
+    code = _ERRNO[action]
+    raise OSError(code, f"{os.strerror(code)} (injected at {name})")
+
+
+def _describe(exc: BaseException) -> tuple[bool, str]:
+    """(disk full?, what happened) for an OS or SQLite error."""
+    if isinstance(exc, OSError):
+        full = exc.errno in _FULL_ERRNOS
+        where = f" ({exc.filename})" if exc.filename else ""
+        return full, f"{exc.strerror or exc}{where}"
+    code = getattr(exc, "sqlite_errorcode", None)
+    text = str(exc)
+    return code == _SQLITE_FULL or "disk is full" in text, f"catalogue: {text}"
+
+
+@contextmanager
+def storage_errors(action: str) -> Iterator[None]:
+    """Re-raise storage failures inside the block as StorageFullError / StorageUnavailableError."""
+    try:
+        yield
+    except (OSError, sqlite3.OperationalError) as exc:
+        full, what = _describe(exc)
+        cls = StorageFullError if full else StorageUnavailableError
+        kind = "the registry's storage is full" if full else "the registry's storage cannot be written"
+        raise cls(f"{action} failed, nothing was committed: {kind}: {what}") from exc
