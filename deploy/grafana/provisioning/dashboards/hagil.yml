@@ -1,0 +1,11 @@
+# Loads the dashboards of deploy/grafana/dashboards (mounted at /var/lib/grafana/dashboards).
+apiVersion: 1
+providers:
+  - name: hagil
+    folder: hagil-service
+    type: file
+    disableDeletion: true
+    allowUiUpdates: false
+    options:
+      path: /var/lib/grafana/dashboards
+      foldersFromFilesStructure: false

@@ -1,0 +1,77 @@
+# hagil-service with Prometheus and Grafana (and, optionally, the Rerun web viewer).
+#
+#   docker compose up --build                      # gRPC :50051, /metrics :9464, Prometheus :9090, Grafana :3000
+#   HAGIL_RERUN_MODE=connect docker compose --profile rerun up --build
+#                                                  # + Rerun web viewer on :9091 (its gRPC on :9876)
+#
+# Grafana opens the provisioned "hagil-service" dashboard anonymously (admin password: $GRAFANA_ADMIN_PASSWORD,
+# default "admin"). See docs/OBSERVABILITY.md. Not run in this repository's CI: it has no Docker engine.
+services:
+  hagil:
+    build: .
+    image: hagil-service:latest
+    environment:
+      HAGIL_SERVER__HOST: 0.0.0.0
+      HAGIL_SERVER__PORT: "50051"
+      HAGIL_STORAGE__DATA_DIR: /data
+      HAGIL_OBSERVABILITY__METRICS_PORT: "9464"
+      HAGIL_OBSERVABILITY__RERUN__MODE: ${HAGIL_RERUN_MODE:-off}
+      HAGIL_OBSERVABILITY__RERUN__URL: rerun+http://rerun:9876/proxy
+    command: ["hagil", "serve"]
+    ports:
+      - "50051:50051"
+      - "9464:9464"
+    volumes:
+      - hagil-data:/data
+    stop_grace_period: 30s
+    restart: unless-stopped
+
+  prometheus:
+    image: prom/prometheus:v2.53.0
+    command:
+      - --config.file=/etc/prometheus/prometheus.yml
+      - --storage.tsdb.path=/prometheus
+      - --storage.tsdb.retention.time=15d
+    volumes:
+      - ./deploy/prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - ./deploy/prometheus/alerts.yml:/etc/prometheus/alerts.yml:ro
+      - prometheus-data:/prometheus
+    ports:
+      - "9090:9090"
+    depends_on:
+      - hagil
+    restart: unless-stopped
+
+  grafana:
+    image: grafana/grafana:11.1.0
+    environment:
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
+      GF_AUTH_ANONYMOUS_ENABLED: "true"
+      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/hagil-service.json
+      GF_ANALYTICS_REPORTING_ENABLED: "false"
+    volumes:
+      - ./deploy/grafana/provisioning:/etc/grafana/provisioning:ro
+      - ./deploy/grafana/dashboards:/var/lib/grafana/dashboards:ro
+      - grafana-data:/var/lib/grafana
+    ports:
+      - "3000:3000"
+    depends_on:
+      - prometheus
+    restart: unless-stopped
+
+  # The Rerun viewer of rerun-sdk (already in the service's image), served to the browser; the service
+  # streams to it when HAGIL_RERUN_MODE=connect. Only with `--profile rerun`.
+  rerun:
+    image: hagil-service:latest
+    profiles: ["rerun"]
+    command: ["rerun", "--serve-web", "--bind", "0.0.0.0", "--port", "9876", "--web-viewer-port", "9090"]
+    ports:
+      - "9091:9090"
+      - "9876:9876"
+    restart: unless-stopped
+
+volumes:
+  hagil-data:
+  prometheus-data:
+  grafana-data:
