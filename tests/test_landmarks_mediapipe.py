@@ -229,3 +229,16 @@ def test_bad_input_and_bad_models_are_named(backend, tmp_path):
     junk.write_bytes(b"not a model" * 100)
     with pytest.raises(InvalidInputError, match="cannot load mediapipe model"):
         load_backend("mediapipe", {"model_path": str(junk)})
+
+
+def test_a_backend_nobody_closes_is_collected_and_its_landmarkers_closed():
+    import gc
+    import weakref
+
+    b = load_backend("mediapipe")
+    b.detect(np.zeros((64, 64, 3), np.uint8))
+    pool, ref = b.pool, weakref.ref(b)
+    del b
+    gc.collect()
+    assert ref() is None  # nothing (pool factory, finalizer, exit hook) keeps it alive
+    assert pool.size == 0

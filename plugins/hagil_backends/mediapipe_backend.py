@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import functools
 import hashlib
 import importlib.resources
 import os
@@ -138,18 +139,25 @@ class MediaPipeBackend(LandmarkBackend):
             ) from None
         self.model_path = path
         self.version = f"mediapipe-{mp.__version__}/{path.name}:{sha[:12]}"
-        try:  # build one now: a bad model fails here, not on the first request
-            first = self.create_landmarker(vision.RunningMode.IMAGE)
-        except (ValueError, RuntimeError) as exc:
-            raise InvalidInputError(f"cannot load mediapipe model {str(path)!r}: {exc}") from None
+        # The pool's factory and the finalizer must not refer to self, or self could never be collected.
+        self._options = _Options(
+            self._model,
+            p.num_hands,
+            p.min_detection_confidence,
+            p.min_presence_confidence,
+            p.min_tracking_confidence,
+        )
         self._pool: InstancePool[vision.HandLandmarker] = InstancePool(
-            lambda: self.create_landmarker(vision.RunningMode.IMAGE),
+            functools.partial(_new_landmarker, self._options, vision.RunningMode.IMAGE),
             max_size=p.max_instances,
             closer=_close_landmarker,
             timeout_s=p.acquire_timeout_s,
             name="mediapipe landmarker pool",
         )
-        self._pool.put_new(first)
+        try:  # build one now: a bad model fails here, not on the first request
+            self._pool.put_new(self.create_landmarker(vision.RunningMode.IMAGE))
+        except (ValueError, RuntimeError) as exc:
+            raise InvalidInputError(f"cannot load mediapipe model {str(path)!r}: {exc}") from None
         self._streams: OrderedDict[str, _Stream] = OrderedDict()
         self._streams_lock = threading.Lock()
         self._closed = False
@@ -159,16 +167,7 @@ class MediaPipeBackend(LandmarkBackend):
     # -- construction -------------------------------------------------------------------------
     def create_landmarker(self, mode: vision.RunningMode) -> vision.HandLandmarker:
         """A new landmarker with this backend's model and options (the caller owns and closes it)."""
-        p = self._p
-        options = vision.HandLandmarkerOptions(
-            base_options=BaseOptions(model_asset_buffer=self._model),
-            running_mode=mode,
-            num_hands=p.num_hands,
-            min_hand_detection_confidence=p.min_detection_confidence,
-            min_hand_presence_confidence=p.min_presence_confidence,
-            min_tracking_confidence=p.min_tracking_confidence,
-        )
-        return vision.HandLandmarker.create_from_options(options)
+        return _new_landmarker(self._options, mode)
 
     def plan_input(self, image: np.ndarray, padding: float) -> InputTransform:
         """How ``image`` is scaled and padded before MediaPipe sees it."""
@@ -294,6 +293,27 @@ class MediaPipeBackend(LandmarkBackend):
         out = super().describe()
         out["model_path"] = str(self.model_path)
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Options:
+    model: bytes
+    num_hands: int
+    min_detection_confidence: float
+    min_presence_confidence: float
+    min_tracking_confidence: float
+
+
+def _new_landmarker(o: _Options, mode: vision.RunningMode) -> vision.HandLandmarker:
+    options = vision.HandLandmarkerOptions(
+        base_options=BaseOptions(model_asset_buffer=o.model),
+        running_mode=mode,
+        num_hands=o.num_hands,
+        min_hand_detection_confidence=o.min_detection_confidence,
+        min_hand_presence_confidence=o.min_presence_confidence,
+        min_tracking_confidence=o.min_tracking_confidence,
+    )
+    return vision.HandLandmarker.create_from_options(options)
 
 
 def _to_detections(result: vision.HandLandmarkerResult, t: InputTransform) -> list[HandDetection]:
