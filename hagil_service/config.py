@@ -82,7 +82,7 @@ class TrainingSettings(_Section):
     isolation: Literal["process", "thread"] = Field(
         "process", description="'process': train in worker processes, so serving keeps its CPU and GIL"
     )
-    workers: int = Field(1, ge=1, description="jobs (of different models) that train at the same time")
+    workers: int = Field(2, ge=1, description="jobs (of different models) that train at the same time")
     torch_threads: int = Field(1, ge=1, description="torch threads per training worker")
     nice: int = Field(10, ge=0, le=19, description="CPU niceness of training workers (process isolation)")
     holdout_fraction: float = Field(
