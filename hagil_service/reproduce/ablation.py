@@ -1,0 +1,58 @@
+"""Strategy ablation: Joint, HAGIL, iCaRL without distillation / NEM, with Raw features, and LwF."""
+
+from __future__ import annotations
+
+from hagil_service.reproduce.base import (
+    MASSEY,
+    DatasetInfo,
+    Experiment,
+    ExperimentOutput,
+    RenderContext,
+    Settings,
+    Variant,
+    incremental,
+    learner,
+)
+from hagil_service.reproduce.common import incremental_rows, write_outputs
+from hagil_service.reproduce.report import accuracy_per_task_figure
+
+
+class Ablation(Experiment):
+    name = "ablation"
+    title = "Strategy ablation (2 classes, then one class per task; 5 exemplars; 15 incremental epochs)"
+    paper_ref = "Table 'HAGIL ablation study' (UniPd+HandGest, 38 classes, 10 runs)"
+
+    def variants(self, s: Settings, info: dict[str, DatasetInfo]) -> list[Variant]:
+        rows = [
+            ("Joint", learner("joint"), "94.29 ± 4.48", ""),
+            ("HAGIL", learner("icarl"), "93.04 ± 5.25", ""),
+            ("iCaRL -kdl", learner("icarl", params={"distillation": False}), "92.52 ± 4.85", ""),
+            (
+                "iCaRL -kdl-NEM",
+                learner("icarl", params={"distillation": False, "nem": False}),
+                "91.23 ± 5.87",
+                "",
+            ),
+            ("iCaRL -NEM", learner("icarl", params={"nem": False}), None, "not in the paper"),
+            ("iCaRL Raw", learner("icarl", features="Raw"), "86.05 ± 7.04", ""),
+            ("LwF", learner("lwf", params={"ce_scope": "all"}), "16.09 ± 19.59", "CE over all classes"),
+            (
+                "LwF (FACIL)",
+                learner("lwf", params={"ce_scope": "task"}),
+                "16.09 ± 19.59",
+                "CE over the task's head",
+            ),
+        ]
+        return [
+            Variant(label, MASSEY, incremental(s, MASSEY, lc), paper=p, note=n) for label, lc, p, n in rows
+        ]
+
+    def render(self, ctx: RenderContext, variants: list[Variant]) -> ExperimentOutput:
+        fig = accuracy_per_task_figure(
+            ctx.out / "ablation.png", [("ablation", [(v.label, ctx.result(v)) for v in variants])], self.title
+        )
+        by = {v.label: ctx.result(v) for v in variants}
+        headline = "final A_T: " + ", ".join(f"{k} {r['final_accuracy']['mean']:.2f}" for k, r in by.items())
+        return write_outputs(
+            self, ctx, variants, incremental_rows(ctx, variants, True), [fig], headline=headline
+        )

@@ -1,0 +1,177 @@
+"""The reproduction suite: which experiments exist, and running a selection of them end to end."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from hagil_service.data import LandmarkDataset, load_dataset
+from hagil_service.errors import InvalidInputError
+from hagil_service.experiments.runner import ExperimentResult
+from hagil_service.reproduce.ablation import Ablation
+from hagil_service.reproduce.architecture import Architecture
+from hagil_service.reproduce.asl import AslAlphabet
+from hagil_service.reproduce.base import (
+    DATASET_DIRS,
+    PHOTOS,
+    DatasetInfo,
+    Experiment,
+    ExperimentOutput,
+    RenderContext,
+    Settings,
+)
+from hagil_service.reproduce.epochs import Epochs
+from hagil_service.reproduce.exemplars import Exemplars
+from hagil_service.reproduce.features import Features
+from hagil_service.reproduce.regularisation import Regularisation
+from hagil_service.reproduce.runner import (
+    planned_runs,
+    result_from_json,
+    result_to_json,
+    run_variants,
+    total_tasks,
+    write_json,
+)
+from hagil_service.reproduce.timing import ExecutionTimes
+
+EXPERIMENTS: dict[str, type[Experiment]] = {
+    cls.name: cls
+    for cls in (
+        Features,
+        Regularisation,
+        Architecture,
+        Exemplars,
+        Epochs,
+        Ablation,
+        AslAlphabet,
+        ExecutionTimes,
+    )
+}
+DEFAULT_DATASETS_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
+CACHE_DIR = ".cache"
+
+
+def machine_description() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()}-core CPU ({model}), torch {torch.__version__.split('+')[0]}"
+
+
+def dataset_paths(datasets_dir: Path, overrides: dict[str, Path] | None = None) -> dict[str, Path]:
+    paths = {role: datasets_dir / name for role, name in DATASET_DIRS.items()}
+    paths.update(overrides or {})
+    return paths
+
+
+@dataclass
+class SuiteResult:
+    outputs: list[ExperimentOutput]
+    wall_seconds: float
+    out: Path
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def run_suite(
+    settings: Settings,
+    only: list[str] | None = None,
+    datasets_dir: Path = DEFAULT_DATASETS_DIR,
+    overrides: dict[str, Path] | None = None,
+    out: Path = Path("docs/results"),
+    command: str = "hagil reproduce",
+    resume: bool = False,
+    show_progress: bool = True,
+) -> SuiteResult:
+    """Run the selected experiments (all by default) and write their JSON, markdown and figures to ``out``."""
+    start = time.perf_counter()
+    names = only or list(EXPERIMENTS)
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if unknown:
+        raise InvalidInputError(
+            f"unknown experiment(s) {', '.join(unknown)}; known: {', '.join(EXPERIMENTS)}"
+        )
+    experiments = [EXPERIMENTS[n]() for n in EXPERIMENTS if n in names]
+    paths = dataset_paths(datasets_dir, overrides)
+    out.mkdir(parents=True, exist_ok=True)
+
+    roles = {r for e in experiments for r in e.roles if r != PHOTOS}
+    datasets: dict[str, LandmarkDataset] = {}
+    for role in sorted(roles):
+        if not paths[role].exists():
+            raise InvalidInputError(
+                f"dataset for {role!r} not found at {paths[role]} (see --datasets-dir, --dataset)"
+            )
+        datasets[role] = load_dataset(paths[role])
+    info = {r: DatasetInfo(r, d.name, len(d.class_names)) for r, d in datasets.items()}
+    variants = {e.name: e.variants(settings, info) for e in experiments}
+
+    measured: dict[str, dict[str, Any]] = {}
+    for e in experiments:
+        if isinstance(e, ExecutionTimes):
+            with tqdm(total=e.steps(settings), desc="timing", unit="step", disable=not show_progress) as bar:
+                measured[e.name] = e.measure(settings, paths, bar.update)
+
+    cache = out / CACHE_DIR
+    all_variants = [v for vs in variants.values() for v in vs]
+    done: dict[str, ExperimentResult] = {}
+    if resume:
+        for key in {v.key for v in all_variants}:
+            f = cache / f"{key}.json"
+            if f.exists():
+                done[key] = result_from_json(json.loads(f.read_text()))
+
+    def save(key: str, result: ExperimentResult) -> None:
+        write_json(cache / f"{key}.json", result_to_json(result))
+
+    planned = planned_runs(all_variants, done)
+    configs = sum(1 for runs in planned.values() if runs)
+    jobs = sum(len(runs) for runs in planned.values())
+    cpu_before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    with tqdm(
+        total=total_tasks(all_variants, datasets, done),
+        desc=f"{configs} configurations, {jobs} runs",
+        unit="task",
+        disable=not show_progress or not jobs,
+        smoothing=0.05,
+    ) as bar:
+        results = run_variants(all_variants, datasets, settings.workers, bar.update, done=done, on_done=save)
+    cpu_after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    worker_cpu = (cpu_after.ru_utime + cpu_after.ru_stime) - (cpu_before.ru_utime + cpu_before.ru_stime)
+
+    date = time.strftime("%Y-%m-%d %H:%M %Z")
+    machine = machine_description()
+    outputs = []
+    for e in experiments:
+        ctx = RenderContext(settings, out, results, measured.get(e.name, {}), command, date, machine)
+        outputs.append(e.render(ctx, variants[e.name]))
+    wall = time.perf_counter() - start
+    summary = {
+        "command": command,
+        "date": date,
+        "machine": machine,
+        "quick": settings.quick,
+        "runs": settings.runs,
+        "wall_seconds": round(wall, 1),
+        "sweep_runs": settings.sweep_runs,
+        "distinct_configurations": len({v.key for v in all_variants}),
+        "runs_made": jobs,
+        "worker_cpu_seconds": round(worker_cpu, 1),
+        "experiments": {o.name: {"title": o.title, "headline": o.headline} for o in outputs},
+    }
+    write_json(out / "suite.json", summary)
+    (out / "tables.md").write_text("\n".join((out / f"{o.name}.md").read_text() for o in outputs))
+    return SuiteResult(outputs, wall, out, summary)

@@ -1,0 +1,203 @@
+"""`hagil reproduce --quick` on the real datasets: every experiment writes its JSON, table and figures,
+with sane numbers (shapes and ranges, not the paper's values: quick runs are far too small)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hagil_service.data import LandmarkDataset
+from hagil_service.reproduce import EXPERIMENTS, Settings, run_suite
+from hagil_service.reproduce.base import MASSEY, Variant, incremental, learner
+from hagil_service.reproduce.report import pm, table
+from hagil_service.reproduce.runner import (
+    compact_summary,
+    estimated_cost,
+    result_from_json,
+    result_to_json,
+    run_variants,
+)
+
+from helpers_core import SHARED, synthetic_gestures
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("reproduce")
+    cmd = [
+        sys.executable,
+        "-m",
+        "hagil_service.cli.main",
+        "reproduce",
+        "--quick",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "wrote" in proc.stdout
+    return out
+
+
+def rows(out: Path, name: str) -> dict[str, dict]:
+    data = json.loads((out / f"{name}.json").read_text())
+    assert data["experiment"] == name and data["quick"] is True
+    return {r["label"]: r["result"] for r in data["rows"]}
+
+
+def test_every_experiment_writes_json_markdown_and_figures(quick):
+    for name in EXPERIMENTS:
+        md = (quick / f"{name}.md").read_text()
+        assert md.startswith("### ") and "| " in md and "smoke test" in md
+        json.loads((quick / f"{name}.json").read_text())
+        for link in [line[line.index("(") + 1 : -1] for line in md.splitlines() if line.startswith("![")]:
+            assert (quick / link).read_bytes()[:8] == PNG
+    suite = json.loads((quick / "suite.json").read_text())
+    assert set(suite["experiments"]) == set(EXPERIMENTS) and suite["wall_seconds"] > 0
+    assert (quick / "tables.md").read_text().count("### ") == len(EXPERIMENTS)
+
+
+def test_ablation_has_every_row_with_joint_well_above_chance_and_icarl_near_it(quick):
+    r = rows(quick, "ablation")
+    assert list(r) == [
+        "Joint",
+        "HAGIL",
+        "iCaRL -kdl",
+        "iCaRL -kdl-NEM",
+        "iCaRL -NEM",
+        "iCaRL Raw",
+        "LwF",
+        "LwF (FACIL)",
+    ]
+    for res in r.values():
+        assert res["num_classes"] == 8 and res["num_tasks"] == 7 and res["runs"] == 2
+        assert len(res["accuracy_per_task"]["mean"]) == 7 and len(res["per_run_final_accuracy"]) == 2
+        assert 0 <= res["final_accuracy"]["mean"] <= 100
+        assert "subjects" in res["split"]
+    joint = r["Joint"]["final_accuracy"]["mean"]
+    assert joint > 50  # chance is 12.5 % on 8 classes
+    assert r["HAGIL"]["final_accuracy"]["mean"] > joint - 15
+    assert r["LwF (FACIL)"]["final_accuracy"]["mean"] < joint - 20  # no exemplars: it forgets
+
+
+def test_static_tables_cover_each_row_and_beat_chance(quick):
+    expected = {"features": 6, "regularisation": 4, "architecture": 12}
+    for name, count in expected.items():
+        r = rows(quick, name)
+        assert len(r) == count
+        for label, res in r.items():
+            assert res["num_tasks"] == 1, label  # all classes in one task
+            assert res["final_accuracy"]["mean"] > 30, label
+    md = (quick / "features.md").read_text()
+    assert "98.57 ± 0.48" in md  # the paper's number sits beside ours
+
+
+def test_figure_experiments_have_one_curve_per_setting(quick):
+    ex = rows(quick, "exemplars")
+    assert len(ex) == 9 and "Joint" in ex
+    assert ex["iCaRL 1 exemplar"]["config"]["learner"]["memory"]["per_class"] == 1
+    ep = rows(quick, "epochs")
+    assert len(ep) == 8
+    epochs = [r["config"]["learner"]["strategy_params"]["epochs_incremental"] for r in ep.values()]
+    assert epochs[:4] == sorted(epochs[:4]) and len(set(epochs[:4])) == 4  # scaled, still distinct
+    asl = rows(quick, "asl")
+    assert len(asl) == 5
+    for res in asl.values():
+        assert res["dataset"] == "borisgraudt_asl_letters" and "frame blocks" in res["split"]
+        assert res["num_classes"] == 5 and res["final_accuracy"]["mean"] > 40
+
+
+def test_timing_measures_every_step(quick):
+    m = json.loads((quick / "timing.json").read_text())["measured"]
+    lr, inf = m["learning"], m["inference"]
+    assert lr["joint_samples"] > lr["hagil_samples"] > 0
+    assert lr["joint_s"] > 0 and lr["hagil_s"] > 0
+    assert 0 < inf["features_us"] < 5000 and 0 < inf["inference_us"] < 50_000
+    assert inf["feature_size"] == 670
+    mp = m["mediapipe"]
+    if "error" not in mp:  # the backend is optional: the row then says why it is missing
+        assert mp["detect_ms"] > 0 and mp["detection_rate"] > 0.5
+
+
+def test_resume_reuses_finished_configurations(quick):
+    before = json.loads((quick / "features.json").read_text())
+    t = time.perf_counter()
+    res = run_suite(Settings.make(quick=True), only=["features"], out=quick, resume=True, show_progress=False)
+    assert time.perf_counter() - t < 30  # nothing trained again
+    after = json.loads((quick / "features.json").read_text())
+    assert [r["result"]["final_accuracy"] for r in after["rows"]] == [
+        r["result"]["final_accuracy"] for r in before["rows"]
+    ]
+    assert res.outputs[0].name == "features"
+
+
+def test_same_configuration_is_one_key_whatever_its_label():
+    s = Settings.make(quick=True)
+    a = Variant("HAGIL", MASSEY, incremental(s, MASSEY, learner("icarl")))
+    b = Variant(
+        "iCaRL 15 epochs", MASSEY, incremental(s, MASSEY, learner("icarl", params={"epochs_incremental": 15}))
+    )
+    c = Variant(
+        "iCaRL 5 epochs", MASSEY, incremental(s, MASSEY, learner("icarl", params={"epochs_incremental": 5}))
+    )
+    assert a.key == b.key != c.key
+    assert a.config.learner.strategy_params["epochs_incremental"] == 4  # 15 x 0.25, rounded
+
+
+def test_runner_trains_a_shared_configuration_once_and_orders_joint_first():
+    g = synthetic_gestures(4, 30, seed=1)
+    lms = np.concatenate(list(g.values()))
+    labels = np.repeat(np.arange(4), 30)
+    data = LandmarkDataset(lms, labels, list(g), np.full(len(labels), -1), {}, "synthetic")
+    s = Settings(runs=2, quick=True)
+    v1 = Variant("a", MASSEY, incremental(s, MASSEY, learner("icarl")))
+    v2 = Variant("b", MASSEY, incremental(s, MASSEY, learner("icarl")))
+    vj = Variant("j", MASSEY, incremental(s, MASSEY, learner("joint")))
+    ticks: list[int] = []
+    out = run_variants([v1, v2, vj], {MASSEY: data}, workers=1, progress=ticks.append)
+    assert set(out) == {v1.key, vj.key}
+    assert sum(ticks) == 2 * 2 * 3  # 2 configurations x 2 runs x 3 tasks
+    assert [r.run for r in out[v1.key].runs] == [0, 1]
+    summary = compact_summary(out[v1.key])
+    assert summary["runs"] == 2 and len(summary["class_orders"]) == 2
+    # a 3-run variant of the same configuration makes only the missing run
+    v3 = Variant("c", MASSEY, incremental(s, MASSEY, learner("icarl"), runs=3))
+    assert v3.key == v1.key
+    ticks.clear()
+    more = run_variants([v3], {MASSEY: data}, workers=1, progress=ticks.append, done=out)
+    assert sum(ticks) == 3 and [r.run for r in more[v1.key].runs] == [0, 1, 2]
+    assert compact_summary(more[v1.key], 2)["per_run_final_accuracy"] == summary["per_run_final_accuracy"]
+    back = result_from_json(json.loads(json.dumps(result_to_json(more[v1.key]))))
+    assert compact_summary(back) == compact_summary(more[v1.key])
+    from hagil_service.experiments import SplitConfig, make_split
+
+    split = make_split(data, SplitConfig())
+    assert estimated_cost(vj, split) > estimated_cost(v1, split)
+
+
+def test_markdown_helpers():
+    assert pm({"mean": 93.041, "std": 5.249}) == "93.04 ± 5.25"
+    assert pm(None) == "n/a"
+    md = table(["method", "accuracy"], [["Joint", "94.29 ± 4.48"]])
+    assert md.splitlines()[1] == "|:---|---:|"
+
+
+def test_cli_rejects_an_unknown_experiment():
+    cmd = [sys.executable, "-m", "hagil_service.cli.main", "reproduce", "--only", "nope", "--quick"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "nope" in proc.stderr
+
+
+def test_default_datasets_are_the_shared_ones():
+    from hagil_service.reproduce import DEFAULT_DATASETS_DIR
+
+    assert DEFAULT_DATASETS_DIR.resolve() == SHARED.resolve()
