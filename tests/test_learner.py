@@ -108,3 +108,25 @@ def test_progress_reports_every_epoch(trained):
     seen = []
     learner.learn({"g3": data["g3"]}, progress=lambda e, n, loss: seen.append((e, n)))
     assert seen == [(e, 10) for e in range(1, 11)]
+
+
+@pytest.mark.parametrize("strategy, params", [("icarl", {}), ("icarl", {"nem": "false"}), ("joint", {})])
+def test_numpy_fast_path_matches_the_torch_scores(strategy, params):
+    data = synthetic_gestures(3, 20, seed=12)
+    learner = IncrementalLearner(LearnerConfig(strategy=strategy, strategy_params={**FAST, **params}))
+    learner.learn({"g0": data["g0"], "g1": data["g1"]})
+    learner.learn({"g2": data["g2"]})
+    x = np.concatenate(list(data.values()))
+    assert learner.strategy.numpy_scorer(learner.net) is not None
+    np.testing.assert_allclose(learner.scores(x), learner._torch_scorer(learner.extractor(x)), atol=1e-5)
+    assert np.array_equal(learner.scores(x).argmax(1), learner._torch_scorer(learner.extractor(x)).argmax(1))
+
+
+def test_il2m_keeps_its_torch_scoring_rule():
+    data = synthetic_gestures(3, 20, seed=13)
+    learner = IncrementalLearner(LearnerConfig(strategy="il2m", strategy_params=FAST))
+    learner.learn({"g0": data["g0"], "g1": data["g1"]})
+    learner.learn({"g2": data["g2"]})
+    assert learner.strategy.numpy_scorer(learner.net) is None
+    x = np.concatenate(list(data.values()))
+    assert learner.scores(x).shape == (60, 3)

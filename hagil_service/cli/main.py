@@ -1,7 +1,9 @@
 """Entry point of the `hagil` console script.
 
 Each command is a module of this package with ``register(subparsers)``; the module sets
-``func`` on its parser, which receives the parsed arguments and returns an exit code.
+``func`` on its parser, which receives the parsed arguments and returns an exit code. Only the
+module of the command being run is imported (torch alone costs a second or two), except for
+``--help`` without a command, which lists them all.
 """
 
 from __future__ import annotations
@@ -15,19 +17,23 @@ from hagil_service import __version__
 from hagil_service.errors import HagilError
 
 COMMANDS = ("experiment", "bench", "extract", "serve", "registry", "client", "reproduce")
+ALIASES = {"strategies": "experiment"}  # commands registered by another command's module
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hagil", description="Continual learning of hand gestures (HAGIL).")
     parser.add_argument("--version", action="version", version=f"hagil-service {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMANDS:
+    module = ALIASES.get(command or "", command)
+    for name in [module] if module in COMMANDS else COMMANDS:
         importlib.import_module(f"hagil_service.cli.{name}").register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(command)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 import io
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -99,6 +99,7 @@ class IncrementalLearner:
         self.class_names: list[str] = []
         self.tasks: list[list[str]] = []
         self.reports: list[TaskReport] = []
+        self._scorer: Callable[[np.ndarray], np.ndarray] | None = None  # built lazily, reset on change
 
     # ----- learning ------------------------------------------------------------------------------
     @property
@@ -126,11 +127,14 @@ class IncrementalLearner:
             arrays = {n: a[:, :, : min(dims)] for n, a in arrays.items()}
 
         snapshot = self._snapshot()
+        self._scorer = None
         try:
             return self._learn(names, arrays, progress, start)
         except BaseException:
             self._restore(snapshot)
             raise
+        finally:
+            self._scorer = None
 
     def _learn(
         self, names: list[str], arrays: dict[str, np.ndarray], progress: ProgressFn | None, start: float
@@ -183,9 +187,15 @@ class IncrementalLearner:
         """N x C class scores for a batch of hands (or one hand, 21 x D)."""
         if self.num_classes == 0:
             raise FailedPreconditionError("the model has not learned any class yet")
-        x = torch.from_numpy(self.extractor(landmarks))
+        x = self.extractor(landmarks)
+        scorer = self._scorer
+        if scorer is None:
+            scorer = self._scorer = self.strategy.numpy_scorer(self.net) or self._torch_scorer
+        return scorer(x)
+
+    def _torch_scorer(self, x: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
-            return self.strategy.scores(self.net, x).numpy()
+            return self.strategy.scores(self.net, torch.from_numpy(x)).numpy()
 
     def predict(self, landmarks: np.ndarray) -> Prediction:
         s = self.scores(landmarks)
@@ -209,7 +219,9 @@ class IncrementalLearner:
 
     def clone(self) -> IncrementalLearner:
         """An independent copy (the service trains a clone while the original keeps serving)."""
-        return copy.deepcopy(self)
+        twin = copy.deepcopy(self)
+        twin._scorer = None
+        return twin
 
     def state_dict(self) -> dict[str, Any]:
         return {

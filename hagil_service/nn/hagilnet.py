@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
@@ -111,6 +112,19 @@ class HagilNet(nn.Module):
             self._fold_cache = folded
         assert self._fold_cache is not None
         return self._fold_cache
+
+    def numpy_layers(
+        self,
+    ) -> tuple[list[tuple[np.ndarray, np.ndarray]], tuple[np.ndarray, np.ndarray] | None]:
+        """Frozen eval-mode weights as NumPy: folded body layers (W^T, b) and the head (W^T, b)."""
+        body = [(w.numpy().copy(), b.numpy().copy()) for w, b in self._folded()]
+        head = None
+        if self.head is not None:
+            head = (
+                self.head.weight.detach().t().contiguous().numpy().copy(),
+                self.head.bias.detach().numpy().copy(),
+            )
+        return body, head
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.head is None:

@@ -23,6 +23,32 @@ from hagil_service.nn import HagilNet
 
 ProgressFn = Callable[[int, int, float], None]
 """Called after each epoch with (epoch, epochs, mean loss)."""
+NumpyScorer = Callable[[np.ndarray], np.ndarray]
+"""Input features (N x D float32) -> class scores (N x C)."""
+
+
+def mlp_np(x: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The folded eval-mode body of HagilNet in NumPy: relu(x W^T + b) per layer."""
+    for weight_t, bias in layers:
+        x = np.maximum(x @ weight_t + bias, 0.0)
+    return x
+
+
+def head_softmax_scorer(net: HagilNet) -> NumpyScorer:
+    """Softmax over the classifier head, in NumPy (the base ``scores`` rule)."""
+    body, head = net.numpy_layers()
+    assert head is not None
+
+    def score(x: np.ndarray) -> np.ndarray:
+        return softmax_np(mlp_np(x, body) @ head[0] + head[1])
+
+    return score
+
+
+def softmax_np(z: np.ndarray) -> np.ndarray:
+    z = z - z.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(axis=1, keepdims=True)
 
 
 class StrategyParams(BaseModel):
@@ -114,6 +140,16 @@ class Strategy:
     def scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
         """Class scores (N x C, rows sum to 1) used for prediction."""
         return torch.softmax(net(x), dim=1)
+
+    def numpy_scorer(self, net: HagilNet) -> NumpyScorer | None:
+        """The same scores as ``scores`` computed in NumPy from frozen weights, or None.
+
+        Prediction of one hand is dominated by torch's per-op overhead (~5 us an op); a NumPy
+        path over the folded weights is several times faster. The learner uses it when given.
+        """
+        if type(self).scores is not Strategy.scores:
+            return None  # a subclass changed the scoring rule and has no NumPy twin
+        return head_softmax_scorer(net)
 
     def state_dict(self) -> dict[str, Any]:
         """Extra state a version must store (tensors, numbers, lists, dicts)."""

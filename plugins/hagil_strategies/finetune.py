@@ -10,6 +10,8 @@ class FinetuneParams(StrategyParams):
 
 
 class Finetune(Strategy):
+    """Fine-tuning on the new classes only, no exemplars: the lower bound."""
+
     name = "finetune"
     Params = FinetuneParams
     uses_memory = False

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from pydantic import Field
 
 from hagil_service.nn import HagilNet
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
+from hagil_service.strategies.base import NumpyScorer, head_softmax_scorer, mlp_np, softmax_np
 from hagil_strategies._distill import bce_distillation, frozen_copy, kd_distillation
 
 
@@ -80,6 +82,20 @@ class ICaRL(Strategy):
         f = F.normalize(net.features(x), dim=1)
         dist2 = 2.0 - 2.0 * (f @ self.class_means.t())  # both sides have unit norm
         return torch.softmax(-dist2 / self.params.nem_temperature, dim=1)
+
+    def numpy_scorer(self, net: HagilNet) -> NumpyScorer | None:
+        if not self.params.nem or self.class_means is None:
+            return head_softmax_scorer(net)
+        body, _ = net.numpy_layers()
+        means_t = self.class_means.numpy().T.copy()
+        temperature = self.params.nem_temperature
+
+        def score(x: np.ndarray) -> np.ndarray:
+            f = mlp_np(x, body)
+            f = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+            return softmax_np(-(2.0 - 2.0 * (f @ means_t)) / temperature)
+
+        return score
 
     def state_dict(self) -> dict[str, Any]:
         return {"class_means": self.class_means}

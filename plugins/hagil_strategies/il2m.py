@@ -22,6 +22,8 @@ class IL2MParams(StrategyParams):
 
 
 class IL2M(Strategy):
+    """Exemplars, then old-class scores rectified by the statistics stored when each was learned."""
+
     name = "il2m"
     Params = IL2MParams
 

@@ -27,6 +27,8 @@ class LwFParams(StrategyParams):
 
 
 class LwF(Strategy):
+    """Learning without Forgetting: distil the previous model on new data, no exemplars."""
+
     name = "lwf"
     Params = LwFParams
     params: LwFParams
