@@ -107,7 +107,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", type=Path, default=None, help="draw accuracy per task (mean, std band) to a PNG")
     p.add_argument(
         "--plot-with", type=Path, action="append", default=[], metavar="REPORT.json",
-        help="earlier --json reports drawn on the same --plot axes (compare strategies)",
+        help="earlier --json reports drawn on the same --plot axes and logged to the same --rerun file",
     )  # fmt: skip
     p.add_argument("--rerun", type=Path, default=None, help="log the runs to a Rerun recording (.rrd)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -162,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
     if args.rerun:
         from hagil_service.observability.rerun_log import save_experiment
 
-        print(f"rerun recording: {save_experiment(args.rerun, [summary])} (open with `rerun {args.rerun}`)")
+        path = save_experiment(args.rerun, [summary, *others])
+        print(f"rerun recording: {path} (open with `rerun {path}`)")
     return 0
 
 

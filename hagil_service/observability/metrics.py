@@ -323,25 +323,50 @@ def instrument_backend(backend: Any) -> Any:
     return backend if isinstance(backend, InstrumentedBackend) else InstrumentedBackend(backend)
 
 
-def timed_scorer(learner: Any) -> Callable[[np.ndarray], np.ndarray]:
-    """``learner.scores`` with feature computation and inference timed apart.
+class _TimedExtractor:
+    """A learner's feature extractor that, inside ``timed_scorer``'s calls, adds its time to a
+    thread-local total; elsewhere (training, warm-up) it is the plain extractor."""
 
-    Mirrors ``IncrementalLearner.scores`` (features by the learner's extractor, then the strategy's
-    scores on the network); ``tests/test_observability_metrics.py`` checks both give the same scores.
+    def __init__(self, fn: Callable[[np.ndarray], np.ndarray]) -> None:
+        self.fn = fn
+
+    def __call__(self, landmarks: np.ndarray) -> np.ndarray:
+        if not getattr(_timing, "on", False):
+            return self.fn(landmarks)
+        t0 = time.perf_counter()
+        try:
+            return self.fn(landmarks)
+        finally:
+            _timing.features += time.perf_counter() - t0
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "fn":  # not set yet (copy / unpickle): no delegation loop
+            raise AttributeError(name)
+        return getattr(self.fn, name)
+
+
+_timing = threading.local()
+
+
+def timed_scorer(learner: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """``learner.scores``, with each batch's feature computation and inference timed apart.
+
+    The learner still does all the work (whatever its scoring path is); only its extractor is
+    wrapped, so inference = the whole call minus the time spent in the extractor.
     """
-    import torch
+    if not isinstance(learner.extractor, _TimedExtractor):
+        learner.extractor = _TimedExtractor(learner.extractor)
 
     def scores(landmarks: np.ndarray) -> np.ndarray:
-        if learner.num_classes == 0:
-            return learner.scores(landmarks)  # raises the learner's own error
+        _timing.on, _timing.features = True, 0.0
         t0 = time.perf_counter()
-        x = torch.from_numpy(learner.extractor(landmarks))
-        t1 = time.perf_counter()
-        with torch.inference_mode():
-            out = learner.strategy.scores(learner.net, x).numpy()
-        t2 = time.perf_counter()
-        FEATURE_SECONDS.observe(t1 - t0)
-        INFERENCE_SECONDS.observe(t2 - t1)
+        try:
+            out: np.ndarray = learner.scores(landmarks)
+        finally:
+            _timing.on = False
+        total = time.perf_counter() - t0
+        FEATURE_SECONDS.observe(_timing.features)
+        INFERENCE_SECONDS.observe(max(0.0, total - _timing.features))
         return out
 
     return scores

@@ -145,7 +145,10 @@ def _skeleton_strips(hands_xy: np.ndarray) -> list[np.ndarray]:
 def log_hands(
     rec: rr.RecordingStream, entity: str, hands_xy: np.ndarray, labels: Sequence[str] | None = None
 ) -> None:
-    """H hands (H x 21 x 2) as keypoints plus explicit skeleton strips, one label per hand."""
+    """H hands (H x 21 x 2) as keypoints plus explicit skeleton strips; ``labels`` name the first hands.
+
+    The keypoints' own names (from the AnnotationContext) stay hidden: they would cover the hand.
+    """
     import rerun as rr
 
     hands_xy = np.asarray(hands_xy, dtype=np.float32).reshape(-1, 21, 2)
@@ -156,25 +159,88 @@ def log_hands(
             hands_xy.reshape(-1, 2),
             class_ids=np.full(n * 21, HAND_CLASS_ID, np.uint16),
             keypoint_ids=np.tile(np.arange(21, dtype=np.uint16), n),
+            show_labels=False,
         ),
     )
     strip_labels = None
-    if labels is not None:
-        strip_labels = [lab if j == 0 else "" for lab in labels for j in range(len(HAND_CHAINS))]
+    if labels:
+        per_hand = [*labels[:n], *[""] * max(0, n - len(labels))]
+        strip_labels = [lab if j == 0 else "" for lab in per_hand for j in range(len(HAND_CHAINS))]
     rec.log(
         f"{entity}/skeleton",
-        rr.LineStrips2D(_skeleton_strips(hands_xy), labels=strip_labels, class_ids=HAND_CLASS_ID),
+        rr.LineStrips2D(
+            _skeleton_strips(hands_xy),
+            labels=strip_labels,
+            show_labels=bool(labels),
+            class_ids=HAND_CLASS_ID,
+        ),
     )
 
 
-def _tile(landmarks: np.ndarray, gap: float = 0.25) -> np.ndarray:
-    """N hands normalised to a unit box each and laid out left to right (exemplar galleries)."""
+def _tile(landmarks: np.ndarray, row: int = 0, gap: float = 0.25) -> np.ndarray:
+    """N hands normalised to a unit box each, laid out left to right on ``row`` (exemplar galleries)."""
     xy = np.asarray(landmarks, dtype=np.float32)[:, :, :2]
     lo = xy.min(axis=1, keepdims=True)
     span = (xy.max(axis=1, keepdims=True) - lo).max(axis=2, keepdims=True)
     out = (xy - lo) / np.maximum(span, 1e-6)
     out[:, :, 0] += np.arange(len(xy), dtype=np.float32)[:, None] * (1 + gap)
+    out[:, :, 1] += row * (1 + 2 * gap)
     return out
+
+
+def service_blueprint(model_ids: Sequence[str]) -> Any:
+    """One tab per model: last prediction, exemplars, accuracy over increments, a[t, k], events."""
+    import rerun.blueprint as rrb
+
+    tabs = []
+    for m in model_ids:
+        base = "/" + _entity("models", m)
+        tabs.append(
+            rrb.Vertical(
+                rrb.Horizontal(
+                    rrb.Spatial2DView(origin=f"{base}/predict", name=f"{m}: sampled prediction"),
+                    rrb.Spatial2DView(origin=f"{base}/exemplars", name=f"{m}: exemplars per class"),
+                ),
+                rrb.Horizontal(
+                    rrb.TimeSeriesView(origin=f"{base}/holdout", name="held-out accuracy per increment (%)"),
+                    rrb.TimeSeriesView(origin=f"{base}/evaluate", name="Evaluate accuracy (%)"),
+                    rrb.TensorView(origin=f"{base}/holdout/acc_matrix", name="a[t, k], held-out (%)"),
+                ),
+                rrb.TextLogView(origin=base, name=f"{m}: versions, evaluations, predictions"),
+                row_shares=[3, 2, 1],
+                name=m,
+            )
+        )
+    root = tabs[0] if len(tabs) == 1 else rrb.Tabs(*tabs)
+    return rrb.Blueprint(root, rrb.TimePanel(timeline="increment"), collapse_panels=False)
+
+
+def experiment_blueprint() -> Any:
+    """A_t (mean, mean +- std, each run), old / new accuracy and the mean a[t, k] of experiments."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.TimeSeriesView(
+                origin="/experiment",
+                contents="/experiment/*/accuracy_per_task/**",
+                name="accuracy per task A_t (%)",
+            ),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(
+                    origin="/experiment",
+                    contents=["/experiment/*/old_accuracy", "/experiment/*/new_accuracy"],
+                    name="old / new class accuracy (%)",
+                ),
+                rrb.TensorView(
+                    origin="/experiment", contents="/experiment/*/acc_matrix", name="mean a[t, k]"
+                ),
+                rrb.TextDocumentView(origin="/experiment", contents="/experiment/*/summary", name="summary"),
+            ),
+            row_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline="increment"),
+    )
 
 
 # ----- accuracy over increments ----------------------------------------------------------------
@@ -209,10 +275,19 @@ def log_accuracy_point(
         rec.log(f"{prefix}/new_accuracy", rr.Scalars(float(new)))
 
 
-def log_matrix(rec: rr.RecordingStream, entity: str, matrix: np.ndarray, dims: Sequence[str]) -> None:
+def log_matrix(
+    rec: rr.RecordingStream,
+    entity: str,
+    matrix: np.ndarray,
+    dims: Sequence[str],
+    value_range: tuple[float, float] | None = (0.0, 100.0),
+) -> None:
     import rerun as rr
 
-    rec.log(entity, rr.Tensor(np.asarray(matrix, dtype=np.float32), dim_names=list(dims)))
+    rec.log(
+        entity,
+        rr.Tensor(np.asarray(matrix, dtype=np.float32), dim_names=list(dims), value_range=value_range),
+    )
 
 
 def holdout_row(record: VersionRecord) -> list[float]:
@@ -303,6 +378,7 @@ def save_experiment(path: str | Path, summaries: Sequence[Mapping[str, Any]]) ->
     """Write the summaries of one or more experiments to an ``.rrd`` file."""
     rec = open_recording("save", path=path, application_id="hagil_experiment")
     try:
+        rec.send_blueprint(experiment_blueprint(), make_active=True, make_default=True)
         for s in summaries:
             log_experiment(rec, s)
     finally:
@@ -351,6 +427,8 @@ class RerunLogger(ServiceObserver):
         self._pending = 0
         self._pending_lock = threading.Lock()
         self._holdout_rows: dict[str, dict[int, list[float]]] = {}
+        self._increments: dict[str, int] = {}  # tasks learned by each model's latest version
+        self._models: list[str] = []  # in the blueprint
         self._eval_rows: dict[str, dict[int, list[float]]] = {}
         self._thread = threading.Thread(target=self._run, name="hagil-rerun", daemon=True)
         self._thread.start()
@@ -431,13 +509,22 @@ class RerunLogger(ServiceObserver):
                     with self._pending_lock:
                         self._pending -= 1
 
+    def _ensure_blueprint(self, model_id: str) -> None:
+        """A model seen for the first time gets its tab in the recording's default layout."""
+        if model_id in self._models:
+            return
+        self._models.append(model_id)
+        self.rec.send_blueprint(service_blueprint(self._models), make_active=True, make_default=True)
+
     def _log_predict(self, payload: tuple[Any, ...]) -> None:
         import rerun as rr
 
         model_id, version, image, points, labels, scores = payload
         rec = self.rec
         base = _entity("models", model_id, "predict")
+        self._ensure_blueprint(model_id)
         rec.set_time("predict", sequence=next(self._predict_seq))
+        rec.set_time("increment", sequence=self._increments.get(model_id, 0))
         rec.set_time("version", sequence=version)
         xy = np.asarray(points, dtype=np.float32).reshape(-1, 21, 2) if points else np.zeros((0, 21, 2))
         decoded = _image_archetype(image) if image is not None else None
@@ -461,6 +548,8 @@ class RerunLogger(ServiceObserver):
         t = len(record.tasks)
         if t == 0:
             return
+        self._ensure_blueprint(model_id)
+        self._increments[model_id] = t
         rec.set_time("version", sequence=record.version)
         prefix = _entity("models", model_id, "holdout")
         row = holdout_row(record)
@@ -473,8 +562,8 @@ class RerunLogger(ServiceObserver):
             del rows[stale]
         rows[t - 1] = row
         log_matrix(rec, f"{prefix}/acc_matrix", matrix_rows_to_tensor(rows), ("task_learned", "task_tested"))
-        for name, lm in exemplars.items():
-            log_hands(rec, _entity("models", model_id, "exemplars", name), _tile(lm), [name])
+        for i, (name, lm) in enumerate(exemplars.items()):
+            log_hands(rec, _entity("models", model_id, "exemplars", name), _tile(lm, i), [name])
         kind = "rolled back" if record.kind == "rollback" else "committed"
         overall = "n/a" if acc.overall is None else f"{acc.overall:.1%}"
         rec.log(
@@ -491,6 +580,7 @@ class RerunLogger(ServiceObserver):
 
         result, tasks = payload
         rec = self.rec
+        self._ensure_blueprint(result.model_id)
         t = len(tasks)
         rec.set_time("version", sequence=result.model_version)
         prefix = _entity("models", result.model_id, "evaluate")
@@ -505,9 +595,8 @@ class RerunLogger(ServiceObserver):
         else:
             rec.set_time("increment", sequence=0)
         rec.log(f"{prefix}/accuracy", rr.Scalars(float(result.accuracy) * 100))
-        log_matrix(
-            rec, f"{prefix}/confusion", np.asarray(result.confusion, np.float32), ("true", "predicted")
-        )
+        cm = np.asarray(result.confusion, np.float32)
+        log_matrix(rec, f"{prefix}/confusion", cm, ("true", "predicted"), (0.0, float(max(cm.max(), 1))))
         rec.log(
             f"{prefix}/report",
             rr.TextLog(
