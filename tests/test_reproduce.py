@@ -79,12 +79,12 @@ def test_ablation_has_every_row_with_joint_well_above_chance_and_icarl_near_it(q
         "LwF (FACIL)",
     ]
     for res in r.values():
-        assert res["num_classes"] == 8 and res["num_tasks"] == 7 and res["runs"] == 2
-        assert len(res["accuracy_per_task"]["mean"]) == 7 and len(res["per_run_final_accuracy"]) == 2
+        assert res["num_classes"] == 6 and res["num_tasks"] == 5 and res["runs"] == 2
+        assert len(res["accuracy_per_task"]["mean"]) == 5 and len(res["per_run_final_accuracy"]) == 2
         assert 0 <= res["final_accuracy"]["mean"] <= 100
         assert "subjects" in res["split"]
     joint = r["Joint"]["final_accuracy"]["mean"]
-    assert joint > 50  # chance is 12.5 % on 8 classes
+    assert joint > 50  # chance is 16.7 % on 6 classes
     assert r["HAGIL"]["final_accuracy"]["mean"] > joint - 15
     assert r["LwF (FACIL)"]["final_accuracy"]["mean"] < joint - 20  # no exemplars: it forgets
 
@@ -95,7 +95,8 @@ def test_static_tables_cover_each_row_and_beat_chance(quick):
         r = rows(quick, name)
         assert len(r) == count
         for label, res in r.items():
-            assert res["num_tasks"] == 1, label  # all classes in one task
+            incremental = label.startswith("HAGIL ")  # the architecture sweep's incremental half
+            assert res["num_tasks"] == (5 if incremental else 1), label  # else all classes in one task
             assert res["final_accuracy"]["mean"] > 30, label
     md = (quick / "features.md").read_text()
     assert "98.57 ± 0.48" in md  # the paper's number sits beside ours
@@ -113,7 +114,7 @@ def test_figure_experiments_have_one_curve_per_setting(quick):
     assert len(asl) == 5
     for res in asl.values():
         assert res["dataset"] == "borisgraudt_asl_letters" and "frame blocks" in res["split"]
-        assert res["num_classes"] == 5 and res["final_accuracy"]["mean"] > 40
+        assert res["num_classes"] == 4 and res["final_accuracy"]["mean"] > 40
 
 
 def test_timing_measures_every_step(quick):

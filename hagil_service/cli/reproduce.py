@@ -52,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="smoke test: 2 runs, 8 Massey / 5 ASL classes, a quarter of the epochs",
+        help="smoke test: 2 runs, 6 Massey / 4 ASL classes, a quarter of the epochs",
     )
     p.add_argument(
         "--out",

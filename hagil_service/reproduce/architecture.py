@@ -79,7 +79,7 @@ class Architecture(Experiment):
         body = table(
             [
                 "hidden widths",
-                "weights (36 classes)",
+                "weights",
                 "non-incremental accuracy (%)",
                 "HAGIL final A_T (%)",
                 "HAGIL mean of A_t (%)",

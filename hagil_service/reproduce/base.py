@@ -77,7 +77,7 @@ class Settings:
         """Quick runs learn a random subset of classes; full runs learn them all."""
         if not self.quick:
             return None
-        return {MASSEY: 8, ASL: 5}.get(role)
+        return {MASSEY: 6, ASL: 4}.get(role)
 
     def describe(self) -> str:
         if not self.quick:
@@ -186,6 +186,7 @@ class RenderContext:
     command: str = ""
     date: str = ""
     machine: str = ""
+    revision: str = ""
     _summaries: dict[tuple[str, int], dict[str, Any]] = field(default_factory=dict, repr=False)
 
     def result(self, v: Variant) -> dict[str, Any]:

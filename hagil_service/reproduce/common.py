@@ -27,7 +27,7 @@ def header(exp: Experiment, ctx: RenderContext, variants: list[Variant]) -> str:
     if ctx.settings.quick:
         lines.append(f"**{ctx.settings.describe()}: a smoke test, not a result.**  ")
     if ctx.date:
-        lines.append(f"Made {ctx.date} on {ctx.machine} by `{ctx.command}`.")
+        lines.append(f"Made {ctx.date} on {ctx.machine}, code `{ctx.revision}`, by `{ctx.command}`.")
     return "\n".join(lines) + "\n\n"
 
 
@@ -57,6 +57,7 @@ def write_outputs(
         "command": ctx.command,
         "date": ctx.date,
         "machine": ctx.machine,
+        "code": ctx.revision,
         "quick": ctx.settings.quick,
         "rows": rows_json(ctx, variants),
     }

@@ -6,6 +6,7 @@ import json
 import os
 import platform
 import resource
+import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +71,21 @@ def machine_description() -> str:
     except OSError:
         pass
     return f"{os.cpu_count()}-core CPU ({model}), torch {torch.__version__.split('+')[0]}"
+
+
+def code_revision() -> str:
+    """``git describe --always --dirty`` of the checkout, or 'unknown' outside git."""
+    try:
+        proc = subprocess.run(
+            ["git", "describe", "--always", "--dirty"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return proc.stdout.strip() or "unknown"
 
 
 def dataset_paths(datasets_dir: Path, overrides: dict[str, Path] | None = None) -> dict[str, Path]:
@@ -154,15 +170,19 @@ def run_suite(
 
     date = time.strftime("%Y-%m-%d %H:%M %Z")
     machine = machine_description()
+    revision = code_revision()
     outputs = []
     for e in experiments:
-        ctx = RenderContext(settings, out, results, measured.get(e.name, {}), command, date, machine)
+        ctx = RenderContext(
+            settings, out, results, measured.get(e.name, {}), command, date, machine, revision=revision
+        )
         outputs.append(e.render(ctx, variants[e.name]))
     wall = time.perf_counter() - start
     summary = {
         "command": command,
         "date": date,
         "machine": machine,
+        "code": revision,
         "quick": settings.quick,
         "runs": settings.runs,
         "wall_seconds": round(wall, 1),

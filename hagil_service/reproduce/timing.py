@@ -177,13 +177,23 @@ def measure_inference(learner: IncrementalLearner, hand: np.ndarray, n: int) -> 
         with torch.inference_mode():
             learner.strategy.scores(learner.net, x)
 
-    return {
+    out = {
         "feature_size": int(x.shape[1]),
         "features_us": median_us(lambda: ext(hand), n),
-        "inference_us": median_us(model_only, n),
+        "inference_torch_us": median_us(model_only, n),
         "predict_us": median_us(lambda: learner.predict(hand), n),
         "classes": learner.num_classes,
     }
+    out["inference_us"] = out["inference_torch_us"]
+    out["inference_path"] = "torch"
+    make_numpy = getattr(learner.strategy, "numpy_scorer", None)  # a NumPy twin of the model, if any
+    scorer = make_numpy(learner.net) if callable(make_numpy) else None
+    if scorer is not None:
+        xn = x.numpy()
+        out["inference_numpy_us"] = median_us(lambda: scorer(xn), n)
+        out["inference_us"] = out["inference_numpy_us"]
+        out["inference_path"] = "numpy"
+    return out
 
 
 class ExecutionTimes(Experiment):
@@ -246,7 +256,8 @@ class ExecutionTimes(Experiment):
                 PAPER["features_us"],
             ],
             [
-                f"Model inference, one hand (HagilNet + NEM, {inf['classes']} classes)",
+                f"Model inference, one hand (HagilNet + NEM, {inf['classes']} classes, "
+                f"{inf['inference_path']})",
                 f"{inf['inference_us']:.0f} µs",
                 PAPER["inference_us"],
             ],
