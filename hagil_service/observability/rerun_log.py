@@ -215,32 +215,38 @@ def service_blueprint(model_ids: Sequence[str]) -> Any:
     return rrb.Blueprint(root, rrb.TimePanel(timeline="increment"), collapse_panels=False)
 
 
-def experiment_blueprint() -> Any:
-    """A_t (mean, mean +- std, each run), old / new accuracy and the mean a[t, k] of experiments."""
+def experiment_blueprint(strategies: Sequence[str]) -> Any:
+    """A_t (mean, mean +- std, each run), old / new accuracy and the mean a[t, k] of experiments.
+
+    Entity filters take no mid-path wildcard, so each strategy's paths are listed.
+    """
     import rerun.blueprint as rrb
 
+    bases = ["/" + _entity("experiment", s) for s in strategies]
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.TimeSeriesView(
                 origin="/experiment",
-                contents="/experiment/*/accuracy_per_task/**",
+                contents=[f"{b}/accuracy_per_task/**" for b in bases],
                 name="accuracy per task A_t (%)",
             ),
             rrb.Horizontal(
                 rrb.TimeSeriesView(
                     origin="/experiment",
-                    contents=["/experiment/*/old_accuracy", "/experiment/*/new_accuracy"],
+                    contents=[f"{b}/{k}" for b in bases for k in ("old_accuracy", "new_accuracy")],
                     name="old / new class accuracy (%)",
                 ),
-                rrb.TensorView(
-                    origin="/experiment", contents="/experiment/*/acc_matrix", name="mean a[t, k]"
+                rrb.Tabs(
+                    *[rrb.TensorView(origin=f"{b}/acc_matrix", name=f"{s}: mean a[t, k]") for b, s in
+                      zip(bases, strategies, strict=True)],
+                    *[rrb.TextDocumentView(origin=f"{b}/summary", name=f"{s}: summary") for b, s in
+                      zip(bases, strategies, strict=True)],
                 ),
-                rrb.TextDocumentView(origin="/experiment", contents="/experiment/*/summary", name="summary"),
             ),
             row_shares=[3, 2],
         ),
         rrb.TimePanel(timeline="increment"),
-    )
+    )  # fmt: skip
 
 
 # ----- accuracy over increments ----------------------------------------------------------------
@@ -322,7 +328,11 @@ def evaluation_row(
 
 
 # ----- hagil experiment --rerun --------------------------------------------------------------------
-def log_experiment(rec: rr.RecordingStream, summary: Mapping[str, Any]) -> None:
+PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75))
+"""matplotlib's tab10 (as ``hagil_service.plots``): strategy i has the same colour in both."""
+
+
+def log_experiment(rec: rr.RecordingStream, summary: Mapping[str, Any], index: int = 0) -> None:
     """An experiment's runs: A_t per run and its mean +- std, old/new accuracy, the mean a[t, k].
 
     Logged under ``experiment/{strategy}``, so recordings of several strategies can be opened
@@ -330,12 +340,18 @@ def log_experiment(rec: rr.RecordingStream, summary: Mapping[str, Any]) -> None:
     """
     import rerun as rr
 
-    base = _entity("experiment", str(summary.get("strategy", "strategy")))
-    rec.log(
-        f"{base}/accuracy_per_task/mean",
-        rr.SeriesLines(widths=3.0, names=f"{summary.get('strategy')} mean"),
-        static=True,
-    )
+    name = str(summary.get("strategy", "strategy"))
+    base = _entity("experiment", name)
+    colour = PALETTE[index % len(PALETTE)]
+    styles = {
+        "accuracy_per_task/mean": rr.SeriesLines(colors=colour, widths=3.0, names=f"{name} mean"),
+        "accuracy_per_task/mean_plus_std": rr.SeriesLines(colors=colour, widths=1.0, names=f"{name} +std"),
+        "accuracy_per_task/mean_minus_std": rr.SeriesLines(colors=colour, widths=1.0, names=f"{name} -std"),
+        "old_accuracy": rr.SeriesLines(colors=colour, widths=2.0, names=f"{name} old classes"),
+        "new_accuracy": rr.SeriesLines(colors=colour, widths=1.0, names=f"{name} new classes"),
+    }
+    for path, style in styles.items():
+        rec.log(f"{base}/{path}", style, static=True)
     mean = summary["accuracy_per_task"]["mean"]
     std = summary["accuracy_per_task"]["std"]
     old = summary.get("old_class_accuracy", {}).get("mean", [])
@@ -359,7 +375,7 @@ def log_experiment(rec: rr.RecordingStream, summary: Mapping[str, Any]) -> None:
             if len(vals):
                 rec.set_time("increment", sequence=t + 1)
                 rec.log(f"{base}/runs/{run['run']}/accuracy_per_task", rr.Scalars(float(vals.mean())))
-    rec.reset_time()
+    rec.set_time("increment", sequence=len(mean))
     if summary.get("acc_matrix"):
         mat = np.array([[np.nan if v is None else v for v in row] for row in summary["acc_matrix"]], float)
         log_matrix(rec, f"{base}/acc_matrix", mat, ("task_learned", "task_tested"))
@@ -378,9 +394,10 @@ def save_experiment(path: str | Path, summaries: Sequence[Mapping[str, Any]]) ->
     """Write the summaries of one or more experiments to an ``.rrd`` file."""
     rec = open_recording("save", path=path, application_id="hagil_experiment")
     try:
-        rec.send_blueprint(experiment_blueprint(), make_active=True, make_default=True)
-        for s in summaries:
-            log_experiment(rec, s)
+        strategies = list(dict.fromkeys(str(x.get("strategy", "strategy")) for x in summaries))
+        rec.send_blueprint(experiment_blueprint(strategies), make_active=True, make_default=True)
+        for i, s in enumerate(summaries):
+            log_experiment(rec, s, i)
     finally:
         rec.flush()
         rec.disconnect()
