@@ -35,10 +35,13 @@ RUN useradd --create-home --uid 10001 hagil && mkdir -p /data && chown hagil /da
 USER hagil
 VOLUME ["/data"]
 
+# Listening on 0.0.0.0 needs authentication: one bearer token (predict + teach), read from $HAGIL_TOKEN
+# at start-up (`docker run -e HAGIL_TOKEN=...`); override HAGIL_SECURITY__TOKENS for more tokens / roles.
 ENV HAGIL_SERVER__HOST=0.0.0.0 \
     HAGIL_SERVER__PORT=50051 \
     HAGIL_STORAGE__DATA_DIR=/data \
-    HAGIL_OBSERVABILITY__METRICS_PORT=9464
+    HAGIL_OBSERVABILITY__METRICS_PORT=9464 \
+    HAGIL_SECURITY__TOKENS='[{"name": "default", "token_env": "HAGIL_TOKEN", "roles": ["predict", "teach"]}]'
 
 EXPOSE 50051 9464
 HEALTHCHECK --interval=15s --timeout=5s --start-period=60s --retries=3 \

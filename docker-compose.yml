@@ -1,9 +1,13 @@
 # hagil-service with Prometheus and Grafana (and, optionally, the Rerun web viewer).
 #
-#   docker compose up --build                      # gRPC :50051, /metrics :9464, Prometheus :9090, Grafana :3000
-#   HAGIL_RERUN_MODE=connect docker compose --profile rerun up --build
-#                                                  # + Rerun web viewer on :9091 (its gRPC on :9876)
+#   HAGIL_TOKEN=$(openssl rand -hex 16) docker compose up --build
+#                         # gRPC :50051 (clients send the token), /metrics on 127.0.0.1:9464, Prometheus :9090,
+#                         # Grafana :3000
+#   HAGIL_TOKEN=... HAGIL_RERUN_MODE=connect docker compose --profile rerun up --build
+#                         # + Rerun web viewer on :9091 (its gRPC on :9876)
 #
+# The service listens on 0.0.0.0 inside its container, so it needs a bearer token (it refuses to serve
+# other hosts unauthenticated); HAGIL_TOKEN is that token, with the predict and teach roles.
 # Grafana opens the provisioned "hagil-service" dashboard anonymously (admin password: $GRAFANA_ADMIN_PASSWORD,
 # default "admin"). See docs/OBSERVABILITY.md. Not run in this repository's CI: it has no Docker engine.
 services:
@@ -17,10 +21,12 @@ services:
       HAGIL_OBSERVABILITY__METRICS_PORT: "9464"
       HAGIL_OBSERVABILITY__RERUN__MODE: ${HAGIL_RERUN_MODE:-off}
       HAGIL_OBSERVABILITY__RERUN__URL: rerun+http://rerun:9876/proxy
+      HAGIL_SECURITY__TOKENS: '[{"name": "compose", "token_env": "HAGIL_TOKEN", "roles": ["predict", "teach"]}]'
+      HAGIL_TOKEN: ${HAGIL_TOKEN:?set HAGIL_TOKEN to the bearer token clients will send}
     command: ["hagil", "serve"]
     ports:
       - "50051:50051"
-      - "9464:9464"
+      - "127.0.0.1:9464:9464"  # Prometheus scrapes it inside the compose network
     volumes:
       - hagil-data:/data
     stop_grace_period: 30s

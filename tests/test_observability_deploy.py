@@ -10,6 +10,7 @@ scraping a real `hagil serve` answers every dashboard query and loads every aler
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import socket
@@ -97,7 +98,7 @@ def test_compose_wires_service_prometheus_grafana_and_rerun() -> None:
                 assert (REPO / source).exists(), f"{name} mounts missing {source}"
     # the service serves /metrics where Prometheus scrapes it
     port = services["hagil"]["environment"]["HAGIL_OBSERVABILITY__METRICS_PORT"]
-    assert f"{port}:{port}" in services["hagil"]["ports"]
+    assert f"127.0.0.1:{port}:{port}" in services["hagil"]["ports"]  # published on the host's loopback only
     jobs = yaml.safe_load(PROMETHEUS_YML.read_text())["scrape_configs"]
     targets = [t for job in jobs for s in job["static_configs"] for t in s["targets"]]
     # a target label must not shadow a label of the metrics (it would be renamed exported_<name>)
@@ -118,11 +119,42 @@ def test_compose_wires_service_prometheus_grafana_and_rerun() -> None:
 
 @pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose not installed")
 def test_docker_compose_accepts_the_file() -> None:
+    cmd = ["docker-compose", "-f", str(COMPOSE), "--profile", "rerun", "config", "-q"]
+    env = {k: v for k, v in os.environ.items() if k != "HAGIL_TOKEN"}
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=REPO, env=env)
+    assert done.returncode != 0 and "HAGIL_TOKEN" in done.stderr  # the token is mandatory
     done = subprocess.run(
-        ["docker-compose", "-f", str(COMPOSE), "--profile", "rerun", "config", "-q"],
-        capture_output=True, text=True, timeout=60, cwd=REPO,
-    )  # fmt: skip
+        cmd,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+        env={**env, "HAGIL_TOKEN": "compose-test-token-0123456789"},
+    )
     assert done.returncode == 0, done.stderr
+
+
+def _compose_env(token: str) -> dict[str, str]:
+    """The service's environment as compose resolves it (``${X:-default}``, ``${X:?error}``)."""
+    env = {}
+    for key, value in compose()["services"]["hagil"]["environment"].items():
+        value = re.sub(r"\$\{(\w+):-([^}]*)\}", lambda m: m.group(2), str(value))
+        env[key] = re.sub(r"\$\{HAGIL_TOKEN:\?[^}]*\}", token, value)
+    return env
+
+
+def test_compose_environment_is_a_config_the_server_accepts(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hagil_service.config import load_settings
+    from hagil_service.security.auth import auth_interceptor
+    from hagil_service.security.exposure import check_exposure
+
+    for key, value in _compose_env("compose-test-token-0123456789").items():
+        monkeypatch.setenv(key, value)
+    settings = load_settings(None)
+    assert settings.server.host == "0.0.0.0" and settings.observability.metrics_port == 9464
+    assert settings.observability.rerun.mode == "off"
+    check_exposure(settings.server.host, settings.security)  # authenticated: allowed off loopback
+    assert auth_interceptor(settings) is not None
 
 
 def test_dockerfile_installs_cpu_torch_and_one_opencv() -> None:
@@ -141,6 +173,7 @@ def test_dockerfile_installs_cpu_torch_and_one_opencv() -> None:
         assert (REPO / line).exists(), f"COPY of missing {line}"
     assert re.search(r"^EXPOSE 50051 9464$", text, re.M)
     assert "HAGIL_OBSERVABILITY__METRICS_PORT=9464" in steps
+    assert '"token_env": "HAGIL_TOKEN"' in steps  # 0.0.0.0 needs authentication
     assert re.search(r'^CMD \["hagil", "serve"\]$', text, re.M)
     ignored = (REPO / ".dockerignore").read_text().split()
     assert ".venv" in ignored and "data" in ignored
