@@ -187,6 +187,7 @@ class MetricsInterceptor(grpc.ServerInterceptor):
 
     def __init__(self) -> None:
         self._methods: dict[str, _RpcMetrics] = {}
+        self._wrapped: dict[str, tuple[grpc.RpcMethodHandler, grpc.RpcMethodHandler]] = {}
         self._lock = threading.Lock()
 
     def _metrics(self, method: str, handler: grpc.RpcMethodHandler) -> _RpcMetrics:
@@ -208,7 +209,16 @@ class MetricsInterceptor(grpc.ServerInterceptor):
         handler = continuation(handler_call_details)
         if handler is None:  # unknown method: gRPC answers UNIMPLEMENTED itself
             return None
-        m = self._metrics(handler_call_details.method, handler)
+        method = handler_call_details.method
+        cached = self._wrapped.get(method)
+        if cached is not None and cached[0] is handler:  # the servicer's handlers do not change
+            return cached[1]
+        wrapped = self._wrap(handler, self._metrics(method, handler))
+        self._wrapped[method] = (handler, wrapped)
+        return wrapped
+
+    @staticmethod
+    def _wrap(handler: grpc.RpcMethodHandler, m: _RpcMetrics) -> grpc.RpcMethodHandler:
         serde = {
             "request_deserializer": handler.request_deserializer,
             "response_serializer": handler.response_serializer,
