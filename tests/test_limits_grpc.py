@@ -17,6 +17,7 @@ from hagil_client import (
     DeadlineExceededError,
     HagilClient,
     InvalidArgumentError,
+    NotFoundError,
     ResourceExhaustedError,
 )
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
@@ -262,3 +263,31 @@ def test_concurrent_rpcs(tmp_path):
         for s in streams:
             list(s)
         assert client.list_models()[0].model_id == "default"
+
+
+def test_found_by_fuzzing(limited):
+    """Regressions: each of these once ended INTERNAL, RESOURCE_EXHAUSTED or NaN scores."""
+    srv, client = limited
+    stub = client.stub
+    cases = [
+        # uint64 versions beyond SQLite's integers (was INTERNAL: OverflowError)
+        (lambda: stub.GetVersion(pb.GetVersionRequest(version=2**64 - 1), timeout=10), "NOT_FOUND"),
+        (lambda: client.predict(landmarks=hands("a", 1), version=2**63), "NOT_FOUND"),
+        # finite but huge coordinates (were NaN scores)
+        (lambda: client.predict(landmarks=hands("a", 1) * 1e30), "INVALID_ARGUMENT"),
+        # bytes that are no PredictRequest (were INTERNAL "Exception deserializing request!")
+        (
+            lambda: client.channel.unary_unary("/hagil.v1.GestureService/Predict")(b"\xff\xff", timeout=10),
+            "INVALID_ARGUMENT",
+        ),  # fmt: skip
+    ]
+    for call, code in cases:
+        with pytest.raises((grpc.RpcError, InvalidArgumentError, NotFoundError)) as info:
+            call()
+        got = info.value.code() if isinstance(info.value, grpc.RpcError) else info.value.code
+        assert got.name == code
+    # A 20,000-character class name quoted back: the message is clipped (was RESOURCE_EXHAUSTED,
+    # the status metadata being too large for the client).
+    with pytest.raises(InvalidArgumentError) as err:
+        client.add_class({"y" * 20_000: hands("a")})
+    assert "class names must be" in err.value.details and len(err.value.details) <= 1000

@@ -12,6 +12,7 @@ SUITES = {
     "core": "hagil_service.bench.core",
     "backend": "hagil_service.cli.bench_backend",
     "service": "hagil_service.cli.bench_service",
+    "load": "hagil_service.cli.bench_load",
 }
 
 

@@ -16,6 +16,9 @@ import numpy as np
 from hagil_service.errors import InvalidInputError
 
 NUM_LANDMARKS = 21
+MAX_ABS_COORDINATE = 1e6
+"""Larger coordinates are refused: no camera or world frame needs them, and squared distances of
+values near float32's range overflow to inf and turn every class score into NaN."""
 WRIST = 0
 DEFAULT_FEATURES = "AllEuclidean+WristDiff+AllDiff"
 FEATURE_NAMES = ("Raw", "WristDiff", "WristEuclidean", "AllDiff", "AllEuclidean")
@@ -43,6 +46,8 @@ def validate_landmarks(landmarks: np.ndarray, dims: int | None = None) -> np.nda
     if not np.isfinite(arr).all():
         bad = int((~np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)).sum())
         raise InvalidInputError(f"landmarks contain NaN or infinite values ({bad} of {arr.shape[0]} hands)")
+    if np.abs(arr).max() > MAX_ABS_COORDINATE:
+        raise InvalidInputError(f"landmark coordinates must lie within +-{MAX_ABS_COORDINATE:g}")
     return arr
 
 

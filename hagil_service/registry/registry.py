@@ -34,6 +34,7 @@ LEARNER = "learner"
 """The artifact every version has: the learner state (weights, exemplar memory, class names)."""
 EXPORT_FORMAT = "hagil-version/1"
 CATALOGUE_FILE = "registry.sqlite3"
+MAX_VERSION = 2**63 - 1
 BLOB_DIR = "blobs"
 
 
@@ -145,7 +146,8 @@ class ModelRegistry:
         number = model.current_version if not version else int(version)
         if number == 0:
             raise FailedPreconditionError(f"model {model_id!r} has no version yet")
-        record = self.catalogue.get_version(model_id, number)
+        in_range = number <= MAX_VERSION  # callers pass uint64 from the wire; SQLite stops at 2**63 - 1
+        record = self.catalogue.get_version(model_id, number) if in_range else None
         if record is None:
             raise NotFoundError(
                 f"model {model_id!r} has no version {number} (current: {model.current_version}; "

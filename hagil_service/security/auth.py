@@ -27,6 +27,7 @@ import grpc
 from hagil_service.errors import InvalidInputError
 from hagil_service.security.settings import Role, SecuritySettings, TokenSettings
 from hagil_service.service.handlers import Behavior, wrap_behavior
+from hagil_service.service.limits import clip_message
 
 if TYPE_CHECKING:
     from hagil_service.config import HagilSettings
@@ -196,14 +197,17 @@ class AuthInterceptor(grpc.ServerInterceptor):
         """Check the models a request names (and filter ListModels) before the handler runs."""
 
         def deny(context: grpc.ServicerContext, model_id: str) -> None:
-            msg = f"token {principal.name!r} may not use model {model_id!r}"
+            msg = clip_message(f"token {principal.name!r} may not use model {model_id!r}", 300)
             log.info("PERMISSION_DENIED %s from %s: %s", method, context.peer(), msg)
             context.abort(grpc.StatusCode.PERMISSION_DENIED, msg)
 
         def check(request: Any, context: grpc.ServicerContext) -> Any:
             if rule.first_message:
                 requests: Iterator[Any] = iter(request)
-                first = next(requests, None)
+                try:
+                    first = next(requests, None)
+                except InvalidInputError as exc:  # a malformed first message
+                    context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(exc))
                 models = rule.models(first) if rule.models else ()
                 request = itertools.chain(() if first is None else (first,), requests)
             else:

@@ -35,3 +35,75 @@ def wrap_behavior(
                 response_serializer=handler.response_serializer,
             )
     return handler
+
+
+class _Malformed:
+    """What a request that failed to parse becomes, so the call can end INVALID_ARGUMENT."""
+
+    __slots__ = ("problem",)
+
+    def __init__(self, problem: str) -> None:
+        self.problem = problem
+
+
+def _tolerant(deserializer: Callable[[bytes], Any] | None) -> Callable[[bytes], Any] | None:
+    if deserializer is None:
+        return None
+
+    def parse(data: bytes) -> Any:
+        try:
+            return deserializer(data)
+        except Exception as exc:
+            return _Malformed(f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__)
+
+    return parse
+
+
+def _invalid(method: str, problem: str) -> str:
+    return f"the request is not a valid {method.rpartition('/')[2]} request message ({problem})"
+
+
+class MalformedRequestInterceptor(grpc.ServerInterceptor):
+    """Bytes that do not parse as the request message end INVALID_ARGUMENT, not INTERNAL.
+
+    gRPC itself answers INTERNAL ("Exception deserializing request!") and logs a traceback; a
+    malformed request is the caller's mistake, and fuzzed or hostile input must not fill the log.
+    """
+
+    def intercept_service(
+        self,
+        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
+        handler_call_details: grpc.HandlerCallDetails,
+    ) -> grpc.RpcMethodHandler | None:
+        handler = continuation(handler_call_details)
+        if handler is None:
+            return None
+        method = handler_call_details.method
+        wrapped = wrap_behavior(handler, lambda behavior, kind: _rejecting(behavior, kind, method))
+        return wrapped._replace(request_deserializer=_tolerant(handler.request_deserializer))
+
+
+def _rejecting(behavior: Behavior, kind: str, method: str) -> Behavior:
+    from hagil_service.errors import InvalidInputError
+
+    if kind.startswith("stream_"):
+
+        def checked_stream(requests: Any) -> Any:
+            for i, request in enumerate(requests):
+                if isinstance(request, _Malformed):
+                    raise InvalidInputError(f"message {i}: " + _invalid(method, request.problem))
+                yield request
+
+        return lambda requests, context: behavior(checked_stream(requests), context)
+
+    def unary(request: Any, context: grpc.ServicerContext) -> Any:
+        if isinstance(request, _Malformed):
+            context.abort(grpc.StatusCode.INVALID_ARGUMENT, _invalid(method, request.problem))
+        return behavior(request, context)
+
+    return unary
+
+
+def malformed_interceptor(settings: Any) -> MalformedRequestInterceptor:
+    """Factory for ``service.interceptors`` (always on)."""
+    return MalformedRequestInterceptor()

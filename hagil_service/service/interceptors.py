@@ -14,12 +14,14 @@ import grpc
 from hagil_service.config import HagilSettings
 from hagil_service.observability.service import metrics_interceptor
 from hagil_service.security.auth import auth_interceptor
+from hagil_service.service.handlers import malformed_interceptor
 from hagil_service.service.limits import deadline_interceptor
 
 InterceptorFactory = Callable[[HagilSettings], "grpc.ServerInterceptor | None"]
 
 INTERCEPTOR_FACTORIES: list[InterceptorFactory] = [
     metrics_interceptor,
+    malformed_interceptor,  # before auth: it reads the request
     auth_interceptor,
     deadline_interceptor,
 ]

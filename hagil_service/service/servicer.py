@@ -21,6 +21,7 @@ from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.errors import InvalidInputError
 from hagil_service.service import convert
 from hagil_service.service.errors import status_name
+from hagil_service.service.limits import clip_message
 
 if TYPE_CHECKING:
     from hagil_service.service.manager import ModelManager
@@ -34,7 +35,7 @@ def abort_with(context: grpc.ServicerContext, exc: BaseException, method: str) -
     """Abort the call with the status code of ``exc`` (INTERNAL, logged with an id, for a bug)."""
     name = status_name(exc)
     if name is not None:
-        context.abort(grpc.StatusCode[name], str(exc) or type(exc).__name__)
+        context.abort(grpc.StatusCode[name], clip_message(str(exc) or type(exc).__name__))
     error_id = uuid.uuid4().hex[:10]
     log.error("%s failed with an unexpected error (error id %s)", method, error_id, exc_info=exc)
     context.abort(
