@@ -6,6 +6,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV="${HAGIL_VENV:-.venv}"
+# --test-tools: also the Debian tools the deploy tests use for real checks (promtool, docker-compose;
+# no Docker engine is needed or started). Needs root and apt-get.
+if [ "${1:-}" = "--test-tools" ]; then
+  if ! command -v promtool >/dev/null || ! command -v docker-compose >/dev/null; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus docker-compose >/dev/null
+  fi
+fi
 PY="${PYTHON:-python3}"
 if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
