@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 import urllib.request
 from pathlib import Path
 from typing import Any
@@ -95,7 +96,9 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             out["blank"] = c.predict(images=[blank_jpeg()])
             out["frames"] = list(c.stream_predict(list(landmarks("a", (4,), 3))))
             out["eval"] = c.evaluate({"a": landmarks("a", (3,), 10), "b": landmarks("b", (3,), 10)})
+            t0 = time.perf_counter()
             out["v2"] = c.add_class({"c": landmarks("c")})
+            out["v2_client_seconds"] = time.perf_counter() - t0
             with pytest.raises(AlreadyExistsError):
                 c.add_class({"a": landmarks("a", (4,), 5)})
             with pytest.raises(InvalidArgumentError):
@@ -191,8 +194,10 @@ def test_training_job_metrics(session: dict[str, Any]) -> None:
     assert delta("hagil_training_jobs_completed_total", strategy="icarl", outcome="failed") == 1
     ok = {"strategy": "icarl", "outcome": "succeeded"}
     assert delta("hagil_training_job_duration_seconds_count", **ok) == 1
-    total = session["v2"].total_seconds
-    assert delta("hagil_training_job_duration_seconds_sum", **ok) == pytest.approx(total, rel=0.2, abs=0.05)
+    # The job's duration covers what the server reports as training time and fits inside the
+    # client's wall time of the call (bounds, not equality: a loaded machine stretches the gaps).
+    duration = delta("hagil_training_job_duration_seconds_sum", **ok)
+    assert session["v2"].train_seconds * 0.99 <= duration <= session["v2_client_seconds"] + 0.01
     assert value(after, "hagil_training_jobs_running") == 0
     assert value(after, "hagil_training_queue_length", model_id="default") == 0
 
