@@ -26,7 +26,7 @@ import grpc
 
 from hagil_service.errors import InvalidInputError
 from hagil_service.security.settings import Role, SecuritySettings, TokenSettings
-from hagil_service.service.handlers import Behavior, wrap_behavior
+from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
 from hagil_service.service.limits import clip_message
 
 if TYPE_CHECKING:
@@ -158,6 +158,7 @@ class AuthInterceptor(grpc.ServerInterceptor):
     def __init__(self, tokens: TokenTable, rules: dict[str, Rule] | None = None) -> None:
         self.tokens = tokens
         self.rules = RULES if rules is None else rules
+        self._cache = HandlerCache()  # keys: methods, principals and fixed messages only
 
     def intercept_service(
         self,
@@ -172,25 +173,38 @@ class AuthInterceptor(grpc.ServerInterceptor):
             return None  # gRPC answers UNIMPLEMENTED; nothing to protect
         token, problem = bearer_token(handler_call_details.invocation_metadata)
         if token is None:
-            return wrap_behavior(handler, _refusal(grpc.StatusCode.UNAUTHENTICATED, problem, method, problem))
+            return self._refuse(handler, method, grpc.StatusCode.UNAUTHENTICATED, problem, problem)
         principal = self.tokens.lookup(token)
         if principal is None:
-            return wrap_behavior(
-                handler, _refusal(grpc.StatusCode.UNAUTHENTICATED, "invalid token", method, "unknown token")
+            return self._refuse(
+                handler, method, grpc.StatusCode.UNAUTHENTICATED, "invalid token", "unknown token"
             )
         rule = self.rules.get(method)
         if rule is None:
             if method.startswith(SERVICE):
                 msg = f"{method} has no access rule; it is closed to every token"
-                return wrap_behavior(handler, _refusal(grpc.StatusCode.PERMISSION_DENIED, msg, method, msg))
+                return self._refuse(handler, method, grpc.StatusCode.PERMISSION_DENIED, msg, msg)
             return handler  # e.g. server reflection: any valid token
         if not principal.has_role(rule.role):
             rpc = method.rpartition("/")[2]
             msg = f"token {principal.name!r} may not call {rpc}: it needs the {rule.role!r} role"
-            return wrap_behavior(handler, _refusal(grpc.StatusCode.PERMISSION_DENIED, msg, method, msg))
+            return self._refuse(handler, method, grpc.StatusCode.PERMISSION_DENIED, msg, msg)
         if principal.scopes is None or (rule.models is None and not rule.filter_models):
             return handler
-        return wrap_behavior(handler, lambda b, kind: self._scoped(b, kind, rule, principal, method))
+        return self._cache.get(
+            (method, principal),
+            handler,
+            lambda: wrap_behavior(handler, lambda b, kind: self._scoped(b, kind, rule, principal, method)),
+        )
+
+    def _refuse(
+        self, handler: grpc.RpcMethodHandler, method: str, code: grpc.StatusCode, message: str, who: str
+    ) -> grpc.RpcMethodHandler:
+        return self._cache.get(
+            (method, code, message),
+            handler,
+            lambda: wrap_behavior(handler, _refusal(code, message, method, who)),
+        )
 
     @staticmethod
     def _scoped(behavior: Behavior, kind: str, rule: Rule, principal: Principal, method: str) -> Behavior:

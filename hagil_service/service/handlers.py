@@ -37,6 +37,27 @@ def wrap_behavior(
     return handler
 
 
+class HandlerCache:
+    """Wrapped handlers by key, reused while the inner handler is the same object.
+
+    An interceptor runs on every call; building a handler costs microseconds, reusing one a dict
+    lookup. Keys must come from a small set (methods, token names), never from request data.
+    """
+
+    def __init__(self) -> None:
+        self._entries: dict[Any, tuple[grpc.RpcMethodHandler, grpc.RpcMethodHandler]] = {}
+
+    def get(
+        self, key: Any, inner: grpc.RpcMethodHandler, build: Callable[[], grpc.RpcMethodHandler]
+    ) -> grpc.RpcMethodHandler:
+        hit = self._entries.get(key)
+        if hit is not None and hit[0] is inner:
+            return hit[1]
+        wrapped = build()
+        self._entries[key] = (inner, wrapped)
+        return wrapped
+
+
 class _Malformed:
     """What a request that failed to parse becomes, so the call can end INVALID_ARGUMENT."""
 
@@ -70,6 +91,9 @@ class MalformedRequestInterceptor(grpc.ServerInterceptor):
     malformed request is the caller's mistake, and fuzzed or hostile input must not fill the log.
     """
 
+    def __init__(self) -> None:
+        self._cache = HandlerCache()
+
     def intercept_service(
         self,
         continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
@@ -79,8 +103,12 @@ class MalformedRequestInterceptor(grpc.ServerInterceptor):
         if handler is None:
             return None
         method = handler_call_details.method
-        wrapped = wrap_behavior(handler, lambda behavior, kind: _rejecting(behavior, kind, method))
-        return wrapped._replace(request_deserializer=_tolerant(handler.request_deserializer))
+
+        def build() -> grpc.RpcMethodHandler:
+            wrapped = wrap_behavior(handler, lambda behavior, kind: _rejecting(behavior, kind, method))
+            return wrapped._replace(request_deserializer=_tolerant(handler.request_deserializer))
+
+        return self._cache.get(method, handler, build)
 
 
 def _rejecting(behavior: Behavior, kind: str, method: str) -> Behavior:

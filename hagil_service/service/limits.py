@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import grpc
 
 from hagil_service.errors import InvalidInputError, ResourceExhaustedError
-from hagil_service.service.handlers import Behavior, wrap_behavior
+from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
 
 if TYPE_CHECKING:
     from hagil_service.config import HagilSettings, LimitsSettings
@@ -85,6 +85,9 @@ class DeadlineInterceptor(grpc.ServerInterceptor):
     already given up would only delay the ones still waiting.
     """
 
+    def __init__(self) -> None:
+        self._cache = HandlerCache()
+
     def intercept_service(
         self,
         continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
@@ -94,7 +97,9 @@ class DeadlineInterceptor(grpc.ServerInterceptor):
         if handler is None:
             return None
         method = handler_call_details.method
-        return wrap_behavior(handler, lambda behavior, kind: _checked(behavior, method))
+        return self._cache.get(
+            method, handler, lambda: wrap_behavior(handler, lambda behavior, kind: _checked(behavior, method))
+        )
 
 
 def _checked(behavior: Behavior, method: str) -> Behavior:
