@@ -7,6 +7,9 @@ from typing import Any
 
 import grpc
 
+from hagil_service.errors import InvalidInputError
+
+HAGIL_SERVICES = "/hagil."
 Behavior = Callable[[Any, grpc.ServicerContext], Any]
 
 _FACTORY = {
@@ -103,6 +106,8 @@ class MalformedRequestInterceptor(grpc.ServerInterceptor):
         if handler is None:
             return None
         method = handler_call_details.method
+        if handler.request_streaming and not method.startswith(HAGIL_SERVICES):
+            return handler  # only our servicers turn the error raised mid-stream into a status
 
         def build() -> grpc.RpcMethodHandler:
             wrapped = wrap_behavior(handler, lambda behavior, kind: _rejecting(behavior, kind, method))
@@ -112,8 +117,6 @@ class MalformedRequestInterceptor(grpc.ServerInterceptor):
 
 
 def _rejecting(behavior: Behavior, kind: str, method: str) -> Behavior:
-    from hagil_service.errors import InvalidInputError
-
     if kind.startswith("stream_"):
 
         def checked_stream(requests: Any) -> Any:

@@ -22,7 +22,7 @@ from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
 if TYPE_CHECKING:
     from hagil_service.config import HagilSettings, LimitsSettings
     from hagil_service.service.jobs import Job
-    from hagil_service.service.manager import ModelManager
+    from hagil_service.service.manager import ModelManager, _ModelSlot
 
 log = logging.getLogger("hagil.limits")
 MAX_MESSAGE_CHARS = 1000
@@ -49,11 +49,13 @@ def check_class_names(names: list[str]) -> None:
             raise InvalidInputError(f"class name {name!r} contains control characters")
 
 
-def admit_job(manager: ModelManager, slot: Any, job: Job) -> None:
+def admit_job(manager: ModelManager, slot: _ModelSlot, job: Job) -> None:
     """Queue ``job`` on ``slot`` unless the server-wide limits forbid it (RESOURCE_EXHAUSTED).
 
-    Called with ``slot.lock`` held. Counting and appending happen under the manager's slot-table
-    lock, so two requests creating two new models at once cannot both take the last place.
+    Called by ``ModelManager.submit_add_class`` with ``slot.lock`` held; it reads the manager's
+    slot table, so it lives next to the manager's internals on purpose. Counting and appending
+    happen under the slot-table lock, so two requests creating two new models at once cannot both
+    take the last place.
     """
     lim = manager.settings.limits
     spec = job.spec
