@@ -96,8 +96,10 @@ def test_teach_from_photos_predict_evaluate_rollback(server, capsys):
     assert v2["version"] == 2 and v2["new_classes"] == ["y"] and v2["parent_version"] == 1
     assert set(v2["accuracy"]["per_class"]) == {"a", "b", "l", "y"}
 
-    ev = cli(capsys, server.target, "evaluate", "--images", str(test))
+    plot = root / "confusion.png"
+    ev = cli(capsys, server.target, "evaluate", "--images", str(test), "--plot", str(plot))
     assert ev["model_version"] == 2 and ev["accuracy"] >= 75.0, ev
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and plot.stat().st_size > 5000
     assert set(ev["per_class"]) == {"a", "b", "l", "y"}
     cm = np.array(ev["confusion_matrix"])
     assert cm.shape == (4, 4) and cm.sum() == ev["samples"] and np.trace(cm) == ev["correct"]

@@ -285,6 +285,12 @@ def cmd_evaluate(client: HagilClient, args: argparse.Namespace) -> int:
     ]
     if result.images_without_hand:
         lines.append(f"  {result.images_without_hand} image(s) without a hand were not scored")
+    if args.plot:
+        from hagil_service.plots import confusion_matrix_plot  # matplotlib only when asked for
+
+        title = f"{result.model_id} v{result.model_version}: {100 * result.accuracy:.1f}% on {result.samples}"
+        confusion_matrix_plot(result.confusion_matrix, result.labels, args.plot, title=title)
+        lines.append(f"  confusion matrix drawn to {args.plot}")
     _emit(args, evaluation_dict(result), "\n".join(lines))
     return 0
 
@@ -411,6 +417,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, help="at most this many images / rows per class")
     p.add_argument("--glob", help="only image files whose name matches this pattern, e.g. 'hand5_*'")
     p.add_argument("--version", type=int, default=0)
+    p.add_argument("--plot", type=Path, help="draw the confusion matrix to this PNG")
 
     command("models", cmd_models, "list the models")
     command("versions", cmd_versions, "list a model's versions, newest last")
