@@ -15,6 +15,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from hagil_service.bench.timer import median_us
 from hagil_service.data import load_dataset
 from hagil_service.features import FeatureExtractor, FeatureSpec
 from hagil_service.learner import IncrementalLearner, LearnerConfig
@@ -29,17 +30,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--old-classes", type=int, default=25)
     p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for this MLP)")
     p.add_argument("--json", type=Path, default=None)
-
-
-def _median_us(fn, n: int) -> float:
-    for _ in range(min(50, n)):
-        fn()
-    times = np.empty(n)
-    for i in range(n):
-        t = time.perf_counter()
-        fn()
-        times[i] = time.perf_counter() - t
-    return float(np.median(times) * 1e6)
 
 
 def plain_torch_loop(x: torch.Tensor, y: torch.Tensor, net: HagilNet, epochs: int, batch: int) -> float:
@@ -69,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
     ext = FeatureExtractor(FeatureSpec())
     one = data.landmarks[0]
     batch = data.landmarks[rng.choice(len(data), 1024)]
-    res["features_one_hand_us"] = _median_us(lambda: ext(one), 3000)
-    res["features_batch1024_ms"] = _median_us(lambda: ext(batch), 200) / 1000
+    res["features_one_hand_us"] = median_us(lambda: ext(one), 3000)
+    res["features_batch1024_ms"] = median_us(lambda: ext(batch), 200) / 1000
 
     classes = rng.permutation(len(data.class_names))[: args.old_classes + 1]
     old, new = classes[:-1], classes[-1:]
@@ -104,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     res["joint_over_plain_loop_ratio"] = float(np.median(np.array(joint_t) / np.array(plain_t)))
 
     hand = data.landmarks[data.labels == new[0]][0]
-    res["predict_one_hand_icarl_us"] = _median_us(lambda: icarl_learner.predict(hand), 2000)
-    res["predict_batch1024_icarl_ms"] = _median_us(lambda: icarl_learner.predict(batch), 100) / 1000
+    res["predict_one_hand_icarl_us"] = median_us(lambda: icarl_learner.predict(hand), 2000)
+    res["predict_batch1024_icarl_ms"] = median_us(lambda: icarl_learner.predict(batch), 100) / 1000
     emit(res, args.json)
     return 0

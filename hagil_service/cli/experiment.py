@@ -150,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
     fa, inc = summary["final_accuracy"], summary["incremental_train_seconds"]
     print(
         f"{summary['strategy']} on {summary['dataset']} ({summary['split']}, "
-        f"{summary['num_classes']} classes, {summary['runs']} runs): final accuracy {fa['mean']:.2f} +- {fa['std']:.2f} %, "
+        f"{summary['num_classes']} classes, {summary['runs']} runs): "
+        f"final accuracy {fa['mean']:.2f} +- {fa['std']:.2f} %, "
         f"forgetting {summary['final_forgetting']['mean']:.2f}, "
         f"median train time per incremental task {inc['median'] * 1000:.0f} ms, "
         f"wall {result.wall_seconds:.1f} s"

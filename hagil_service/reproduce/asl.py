@@ -40,9 +40,15 @@ class AslAlphabet(Experiment):
         return out
 
     def render(self, ctx: RenderContext, variants: list[Variant]) -> ExperimentOutput:
+        first = ctx.result(variants[0])
         fig = accuracy_per_task_figure(
             ctx.out / "asl.png",
-            [(variants[0].dataset, [(v.label, ctx.result(v)) for v in variants])],
+            [(str(first.get("dataset", variants[0].dataset)), [(v.label, ctx.result(v)) for v in variants])],
             self.title,
         )
-        return write_outputs(self, ctx, variants, incremental_rows(ctx, variants, False), [fig])
+        headline = "final A_T: " + ", ".join(
+            f"{v.label} {ctx.result(v)['final_accuracy']['mean']:.2f}" for v in variants
+        )
+        return write_outputs(
+            self, ctx, variants, incremental_rows(ctx, variants, False), [fig], headline=headline
+        )

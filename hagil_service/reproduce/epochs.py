@@ -41,4 +41,9 @@ class Epochs(Experiment):
             for name in ("iCaRL", "IL2M")
         ]
         fig = accuracy_per_task_figure(ctx.out / "epochs.png", panels, self.title, bands=True)
-        return write_outputs(self, ctx, variants, incremental_rows(ctx, variants, False), [fig])
+        headline = "final A_T: " + ", ".join(
+            f"{v.label} {ctx.result(v)['final_accuracy']['mean']:.2f}" for v in variants
+        )
+        return write_outputs(
+            self, ctx, variants, incremental_rows(ctx, variants, False), [fig], headline=headline
+        )

@@ -11,6 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 
 def pm(stat: dict[str, Any] | None, digits: int = 2) -> str:
@@ -67,6 +68,7 @@ def accuracy_per_task_figure(
                 )
         ax.set_title(panel_title)
         ax.set_xlabel("classes learned")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # a short run must not show 2.5 classes
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="lower left")
     axes[0][0].set_ylabel("average accuracy A_t (%)")

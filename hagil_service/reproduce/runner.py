@@ -95,9 +95,12 @@ def run_variants(
     workers: int = 0,
     progress: Progress | None = None,
     done: dict[str, ExperimentResult] | None = None,
-    on_done: Callable[[str, ExperimentResult], None] | None = None,
+    on_run: Callable[[str, ExperimentResult], None] | None = None,
 ) -> dict[str, ExperimentResult]:
-    """Every run each distinct configuration needs, by variant key; ``done`` holds runs made before."""
+    """Every run each distinct configuration needs, by variant key; ``done`` holds runs made before.
+
+    ``on_run(key, result)`` is called after each run with the configuration's runs so far.
+    """
     unique: dict[str, Variant] = {}
     for v in variants:
         unique.setdefault(v.key, v)
@@ -123,17 +126,14 @@ def run_variants(
         cost = estimated_cost(v, split)
         jobs += [(cost, key, run) for run in todo[key]]
     jobs.sort(key=lambda j: -j[0])
-    pending = {key: len(runs) for key, runs in todo.items()}
 
     def finish(key: str, run: RunResult, took: float) -> None:
         res = results[key]
         res.runs.append(run)
+        res.runs.sort(key=lambda r: r.run)
         res.wall_seconds += took
-        pending[key] -= 1
-        if pending[key] == 0:
-            res.runs.sort(key=lambda r: r.run)
-            if on_done is not None:
-                on_done(key, res)
+        if on_run is not None:  # after every run, so an interrupted suite loses at most the runs in flight
+            on_run(key, res)
 
     workers = workers or (os.cpu_count() or 1)
     workers = max(1, min(workers, len(jobs)))

@@ -156,6 +156,7 @@ def run_suite(
     planned = planned_runs(all_variants, done)
     configs = sum(1 for runs in planned.values() if runs)
     jobs = sum(len(runs) for runs in planned.values())
+    load_before = os.getloadavg()[1]
     cpu_before = resource.getrusage(resource.RUSAGE_CHILDREN)
     with tqdm(
         total=total_tasks(all_variants, datasets, done),
@@ -164,7 +165,7 @@ def run_suite(
         disable=not show_progress or not jobs,
         smoothing=0.05,
     ) as bar:
-        results = run_variants(all_variants, datasets, settings.workers, bar.update, done=done, on_done=save)
+        results = run_variants(all_variants, datasets, settings.workers, bar.update, done=done, on_run=save)
     cpu_after = resource.getrusage(resource.RUSAGE_CHILDREN)
     worker_cpu = (cpu_after.ru_utime + cpu_after.ru_stime) - (cpu_before.ru_utime + cpu_before.ru_stime)
 
@@ -190,6 +191,7 @@ def run_suite(
         "distinct_configurations": len({v.key for v in all_variants}),
         "runs_made": jobs,
         "worker_cpu_seconds": round(worker_cpu, 1),
+        "load_average_5min": {"start": round(load_before, 2), "end": round(os.getloadavg()[1], 2)},
         "experiments": {o.name: {"title": o.title, "headline": o.headline} for o in outputs},
     }
     write_json(out / "suite.json", summary)

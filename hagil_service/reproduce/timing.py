@@ -9,13 +9,13 @@ paper's 15 epochs and 5 exemplars per class, on the training split (frame blocks
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from hagil_service.bench.timer import median_us
 from hagil_service.data import load_dataset
 from hagil_service.errors import HagilError
 from hagil_service.experiments import SplitConfig, make_split
@@ -44,17 +44,6 @@ PAPER = {
 LEARN_EPOCHS = 15
 OLD_MODEL_EPOCHS = 10
 """Epochs that train the 25-class starting model: it only sets the state, the timed step is the next one."""
-
-
-def median_us(fn: Callable[[], object], n: int, warmup: int = 20) -> float:
-    for _ in range(warmup):
-        fn()
-    times = np.empty(n)
-    for i in range(n):
-        t = time.perf_counter()
-        fn()
-        times[i] = time.perf_counter() - t
-    return float(np.median(times) * 1e6)
 
 
 def _photo_sample(root: Path, n: int) -> list[Path]:
@@ -128,7 +117,10 @@ def measure_learning(
     split = make_split(data, SplitConfig())
     train = split.train
     params = {"epochs_first": OLD_MODEL_EPOCHS, "epochs_incremental": LEARN_EPOCHS}
-    hagil_s, joint_s, hagil_train, joint_train = [], [], [], []
+    hagil_s: list[float] = []
+    joint_s: list[float] = []
+    hagil_train: list[float] = []
+    joint_train: list[float] = []
     samples: dict[str, int] = {}
     last: IncrementalLearner | None = None
     for rep in range(repeats):
@@ -177,7 +169,7 @@ def measure_inference(learner: IncrementalLearner, hand: np.ndarray, n: int) -> 
         with torch.inference_mode():
             learner.strategy.scores(learner.net, x)
 
-    out = {
+    out: dict[str, Any] = {
         "feature_size": int(x.shape[1]),
         "features_us": median_us(lambda: ext(hand), n),
         "inference_torch_us": median_us(model_only, n),
