@@ -139,6 +139,33 @@ def test_resume_reuses_finished_configurations(quick):
         r["result"]["final_accuracy"] for r in before["rows"]
     ]
     assert res.outputs[0].name == "features"
+    # a partial run keeps the other experiments in the suite's summary and tables
+    suite = json.loads((quick / "suite.json").read_text())
+    assert set(suite["experiments"]) == set(EXPERIMENTS) and len(suite["partial_runs"]) >= 1
+    assert (quick / "tables.md").read_text().count("### ") == len(EXPERIMENTS)
+
+
+def test_confusion_analysis_counts_every_test_hand_and_merging_only_helps(quick):
+    m = json.loads((quick / "confusion.json").read_text())["measured"]
+    cm = np.array(m["confusion_matrix"])
+    assert cm.shape == (len(m["classes"]),) * 2 and {"0", "o", "2", "v"} <= set(m["classes"])
+    assert cm.sum() == m["test_samples"] * len(m["runs"])
+    for r in m["runs"]:
+        assert r["accuracy"] <= r["identical_merged"] <= r["all_pairs_merged"] <= 100
+        assert r["accuracy"] > 100 / len(m["classes"])
+    assert np.isclose(np.trace(cm) / cm.sum() * 100, np.mean([r["accuracy"] for r in m["runs"]]))
+    assert 0 <= m["errors_within_pairs_share"] <= 100
+
+
+def test_merged_accuracy_counts_a_pair_as_one_class():
+    from hagil_service.reproduce.confusion import IDENTICAL, confusion_counts, merged_accuracy
+
+    true = np.array(["0", "o", "v", "a"])
+    pred = np.array(["o", "o", "2", "b"])
+    assert merged_accuracy(true, pred, ()) == 25.0
+    assert merged_accuracy(true, pred, IDENTICAL) == 75.0  # only a -> b stays wrong
+    cm, top = confusion_counts(true, pred, ["0", "2", "a", "b", "o", "v"])
+    assert cm.sum() == 4 and cm[4, 4] == 1 and ("a", "b", 1) in top
 
 
 def test_same_configuration_is_one_key_whatever_its_label():

@@ -229,5 +229,9 @@ class Experiment:
         """Direct measurements made in the main process (timings); runs before the pool starts."""
         return {}
 
+    def steps(self, s: Settings) -> int:
+        """Progress steps of ``measure``; 0 when the experiment measures nothing directly."""
+        return 0
+
     def render(self, ctx: RenderContext, variants: list[Variant]) -> ExperimentOutput:
         raise NotImplementedError

@@ -30,6 +30,7 @@ from hagil_service.reproduce.base import (
     RenderContext,
     Settings,
 )
+from hagil_service.reproduce.confusion import ConfusionAnalysis
 from hagil_service.reproduce.epochs import Epochs
 from hagil_service.reproduce.exemplars import Exemplars
 from hagil_service.reproduce.features import Features
@@ -48,6 +49,7 @@ EXPERIMENTS: dict[str, type[Experiment]] = {
     cls.name: cls
     for cls in (
         Features,
+        ConfusionAnalysis,
         Regularisation,
         Architecture,
         Exemplars,
@@ -137,8 +139,8 @@ def run_suite(
 
     measured: dict[str, dict[str, Any]] = {}
     for e in experiments:
-        if isinstance(e, ExecutionTimes):
-            with tqdm(total=e.steps(settings), desc="timing", unit="step", disable=not show_progress) as bar:
+        if e.steps(settings):
+            with tqdm(total=e.steps(settings), desc=e.name, unit="step", disable=not show_progress) as bar:
                 measured[e.name] = e.measure(settings, paths, bar.update)
 
     cache = out / CACHE_DIR
@@ -194,6 +196,27 @@ def run_suite(
         "load_average_5min": {"start": round(load_before, 2), "end": round(os.getloadavg()[1], 2)},
         "experiments": {o.name: {"title": o.title, "headline": o.headline} for o in outputs},
     }
+    if only:  # a partial run updates the suite's summary instead of replacing it
+        summary = merged_summary(out / "suite.json", summary)
     write_json(out / "suite.json", summary)
-    (out / "tables.md").write_text("\n".join((out / f"{o.name}.md").read_text() for o in outputs))
+    parts = [out / f"{name}.md" for name in EXPERIMENTS]
+    (out / "tables.md").write_text("\n".join(p.read_text() for p in parts if p.exists()))
     return SuiteResult(outputs, wall, out, summary)
+
+
+def merged_summary(path: Path, new: dict[str, Any]) -> dict[str, Any]:
+    """The previous suite summary with the experiments just run replaced, and a log of partial runs."""
+    if not path.exists():
+        return new
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return new
+    experiments = {**old.get("experiments", {}), **new["experiments"]}
+    order = [n for n in EXPERIMENTS if n in experiments]
+    partial = [*old.get("partial_runs", []), {k: v for k, v in new.items() if k != "experiments"}]
+    return {
+        **old,
+        "experiments": {n: experiments[n] for n in order},
+        "partial_runs": partial,
+    }

@@ -214,8 +214,7 @@ class ExecutionTimes(Experiment):
         finally:
             torch.set_num_threads(threads)
 
-    @staticmethod
-    def steps(s: Settings) -> int:
+    def steps(self, s: Settings) -> int:
         return (8 if s.quick else 200) * 2 + (1 if s.quick else 3) * 2
 
     def render(self, ctx: RenderContext, variants: list[Any]) -> ExperimentOutput:
