@@ -85,6 +85,16 @@ class TrainingSettings(_Section):
     workers: int = Field(2, ge=1, description="jobs (of different models) that train at the same time")
     torch_threads: int = Field(1, ge=1, description="torch threads per training worker")
     nice: int = Field(10, ge=0, le=19, description="CPU niceness of training workers (process isolation)")
+    idle_priority: bool = Field(
+        True,
+        description="Linux SCHED_IDLE for training workers: Predict preempts training at once (no tail "
+        "latency from a running AddClass); under full serving load training waits for spare CPU",
+    )
+    cpus: Literal["auto", "none"] | list[int] = Field(
+        "auto",
+        description="CPUs training workers are pinned to: 'auto' = the upper half of the CPUs (none on "
+        "one CPU), 'none', or a list of CPU ids; keeps training off the cores serving wakes up on",
+    )
     holdout_fraction: float = Field(
         0.2, ge=0.0, lt=1.0, description="share of new samples kept to measure accuracy"
     )

@@ -104,7 +104,8 @@ def test_progress_stream_reports_queue_place_then_stages(manager, gated):
     names = [s for s, _ in stages]
     assert names.index("training") < names.index("evaluating") < names.index("committed") == len(names) - 1
     epochs = [e for e in first.events() if e.stage == "training" and e.epochs]
-    assert [e.epoch for e in epochs] == list(range(1, 9))  # epochs_first = 8
+    seen = [e.epoch for e in epochs]  # epochs_first = 8; reports between are throttled in time
+    assert seen[0] == 1 and seen[-1] == 8 and seen == sorted(set(seen))
 
 
 def test_class_names_are_checked(manager, gated):

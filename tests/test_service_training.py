@@ -7,6 +7,7 @@ import os
 import signal
 import threading
 
+import numpy as np
 import pytest
 from service_helpers import landmarks, requires_landmarks
 
@@ -36,7 +37,7 @@ def executor():
 def test_trains_in_a_worker_with_progress_and_typed_errors(executor):
     seen = []
     result = executor.train(request(3), progress=lambda e, n, loss: seen.append((e, n)))
-    assert seen == [(1, 3), (2, 3), (3, 3)]
+    assert seen[0] == (1, 3) and seen[-1] == (3, 3)  # epochs between are throttled in time
     learner = IncrementalLearner.from_bytes(result.learner)
     assert learner.class_names == ["a", "b"] and result.report["epochs"] == 3
     assert executor._all[0].process.pid != os.getpid()
@@ -83,3 +84,42 @@ def test_close_stops_a_job_that_runs_past_the_grace(executor):
     assert isinstance(outcome.get("error"), UnavailableError)
     with pytest.raises(UnavailableError, match="shutting down"):
         executor.train(request(2))
+
+
+def test_progress_is_throttled_but_keeps_first_and_last_epoch(monkeypatch):
+    from hagil_service.service import training
+
+    clock = iter(np.arange(0, 100, 0.03))  # an epoch every 30 ms
+    monkeypatch.setattr(training.time, "monotonic", lambda: float(next(clock)))
+    got: list[int] = []
+    report = training.throttled(lambda e, n, loss: got.append(e), interval=0.1)
+    assert report is not None and training.throttled(None) is None
+    for epoch in range(1, 21):
+        report(epoch, 20, 0.5)
+    assert got[0] == 1 and got[-1] == 20
+    assert 5 <= len(got) <= 9  # about one in four of the 20 epochs, 0.6 s at 0.1 s intervals
+    assert got == sorted(set(got))
+
+
+def test_workers_run_at_idle_priority_pinned_to_the_training_cpus():
+    from hagil_service.service.training import training_cpus
+
+    allowed = sorted(os.sched_getaffinity(0))
+    auto = training_cpus("auto")
+    if len(allowed) > 1:
+        assert auto == set(allowed[len(allowed) // 2 :]) and set(allowed) - auto  # serving keeps a CPU
+    else:
+        assert auto is None
+    assert training_cpus("none") is None and training_cpus([allowed[0], 10_000]) == {allowed[0]}
+    with pytest.raises(ValueError, match="auto"):
+        training_cpus("all")
+    ex = ProcessExecutor(workers=1, torch_threads=1, nice=5, idle=True, cpus={allowed[-1]})
+    ex.start()
+    try:
+        assert ex.train(request(1)).report["epochs"] == 1
+        pid = ex._all[0].process.pid
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+        assert os.sched_getaffinity(pid) == {allowed[-1]}
+        assert os.getpriority(os.PRIO_PROCESS, pid) >= 5
+    finally:
+        ex.close(0)

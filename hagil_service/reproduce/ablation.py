@@ -49,7 +49,9 @@ class Ablation(Experiment):
 
     def render(self, ctx: RenderContext, variants: list[Variant]) -> ExperimentOutput:
         fig = accuracy_per_task_figure(
-            ctx.out / "ablation.png", [("ablation", [(v.label, ctx.result(v)) for v in variants])], self.title
+            ctx.out / "ablation.png",
+            [(str(ctx.result(variants[0])["dataset"]), [(v.label, ctx.result(v)) for v in variants])],
+            self.title,
         )
         by = {v.label: ctx.result(v) for v in variants}
         headline = "final A_T: " + ", ".join(f"{k} {r['final_accuracy']['mean']:.2f}" for k, r in by.items())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -72,7 +73,7 @@ def accuracy_per_task_figure(
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="lower left")
     axes[0][0].set_ylabel("average accuracy A_t (%)")
-    fig.suptitle(title, fontsize=11)
+    fig.suptitle(textwrap.fill(title, 60 * len(panels)), fontsize=11)  # a long title must not run off
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

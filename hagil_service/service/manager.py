@@ -87,7 +87,9 @@ class ModelManager:
         self.settings = settings
         self.registry = registry or ModelRegistry.open(settings.storage.data_dir)
         t = settings.training
-        self.executor = executor or make_executor(t.isolation, t.workers, t.torch_threads, t.nice)
+        self.executor = executor or make_executor(
+            t.isolation, t.workers, t.torch_threads, t.nice, t.idle_priority, t.cpus
+        )
         self.backends = backends or BackendPool()
         self._slots: dict[str, _ModelSlot] = {}
         self._slots_lock = threading.Lock()

@@ -30,6 +30,26 @@ from hagil_service.service.errors import ERROR_BY_NAME, AbortedError, Unavailabl
 log = logging.getLogger("hagil.training")
 
 ProgressFn = Callable[[int, int, float], None]
+PROGRESS_INTERVAL_S = 0.1
+"""At most this often an epoch is reported (the last always is): a 400-epoch job on a small class
+would otherwise send 100+ messages a second that the serving process must relay, and Predict's tail
+latency pays for them."""
+
+
+def throttled(progress: ProgressFn | None, interval: float = PROGRESS_INTERVAL_S) -> ProgressFn | None:
+    """``progress`` called for the first and last epoch and at most once per ``interval`` between."""
+    if progress is None:
+        return None
+    last = -float("inf")
+
+    def report(epoch: int, epochs: int, loss: float) -> None:
+        nonlocal last
+        now = time.monotonic()
+        if epoch in (1, epochs) or now - last >= interval:
+            last = now
+            progress(epoch, epochs, loss)
+
+    return report
 
 
 @dataclass
@@ -56,7 +76,7 @@ def train_task(request: TrainRequest, progress: ProgressFn | None = None) -> Tra
         learner = IncrementalLearner.from_bytes(request.base)
     else:
         learner = IncrementalLearner(LearnerConfig.model_validate(request.learner_config))
-    report = learner.learn(request.samples, progress=progress)
+    report = learner.learn(request.samples, progress=throttled(progress))
     return TrainResult(learner.to_bytes(), asdict(report))
 
 
@@ -84,11 +104,43 @@ class InlineExecutor(TrainingExecutor):
 
 
 # ----- worker processes -------------------------------------------------------------------------------
-def _worker_main(conn: Connection, torch_threads: int, nice: int) -> None:
-    """Body of a worker process: receive TrainRequests, answer progress, then a result or an error."""
+def training_cpus(setting: str | list[int]) -> set[int] | None:
+    """CPUs the training workers are pinned to: ``"auto"`` = the upper half of this process's CPUs
+    (none when it has one), ``"none"`` = no pinning, or an explicit list."""
+    if setting == "none" or not hasattr(os, "sched_getaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    if isinstance(setting, str):
+        if setting != "auto":
+            raise ValueError(f"training cpus must be 'auto', 'none' or a list of CPU ids, got {setting!r}")
+        return set(allowed[len(allowed) // 2 :]) if len(allowed) > 1 else None
+    chosen = {int(c) for c in setting} & set(allowed)
+    return chosen or None
+
+
+def lower_priority(nice: int, idle: bool, cpus: set[int] | None = None) -> None:
+    """Make this process yield the CPU to serving.
+
+    ``idle`` (Linux SCHED_IDLE) lets the kernel preempt it as soon as a serving thread wakes;
+    ``cpus`` keeps it on its own CPUs: an unpinned training loop follows serving threads from core
+    to core, and measured on 2 cores that doubled Predict's p99 during an AddClass (4.5 vs 2.4 ms).
+    """
+    if cpus and hasattr(os, "sched_setaffinity"):
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cpus)
     if nice:
         with contextlib.suppress(OSError):
             os.nice(nice)
+    if idle and hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
+def _worker_main(
+    conn: Connection, torch_threads: int, nice: int, idle: bool = False, cpus: set[int] | None = None
+) -> None:
+    """Body of a worker process: receive TrainRequests, answer progress, then a result or an error."""
+    lower_priority(nice, idle, cpus)
     import torch
 
     torch.set_num_threads(torch_threads)
@@ -116,13 +168,18 @@ def _worker_main(conn: Connection, torch_threads: int, nice: int) -> None:
 
 
 class _Worker:
-    def __init__(self, index: int, torch_threads: int, nice: int) -> None:
+    def __init__(
+        self, index: int, torch_threads: int, nice: int, idle: bool = False, cpus: set[int] | None = None
+    ) -> None:
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(
-            target=_worker_main, args=(child, torch_threads, nice), name=f"hagil-train-{index}", daemon=True
+            target=_worker_main,
+            args=(child, torch_threads, nice, idle, cpus),
+            name=f"hagil-train-{index}",
+            daemon=True,
         )
         self.process.start()
         child.close()
@@ -184,10 +241,19 @@ class _Worker:
 class ProcessExecutor(TrainingExecutor):
     """A pool of ``workers`` persistent worker processes; a job waits for a free one."""
 
-    def __init__(self, workers: int = 1, torch_threads: int = 1, nice: int = 10) -> None:
+    def __init__(
+        self,
+        workers: int = 1,
+        torch_threads: int = 1,
+        nice: int = 10,
+        idle: bool = False,
+        cpus: set[int] | None = None,
+    ) -> None:
         self.size = workers
         self.torch_threads = torch_threads
         self.nice = nice
+        self.idle = idle
+        self.cpus = cpus
         self._idle: queue.Queue[_Worker] = queue.Queue()
         self._all: list[_Worker] = []
         self._lock = threading.Lock()
@@ -197,7 +263,7 @@ class ProcessExecutor(TrainingExecutor):
     def _spawn(self) -> _Worker:
         with self._lock:
             self._count += 1
-            worker = _Worker(self._count, self.torch_threads, self.nice)
+            worker = _Worker(self._count, self.torch_threads, self.nice, self.idle, self.cpus)
             self._all.append(worker)
             return worker
 
@@ -251,7 +317,14 @@ class ProcessExecutor(TrainingExecutor):
                 w.stop(0)
 
 
-def make_executor(isolation: str, workers: int, torch_threads: int, nice: int) -> TrainingExecutor:
+def make_executor(
+    isolation: str,
+    workers: int,
+    torch_threads: int,
+    nice: int,
+    idle: bool = False,
+    cpus: str | list[int] = "none",
+) -> TrainingExecutor:
     if isolation == "thread":
         return InlineExecutor(torch_threads)
-    return ProcessExecutor(workers, torch_threads, nice)
+    return ProcessExecutor(workers, torch_threads, nice, idle, training_cpus(cpus))
