@@ -176,6 +176,7 @@ def test_sigkill_during_add_class(tmp_path, monkeypatch):
         versions, classes = 1, ["a", "b"]
         durations = [time.monotonic() - t0]  # of jobs that committed, to aim the random kills
         landed = {"in-transaction": 0, "after-files": 0, "random": 0}
+        random_trials = [t for t in range(TRIALS) if MODES[t % len(MODES)] == "random"]
         for trial in range(TRIALS):
             mode = MODES[trial % len(MODES)]
             name = f"k{trial}"
@@ -197,9 +198,11 @@ def test_sigkill_during_add_class(tmp_path, monkeypatch):
             caller = threading.Thread(target=teach)
             caller.start()
             if mode == "random":
-                # Anywhere from before the job starts to a little after a typical job ends.
+                # From before the job starts to well after a typical job ends, spread evenly over
+                # the random trials (with jitter) so that both outcomes are certain to be covered.
                 typical = sorted(durations)[len(durations) // 2]
-                time.sleep(rng.uniform(0.0, 1.2 * typical))
+                j = random_trials.index(trial)
+                time.sleep(2.0 * typical * (j + rng.random()) / len(random_trials))
             else:
                 assert wait_for(log, offset, MARKERS[mode], server), log.read_text()[-2000:]
             server.kill()
