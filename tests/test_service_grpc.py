@@ -9,6 +9,7 @@ from __future__ import annotations
 import threading
 
 import grpc
+import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from service_helpers import landmarks, photos, requires_landmarks, requires_photos
@@ -186,6 +187,24 @@ def test_stream_predict_with_landmarks_and_smoothing(served):
     backwards = [(landmarks("a", (5,), 1), 50), (landmarks("a", (5,), 1), 40)]
     with pytest.raises(InvalidArgumentError, match="not after the previous frame"):
         list(client.stream_predict(backwards))
+
+
+def test_stream_predict_skips_bad_frames_when_asked(served):
+    _, client = served
+    good = landmarks("a", (5,), 1)
+    nan = good.copy()
+    nan[0, 3, 0] = np.nan
+    frames = [(good, 10), (nan, 20), (b"\xff\xd8\xffnot a jpeg", 30), (good, 25), (good, 40)]
+    out = list(client.stream_predict(frames, skip_bad_frames=True))
+    assert [f.frame_index for f in out] == [0, 1, 2, 3, 4]
+    assert [bool(f.error) for f in out] == [False, True, True, True, False]
+    assert "NaN" in out[1].error and "frame 1" in out[1].error
+    assert "frame 2" in out[2].error and "not after the previous frame" in out[3].error
+    assert all(not f.hands for f in out[1:4])
+    assert out[0].hands[0].label == out[4].hands[0].label == "a" and out[4].timestamp_ms == 40
+    # without the flag the first bad frame ends the stream, with the same message
+    with pytest.raises(InvalidArgumentError, match="NaN"):
+        list(client.stream_predict(frames))
 
 
 def test_not_serving_until_loaded(tmp_path):

@@ -54,7 +54,8 @@ def draw(frame: np.ndarray, result: FramePrediction) -> np.ndarray:
             cv2.putText(
                 out, text, (x0, max(15, y0 - 6)), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 200, 0), 2, cv2.LINE_AA
             )
-    cv2.putText(out, f"v{result.model_version} #{result.frame_index}", (8, h - 8),
+    status = f"skipped: {result.error}" if result.error else f"v{result.model_version}"
+    cv2.putText(out, f"{status} #{result.frame_index}", (8, h - 8),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.5, (200, 200, 200), 1, cv2.LINE_AA)  # fmt: skip
     return out
 
@@ -116,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with HagilClient(args.target) as client:
             for result in client.stream_predict(
-                requests(), model_id=args.model, smoothing_window=args.smoothing
+                requests(), model_id=args.model, smoothing_window=args.smoothing, skip_bad_frames=True
             ):
                 slots.release()
                 shown = draw(sent.get(), result)
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                 if args.output:
                     if writer is None:
                         h, w = shown.shape[:2]
-                        writer = cv2.VideoWriter(args.output, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+                        writer = cv2.VideoWriter(args.output, cv2.VideoWriter.fourcc(*"mp4v"), fps, (w, h))
                     writer.write(shown)
                 if args.show:
                     cv2.imshow("hagil", shown)

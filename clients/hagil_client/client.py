@@ -245,15 +245,21 @@ class HagilClient:
         version: int = 0,
         smoothing_window: int = 0,
         top_k: int = 0,
+        skip_bad_frames: bool = False,
         timeout: float | None = None,
     ) -> Iterator[FramePrediction]:
         """One FramePrediction per frame: encoded images or landmark arrays, optionally
-        ``(frame, timestamp_ms)``; frames are sent as the iterator yields them."""
+        ``(frame, timestamp_ms)``; frames are sent as the iterator yields them. With
+        ``skip_bad_frames`` an unusable frame comes back with ``error`` set instead of ending the stream."""
 
         def requests() -> Iterator[pb.StreamPredictRequest]:
             yield pb.StreamPredictRequest(
                 config=pb.StreamConfig(
-                    model_id=model_id, version=version, smoothing_window=smoothing_window, top_k=top_k
+                    model_id=model_id,
+                    version=version,
+                    smoothing_window=smoothing_window,
+                    top_k=top_k,
+                    skip_bad_frames=skip_bad_frames,
                 )
             )
             for item in frames:

@@ -80,10 +80,12 @@ class FramePrediction:
     timestamp_ms: int
     model_version: int
     hands: list[Hand]
+    error: str = ""  # set for a frame the server skipped (stream_predict(skip_bad_frames=True))
 
     @classmethod
     def from_proto(cls, m: pb.StreamPredictResponse) -> FramePrediction:
-        return cls(m.frame_index, m.timestamp_ms, m.model_version, [Hand.from_proto(h) for h in m.hands])
+        hands = [Hand.from_proto(h) for h in m.hands]
+        return cls(m.frame_index, m.timestamp_ms, m.model_version, hands, m.error)
 
 
 @dataclass

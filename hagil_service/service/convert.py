@@ -107,7 +107,10 @@ def predict_to_proto(result: PredictResult) -> pb.PredictResponse:
 
 def frame_to_proto(frame: FrameResult) -> pb.StreamPredictResponse:
     resp = pb.StreamPredictResponse(
-        frame_index=frame.frame_index, timestamp_ms=frame.timestamp_ms, model_version=frame.model_version
+        frame_index=frame.frame_index,
+        timestamp_ms=frame.timestamp_ms,
+        model_version=frame.model_version,
+        error=frame.error,
     )
     for hand in frame.hands:
         hand_to_proto(hand, resp.hands.add())

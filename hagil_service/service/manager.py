@@ -290,11 +290,16 @@ class ModelManager:
         return result
 
     def open_stream(
-        self, model_id: str, version: int = 0, smoothing_window: int = 0, top_k: int = 0
+        self,
+        model_id: str,
+        version: int = 0,
+        smoothing_window: int = 0,
+        top_k: int = 0,
+        skip_bad_frames: bool = False,
     ) -> PredictStream:
         self._require("ready")
         self._slot(model_id)
-        return PredictStream(self, model_id, version, smoothing_window, top_k)
+        return PredictStream(self, model_id, version, smoothing_window, top_k, skip_bad_frames)
 
     def _decode(self, image: ImageData, index: int) -> np.ndarray:
         from hagil_service.landmarks import decode_image

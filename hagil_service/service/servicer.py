@@ -104,7 +104,11 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
                         )
                     cfg = req.config
                     stream = self.manager.open_stream(
-                        convert.model_id_of(cfg.model_id), cfg.version, cfg.smoothing_window, cfg.top_k
+                        convert.model_id_of(cfg.model_id),
+                        cfg.version,
+                        cfg.smoothing_window,
+                        cfg.top_k,
+                        cfg.skip_bad_frames,
                     )
                     continue
                 if kind != "frame":
@@ -112,8 +116,15 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
                 if stream is None:
                     stream = self.manager.open_stream("default")
                 frame = req.frame
-                landmarks = convert.landmarks_from_proto(frame.landmarks, f"frame {stream.frame_index}")
-                result = stream.process(frame.image or None, landmarks, frame.timestamp_ms)
+                try:
+                    landmarks = convert.landmarks_from_proto(frame.landmarks, f"frame {stream.frame_index}")
+                    result = stream.process(frame.image or None, landmarks, frame.timestamp_ms)
+                except InvalidInputError as exc:
+                    where = f"frame {stream.frame_index}"
+                    error = exc if str(exc).startswith(where) else InvalidInputError(f"{where}: {exc}")
+                    if not stream.skip_bad_frames:
+                        raise error from None
+                    result = stream.skipped(error)
                 yield convert.frame_to_proto(result)
         finally:
             if stream is not None:

@@ -33,8 +33,10 @@ class PredictStream:
         version: int = 0,
         smoothing_window: int = 0,
         top_k: int = 0,
+        skip_bad_frames: bool = False,
     ) -> None:
         self.manager = manager
+        self.skip_bad_frames = skip_bad_frames
         self.model_id = model_id
         self.version = version
         self.window = max(1, smoothing_window)
@@ -85,6 +87,12 @@ class PredictStream:
             result = self.manager.predict_landmarks(self.model_id, landmarks, self.version, self.top_k)
         hands = self._smooth(result.model_version, result.hands, result.scores)
         frame = FrameResult(self.frame_index, ts, result.model_version, hands)
+        self.frame_index += 1
+        return frame
+
+    def skipped(self, error: InvalidInputError) -> FrameResult:
+        """The answer for a frame that could not be used, when the stream skips bad frames."""
+        frame = FrameResult(self.frame_index, max(self._last_ts, 0), 0, [], error=str(error))
         self.frame_index += 1
         return frame
 

@@ -76,6 +76,7 @@ class FrameResult:
     timestamp_ms: int
     model_version: int
     hands: list[HandResult]
+    error: str = ""  # a skipped frame: why (the hands are empty)
 
 
 @dataclass

@@ -104,16 +104,18 @@ class PredictResponse(_message.Message):
     def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ..., images_without_hand: _Optional[_Iterable[int]] = ..., backend: _Optional[str] = ...) -> None: ...
 
 class StreamConfig(_message.Message):
-    __slots__ = ("model_id", "version", "smoothing_window", "top_k")
+    __slots__ = ("model_id", "version", "smoothing_window", "top_k", "skip_bad_frames")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     SMOOTHING_WINDOW_FIELD_NUMBER: _ClassVar[int]
     TOP_K_FIELD_NUMBER: _ClassVar[int]
+    SKIP_BAD_FRAMES_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     version: int
     smoothing_window: int
     top_k: int
-    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., smoothing_window: _Optional[int] = ..., top_k: _Optional[int] = ...) -> None: ...
+    skip_bad_frames: bool
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., smoothing_window: _Optional[int] = ..., top_k: _Optional[int] = ..., skip_bad_frames: _Optional[bool] = ...) -> None: ...
 
 class VideoFrame(_message.Message):
     __slots__ = ("image", "landmarks", "timestamp_ms")
@@ -134,16 +136,18 @@ class StreamPredictRequest(_message.Message):
     def __init__(self, config: _Optional[_Union[StreamConfig, _Mapping]] = ..., frame: _Optional[_Union[VideoFrame, _Mapping]] = ...) -> None: ...
 
 class StreamPredictResponse(_message.Message):
-    __slots__ = ("frame_index", "timestamp_ms", "model_version", "hands")
+    __slots__ = ("frame_index", "timestamp_ms", "model_version", "hands", "error")
     FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
     TIMESTAMP_MS_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     HANDS_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
     frame_index: int
     timestamp_ms: int
     model_version: int
     hands: _containers.RepeatedCompositeFieldContainer[HandPrediction]
-    def __init__(self, frame_index: _Optional[int] = ..., timestamp_ms: _Optional[int] = ..., model_version: _Optional[int] = ..., hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ...) -> None: ...
+    error: str
+    def __init__(self, frame_index: _Optional[int] = ..., timestamp_ms: _Optional[int] = ..., model_version: _Optional[int] = ..., hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ..., error: _Optional[str] = ...) -> None: ...
 
 class ClassSamples(_message.Message):
     __slots__ = ("name", "images", "landmarks")
