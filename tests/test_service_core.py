@@ -108,6 +108,15 @@ def test_progress_stream_reports_queue_place_then_stages(manager, gated):
     assert seen[0] == 1 and seen[-1] == 8 and seen == sorted(set(seen))
 
 
+def test_a_job_says_when_it_waits_for_a_free_training_worker(manager, gated, monkeypatch):
+    monkeypatch.setattr(gated, "available", lambda: False)  # every worker busy with other models
+    gated.gate.set()
+    job = manager.submit_add_class(spec("a", "b"))
+    messages = [e.message for e in job.events() if e.stage == "training" and not e.epochs]
+    assert messages == ["waiting for a free training worker"]
+    assert job.record is not None  # it still trained and committed once a worker was free
+
+
 def test_class_names_are_checked(manager, gated):
     teach(manager, gated, "a", "b")
     with pytest.raises(AlreadyExistsError, match="already has class 'a'"):

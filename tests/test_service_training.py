@@ -36,7 +36,13 @@ def executor():
 
 def test_trains_in_a_worker_with_progress_and_typed_errors(executor):
     seen = []
-    result = executor.train(request(3), progress=lambda e, n, loss: seen.append((e, n)))
+    busy = []
+    assert executor.available()  # its one worker is idle
+    result = executor.train(
+        request(3), progress=lambda e, n, loss: (seen.append((e, n)), busy.append(executor.available()))
+    )
+    assert busy and not any(busy)  # while it trains, a second job would wait
+    assert executor.available()
     assert seen[0] == (1, 3) and seen[-1] == (3, 3)  # epochs between are throttled in time
     learner = IncrementalLearner.from_bytes(result.learner)
     assert learner.class_names == ["a", "b"] and result.report["epochs"] == 3

@@ -645,6 +645,8 @@ class ModelManager:
         note = ""
         if no_hand:
             note = "no hand found in " + ", ".join(f"{n} image(s) of {k!r}" for k, n in no_hand.items())
+        if not self.executor.available():
+            note = "; ".join(filter(None, [note, "waiting for a free training worker"]))
         job.emit("training", epoch=0, epochs=0, message=note)
         result = self.executor.train(
             TrainRequest(base_bytes, learner_config, train),

@@ -88,6 +88,10 @@ class TrainingExecutor(ABC):
     def start(self) -> None:  # noqa: B027 - optional hook
         """Get ready (e.g. start worker processes) without blocking."""
 
+    def available(self) -> bool:
+        """Whether a job handed over now would start at once (else it waits for a free worker)."""
+        return True
+
     def close(self, timeout: float = 0.0) -> None:  # noqa: B027 - optional hook
         """Let running jobs finish for up to ``timeout`` seconds, then stop them."""
 
@@ -270,6 +274,9 @@ class ProcessExecutor(TrainingExecutor):
     def start(self) -> None:
         for _ in range(self.size):
             self._idle.put(self._spawn())
+
+    def available(self) -> bool:
+        return not self._all or not self._idle.empty()
 
     def train(self, request: TrainRequest, progress: ProgressFn | None = None) -> TrainResult:
         if self._closing.is_set():
