@@ -145,6 +145,27 @@ class ObservabilitySettings(_Section):
         None, ge=0, le=65535, description="serve Prometheus /metrics here (0: any free port); unset: off"
     )
     metrics_host: str | None = Field(None, description="address of /metrics (default: server.host)")
+    metrics_token_env: str | None = Field(
+        None, description="environment variable holding a bearer token that /metrics then requires"
+    )
+    metrics_token_file: Path | None = Field(
+        None, description="file holding a bearer token that /metrics then requires"
+    )
+
+    def metrics_token(self) -> str | None:
+        """The secret /metrics requires, read now (checked like the gRPC tokens); None: open."""
+        if self.metrics_token_env is None and self.metrics_token_file is None:
+            return None
+        from hagil_service.security.settings import TokenSettings
+
+        source = TokenSettings(
+            name="metrics",
+            token_env=self.metrics_token_env,
+            token_file=self.metrics_token_file,
+            roles=["predict"],
+        )
+        return source.secret()
+
     rerun: RerunSettings = Field(default_factory=RerunSettings)
 
 

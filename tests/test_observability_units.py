@@ -145,6 +145,40 @@ def test_metrics_server_serves_the_registry_on_its_own_port() -> None:
     assert "_created" not in text  # created series are off
 
 
+def test_metrics_server_with_a_token_refuses_requests_that_lack_it(monkeypatch, tmp_path) -> None:
+    import urllib.error
+    import urllib.request
+
+    from hagil_service.config import ObservabilitySettings
+
+    secret = "metrics-scraper-secret-0123456789"
+    monkeypatch.setenv("HAGIL_TEST_METRICS_TOKEN", secret)
+    obs = ObservabilitySettings(metrics_port=0, metrics_token_env="HAGIL_TEST_METRICS_TOKEN")
+    assert obs.metrics_token() == secret and ObservabilitySettings().metrics_token() is None
+    (tmp_path / "short").write_text("abc\n")
+    with pytest.raises(InvalidInputError, match="at least"):
+        ObservabilitySettings(metrics_token_file=tmp_path / "short").metrics_token()
+
+    server = MetricsServer("127.0.0.1", 0, token=secret)
+    url = f"http://127.0.0.1:{server.port}/metrics"
+
+    def get(auth: str | None) -> tuple[int, str]:
+        req = urllib.request.Request(url, headers={"Authorization": auth} if auth else {})
+        try:
+            with urllib.request.urlopen(req, timeout=10) as resp:
+                return resp.status, resp.read().decode()
+        except urllib.error.HTTPError as exc:
+            return exc.code, exc.read().decode()
+
+    try:
+        assert get(None)[0] == 401 and "Bearer" in get(None)[1]
+        assert get(f"Bearer {secret}x")[0] == 401 and get(secret)[0] == 401
+        status, text = get(f"Bearer {secret}")
+    finally:
+        server.close()
+    assert status == 200 and "hagil_build_info{" in text and secret not in text
+
+
 # ----- stages -------------------------------------------------------------------------------------
 @requires_landmarks
 def test_timed_scorer_gives_the_learners_scores() -> None:

@@ -12,6 +12,9 @@ scrape_configs:
       - targets: ["hagil:9464"]
         labels:
           app: hagil-service  # not "service": the metrics have their own (the gRPC service name)
+    # When hagil-service requires a token on /metrics (observability.metrics_token_file):
+    # authorization:
+    #   credentials_file: /etc/prometheus/hagil-metrics-token
 
   - job_name: prometheus
     static_configs:

@@ -61,7 +61,9 @@ class Observability:
             REGISTRY.register(self._collector)
             self.group.add(observer)
             self.metrics_server = MetricsServer(
-                obs.metrics_host or self.settings.server.host, obs.metrics_port
+                obs.metrics_host or self.settings.server.host,
+                obs.metrics_port,
+                token=obs.metrics_token(),
             )
         rr_cfg = obs.rerun
         if rr_cfg.mode != "off":
