@@ -13,7 +13,7 @@ from hagil_service.reproduce.base import (
     incremental,
     learner,
 )
-from hagil_service.reproduce.common import incremental_rows, write_outputs
+from hagil_service.reproduce.common import final_headline, incremental_rows, write_outputs
 from hagil_service.reproduce.report import accuracy_per_task_figure
 
 
@@ -53,8 +53,11 @@ class Ablation(Experiment):
             [(str(ctx.result(variants[0])["dataset"]), [(v.label, ctx.result(v)) for v in variants])],
             self.title,
         )
-        by = {v.label: ctx.result(v) for v in variants}
-        headline = "final A_T: " + ", ".join(f"{k} {r['final_accuracy']['mean']:.2f}" for k, r in by.items())
         return write_outputs(
-            self, ctx, variants, incremental_rows(ctx, variants, True), [fig], headline=headline
+            self,
+            ctx,
+            variants,
+            incremental_rows(ctx, variants, True),
+            [fig],
+            headline=final_headline(ctx, variants),
         )

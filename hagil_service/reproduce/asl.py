@@ -13,7 +13,7 @@ from hagil_service.reproduce.base import (
     incremental,
     learner,
 )
-from hagil_service.reproduce.common import incremental_rows, write_outputs
+from hagil_service.reproduce.common import final_headline, incremental_rows, write_outputs
 from hagil_service.reproduce.report import accuracy_per_task_figure
 
 EPOCHS = (5, 10, 15, 40)
@@ -40,15 +40,16 @@ class AslAlphabet(Experiment):
         return out
 
     def render(self, ctx: RenderContext, variants: list[Variant]) -> ExperimentOutput:
-        first = ctx.result(variants[0])
         fig = accuracy_per_task_figure(
             ctx.out / "asl.png",
-            [(str(first.get("dataset", variants[0].dataset)), [(v.label, ctx.result(v)) for v in variants])],
+            [(str(ctx.result(variants[0])["dataset"]), [(v.label, ctx.result(v)) for v in variants])],
             self.title,
         )
-        headline = "final A_T: " + ", ".join(
-            f"{v.label} {ctx.result(v)['final_accuracy']['mean']:.2f}" for v in variants
-        )
         return write_outputs(
-            self, ctx, variants, incremental_rows(ctx, variants, False), [fig], headline=headline
+            self,
+            ctx,
+            variants,
+            incremental_rows(ctx, variants, False),
+            [fig],
+            headline=final_headline(ctx, variants),
         )

@@ -35,6 +35,13 @@ def rows_json(ctx: RenderContext, variants: list[Variant]) -> list[dict[str, Any
     return [{"label": v.label, "paper": v.paper, "note": v.note, "result": ctx.result(v)} for v in variants]
 
 
+def final_headline(ctx: RenderContext, variants: list[Variant]) -> str:
+    """One line for the suite's summary: each row's final A_T."""
+    return "final A_T: " + ", ".join(
+        f"{v.label} {ctx.result(v)['final_accuracy']['mean']:.2f}" for v in variants
+    )
+
+
 def write_outputs(
     exp: Experiment,
     ctx: RenderContext,

@@ -9,7 +9,6 @@ the data rather than the method.
 
 from __future__ import annotations
 
-from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +46,14 @@ def merged_accuracy(true: np.ndarray, pred: np.ndarray, pairs: tuple[tuple[str, 
     return float((t == p).mean() * 100)
 
 
+def top_errors(cm: np.ndarray, classes: list[str], n: int = 10) -> list[tuple[str, str, int]]:
+    """The ``n`` most frequent (true, predicted, count) off-diagonal cells of a confusion matrix."""
+    off = cm.copy()
+    np.fill_diagonal(off, 0)
+    cells = [(classes[i], classes[j], int(off[i, j])) for i, j in zip(*np.nonzero(off), strict=True)]
+    return sorted(cells, key=lambda e: -e[2])[:n]
+
+
 def confusion_counts(
     true: np.ndarray, pred: np.ndarray, classes: list[str]
 ) -> tuple[np.ndarray, list[tuple[str, str, int]]]:
@@ -54,8 +61,7 @@ def confusion_counts(
     index = {c: i for i, c in enumerate(classes)}
     cm = np.zeros((len(classes), len(classes)), dtype=np.int64)
     np.add.at(cm, ([index[c] for c in true], [index[c] for c in pred]), 1)
-    errors = Counter((str(t), str(p)) for t, p in zip(true, pred, strict=True) if t != p)
-    return cm, [(t, p, n) for (t, p), n in errors.most_common(10)]
+    return cm, top_errors(cm, classes)
 
 
 class ConfusionAnalysis(Experiment):
@@ -81,6 +87,8 @@ class ConfusionAnalysis(Experiment):
             test = test.subset(np.isin(np.array(test.class_names)[test.labels], keep))
         classes = sorted({str(train.class_names[i]) for i in np.unique(train.labels)})
         true_names = np.array(test.class_names)[test.labels]
+        train_names = np.array(train.class_names)[train.labels]
+        per_class = {c: train.landmarks[train_names == c] for c in classes}
         total = np.zeros((len(classes), len(classes)), dtype=np.int64)
         per_run: list[dict[str, float]] = []
         threads = torch.get_num_threads()
@@ -89,8 +97,7 @@ class ConfusionAnalysis(Experiment):
             for run in range(self.runs(s)):
                 lc = learner("joint", params={"epochs_first": s.epochs(EPOCHS_FIRST)})
                 lrn = IncrementalLearner(lc.model_copy(update={"seed": s.seed * 1000 + run}))
-                names = np.array(train.class_names)[train.labels]
-                lrn.learn({c: train.landmarks[names == c] for c in classes})
+                lrn.learn(per_class)
                 pred = np.array(lrn.class_names)[lrn.predict(test.landmarks).labels]
                 cm, _ = confusion_counts(true_names, pred, classes)
                 total += cm
@@ -105,12 +112,7 @@ class ConfusionAnalysis(Experiment):
                     progress(1)
         finally:
             torch.set_num_threads(threads)
-        errors = [
-            (classes[i], classes[j], int(total[i, j]))
-            for i, j in zip(*np.nonzero(total), strict=True)
-            if i != j
-        ]
-        errors.sort(key=lambda e: -e[2])
+        errors = top_errors(total, classes, n=len(classes) ** 2)
         alias = {c: frozenset(p) for p in IDENTICAL + NEAR_IDENTICAL for c in p}
         n_errors = sum(n for _, _, n in errors)
         in_pairs = sum(n for t, p, n in errors if t in alias and p in alias[t])

@@ -120,11 +120,7 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
                     landmarks = convert.landmarks_from_proto(frame.landmarks, f"frame {stream.frame_index}")
                     result = stream.process(frame.image or None, landmarks, frame.timestamp_ms)
                 except InvalidInputError as exc:
-                    where = f"frame {stream.frame_index}"
-                    error = exc if str(exc).startswith(where) else InvalidInputError(f"{where}: {exc}")
-                    if not stream.skip_bad_frames:
-                        raise error from None
-                    result = stream.skipped(error)
+                    result = stream.bad_frame(exc)
                 yield convert.frame_to_proto(result)
         finally:
             if stream is not None:

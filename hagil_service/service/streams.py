@@ -90,8 +90,14 @@ class PredictStream:
         self.frame_index += 1
         return frame
 
-    def skipped(self, error: InvalidInputError) -> FrameResult:
-        """The answer for a frame that could not be used, when the stream skips bad frames."""
+    def bad_frame(self, error: InvalidInputError) -> FrameResult:
+        """A frame that could not be used: raise the error, naming the frame, or with
+        ``skip_bad_frames`` answer it with the error and go on."""
+        where = f"frame {self.frame_index}"
+        if not str(error).startswith(where):
+            error = InvalidInputError(f"{where}: {error}")
+        if not self.skip_bad_frames:
+            raise error
         frame = FrameResult(self.frame_index, max(self._last_ts, 0), 0, [], error=str(error))
         self.frame_index += 1
         return frame

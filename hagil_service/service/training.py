@@ -122,29 +122,35 @@ def training_cpus(setting: str | list[int]) -> set[int] | None:
     return chosen or None
 
 
-def lower_priority(nice: int, idle: bool, cpus: set[int] | None = None) -> None:
-    """Make this process yield the CPU to serving.
+@dataclass(frozen=True)
+class WorkerPriority:
+    """How a worker process yields the CPU to serving.
 
     ``idle`` (Linux SCHED_IDLE) lets the kernel preempt it as soon as a serving thread wakes;
     ``cpus`` keeps it on its own CPUs: an unpinned training loop follows serving threads from core
     to core, and measured on 2 cores that doubled Predict's p99 during an AddClass (4.5 vs 2.4 ms).
     """
-    if cpus and hasattr(os, "sched_setaffinity"):
-        with contextlib.suppress(OSError):
-            os.sched_setaffinity(0, cpus)
-    if nice:
-        with contextlib.suppress(OSError):
-            os.nice(nice)
-    if idle and hasattr(os, "sched_setscheduler"):
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+    nice: int = 10
+    idle: bool = False
+    cpus: frozenset[int] | None = None
+
+    def apply(self) -> None:
+        """Lower the calling process's priority; a setting the OS refuses is skipped."""
+        if self.cpus and hasattr(os, "sched_setaffinity"):
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, self.cpus)
+        if self.nice:
+            with contextlib.suppress(OSError):
+                os.nice(self.nice)
+        if self.idle and hasattr(os, "sched_setscheduler"):
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
-def _worker_main(
-    conn: Connection, torch_threads: int, nice: int, idle: bool = False, cpus: set[int] | None = None
-) -> None:
+def _worker_main(conn: Connection, torch_threads: int, priority: WorkerPriority) -> None:
     """Body of a worker process: receive TrainRequests, answer progress, then a result or an error."""
-    lower_priority(nice, idle, cpus)
+    priority.apply()
     import torch
 
     torch.set_num_threads(torch_threads)
@@ -172,16 +178,14 @@ def _worker_main(
 
 
 class _Worker:
-    def __init__(
-        self, index: int, torch_threads: int, nice: int, idle: bool = False, cpus: set[int] | None = None
-    ) -> None:
+    def __init__(self, index: int, torch_threads: int, priority: WorkerPriority) -> None:
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(
             target=_worker_main,
-            args=(child, torch_threads, nice, idle, cpus),
+            args=(child, torch_threads, priority),
             name=f"hagil-train-{index}",
             daemon=True,
         )
@@ -255,9 +259,7 @@ class ProcessExecutor(TrainingExecutor):
     ) -> None:
         self.size = workers
         self.torch_threads = torch_threads
-        self.nice = nice
-        self.idle = idle
-        self.cpus = cpus
+        self.priority = WorkerPriority(nice, idle, frozenset(cpus) if cpus else None)
         self._idle: queue.Queue[_Worker] = queue.Queue()
         self._all: list[_Worker] = []
         self._lock = threading.Lock()
@@ -267,7 +269,7 @@ class ProcessExecutor(TrainingExecutor):
     def _spawn(self) -> _Worker:
         with self._lock:
             self._count += 1
-            worker = _Worker(self._count, self.torch_threads, self.nice, self.idle, self.cpus)
+            worker = _Worker(self._count, self.torch_threads, self.priority)
             self._all.append(worker)
             return worker
 
