@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 import io
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -62,6 +62,21 @@ class Prediction:
     scores: np.ndarray  # N x C, rows sum to 1
 
 
+def subject_tags(
+    names: Sequence[str], arrays: Mapping[str, np.ndarray], subjects: Mapping[str, Sequence[str]] | None
+) -> np.ndarray | None:
+    """One subject tag per sample, in the order of ``names`` ("" where none was given)."""
+    if not subjects:
+        return None
+    out: list[str] = []
+    for n in names:
+        tags = list(subjects.get(n, ())) or [""] * len(arrays[n])
+        if len(tags) != len(arrays[n]):
+            raise InvalidInputError(f"class {n!r} has {len(arrays[n])} samples but {len(tags)} subject tags")
+        out.extend(str(t) for t in tags)
+    return np.asarray(out, dtype=object)
+
+
 def _to_storable(obj: Any) -> Any:
     """numpy -> torch so the state loads with torch.load(weights_only=True)."""
     if isinstance(obj, np.ndarray):
@@ -106,8 +121,17 @@ class IncrementalLearner:
     def num_classes(self) -> int:
         return len(self.class_names)
 
-    def learn(self, samples: Mapping[str, np.ndarray], progress: ProgressFn | None = None) -> TaskReport:
-        """Learn one task: a mapping from each new class name to its landmarks (N x 21 x 2|3)."""
+    def learn(
+        self,
+        samples: Mapping[str, np.ndarray],
+        progress: ProgressFn | None = None,
+        subjects: Mapping[str, Sequence[str]] | None = None,
+    ) -> TaskReport:
+        """Learn one task: a mapping from each new class name to its landmarks (N x 21 x 2|3).
+
+        ``subjects`` optionally tags each sample of a class with the person it shows, so that the
+        exemplars kept of it can be erased later.
+        """
         start = time.perf_counter()
         if not samples:
             raise InvalidInputError("a task needs at least one new class")
@@ -120,6 +144,7 @@ class IncrementalLearner:
         if len(set(names)) != len(names):
             raise InvalidInputError("a task names the same class twice")
         arrays = {n: validate_landmarks(samples[n], self.feature_spec.dims) for n in names}
+        tags = subject_tags(names, arrays, subjects)
         if self.num_classes == 0 and sum(len(a) for a in arrays.values()) < 2:
             raise InvalidInputError("the first task needs at least two samples")
         dims = {a.shape[2] for a in arrays.values()}
@@ -129,7 +154,7 @@ class IncrementalLearner:
         snapshot = self._snapshot()
         self._scorer = None
         try:
-            return self._learn(names, arrays, progress, start)
+            return self._learn(names, arrays, progress, start, tags)
         except BaseException:
             self._restore(snapshot)
             raise
@@ -137,7 +162,12 @@ class IncrementalLearner:
             self._scorer = None
 
     def _learn(
-        self, names: list[str], arrays: dict[str, np.ndarray], progress: ProgressFn | None, start: float
+        self,
+        names: list[str],
+        arrays: dict[str, np.ndarray],
+        progress: ProgressFn | None,
+        start: float,
+        tags: np.ndarray | None = None,
     ) -> TaskReport:
         first = self.num_classes
         new_idx = list(range(first, first + len(names)))
@@ -160,6 +190,7 @@ class IncrementalLearner:
             generator=gen,
             rng=np.random.default_rng(seed),
             progress=progress,
+            extra={} if tags is None else {"subjects": tags},
         )
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)

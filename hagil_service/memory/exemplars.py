@@ -60,12 +60,17 @@ class MemoryConfig(BaseModel):
 
 
 class ExemplarMemory:
-    """Input features (and the landmarks they came from) of the exemplars, per class index."""
+    """Input features (and the landmarks they came from) of the exemplars, per class index.
+
+    Each exemplar also carries the subject (person) tag it was taught with ("" when untagged), so
+    that one person's data can be erased on request.
+    """
 
     def __init__(self, config: MemoryConfig | None = None) -> None:
         self.config = config or MemoryConfig()
         self.features: dict[int, np.ndarray] = {}
         self.landmarks: dict[int, np.ndarray] = {}
+        self.subjects: dict[int, list[str]] = {}
 
     def __len__(self) -> int:
         return sum(len(v) for v in self.features.values())
@@ -74,10 +79,51 @@ class ExemplarMemory:
     def classes(self) -> list[int]:
         return sorted(self.features)
 
-    def add_class(self, label: int, features: np.ndarray, landmarks: np.ndarray, order: np.ndarray) -> None:
-        """Store the samples at ``order`` (selection order) for ``label``."""
+    def add_class(
+        self,
+        label: int,
+        features: np.ndarray,
+        landmarks: np.ndarray,
+        order: np.ndarray,
+        subjects: np.ndarray | None = None,
+    ) -> None:
+        """Store the samples at ``order`` (selection order) for ``label``, with their subject tags."""
         self.features[label] = np.ascontiguousarray(features[order], dtype=np.float32)
         self.landmarks[label] = np.ascontiguousarray(landmarks[order], dtype=np.float32)
+        tags = np.full(len(features), "", dtype=object) if subjects is None else np.asarray(subjects)
+        self.subjects[label] = [str(t) for t in tags[order]]
+
+    def subjects_of(self, label: int) -> list[str]:
+        """The subject tag of each exemplar of ``label`` ("" for untagged ones)."""
+        return self.subjects.get(label) or [""] * len(self.features.get(label, ()))
+
+    def relabel(self, mapping: np.ndarray) -> None:
+        """Move class ``i`` to ``mapping[i]``; ``-1`` drops it. Classes mapped to one label are joined."""
+        old = (dict(self.features), dict(self.landmarks), {c: self.subjects_of(c) for c in self.features})
+        self.features, self.landmarks, self.subjects = {}, {}, {}
+        for c in sorted(old[0]):
+            new = int(mapping[c])
+            if new < 0:
+                continue
+            if new in self.features:
+                self.features[new] = np.concatenate([self.features[new], old[0][c]])
+                self.landmarks[new] = np.concatenate([self.landmarks[new], old[1][c]])
+                self.subjects[new] = self.subjects[new] + old[2][c]
+            else:
+                self.features[new], self.landmarks[new], self.subjects[new] = old[0][c], old[1][c], old[2][c]
+
+    def take(self, label: int, keep: np.ndarray) -> None:
+        """Keep only the exemplars of ``label`` at ``keep`` (indices or a boolean mask), in that order."""
+        tags = np.asarray(self.subjects_of(label), dtype=object)
+        self.features[label] = np.ascontiguousarray(self.features[label][keep])
+        self.landmarks[label] = np.ascontiguousarray(self.landmarks[label][keep])
+        self.subjects[label] = [str(t) for t in tags[keep]]
+
+    def pop_class(self, label: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        """Remove ``label``'s exemplars and return (features, landmarks, subjects)."""
+        tags = self.subjects_of(label)
+        self.subjects.pop(label, None)
+        return self.features.pop(label), self.landmarks.pop(label), tags
 
     def shrink_to_budget(self) -> None:
         """Drop the tail of each class's selection when a total budget is shared by more classes."""
@@ -85,6 +131,7 @@ class ExemplarMemory:
         for label in self.features:
             self.features[label] = self.features[label][:m]
             self.landmarks[label] = self.landmarks[label][:m]
+            self.subjects[label] = self.subjects_of(label)[:m]
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """All exemplars as (features, labels); empty arrays when the memory is empty."""
@@ -99,6 +146,7 @@ class ExemplarMemory:
             "config": self.config.model_dump(),
             "features": {int(k): v for k, v in self.features.items()},
             "landmarks": {int(k): v for k, v in self.landmarks.items()},
+            "subjects": {int(k): self.subjects_of(k) for k in self.features},
         }
 
     @classmethod
@@ -106,4 +154,6 @@ class ExemplarMemory:
         mem = cls(MemoryConfig(**state["config"]))  # type: ignore[arg-type]
         mem.features = {int(k): np.asarray(v) for k, v in state["features"].items()}  # type: ignore[attr-defined]
         mem.landmarks = {int(k): np.asarray(v) for k, v in state["landmarks"].items()}  # type: ignore[attr-defined]
+        tags = state.get("subjects") or {}  # absent in versions saved before subject tags
+        mem.subjects = {int(k): [str(t) for t in v] for k, v in tags.items()}  # type: ignore[attr-defined]
         return mem

@@ -216,7 +216,9 @@ class Strategy:
                 order = herding_select(feats, budget)
             else:
                 order = random_select(budget, int(mask.sum()), ctx.rng)
-            ctx.memory.add_class(c, xc.numpy(), ctx.landmarks[mask], order)
+            tags = ctx.extra.get("subjects")  # per-sample person tags, when the caller gave them
+            sub = None if tags is None else tags[mask]
+            ctx.memory.add_class(c, xc.numpy(), ctx.landmarks[mask], order, sub)
         ctx.memory.shrink_to_budget()
 
     @classmethod
@@ -233,3 +235,25 @@ class Strategy:
                 }
             )
         return out
+
+    # ----- class lifecycle hooks (update / remove / rename / merge / erase; learner/lifecycle.py) ----
+    def relabel_classes(self, mapping: np.ndarray, num_classes: int) -> None:
+        """Class ``i`` is now ``mapping[i]`` (-1: removed; equal targets: merged, the first one's
+        state is kept). Reindex any per-class state. The base keeps none."""
+
+    def rehearses(self, operation: str) -> bool:
+        """Whether ``operation`` ("remove", "merge", "erase") ends with a short rehearsal
+        (``epochs_incremental`` epochs on the stored samples).
+
+        Removing a class needs none: softmax over the remaining head rows is exactly the
+        distribution conditioned on "not that class". A merge keeps the first class's head row, so
+        a head-scored strategy with exemplars rehearses to teach that row the other class's samples.
+        """
+        return operation == "merge" and self.uses_memory
+
+    def refresh(self, net: HagilNet, memory: ExemplarMemory, num_classes: int) -> None:
+        """Recompute what is derived from the exemplars after they changed (merge, erase)."""
+
+    def forget_subject(self, subject: str) -> int:
+        """Drop samples of ``subject`` kept outside the exemplar memory; returns how many."""
+        return 0

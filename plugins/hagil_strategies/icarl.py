@@ -9,9 +9,11 @@ import torch
 import torch.nn.functional as F
 from pydantic import Field
 
+from hagil_service.memory import ExemplarMemory
 from hagil_service.nn import HagilNet
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
 from hagil_service.strategies.base import NumpyScorer, head_softmax_scorer, mlp_np, softmax_np
+from hagil_service.strategies.relabel import first_sources
 from hagil_strategies._distill import bce_distillation, frozen_copy, kd_distillation
 
 
@@ -102,3 +104,22 @@ class ICaRL(Strategy):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.class_means = state.get("class_means")
+
+    # ----- class lifecycle hooks ---------------------------------------------------------------
+    def relabel_classes(self, mapping: np.ndarray, num_classes: int) -> None:
+        if self.class_means is not None:
+            self.class_means = self.class_means[first_sources(mapping, num_classes)]
+
+    def rehearses(self, operation: str) -> bool:
+        # NEM: the classifier is the exemplar means, recomputed in ``refresh``; no training needed.
+        return False if self.params.nem else super().rehearses(operation)
+
+    @torch.no_grad()
+    def refresh(self, net: HagilNet, memory: ExemplarMemory, num_classes: int) -> None:
+        net.eval()
+        means = torch.zeros(num_classes, net.feature_dim)
+        for c in memory.classes:
+            if len(memory.features[c]):
+                f = F.normalize(net.features(torch.from_numpy(memory.features[c])), dim=1)
+                means[c] = F.normalize(f.mean(dim=0), dim=0)
+        self.class_means = means

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
 from hagil_service.nn import HagilNet
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
+from hagil_service.strategies.relabel import first_sources
 
 
 class IL2MParams(StrategyParams):
@@ -90,3 +92,16 @@ class IL2M(Strategy):
         self.confidence = list(state["confidence"])
         self.class_task = state["class_task"]
         self.num_old = int(state["num_old"])
+
+    # ----- class lifecycle hooks ---------------------------------------------------------------
+    def relabel_classes(self, mapping: np.ndarray, num_classes: int) -> None:
+        """Keep each surviving class's statistics; the old classes stay a prefix of the order."""
+        src = first_sources(mapping, num_classes)
+        if len(self.init_means):
+            self.init_means = self.init_means[src]
+            self.class_task = self.class_task[src]
+        k = 0
+        while k < num_classes and src[k] < self.num_old:
+            k += 1
+        self.current_means = self.current_means[src[:k]]
+        self.num_old = k

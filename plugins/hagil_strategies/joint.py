@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
+from hagil_service.errors import FailedPreconditionError
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
 
 
@@ -39,3 +41,21 @@ class Joint(Strategy):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.seen_x = state["seen_x"]
         self.seen_y = state["seen_y"]
+
+    # ----- class lifecycle hooks ---------------------------------------------------------------
+    def relabel_classes(self, mapping: np.ndarray, num_classes: int) -> None:
+        if self.seen_y.numel():
+            new_y = torch.from_numpy(np.asarray(mapping, dtype=np.int64))[self.seen_y]
+            keep = new_y >= 0
+            self.seen_x, self.seen_y = self.seen_x[keep], new_y[keep]
+
+    def rehearses(self, operation: str) -> bool:
+        return operation == "merge"  # retrain on every kept sample, now under the merged label
+
+    def forget_subject(self, subject: str) -> int:
+        if self.seen_y.numel():
+            raise FailedPreconditionError(
+                "the joint strategy keeps every sample it was taught without subject tags, so one "
+                "person's samples cannot be told apart; erasure is not supported for it"
+            )
+        return 0
