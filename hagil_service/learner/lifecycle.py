@@ -238,7 +238,8 @@ def remove_class(learner: IncrementalLearner, name: str) -> OperationReport:
         count = learner.num_classes
         dropped = _drop(learner, [name])
         rehearsed = _rehearse(learner, "remove", 0, _seed(learner, "remove", name))
-        learner.strategy.refresh(learner.net, learner.memory, learner.num_classes)
+        if rehearsed:  # otherwise the other classes' derived state was only reindexed, not changed
+            learner.strategy.refresh(learner.net, learner.memory, learner.num_classes)
         return OperationReport(
             "remove",
             {"class": name},
@@ -405,6 +406,12 @@ class ForgettingReport:
     @property
     def drop_points(self) -> float:
         return 100.0 * (self.mean_before - self.mean_after) if self.before else 0.0
+
+    @property
+    def worst_drop_points(self) -> float:
+        """The largest drop of any one old class (the mean can hide one class ruined among many)."""
+        drops = [100.0 * (b - self.after.get(c, 0.0)) for c, b in self.before.items()]
+        return max(drops) if drops else 0.0
 
     @property
     def passed(self) -> bool:

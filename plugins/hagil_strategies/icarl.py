@@ -116,10 +116,12 @@ class ICaRL(Strategy):
 
     @torch.no_grad()
     def refresh(self, net: HagilNet, memory: ExemplarMemory, num_classes: int) -> None:
+        """Class means from the exemplars, all classes in one forward pass."""
         net.eval()
         means = torch.zeros(num_classes, net.feature_dim)
-        for c in memory.classes:
-            if len(memory.features[c]):
-                f = F.normalize(net.features(torch.from_numpy(memory.features[c])), dim=1)
-                means[c] = F.normalize(f.mean(dim=0), dim=0)
+        x, y = memory.arrays()
+        if len(x):
+            f = F.normalize(net.features(torch.from_numpy(x)), dim=1)
+            sums = means.index_add(0, torch.from_numpy(y), f)
+            means = F.normalize(sums, dim=1)
         self.class_means = means

@@ -1,0 +1,300 @@
+"""Lifecycle benchmark: remove, update, merge classes and the forgetting gate, on real Massey data.
+
+One protocol for all figures (the issue's): teach from people 1-3, update from person 4, test on
+person 5. Each run learns the 36 classes incrementally with iCaRL (2 first, then 1 a task, in a
+shuffled order) and then measures, on that model:
+- remove: time of RemoveClass of one class (learner op and serialising the new version), and
+  after removing 5 random classes, accuracy on the other 31 vs a model taught those 31 from
+  scratch in the same order;
+- update: for a few random classes, UpdateClass with person 4's samples of it; that class's
+  accuracy on person 5 before/after, and how much the other classes' accuracy moved;
+- merge: final accuracy before and after merging the identical ASL pairs 0/o, 2/v, 6/w;
+- gate: every ordinary increment of the run and three harmful ones (an old class's samples
+  taught under a new name) scored by the forgetting gate at ``--gate`` points, on held-out
+  samples as the service keeps them (20% of each class's taught samples, not trained on).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hagil_service.data import LandmarkDataset, load_dataset
+from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learner.lifecycle import forgetting, merge_classes, remove_class, update_class
+from hagil_service.service.holdout import split_holdout
+
+DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/massey_asl_mediapipe"
+PAIRS = (("0", "o"), ("2", "v"), ("6", "w"))
+HOLDOUT = 0.2  # the service's default holdout_fraction
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
+    p.add_argument("--runs", type=int, default=10, help="runs, each with its own class order (issue: 10)")
+    p.add_argument("--workers", type=int, default=1, help="processes (the machine may be shared)")
+    p.add_argument("--updates", type=int, default=4, help="classes updated per run")
+    p.add_argument("--gate", type=float, default=5.0, help="max_forgetting_points of the gate")
+    p.add_argument("--epochs-scale", type=float, default=1.0, help="<1 for a quick look (not for figures)")
+    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--plot", type=Path, default=None, help="PNG of the per-run figures")
+
+
+def _accuracy(learner: IncrementalLearner, lms: np.ndarray, names: list[str]) -> float:
+    if not len(names):
+        return float("nan")
+    return float((np.asarray(learner.predict(lms).names) == np.asarray(names)).mean() * 100)
+
+
+def _subset(data: LandmarkDataset, subjects: list[int]) -> tuple[np.ndarray, list[str]]:
+    mask = np.isin(data.subjects, subjects)
+    return data.landmarks[mask], [data.class_names[c] for c in data.labels[mask]]
+
+
+def _teach(
+    cfg: LearnerConfig, train: dict[str, np.ndarray], order: list[str], seed: int
+) -> IncrementalLearner:
+    learner = IncrementalLearner(cfg.model_copy(update={"seed": seed}))
+    learner.learn({c: train[c] for c in order[:2]})
+    for c in order[2:]:
+        learner.learn({c: train[c]})
+    return learner
+
+
+def one_run(data: LandmarkDataset, cfg: LearnerConfig, run: int, updates: int, gate: float) -> dict[str, Any]:
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(1000 + run)
+    names = list(data.class_names)
+    train_lm, train_y = _subset(data, [1, 2, 3])
+    # As the service does: a share of each class's taught samples is held out for the gate.
+    train, held = split_holdout(
+        {c: train_lm[np.asarray(train_y) == c] for c in names}, HOLDOUT, np.random.default_rng(run)
+    )
+    held_lm = np.concatenate([held[c] for c in names])
+    held_y = [c for c in names for _ in range(len(held[c]))]
+    upd_lm, upd_y = _subset(data, [4])
+    test_lm, test_y = _subset(data, [5])
+    test_arr = np.asarray(test_y)
+    order = [names[i] for i in rng.permutation(len(names))]
+
+    # learn the 36 classes, gating every ordinary increment; three harmful increments on the way
+    learner = IncrementalLearner(cfg.model_copy(update={"seed": run}))
+    learner.learn({c: train[c] for c in order[:2]})
+    ordinary, harmful = [], []
+    harm_at = set(rng.choice(np.arange(4, len(order)), 3, replace=False).tolist())
+    for t, c in enumerate(order[2:], start=2):
+        if t in harm_at:
+            victim = order[int(rng.integers(t))]
+            bad = learner.clone()
+            bad.learn({f"{victim}-again": train[victim]})
+            rep = forgetting(learner, bad, held_lm, held_y, gate)
+            harmful.append((rep.drop_points, rep.worst_drop_points))
+        before = learner.clone()
+        learner.learn({c: train[c]})
+        rep = forgetting(before, learner, held_lm, held_y, gate)
+        ordinary.append((rep.drop_points, rep.worst_drop_points))
+    full_acc = _accuracy(learner, test_lm, test_y)
+
+    # remove: timing of one class, then 5 random classes vs taught from scratch
+    victim = order[int(rng.integers(len(order)))]
+    remove_times = []
+    for _ in range(5):
+        twin = learner.clone()
+        t0 = time.perf_counter()
+        remove_class(twin, victim)
+        t1 = time.perf_counter()
+        twin.to_bytes()
+        remove_times.append((t1 - t0, time.perf_counter() - t0))
+    gone = rng.choice(order, 5, replace=False).tolist()
+    removed = learner.clone()
+    for c in gone:
+        remove_class(removed, c)
+    kept = [c for c in order if c not in gone]
+    mask = ~np.isin(test_arr, gone)
+    kept_lm, kept_y = test_lm[mask], list(test_arr[mask])
+    acc_removed = _accuracy(removed, kept_lm, kept_y)
+    scratch = _teach(cfg, train, kept, run)
+    acc_scratch = _accuracy(scratch, kept_lm, kept_y)
+
+    # update: person 4's samples of a class; person 5's accuracy on it and on the others
+    upd_arr = np.asarray(upd_y)
+    upd = []
+    # the use case: a class the model gets wrong for a new person (here: below 100% on person 5)
+    called = np.asarray(learner.predict(test_lm).names)
+    wrong = [c for c in order if (called[test_arr == c] != c).any()]
+    right = [c for c in order if c not in wrong]
+    picks = rng.permutation(wrong).tolist()[:updates]
+    picks += rng.permutation(right).tolist()[: updates - len(picks)]
+    for c in picks:
+        twin = learner.clone()
+        own, rest = test_arr == c, test_arr != c
+        b_own, b_rest = (
+            _accuracy(twin, test_lm[own], list(test_arr[own])),
+            _accuracy(twin, test_lm[rest], list(test_arr[rest])),
+        )
+        update_class(twin, c, upd_lm[upd_arr == c], subjects=["4"] * int((upd_arr == c).sum()))
+        a_own, a_rest = (
+            _accuracy(twin, test_lm[own], list(test_arr[own])),
+            _accuracy(twin, test_lm[rest], list(test_arr[rest])),
+        )
+        upd.append(
+            {"class": c, "own_before": b_own, "own_after": a_own, "rest_before": b_rest, "rest_after": a_rest}
+        )
+
+    # merge the identical pairs: accuracy with the pair's labels joined, before and after
+    merged_names = {a: f"{a}/{b}" for a, b in PAIRS} | {b: f"{a}/{b}" for a, b in PAIRS}
+    joined_truth = [merged_names.get(y, y) for y in test_y]
+    before_pred = [merged_names.get(p, p) for p in learner.predict(test_lm).names]
+    acc_before_merge = float((np.asarray(test_y) == np.asarray(learner.predict(test_lm).names)).mean() * 100)
+    acc_joined_labels = float((np.asarray(before_pred) == np.asarray(joined_truth)).mean() * 100)
+    merged = learner.clone()
+    merge_times = []
+    for a, b in PAIRS:
+        t0 = time.perf_counter()
+        merge_classes(merged, [a, b], f"{a}/{b}")
+        merge_times.append(time.perf_counter() - t0)
+    acc_merged = _accuracy(merged, test_lm, joined_truth)
+    return {
+        "run": run,
+        "full_accuracy": full_acc,
+        "remove_seconds": [r[0] for r in remove_times],
+        "remove_with_serialise_seconds": [r[1] for r in remove_times],
+        "removed_classes": gone,
+        "accuracy_after_removing_5": acc_removed,
+        "accuracy_scratch_31": acc_scratch,
+        "updates": upd,
+        "update_picks_wrong_on_person_5": len([c for c in picks if c in wrong]),
+        "merge_seconds": merge_times,
+        "accuracy_before_merge": acc_before_merge,
+        "accuracy_before_merge_pairs_counted_right": acc_joined_labels,
+        "accuracy_after_merge": acc_merged,
+        "ordinary_drop_points": ordinary,
+        "harmful_drop_points": harmful,
+    }
+
+
+def summarize(runs: list[dict[str, Any]], gate: float) -> dict[str, Any]:
+    def mean(xs: list[float]) -> float:
+        return float(np.mean(xs)) if xs else float("nan")
+
+    upd = [u for r in runs for u in r["updates"]]
+    ordinary = [d for r in runs for d, _ in r["ordinary_drop_points"]]
+    harmful = [d for r in runs for d, _ in r["harmful_drop_points"]]
+    late = [d for r in runs for d, _ in r["ordinary_drop_points"][8:]]  # increments to 11+ classes
+    ordinary_worst = [w for r in runs for _, w in r["ordinary_drop_points"]]
+    harmful_worst = [w for r in runs for _, w in r["harmful_drop_points"]]
+    remove_ms = [1000 * s for r in runs for s in r["remove_seconds"]]
+    return {
+        "runs": len(runs),
+        "full_36_accuracy": mean([r["full_accuracy"] for r in runs]),
+        "remove_one_ms_median": float(np.median(remove_ms)),
+        "remove_one_ms_max": float(np.max(remove_ms)),
+        "remove_one_with_serialise_ms_median": float(
+            np.median([1000 * s for r in runs for s in r["remove_with_serialise_seconds"]])
+        ),
+        "accuracy_31_after_removing_5": mean([r["accuracy_after_removing_5"] for r in runs]),
+        "accuracy_31_taught_from_scratch": mean([r["accuracy_scratch_31"] for r in runs]),
+        "remove_minus_scratch_points": mean(
+            [r["accuracy_after_removing_5"] - r["accuracy_scratch_31"] for r in runs]
+        ),
+        "update_classes": len(upd),
+        "update_own_before": mean([u["own_before"] for u in upd]),
+        "update_own_after": mean([u["own_after"] for u in upd]),
+        "update_others_moved_points": mean([u["rest_after"] - u["rest_before"] for u in upd]),
+        "update_others_moved_abs_points": mean([abs(u["rest_after"] - u["rest_before"]) for u in upd]),
+        "merge_ms_median": float(np.median([1000 * s for r in runs for s in r["merge_seconds"]])),
+        "accuracy_before_merge": mean([r["accuracy_before_merge"] for r in runs]),
+        "accuracy_after_merge": mean([r["accuracy_after_merge"] for r in runs]),
+        "merge_lift_points": mean([r["accuracy_after_merge"] - r["accuracy_before_merge"] for r in runs]),
+        "accuracy_before_merge_pairs_counted_right": mean(
+            [r["accuracy_before_merge_pairs_counted_right"] for r in runs]
+        ),
+        "gate_points": gate,
+        "gate_harmful_increments": len(harmful),
+        "gate_harmful_refused_share": mean([float(d > gate) for d in harmful]),
+        "gate_harmful_drop_points_mean": mean(harmful),
+        "gate_ordinary_increments": len(ordinary),
+        "gate_ordinary_passed_share": mean([float(d <= gate) for d in ordinary]),
+        "gate_ordinary_passed_share_from_11_classes": mean([float(d <= gate) for d in late]),
+        "gate_ordinary_drop_points_mean": mean(ordinary),
+        "worst_class_gate_harmful_refused_share": mean([float(w > gate) for w in harmful_worst]),
+        "worst_class_gate_ordinary_passed_share": mean([float(w <= gate) for w in ordinary_worst]),
+        "worst_class_drop_harmful_mean": mean(harmful_worst),
+        "worst_class_drop_ordinary_mean": mean(ordinary_worst),
+        **{
+            f"worst_class_gate_{w}_harmful_refused_share": mean([float(x > w) for x in harmful_worst])
+            for w in (20, 30, 40)
+        },
+        **{
+            f"worst_class_gate_{w}_ordinary_passed_share": mean([float(x <= w) for x in ordinary_worst])
+            for w in (20, 30, 40)
+        },
+    }
+
+
+def _plot(runs: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    r = np.arange(len(runs))
+    ax[0].bar(r - 0.2, [x["accuracy_after_removing_5"] for x in runs], 0.4, label="36 taught, 5 removed")
+    ax[0].bar(r + 0.2, [x["accuracy_scratch_31"] for x in runs], 0.4, label="31 taught from scratch")
+    ax[0].set(title="accuracy on the remaining 31 (person 5)", xlabel="run", ylabel="%")
+    ax[0].legend(fontsize=7)
+    ax[1].bar(r - 0.2, [x["accuracy_before_merge"] for x in runs], 0.4, label="36 classes")
+    ax[1].bar(r + 0.2, [x["accuracy_after_merge"] for x in runs], 0.4, label="0/o, 2/v, 6/w merged")
+    ax[1].set(title="merge: final accuracy (person 5)", xlabel="run", ylabel="%")
+    ax[1].legend(fontsize=7)
+    ordinary = [d for x in runs for d, _ in x["ordinary_drop_points"]]
+    harmful = [d for x in runs for d, _ in x["harmful_drop_points"]]
+    ax[2].hist([ordinary, harmful], bins=30, label=["ordinary", "harmful"], stacked=False)
+    ax[2].set(title="gate: old classes' drop per increment", xlabel="points", ylabel="increments")
+    ax[2].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def run(args: argparse.Namespace) -> None:
+    from hagil_service.cli.bench import emit
+
+    data = load_dataset(args.dataset)
+    params = {
+        "epochs_first": max(1, round(50 * args.epochs_scale)),
+        "epochs_incremental": max(1, round(15 * args.epochs_scale)),
+    }
+    cfg = LearnerConfig(strategy="icarl", strategy_params=params)
+    start = time.perf_counter()
+    if args.workers <= 1:
+        runs = []
+        for r in range(args.runs):
+            runs.append(one_run(data, cfg, r, args.updates, args.gate))
+            print(f"run {r + 1}/{args.runs} done ({time.perf_counter() - start:.0f} s)", flush=True)
+    else:
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
+            futures = [pool.submit(one_run, data, cfg, r, args.updates, args.gate) for r in range(args.runs)]
+            runs = [f.result() for f in futures]
+    results = summarize(runs, args.gate)
+    results["wall_seconds"] = time.perf_counter() - start
+    results["note"] = "iCaRL, Massey: taught from people 1-3, update from 4, test on 5; shared machine"
+    if args.json:
+        import json
+
+        args.json.write_text(json.dumps({"summary": results, "runs": runs}, indent=2))
+    emit(results, None)
+    if args.plot:
+        _plot(runs, args.plot)
+        print(f"plot: {args.plot}")
+
+
+__all__ = ["add_arguments", "one_run", "run", "summarize"]
