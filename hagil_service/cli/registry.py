@@ -1,4 +1,4 @@
-"""`hagil registry list|show|export|import|gc`: the model registry on disk, without a server.
+"""`hagil registry list|show|export|import|gc|erase`: the model registry on disk, without a server.
 
 Reads the same config as `hagil serve` (for the data dir and the retention policy). A running
 server keeps its current versions in memory, so an `import` into its data dir takes effect when
@@ -51,6 +51,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_gc)
 
+    s = sub.add_parser("erase", help="erase a person's samples from a model and all its older versions")
+    s.add_argument("--model", required=True)
+    s.add_argument("--subject", required=True, help="the subject tag the samples were taught with")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_erase)
+
 
 def _open(args: argparse.Namespace) -> Any:
     from hagil_service.config import load_settings
@@ -86,6 +92,8 @@ def cmd_list(args: argparse.Namespace) -> int:
         for v in versions:
             acc = "" if v.accuracy.overall is None else f", held-out {100 * v.accuracy.overall:.1f}%"
             what = f"+{','.join(v.new_classes)}" if v.kind == "train" else f"{v.kind} of {v.parent_version}"
+            if v.extra.get("operation") not in (None, "add"):
+                what = f"{v.extra['operation']} {json.dumps(v.extra.get('arguments', {}))}"
             mark = "*" if v.version == current else " "
             print(
                 f"{mark} {v.version}: {what}, {len(v.class_names)} classes{acc}, "
@@ -153,6 +161,31 @@ def cmd_gc(args: argparse.Namespace) -> int:
                 f"{report.freed_bytes / 1e6:.1f} MB",
                 file=sys.stdout,
             )
+        return 0
+    finally:
+        reg.close()
+
+
+def cmd_erase(args: argparse.Namespace) -> int:
+    """A server running on this data dir keeps serving what it loaded: restart it afterwards."""
+    from dataclasses import asdict
+
+    from hagil_service.lifecycle.erasure import erase_subject_everywhere
+
+    reg = _open(args)
+    try:
+        report = erase_subject_everywhere(reg, args.model, args.subject)
+        if args.json:
+            print(json.dumps(asdict(report), indent=2))
+            return 0
+        new = f"new version {report.new_version}" if report.new_version else "no new version needed"
+        print(
+            f"{args.model}: {new}; removed {report.exemplars_removed} exemplar(s) and "
+            f"{report.holdout_removed} held-out sample(s) from it; rewrote versions "
+            f"{report.rewritten_versions or 'none'}, deleted versions {report.deleted_versions or 'none'}, "
+            f"deleted {report.deleted_blobs} file(s)"
+            + (f"; classes removed: {report.removed_classes}" if report.removed_classes else "")
+        )
         return 0
     finally:
         reg.close()

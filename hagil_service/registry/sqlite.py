@@ -10,7 +10,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from hagil_service.errors import FailedPreconditionError
+from hagil_service.errors import FailedPreconditionError, NotFoundError
 from hagil_service.registry.faults import fault_point
 from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
@@ -139,6 +139,30 @@ class SQLiteCatalogue(Catalogue):
             )
             fault_point("catalogue.commit")
             return record
+
+    def replace_version(
+        self,
+        model_id: str,
+        version: int,
+        meta: VersionMeta,
+        *,
+        content_hash: str,
+        size_bytes: int,
+        artifacts: dict[str, str],
+    ) -> None:
+        with self._tx() as db:
+            cur = db.execute(
+                "UPDATE versions SET content_hash = ?, size_bytes = ?, meta = ?"
+                " WHERE model_id = ? AND version = ?",
+                (content_hash, size_bytes, meta.model_dump_json(), model_id, version),
+            )
+            if cur.rowcount != 1:
+                raise NotFoundError(f"model {model_id!r} has no version {version}")
+            db.execute("DELETE FROM artifacts WHERE model_id = ? AND version = ?", (model_id, version))
+            db.executemany(
+                "INSERT INTO artifacts (model_id, version, name, blob) VALUES (?, ?, ?, ?)",
+                [(model_id, version, name, blob) for name, blob in sorted(artifacts.items())],
+            )
 
     def delete_versions(self, model_id: str, versions: list[int]) -> None:
         if not versions:

@@ -68,6 +68,22 @@ class Catalogue(ABC):
     def list_versions(self, model_id: str) -> list[VersionRecord]:
         """Oldest first."""
 
+    def replace_version(
+        self,
+        model_id: str,
+        version: int,
+        meta: VersionMeta,
+        *,
+        content_hash: str,
+        size_bytes: int,
+        artifacts: dict[str, str],
+    ) -> None:
+        """Rewrite a committed version in place (erasure only: versions are otherwise immutable).
+
+        Keeps its number and time; replaces its metadata and artifacts in one transaction.
+        """
+        raise NotImplementedError(f"{type(self).__name__} cannot rewrite versions (needed by erasure)")
+
     @abstractmethod
     def delete_versions(self, model_id: str, versions: list[int]) -> None:
         """Remove versions (never the current one). Their numbers are not reused."""

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from hagil_service.errors import InvalidInputError
 
+HOLDOUT = "holdout"
+"""Name of the artifact that holds a version's held-out samples."""
 HoldoutSet = dict[str, np.ndarray]
 """Class name -> held-out landmarks (N x 21 x 2|3)."""
 
@@ -37,12 +39,27 @@ def split_holdout(
     return train, held
 
 
-def holdout_to_bytes(holdout: Mapping[str, np.ndarray]) -> bytes:
+def holdout_to_bytes(
+    holdout: Mapping[str, np.ndarray], subjects: Mapping[str, Sequence[str]] | None = None
+) -> bytes:
+    """``subjects``: per class, the subject tag of each held-out row (so erasure can find them)."""
     names = list(holdout)
     buf = io.BytesIO()
     arrays = {f"c{i}": np.asarray(holdout[n], dtype=np.float32) for i, n in enumerate(names)}
+    tags = {n: [str(t) for t in (subjects or {}).get(n, ())] for n in names}
+    if any(tags.values()):
+        arrays["subjects"] = np.array(json.dumps(tags))
     np.savez(buf, names=np.array(json.dumps(names)), **arrays)  # type: ignore[arg-type]
     return buf.getvalue()
+
+
+def holdout_subjects_from_bytes(data: bytes) -> dict[str, list[str]]:
+    """The subject tags stored with a held-out set ({} for sets saved without them)."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            return json.loads(str(z["subjects"])) if "subjects" in z.files else {}
+    except Exception as exc:
+        raise InvalidInputError(f"not a held-out sample set: {exc}") from None
 
 
 def holdout_from_bytes(data: bytes) -> HoldoutSet:

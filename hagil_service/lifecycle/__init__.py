@@ -1,0 +1,1 @@
+"""Class lifecycle across versions: erasure of a person's data from a model's whole history."""

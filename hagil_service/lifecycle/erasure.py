@@ -1,0 +1,135 @@
+"""Erase one person's data from a model: a new version without it, then every older version rewritten.
+
+What is erased: every exemplar (its landmarks and the input features computed from them) and every
+held-out sample tagged with the subject, in the new version and in every older version of the model,
+then the files that held them (blobs no version references any more are deleted at once, not after
+gc's grace period). A class whose exemplars all came from that person is removed from that version.
+
+What is not erased: the trained weights, the iCaRL class means and IL2M statistics of the other
+classes stay a function of the data they were trained on, this person's included (recomputing
+means from the remaining exemplars is done, retraining from scratch is not); samples taught without
+a subject tag cannot be told apart and stay; a Joint model (it keeps every sample untagged) is
+refused; copies outside the data directory (exports, backups, the disk's free blocks) are out of
+reach. Interrupted: run it again, it picks up the versions still holding the subject.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hagil_service.errors import FailedPreconditionError
+from hagil_service.learner import IncrementalLearner
+from hagil_service.learner.lifecycle import erase_subject
+from hagil_service.registry import ModelRegistry
+from hagil_service.registry.registry import LEARNER
+from hagil_service.registry.types import VersionMeta, VersionRecord
+from hagil_service.service.holdout import (
+    HOLDOUT,
+    holdout_from_bytes,
+    holdout_subjects_from_bytes,
+    holdout_to_bytes,
+)
+
+ERASED = "<erased>"
+"""What lineage records instead of the subject's tag (the tag itself may identify them)."""
+
+
+@dataclass
+class ErasureReport:
+    model_id: str
+    new_version: int | None
+    exemplars_removed: int = 0
+    holdout_removed: int = 0
+    rewritten_versions: list[int] = field(default_factory=list)
+    deleted_versions: list[int] = field(default_factory=list)
+    deleted_blobs: int = 0
+    removed_classes: list[str] = field(default_factory=list)
+
+
+def _erase_artifacts(
+    artifacts: dict[str, bytes], subject: str
+) -> tuple[dict[str, bytes], IncrementalLearner, int, int, list[str]] | None:
+    """The artifacts without ``subject`` (None when they hold nothing of theirs)."""
+    learner = IncrementalLearner.from_bytes(artifacts[LEARNER])
+    has_exemplars = any(subject in learner.memory.subjects_of(c) for c in learner.memory.classes)
+    tags = holdout_subjects_from_bytes(artifacts[HOLDOUT]) if HOLDOUT in artifacts else {}
+    has_holdout = any(subject in t for t in tags.values())
+    if not has_exemplars and not has_holdout:
+        return None
+    out = dict(artifacts)
+    removed, orphans = 0, []
+    if has_exemplars:
+        report = erase_subject(learner, subject, remove_orphans=True)
+        removed, orphans = report.exemplars_removed, report.removed_classes
+        out[LEARNER] = learner.to_bytes()
+    held_removed = 0
+    if has_holdout:
+        held = holdout_from_bytes(artifacts[HOLDOUT])
+        kept, kept_tags = {}, {}
+        for name, rows in held.items():
+            t = np.asarray(tags.get(name) or [""] * len(rows), dtype=object)
+            keep = t != subject
+            held_removed += int((~keep).sum())
+            if keep.any() and name in learner.class_names:
+                kept[name], kept_tags[name] = rows[keep], [str(x) for x in t[keep]]
+        out[HOLDOUT] = holdout_to_bytes(kept, kept_tags)
+    return out, learner, removed, held_removed, orphans
+
+
+def _meta(record: VersionRecord, learner: IncrementalLearner, **extra: object) -> VersionMeta:
+    fields = record.model_dump(include=set(VersionMeta.model_fields))
+    fields["class_names"] = list(learner.class_names)
+    fields["tasks"] = [list(t) for t in learner.tasks]
+    fields["new_classes"] = [c for c in record.new_classes if c in learner.class_names]
+    fields["extra"] = {**record.extra, **extra}
+    return VersionMeta(**fields)
+
+
+def erase_subject_everywhere(registry: ModelRegistry, model_id: str, subject: str) -> ErasureReport:
+    """Commit a version of ``model_id`` without ``subject`` and rewrite every older one holding them."""
+    current = registry.get(model_id)
+    artifacts = {name: registry.read_artifact(current, name) for name in current.artifacts}
+    result = _erase_artifacts(artifacts, subject)
+    report = ErasureReport(model_id, None)
+    if result is not None:
+        new_artifacts, learner, report.exemplars_removed, report.holdout_removed, report.removed_classes = (
+            result
+        )
+        meta = _meta(current, learner, operation="erase", arguments={"subject": ERASED})
+        meta = meta.model_copy(update={"kind": "train", "parent_version": current.version, "note": "erasure"})
+        record = registry.commit(model_id, meta, new_artifacts, expect_current=current.version)
+        report.new_version = record.version
+    doomed_blobs: set[str] = set()
+    for record in registry.list_versions(model_id):
+        if record.version == report.new_version:
+            continue
+        arts = {name: registry.read_artifact(record, name) for name in record.artifacts}
+        try:
+            result = _erase_artifacts(arts, subject)
+        except FailedPreconditionError:  # e.g. Joint: cannot tell their samples apart
+            registry.catalogue.delete_versions(model_id, [record.version])
+            report.deleted_versions.append(record.version)
+            doomed_blobs.update(record.artifacts.values())
+            continue
+        if result is None:
+            continue
+        new_arts, learner, *_ = result
+        hashes = {name: registry.blobs.put(data) for name, data in new_arts.items()}
+        erased = {"erased": [*record.extra.get("erased", []), ERASED]}
+        registry.catalogue.replace_version(
+            model_id,
+            record.version,
+            _meta(record, learner, **erased),
+            content_hash=hashes[LEARNER],
+            size_bytes=sum(len(d) for d in new_arts.values()),
+            artifacts=hashes,
+        )
+        report.rewritten_versions.append(record.version)
+        doomed_blobs.update(d for name, d in record.artifacts.items() if hashes[name] != d)
+    referenced = registry.catalogue.referenced_blobs()
+    for digest in sorted(doomed_blobs - referenced):
+        registry.blobs.delete(digest)
+        report.deleted_blobs += 1
+    return report

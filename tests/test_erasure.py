@@ -1,0 +1,107 @@
+"""`hagil registry erase`: no byte of the erased person's landmarks remains under the data directory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from hagil_service.cli.main import main
+from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.registry import ModelRegistry, VersionMeta
+from hagil_service.registry.registry import LEARNER
+from hagil_service.service.holdout import (
+    HOLDOUT,
+    holdout_from_bytes,
+    holdout_subjects_from_bytes,
+    holdout_to_bytes,
+)
+
+from helpers_core import synthetic_gestures
+
+FAST = {"epochs_first": 10, "epochs_incremental": 5}
+
+
+def _tagged(data: dict[str, np.ndarray], names: list[str]) -> tuple[dict, dict, dict, dict]:
+    """Per class: rows 0-5 alice, 6-11 bob; the last two of each person are held out."""
+    train, train_tags, held, held_tags = {}, {}, {}, {}
+    for n in names:
+        rows = data[n][:12]
+        tags = ["alice"] * 6 + ["bob"] * 6
+        keep = [i for i in range(12) if i not in (4, 5, 10, 11)]
+        train[n], train_tags[n] = rows[keep], [tags[i] for i in keep]
+        held[n], held_tags[n] = rows[[4, 5, 10, 11]], [tags[i] for i in (4, 5, 10, 11)]
+    return train, train_tags, held, held_tags
+
+
+def _all_bytes(root: Path) -> bytes:
+    return b"".join(p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file())
+
+
+def _found(haystack: bytes, rows: np.ndarray) -> int:
+    return sum(np.ascontiguousarray(r, dtype=np.float32).tobytes() in haystack for r in rows)
+
+
+def _commit(
+    reg: ModelRegistry, learner: IncrementalLearner, held: dict, held_tags: dict, new: list[str]
+) -> int:
+    meta = VersionMeta(class_names=list(learner.class_names), new_classes=new, tasks=learner.tasks)
+    arts = {LEARNER: learner.to_bytes(), HOLDOUT: holdout_to_bytes(held, held_tags)}
+    return reg.commit("m", meta, arts).version
+
+
+def test_erase_leaves_no_byte_of_their_landmarks_in_any_version(tmp_path, capsys):
+    data_dir = tmp_path / "data"
+    data = synthetic_gestures(4, 12, seed=5)
+    train, tags, held, held_tags = _tagged(data, ["g0", "g1", "g2", "g3"])
+    learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
+    reg = ModelRegistry.open(data_dir)
+    learner.learn({"g0": train["g0"], "g1": train["g1"]}, subjects=tags)
+    v1 = _commit(reg, learner, {k: held[k] for k in ("g0", "g1")}, held_tags, ["g0", "g1"])
+    learner.learn({"g2": train["g2"]}, subjects=tags)
+    _commit(reg, learner, {k: held[k] for k in ("g0", "g1", "g2")}, held_tags, ["g2"])
+    # g3 taught by alice alone: erasing her must remove the class from that version
+    learner.learn({"g3": train["g3"][:6]}, subjects={"g3": ["alice"] * 6})
+    _commit(reg, learner, {k: held[k] for k in ("g0", "g1", "g2")}, held_tags, ["g3"])
+    reg.rollback("m", v1)  # a rollback version shares the files of version 1
+    reg.close()
+
+    alice = np.concatenate([data[n][:6] for n in ("g0", "g1", "g2", "g3")])
+    bob = np.concatenate([data[n][6:12] for n in ("g0", "g1", "g2")])
+    extractor = IncrementalLearner(LearnerConfig()).extractor
+    before = _all_bytes(data_dir)
+    assert _found(before, alice) > 0 and _found(before, extractor(alice)) > 0  # the search can see them
+
+    assert main(["registry", "--data-dir", str(data_dir), "erase", "--model", "m", "--subject", "alice"]) == 0
+    out = capsys.readouterr().out
+    assert "new version 5" in out and "rewrote versions [1, 2, 3, 4]" in out
+
+    after = _all_bytes(data_dir)
+    assert _found(after, alice) == 0, "landmark rows of the erased subject remain on disk"
+    assert _found(after, extractor(alice)) == 0, "input features of the erased subject remain on disk"
+    assert _found(after, bob) > 0  # the others' data is still there
+
+    reg = ModelRegistry.open(data_dir)
+    try:
+        versions = reg.list_versions("m")
+        assert [v.version for v in versions] == [1, 2, 3, 4, 5]
+        newest = versions[-1]
+        assert newest.extra["operation"] == "erase" and newest.extra["arguments"] == {"subject": "<erased>"}
+        v3 = reg.get("m", 3)
+        assert v3.class_names == ["g0", "g1", "g2"] and v3.extra["erased"] == ["<erased>"]
+        for v in versions:  # every version still loads, holds only bob, and predicts
+            lr = IncrementalLearner.from_bytes(reg.read_artifact(v, LEARNER))
+            assert {t for c in lr.memory.classes for t in lr.memory.subjects_of(c)} == {"bob"}
+            held_v = holdout_from_bytes(reg.read_artifact(v, HOLDOUT))
+            assert set(held_v) <= set(lr.class_names) and all(len(a) == 2 for a in held_v.values())
+            assert {
+                t for ts in holdout_subjects_from_bytes(reg.read_artifact(v, HOLDOUT)).values() for t in ts
+            } == {"bob"}
+            assert len(lr.predict(bob).names) == len(bob)
+        reg.rollback("m", 2)  # rollback still works across the rewritten history
+        assert reg.get("m").parent_version == 2
+    finally:
+        reg.close()
+    # erasing again finds nothing left
+    assert main(["registry", "--data-dir", str(data_dir), "erase", "--model", "m", "--subject", "alice"]) == 0
+    assert "no new version needed" in capsys.readouterr().out
