@@ -23,6 +23,7 @@ from hagil_service.errors import (
 )
 from hagil_service.registry import VersionConflictError
 from hagil_service.service.errors import UnavailableError
+from hagil_service.service.limits import check_rows
 from hagil_service.service.manager import ModelManager
 from hagil_service.service.models import CombiningPredictor
 from hagil_service.service.training import InlineExecutor
@@ -200,7 +201,7 @@ def test_errors_name_the_problem(manager, gated):
     with pytest.raises(InvalidInputError, match="labels not in version 1"):
         manager.evaluate("default", [SampleSet("zz", landmarks=lm)])
     with pytest.raises(ResourceExhaustedError, match="limit is"):
-        manager._check_rows(10**9)
+        check_rows(manager.settings.limits, 10**9)
 
 
 def test_new_model_from_an_existing_one(manager, gated):

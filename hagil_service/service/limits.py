@@ -1,10 +1,11 @@
-"""Limits that need more than one request to check: models and jobs per server, and deadlines.
+"""Request limits and the deadline interceptor; the per-server counts live in the job runner.
 
 Per-request limits (message size, image bytes and pixels, images, landmark rows and classes per
-request, classes per model, queue length per model) are checked where the request is read, in
-``ModelManager`` and ``decode_image``. This module holds what spans requests: the number of models
-and of AddClass jobs a server holds (each queued job keeps its samples in memory), the free-text
-size of notes, and the interceptor that refuses work whose deadline has already passed.
+request, classes per model, queue length per model) are checked where the request is read, with
+the helpers here (``check_rows``, ``check_images``, ``check_note``) and in ``decode_image``. The
+limits that span requests (models and AddClass jobs per server) are counted by the job runner
+(``JobRunner.admit``) under its queue-table lock. This module also holds the interceptor that
+refuses work whose deadline has already passed.
 """
 
 from __future__ import annotations
@@ -21,8 +22,6 @@ from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
 
 if TYPE_CHECKING:
     from hagil_service.config import HagilSettings, LimitsSettings
-    from hagil_service.service.jobs import Job
-    from hagil_service.service.manager import ModelManager, _ModelSlot
 
 log = logging.getLogger("hagil.limits")
 MAX_MESSAGE_CHARS = 1000
@@ -49,35 +48,18 @@ def check_class_names(names: list[str]) -> None:
             raise InvalidInputError(f"class name {name!r} contains control characters")
 
 
-def admit_job(manager: ModelManager, slot: _ModelSlot, job: Job) -> None:
-    """Queue ``job`` on ``slot`` unless the server-wide limits forbid it (RESOURCE_EXHAUSTED).
+def check_rows(limits: LimitsSettings, rows: int) -> None:
+    if rows > limits.max_landmarks_per_request:
+        raise ResourceExhaustedError(
+            f"{rows} landmark rows in one request; the limit is {limits.max_landmarks_per_request}"
+        )
 
-    Called by ``ModelManager.submit_add_class`` with ``slot.lock`` held; it reads the manager's
-    slot table, so it lives next to the manager's internals on purpose. Counting and appending
-    happen under the slot-table lock, so two requests creating two new models at once cannot both
-    take the last place.
-    """
-    lim = manager.settings.limits
-    spec = job.spec
-    check_note(lim, spec.note)
-    check_class_names([c.name for c in spec.classes])
-    with manager._slots_lock:
-        others = [s for s in manager._slots.values() if s is not slot]
-        is_new = slot.current is None and not slot.queue and not slot.broken
-        if is_new:
-            models = sum(1 for s in others if s.current is not None or s.queue or s.broken)
-            if models >= lim.max_models:
-                raise ResourceExhaustedError(
-                    f"the server already holds {models} models (limit {lim.max_models}); "
-                    f"cannot create model {spec.model_id!r}"
-                )
-        jobs = len(slot.queue) + sum(len(s.queue) for s in others)
-        if jobs >= lim.max_jobs_per_server:
-            raise ResourceExhaustedError(
-                f"{jobs} AddClass jobs are queued or running on this server (limit "
-                f"{lim.max_jobs_per_server}); try again later"
-            )
-        slot.queue.append(job)
+
+def check_images(limits: LimitsSettings, count: int) -> None:
+    if count > limits.max_images_per_request:
+        raise ResourceExhaustedError(
+            f"{count} images in one request; the limit is {limits.max_images_per_request}"
+        )
 
 
 class DeadlineInterceptor(grpc.ServerInterceptor):

@@ -15,7 +15,7 @@ from hagil_service.errors import InvalidInputError
 from hagil_service.service.types import FrameResult, HandResult, ImageData
 
 if TYPE_CHECKING:
-    from hagil_service.service.manager import ModelManager
+    from hagil_service.service.predictor import Predictor
 
 
 class PredictStream:
@@ -28,14 +28,14 @@ class PredictStream:
 
     def __init__(
         self,
-        manager: ModelManager,
+        predictor: Predictor,
         model_id: str,
         version: int = 0,
         smoothing_window: int = 0,
         top_k: int = 0,
         skip_bad_frames: bool = False,
     ) -> None:
-        self.manager = manager
+        self.predictor = predictor
         self.skip_bad_frames = skip_bad_frames
         self.model_id = model_id
         self.version = version
@@ -71,11 +71,11 @@ class PredictStream:
         ts = self._timestamp(timestamp_ms)
         if image is not None:
             if self._backend is None:
-                self._backend = self.manager.backend_for(self.model_id)
+                self._backend = self.predictor.backend_for(self.model_id)
                 if hasattr(self._backend, "close_stream"):
                     backend, sid = self._backend, self.stream_id
                     self._on_close.append(lambda: backend.close_stream(sid))
-            result = self.manager.predict_images(
+            result = self.predictor.predict_images(
                 self.model_id,
                 [ImageData(image, f"frame {self.frame_index}")],
                 self.version,
@@ -84,7 +84,7 @@ class PredictStream:
             )
         else:
             assert landmarks is not None
-            result = self.manager.predict_landmarks(self.model_id, landmarks, self.version, self.top_k)
+            result = self.predictor.predict_landmarks(self.model_id, landmarks, self.version, self.top_k)
         hands = self._smooth(result.model_version, result.hands, result.scores)
         frame = FrameResult(self.frame_index, ts, result.model_version, hands)
         self.frame_index += 1
@@ -112,8 +112,8 @@ class PredictStream:
         keys = [s if s and sides.count(s) == 1 else f"#{i}" for i, s in enumerate(sides)]
         for stale in set(self._history) - set(keys):
             del self._history[stale]
-        loaded = self.manager.serving(self.model_id, version)
-        k = self.top_k or self.manager.settings.prediction.top_k
+        loaded = self.predictor.serving(self.model_id, version)
+        k = self.top_k or self.predictor.settings.prediction.top_k
         out = []
         for hand, key, row in zip(hands, keys, scores, strict=True):
             hist = self._history.setdefault(key, deque(maxlen=self.window))

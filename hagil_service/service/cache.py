@@ -1,0 +1,165 @@
+"""The version cache: which version of each model answers calls, and a few pinned older ones.
+
+It owns the per-model slots (current version, why it is broken, pinned versions, the model lock)
+and the only ways a current version changes: ``load_all`` at start-up, ``install`` after a commit
+or a rollback, and, later, a watcher that follows a shared registry (it calls ``install`` with the
+record another replica committed; ``install`` loads the learner itself when not given one).
+
+Concurrency: ``slot.current`` is replaced, never mutated; a call reads it once and keeps that
+version to its end. ``slot.lock`` (re-entrant) is the model lock: commit + swap, rollback and the
+job queue's changes hold it, so a rollback cannot fall between a commit and its swap.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
+
+from hagil_service.config import HagilSettings
+from hagil_service.errors import FailedPreconditionError, HagilError, NotFoundError
+from hagil_service.learner import IncrementalLearner
+from hagil_service.registry import ModelRegistry, VersionRecord, validate_model_id
+from hagil_service.registry.registry import LEARNER
+from hagil_service.service.models import LoadedVersion
+
+log = logging.getLogger("hagil.service")
+
+DEFAULT_MODEL = "default"
+VersionListener = Callable[[str, VersionRecord], None]
+
+
+class ModelSlot:
+    """A model's serving state: its current version, why it is broken, and a few pinned versions."""
+
+    def __init__(self, model_id: str) -> None:
+        self.model_id = model_id
+        self.lock = threading.RLock()  # the model lock: commit + swap, rollback, queue changes
+        self.current: LoadedVersion | None = None
+        self.broken: str = ""  # why the current version could not be loaded at start-up
+        self.pinned: OrderedDict[int, LoadedVersion] = OrderedDict()
+
+
+class VersionCache:
+    def __init__(self, settings: HagilSettings, registry: ModelRegistry) -> None:
+        self.settings = settings
+        self.registry = registry
+        self._slots: dict[str, ModelSlot] = {}
+        self._lock = threading.Lock()
+        self._listeners: list[VersionListener] = []
+
+    # ----- slots -----------------------------------------------------------------------------------
+    def declared(self, model_id: str) -> bool:
+        """A model the config names (it exists before it has learned anything)."""
+        return model_id == DEFAULT_MODEL or model_id in self.settings.models
+
+    def slot(self, model_id: str, create: bool = False) -> ModelSlot:
+        """The model's slot; NOT_FOUND unless it exists, is declared, or ``create``."""
+        validate_model_id(model_id)
+        with self._lock:
+            slot = self._slots.get(model_id)
+            if slot is None:
+                if not (create or self.declared(model_id)):
+                    known = ", ".join(sorted(self._slots)) or "none yet"
+                    raise NotFoundError(f"model {model_id!r} does not exist (models: {known})")
+                slot = self._slots[model_id] = ModelSlot(model_id)
+            return slot
+
+    def slots(self) -> dict[str, ModelSlot]:
+        """A snapshot of the slot table."""
+        with self._lock:
+            return dict(self._slots)
+
+    def current(self, model_id: str) -> LoadedVersion | None:
+        return self.slot(model_id).current
+
+    # ----- loading ---------------------------------------------------------------------------------
+    def load(self, record: VersionRecord) -> LoadedVersion:
+        learner = IncrementalLearner.from_bytes(self.registry.read_artifact(record, LEARNER))
+        return self.wrap(record, learner)
+
+    def wrap(self, record: VersionRecord, learner: IncrementalLearner) -> LoadedVersion:
+        return LoadedVersion(record, learner, self.settings.prediction.max_batch)
+
+    def load_all(self) -> None:
+        """Start-up: every model in the registry, its current version loaded (or marked broken)."""
+        for model in self.registry.list_models():
+            slot = self.slot(model.model_id, create=True)
+            if not model.current_version:
+                continue
+            try:
+                slot.current = self.load(self.registry.get(model.model_id, model.current_version))
+            except HagilError as exc:
+                slot.broken = (
+                    f"version {model.current_version} of model {model.model_id!r} cannot be loaded: {exc}"
+                )
+                log.error("%s", slot.broken)
+
+    def serving(self, model_id: str, version: int = 0) -> LoadedVersion:
+        """The loaded version that answers a call: the current one (0), or a pinned older one."""
+        slot = self.slot(model_id)
+        current = slot.current
+        if not version:
+            if current is None:
+                if slot.broken:
+                    raise FailedPreconditionError(slot.broken)
+                raise FailedPreconditionError(
+                    f"model {model_id!r} has not learned any class yet; teach it with AddClass"
+                )
+            return current
+        if current is not None and current.version == version:
+            return current
+        with slot.lock:
+            loaded = slot.pinned.get(version)
+            if loaded is not None:
+                slot.pinned.move_to_end(version)
+                return loaded
+        loaded = self.load(self.registry.get(model_id, version))
+        with slot.lock:
+            slot.pinned[version] = loaded
+            while len(slot.pinned) > self.settings.prediction.version_cache:
+                slot.pinned.popitem(last=False)
+        return loaded
+
+    # ----- swapping --------------------------------------------------------------------------------
+    def swap_in(self, record: VersionRecord, learner: IncrementalLearner | None = None) -> LoadedVersion:
+        """Make ``record`` current without telling listeners (callers that hold the model lock
+        across a registry write use this, then ``notify`` once the lock is released)."""
+        slot = self.slot(record.model_id, create=True)
+        loaded = self.wrap(record, learner) if learner is not None else self.load(record)
+        with slot.lock:
+            slot.current = loaded
+            slot.broken = ""
+        return loaded
+
+    def install(self, record: VersionRecord, learner: IncrementalLearner | None = None) -> LoadedVersion:
+        """Make a newly committed ``record`` current and tell the listeners: used by commits,
+        rollbacks and (later) a watcher of a shared registry. Loads the learner when not given."""
+        loaded = self.swap_in(record, learner)
+        self.notify(record.model_id, record)
+        return loaded
+
+    def rollback(self, model_id: str, version: int, note: str = "") -> VersionRecord:
+        """Make ``version`` current again (as a new version); loaded before anything is committed."""
+        slot = self.slot(model_id)
+        with slot.lock:
+            target = self.registry.get(model_id, version)
+            learner = IncrementalLearner.from_bytes(self.registry.read_artifact(target, LEARNER))
+            record = self.registry.set_current(model_id, version, note)
+            self.swap_in(record, learner)
+        log.info("model %s: rolled back to version %d as version %d", model_id, version, record.version)
+        self.notify(model_id, record)
+        return record
+
+    # ----- listeners -------------------------------------------------------------------------------
+    def add_listener(self, fn: VersionListener) -> None:
+        """Call ``fn(model_id, record)`` whenever a model's current version changes (metrics, logs)."""
+        self._listeners.append(fn)
+
+    def notify(self, model_id: str, record: VersionRecord) -> None:
+        for fn in self._listeners:
+            try:
+                fn(model_id, record)
+            except Exception:
+                log.exception("version listener failed")
