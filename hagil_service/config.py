@@ -72,10 +72,16 @@ class ModelSettings(_Section):
     memory: dict[str, Any] = Field(default_factory=dict, description="exemplar memory fields")
     seed: int = 0
     backend: BackendSettings = Field(default_factory=BackendSettings)
+    max_forgetting_points: float | None = Field(
+        None,
+        ge=0,
+        description="gate of AddClass/UpdateClass: refuse a version whose old classes' mean "
+        "held-out accuracy falls by more than this many points (off when unset; a request may set it)",
+    )
 
     def learner_fields(self) -> dict[str, Any]:
         """The fields of ``LearnerConfig`` (validated there, where the strategy is known)."""
-        return self.model_dump(exclude={"backend"})
+        return self.model_dump(exclude={"backend", "max_forgetting_points"})
 
 
 class TrainingSettings(_Section):

@@ -291,18 +291,29 @@ class HagilClient:
         holdout_fraction: float | None = None,
         note: str = "",
         timeout: float | None = 0,
+        subject: str = "",
+        max_forgetting_points: float | None = None,
+        validate_only: bool = False,
     ) -> Iterator[Progress]:
         """Teach new classes; yields progress, the last item (stage "committed") has ``version``.
 
-        ``timeout`` 0 (the default) waits as long as training takes.
+        ``timeout`` 0 (the default) waits as long as training takes. ``subject`` tags the samples
+        with the person they show (for erasure); ``max_forgetting_points`` gates the commit;
+        ``validate_only`` trains and measures without committing (last stage "validated").
         """
         req = pb.AddClassRequest(
-            model_id=model_id, base_model_id=base_model_id, base_version=base_version, note=note
+            model_id=model_id,
+            base_model_id=base_model_id,
+            base_version=base_version,
+            note=note,
+            validate_only=validate_only,
         )
         if holdout_fraction is not None:
             req.holdout_fraction = holdout_fraction
+        if max_forgetting_points is not None:
+            req.max_forgetting_points = max_forgetting_points
         for name, value in classes.items():
-            c = req.classes.add(name=name)
+            c = req.classes.add(name=name, subject=subject)
             _fill(c, _samples(value))
         for msg in self._server_stream(self.stub.AddClass, req, timeout):
             yield Progress.from_proto(msg)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from typing import Any
@@ -140,6 +141,8 @@ class VersionInfo:
     accuracy: AccuracyFigures
     current: bool
     note: str
+    operation: str = ""  # lineage: add, update, remove, rename, merge, erase, rollback, import
+    arguments: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_proto(cls, m: pb.VersionInfo) -> VersionInfo:
@@ -171,6 +174,8 @@ class VersionInfo:
             accuracy=AccuracyFigures.from_proto(m.accuracy),
             current=m.current,
             note=m.note,
+            operation=m.operation,
+            arguments=json.loads(m.arguments_json) if m.arguments_json else {},
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -193,6 +198,7 @@ class Progress:
     loss: float = 0.0
     message: str = ""
     version: VersionInfo | None = None
+    forgetting: list[tuple[str, float, float]] = field(default_factory=list)  # (class, before, after)
 
     @classmethod
     def from_proto(cls, m: pb.AddClassProgress) -> Progress:
@@ -207,6 +213,7 @@ class Progress:
             loss=m.loss,
             message=m.message,
             version=VersionInfo.from_proto(m.version) if m.HasField("version") else None,
+            forgetting=[(f.label, f.before, f.after) for f in m.forgetting],
         )
 
 

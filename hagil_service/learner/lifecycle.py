@@ -363,6 +363,10 @@ def erase_subject(learner: IncrementalLearner, subject: str, remove_orphans: boo
             mem.take(c, keep)
             if not keep.any():
                 orphans.append(learner.class_names[c])
+        if orphans and len(orphans) == count:
+            raise FailedPreconditionError(
+                f"every class of the model has exemplars of subject {subject!r} only; delete the model"
+            )
         if orphans and not remove_orphans:
             raise FailedPreconditionError(
                 f"classes {orphans} have exemplars of subject {subject!r} only; remove them (or pass "

@@ -3,7 +3,8 @@
 What is erased: every exemplar (its landmarks and the input features computed from them) and every
 held-out sample tagged with the subject, in the new version and in every older version of the model,
 then the files that held them (blobs no version references any more are deleted at once, not after
-gc's grace period). A class whose exemplars all came from that person is removed from that version.
+gc's grace period). A class whose exemplars all came from that person is removed from that version;
+an older version left with no class at all is deleted (the current one: refused, delete the model).
 
 What is not erased: the trained weights, the iCaRL class means and IL2M statistics of the other
 classes stay a function of the data they were trained on, this person's included (recomputing
@@ -108,7 +109,7 @@ def erase_subject_everywhere(registry: ModelRegistry, model_id: str, subject: st
         arts = {name: registry.read_artifact(record, name) for name in record.artifacts}
         try:
             result = _erase_artifacts(arts, subject)
-        except FailedPreconditionError:  # e.g. Joint: cannot tell their samples apart
+        except FailedPreconditionError:  # Joint (cannot tell their samples apart), or no class left
             registry.catalogue.delete_versions(model_id, [record.version])
             report.deleted_versions.append(record.version)
             doomed_blobs.update(record.artifacts.values())

@@ -74,6 +74,11 @@ RULES: dict[str, Rule] = {
     SERVICE + "ListClasses": Rule("predict", _model),
     SERVICE + "AddClass": Rule("teach", _add_class_models),
     SERVICE + "Rollback": Rule("teach", _model),
+    **{
+        SERVICE + m: Rule("teach", _model)
+        for m in ("RemoveClass", "RenameClass", "MergeClasses", "EraseSubject")
+    },
+    SERVICE + "UpdateClass": Rule("teach", _model),
 }
 """Role per GestureService method; 'teach' includes everything 'predict' allows."""
 

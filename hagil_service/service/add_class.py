@@ -21,7 +21,14 @@ from hagil_service.registry.types import AccuracyFigures
 from hagil_service.service.cache import VersionCache
 from hagil_service.service.decoding import extract_samples
 from hagil_service.service.evaluation import holdout_figures
-from hagil_service.service.holdout import HoldoutSet, holdout_from_bytes, holdout_to_bytes, split_holdout
+from hagil_service.service.gate import check_gate
+from hagil_service.service.holdout import (
+    HoldoutSet,
+    holdout_from_bytes,
+    holdout_subjects_from_bytes,
+    holdout_to_bytes,
+    split_holdout,
+)
 from hagil_service.service.jobs import Job
 from hagil_service.service.predictor import Predictor
 from hagil_service.service.runner import JobRunner
@@ -54,12 +61,13 @@ class AddClassWork:
         self.predictor = predictor  # backends
         self.runner = runner
 
-    def __call__(self, job: Job) -> VersionRecord:
+    def __call__(self, job: Job) -> VersionRecord | None:
         t0 = time.perf_counter()
         spec = job.spec
         registry = self.cache.registry
         current = self.cache.current(spec.model_id)
         base_holdout: HoldoutSet = {}
+        base_tags: dict[str, list[str]] = {}
         parent_model = ""
         if current is not None:
             base_record: VersionRecord | None = current.record
@@ -76,7 +84,8 @@ class AddClassWork:
         if base_record is not None:
             base_bytes: bytes | None = registry.read_artifact(base_record, LEARNER)
             if HOLDOUT in base_record.artifacts:
-                base_holdout = holdout_from_bytes(registry.read_artifact(base_record, HOLDOUT))
+                raw = registry.read_artifact(base_record, HOLDOUT)
+                base_holdout, base_tags = holdout_from_bytes(raw), holdout_subjects_from_bytes(raw)
             config: dict[str, Any] = {}
             dims = base_record.feature_dims
         else:
@@ -122,8 +131,10 @@ class AddClassWork:
         if not self.runner.training_worker_free():
             note = "; ".join(filter(None, [note, "waiting for a free training worker"]))
         job.emit("training", epoch=0, epochs=0, message=note)
+        subject = {c.name: c.subject for c in spec.classes if c.subject}
+        tags = {n: [subject[n]] * len(train[n]) for n in subject} or None
         result = self.runner.train(
-            TrainRequest(base_bytes, config, train),
+            TrainRequest(base_bytes, config, train, subjects=tags),
             progress=lambda e, n, loss: job.emit("training", epoch=e, epochs=n, loss=loss),
         )
 
@@ -133,6 +144,13 @@ class AddClassWork:
         holdout = {k: v for k, v in base_holdout.items() if k in learner.class_names}
         holdout.update(held)
         figures = heldout_accuracy(learner, holdout, list(samples))
+        held_tags = {k: v for k, v in base_tags.items() if k in holdout}
+        held_tags.update({n: [subject.get(n, "")] * len(v) for n, v in held.items()})
+        check_gate(job, self.settings, base_bytes, learner, holdout, exclude=set(samples))
+        if spec.validate_only:
+            overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
+            job.emit("validated", message=f"dry run: held-out accuracy {overall}; nothing committed")
+            return None
 
         # 4. commit and swap
         report = result.report
@@ -161,9 +179,11 @@ class AddClassWork:
                 "samples_per_class": {k: int(len(v)) for k, v in samples.items()},
                 "holdout_per_class": {k: int(len(v)) for k, v in held.items()},
                 "images_without_hand": no_hand,
+                "operation": "add",
+                "arguments": {"classes": list(samples)},
             },
         )
-        artifacts = {LEARNER: result.learner, HOLDOUT: holdout_to_bytes(holdout)}
+        artifacts = {LEARNER: result.learner, HOLDOUT: holdout_to_bytes(holdout, held_tags)}
         record = self.runner.commit(spec.model_id, meta, artifacts, expect, learner)
         log.info(
             "model %s: version %d committed (+%s) in %.1f s, held-out accuracy %s",

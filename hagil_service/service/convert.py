@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 from google.protobuf import struct_pb2, timestamp_pb2
@@ -63,15 +65,52 @@ def samples_from_proto(name: str, images: Iterable[pb.ImageInput], landmarks: pb
     return SampleSet(name, images_from_proto(images), landmarks_from_proto(landmarks, f"class {name!r}"))
 
 
+def class_samples(c: pb.ClassSamples) -> SampleSet:
+    out = samples_from_proto(c.name, c.images, c.landmarks)
+    out.subject = c.subject
+    return out
+
+
 def add_class_spec(req: pb.AddClassRequest) -> AddClassSpec:
     return AddClassSpec(
         model_id=model_id_of(req.model_id),
-        classes=[samples_from_proto(c.name, c.images, c.landmarks) for c in req.classes],
+        classes=[class_samples(c) for c in req.classes],
         base_model_id=req.base_model_id,
         base_version=req.base_version,
         holdout_fraction=req.holdout_fraction if req.HasField("holdout_fraction") else None,
         note=req.note,
+        max_forgetting_points=req.max_forgetting_points if req.HasField("max_forgetting_points") else None,
+        validate_only=req.validate_only,
     )
+
+
+def lifecycle_spec(req: Any) -> AddClassSpec:
+    """UpdateClass / RemoveClass / RenameClass / MergeClasses / EraseSubject requests as a job spec."""
+    model_id = model_id_of(req.model_id)
+    if isinstance(req, pb.UpdateClassRequest):
+        return AddClassSpec(
+            model_id=model_id,
+            classes=[class_samples(req.samples)],
+            holdout_fraction=req.holdout_fraction if req.HasField("holdout_fraction") else None,
+            note=req.note,
+            max_forgetting_points=req.max_forgetting_points
+            if req.HasField("max_forgetting_points")
+            else None,
+            validate_only=req.validate_only,
+            operation="update",
+        )
+    if isinstance(req, pb.RemoveClassRequest):
+        return AddClassSpec(
+            model_id, [], note=req.note, operation="remove", arguments={"class": req.class_name}
+        )
+    args: dict[str, Any]
+    if isinstance(req, pb.RenameClassRequest):
+        args = {"class": req.class_name, "new_name": req.new_name}
+        return AddClassSpec(model_id, [], note=req.note, operation="rename", arguments=args)
+    if isinstance(req, pb.MergeClassesRequest):
+        args = {"classes": list(req.class_names), "into": req.into}
+        return AddClassSpec(model_id, [], note=req.note, operation="merge", arguments=args)
+    return AddClassSpec(model_id, [], operation="erase", arguments={"subject": req.subject})
 
 
 def hand_to_proto(hand: HandResult, out: pb.HandPrediction) -> None:
@@ -162,6 +201,8 @@ def version_to_proto(record: VersionRecord, current: int = 0) -> pb.VersionInfo:
         train_samples=record.train_samples,
         current=record.version == current,
         note=record.note,
+        operation=str(record.extra.get("operation", "add" if record.kind == "train" else record.kind)),
+        arguments_json=json.dumps(record.extra.get("arguments", {}), sort_keys=True),
     )
     accuracy_to_proto(record.accuracy, info.accuracy)
     return info
@@ -179,6 +220,8 @@ def event_to_proto(event: JobEvent, current: int = 0) -> pb.AddClassProgress:
         loss=event.loss,
         message=event.message,
     )
+    for label, before, after in event.forgetting:
+        msg.forgetting.add(label=label, before=before, after=after)
     if event.version is not None:
         msg.version.CopyFrom(version_to_proto(event.version, event.version.version))
     return msg

@@ -66,6 +66,12 @@ class Job:
         self.emit("committed", version=record)
         self._end(None)
 
+    def finish_uncommitted(self) -> None:
+        """A dry run (validate_only) ended well: its last event was VALIDATED; nothing committed."""
+        with self._lock:
+            self.state = "done"
+        self._end(None)
+
     def fail(self, error: BaseException) -> None:
         with self._lock:
             if self.state in ("done", "failed"):

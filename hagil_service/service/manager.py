@@ -30,6 +30,7 @@ from hagil_service.service.backends import BackendPool
 from hagil_service.service.cache import DEFAULT_MODEL, VersionCache
 from hagil_service.service.evaluation import EvaluationResult
 from hagil_service.service.jobs import Job
+from hagil_service.service.lifecycle import LifecycleFront, LifecycleWork
 from hagil_service.service.limits import check_note
 from hagil_service.service.models import LoadedVersion
 from hagil_service.service.predictor import Predictor
@@ -77,6 +78,13 @@ class ModelManager:
             self.runner,
             self.state,
             AddClassWork(settings, self.cache, self.predictor, self.runner),
+        )
+        self.lifecycle = LifecycleFront(
+            settings,
+            self.cache,
+            self.runner,
+            self.state,
+            LifecycleWork(settings, self.cache, self.predictor, self.runner),
         )
         self._observer: ServiceObserver = ServiceObserver()
 
@@ -165,6 +173,10 @@ class ModelManager:
     def submit_add_class(self, spec: AddClassSpec) -> Job:
         """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED."""
         return self.teaching.submit_add_class(spec)
+
+    def submit_lifecycle(self, spec: AddClassSpec) -> Job:
+        """Queue an update / remove / rename / merge / erase (``spec.operation``) on its model."""
+        return self.lifecycle.submit(spec)
 
     def rollback(self, model_id: str, version: int, note: str = "") -> VersionRecord:
         """Make ``version`` current again (as a new version); loaded before anything is committed."""

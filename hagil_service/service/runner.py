@@ -31,8 +31,9 @@ from hagil_service.service.training import TrainingExecutor, TrainRequest, Train
 
 log = logging.getLogger("hagil.service")
 
-JobWork = Callable[[Job], VersionRecord]
-"""What a job does, run on its model's queue thread; returns the version it committed."""
+JobWork = Callable[[Job], VersionRecord | None]
+"""What a job does, run on its model's queue thread; returns the version it committed (None: a
+dry run that committed nothing)."""
 
 
 class ModelQueue:
@@ -133,7 +134,10 @@ class JobRunner:
                     job.fail(exc)
                 else:
                     self.observer.job_finished(q.model_id, "succeeded", time.perf_counter() - t0)
-                    job.finish(record)
+                    if record is None:
+                        job.finish_uncommitted()
+                    else:
+                        job.finish(record)
             with q.lock:
                 q.entries.popleft()
                 for position, (waiting, _) in enumerate(q.entries):

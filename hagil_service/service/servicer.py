@@ -176,3 +176,52 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         model_id = convert.model_id_of(request.model_id)
         version, classes = self.manager.list_classes(model_id, request.version)
         return convert.classes_to_proto(model_id, version, classes)
+
+    # ----- class lifecycle -------------------------------------------------------------------------
+    @_guarded
+    def UpdateClass(
+        self, request: pb.UpdateClassRequest, context: grpc.ServicerContext
+    ) -> Iterator[pb.AddClassProgress]:
+        job = self.manager.submit_lifecycle(convert.lifecycle_spec(request))
+        context.add_callback(job.cancel)
+        for event in job.events():
+            yield convert.event_to_proto(event)
+
+    def _edit(self, request: Any, context: grpc.ServicerContext) -> Any:
+        """Queue the edit on its model and wait for it (bounded by the call's deadline)."""
+        job = self.manager.submit_lifecycle(convert.lifecycle_spec(request))
+        context.add_callback(job.cancel)
+        return job, job.wait(context.time_remaining())
+
+    @_guarded
+    def RemoveClass(self, request: pb.RemoveClassRequest, context: grpc.ServicerContext) -> pb.VersionInfo:
+        _, record = self._edit(request, context)
+        return convert.version_to_proto(record, record.version)
+
+    @_guarded
+    def RenameClass(self, request: pb.RenameClassRequest, context: grpc.ServicerContext) -> pb.VersionInfo:
+        _, record = self._edit(request, context)
+        return convert.version_to_proto(record, record.version)
+
+    @_guarded
+    def MergeClasses(self, request: pb.MergeClassesRequest, context: grpc.ServicerContext) -> pb.VersionInfo:
+        _, record = self._edit(request, context)
+        return convert.version_to_proto(record, record.version)
+
+    @_guarded
+    def EraseSubject(
+        self, request: pb.EraseSubjectRequest, context: grpc.ServicerContext
+    ) -> pb.EraseSubjectResponse:
+        job, record = self._edit(request, context)
+        report = job.erasure
+        resp = pb.EraseSubjectResponse(
+            exemplars_removed=report.exemplars_removed,
+            holdout_removed=report.holdout_removed,
+            rewritten_versions=report.rewritten_versions,
+            deleted_versions=report.deleted_versions,
+            deleted_files=report.deleted_blobs,
+            removed_classes=report.removed_classes,
+        )
+        if report.new_version is not None:
+            resp.version.CopyFrom(convert.version_to_proto(record, record.version))
+        return resp

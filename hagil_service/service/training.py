@@ -60,6 +60,8 @@ class TrainRequest:
     base: bytes | None
     learner_config: dict[str, Any]
     samples: dict[str, np.ndarray]
+    subjects: dict[str, list[str]] | None = None  # per class, one tag per sample
+    operation: str = "add"  # or "update" (learner/lifecycle.py): the one sample set's class
 
 
 @dataclass
@@ -76,7 +78,15 @@ def train_task(request: TrainRequest, progress: ProgressFn | None = None) -> Tra
         learner = IncrementalLearner.from_bytes(request.base)
     else:
         learner = IncrementalLearner(LearnerConfig.model_validate(request.learner_config))
-    report = learner.learn(request.samples, progress=throttled(progress))
+    if request.operation == "update":
+        from hagil_service.learner.lifecycle import update_class
+
+        [(name, rows)] = request.samples.items()
+        tags = (request.subjects or {}).get(name)
+        op = update_class(learner, name, rows, throttled(progress), tags)
+        assert op.train is not None
+        return TrainResult(learner.to_bytes(), asdict(op.train))
+    report = learner.learn(request.samples, progress=throttled(progress), subjects=request.subjects)
     return TrainResult(learner.to_bytes(), asdict(report))
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +28,7 @@ class SampleSet:
     name: str
     images: list[ImageData] = field(default_factory=list)
     landmarks: np.ndarray | None = None
+    subject: str = ""  # the person the samples show ("" untagged), for erasure
 
     @property
     def count(self) -> int:
@@ -41,6 +43,10 @@ class AddClassSpec:
     base_version: int = 0
     holdout_fraction: float | None = None
     note: str = ""
+    max_forgetting_points: float | None = None  # the gate (None: the model's config default)
+    validate_only: bool = False
+    operation: str = "add"  # lineage: add | update | remove | rename | merge
+    arguments: dict[str, Any] = field(default_factory=dict)  # of remove / rename / merge
 
 
 @dataclass
@@ -98,7 +104,7 @@ class ModelSummary:
     pending_jobs: int
 
 
-STAGES = ("queued", "extracting", "training", "evaluating", "committed")
+STAGES = ("queued", "extracting", "training", "evaluating", "committed", "validated")
 
 
 @dataclass(frozen=True)
@@ -115,3 +121,4 @@ class JobEvent:
     loss: float = 0.0
     message: str = ""
     version: VersionRecord | None = None
+    forgetting: tuple[tuple[str, float, float], ...] = ()  # (class, before, after) held-out accuracy

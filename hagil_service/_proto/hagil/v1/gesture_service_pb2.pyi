@@ -150,33 +150,49 @@ class StreamPredictResponse(_message.Message):
     def __init__(self, frame_index: _Optional[int] = ..., timestamp_ms: _Optional[int] = ..., model_version: _Optional[int] = ..., hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ..., error: _Optional[str] = ...) -> None: ...
 
 class ClassSamples(_message.Message):
-    __slots__ = ("name", "images", "landmarks")
+    __slots__ = ("name", "images", "landmarks", "subject")
     NAME_FIELD_NUMBER: _ClassVar[int]
     IMAGES_FIELD_NUMBER: _ClassVar[int]
     LANDMARKS_FIELD_NUMBER: _ClassVar[int]
+    SUBJECT_FIELD_NUMBER: _ClassVar[int]
     name: str
     images: _containers.RepeatedCompositeFieldContainer[ImageInput]
     landmarks: LandmarkArray
-    def __init__(self, name: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ...) -> None: ...
+    subject: str
+    def __init__(self, name: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., subject: _Optional[str] = ...) -> None: ...
 
 class AddClassRequest(_message.Message):
-    __slots__ = ("model_id", "classes", "base_model_id", "base_version", "holdout_fraction", "note")
+    __slots__ = ("model_id", "classes", "base_model_id", "base_version", "holdout_fraction", "note", "max_forgetting_points", "validate_only")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     CLASSES_FIELD_NUMBER: _ClassVar[int]
     BASE_MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     BASE_VERSION_FIELD_NUMBER: _ClassVar[int]
     HOLDOUT_FRACTION_FIELD_NUMBER: _ClassVar[int]
     NOTE_FIELD_NUMBER: _ClassVar[int]
+    MAX_FORGETTING_POINTS_FIELD_NUMBER: _ClassVar[int]
+    VALIDATE_ONLY_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     classes: _containers.RepeatedCompositeFieldContainer[ClassSamples]
     base_model_id: str
     base_version: int
     holdout_fraction: float
     note: str
-    def __init__(self, model_id: _Optional[str] = ..., classes: _Optional[_Iterable[_Union[ClassSamples, _Mapping]]] = ..., base_model_id: _Optional[str] = ..., base_version: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ...) -> None: ...
+    max_forgetting_points: float
+    validate_only: bool
+    def __init__(self, model_id: _Optional[str] = ..., classes: _Optional[_Iterable[_Union[ClassSamples, _Mapping]]] = ..., base_model_id: _Optional[str] = ..., base_version: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ...) -> None: ...
+
+class ClassForgetting(_message.Message):
+    __slots__ = ("label", "before", "after")
+    LABEL_FIELD_NUMBER: _ClassVar[int]
+    BEFORE_FIELD_NUMBER: _ClassVar[int]
+    AFTER_FIELD_NUMBER: _ClassVar[int]
+    label: str
+    before: float
+    after: float
+    def __init__(self, label: _Optional[str] = ..., before: _Optional[float] = ..., after: _Optional[float] = ...) -> None: ...
 
 class AddClassProgress(_message.Message):
-    __slots__ = ("stage", "job_id", "queue_position", "images_done", "images_total", "epoch", "epochs", "loss", "message", "version")
+    __slots__ = ("stage", "job_id", "queue_position", "images_done", "images_total", "epoch", "epochs", "loss", "message", "version", "forgetting")
     class Stage(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         STAGE_UNSPECIFIED: _ClassVar[AddClassProgress.Stage]
@@ -185,12 +201,14 @@ class AddClassProgress(_message.Message):
         TRAINING: _ClassVar[AddClassProgress.Stage]
         EVALUATING: _ClassVar[AddClassProgress.Stage]
         COMMITTED: _ClassVar[AddClassProgress.Stage]
+        VALIDATED: _ClassVar[AddClassProgress.Stage]
     STAGE_UNSPECIFIED: AddClassProgress.Stage
     QUEUED: AddClassProgress.Stage
     EXTRACTING: AddClassProgress.Stage
     TRAINING: AddClassProgress.Stage
     EVALUATING: AddClassProgress.Stage
     COMMITTED: AddClassProgress.Stage
+    VALIDATED: AddClassProgress.Stage
     STAGE_FIELD_NUMBER: _ClassVar[int]
     JOB_ID_FIELD_NUMBER: _ClassVar[int]
     QUEUE_POSITION_FIELD_NUMBER: _ClassVar[int]
@@ -201,6 +219,7 @@ class AddClassProgress(_message.Message):
     LOSS_FIELD_NUMBER: _ClassVar[int]
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
+    FORGETTING_FIELD_NUMBER: _ClassVar[int]
     stage: AddClassProgress.Stage
     job_id: str
     queue_position: int
@@ -211,7 +230,84 @@ class AddClassProgress(_message.Message):
     loss: float
     message: str
     version: VersionInfo
-    def __init__(self, stage: _Optional[_Union[AddClassProgress.Stage, str]] = ..., job_id: _Optional[str] = ..., queue_position: _Optional[int] = ..., images_done: _Optional[int] = ..., images_total: _Optional[int] = ..., epoch: _Optional[int] = ..., epochs: _Optional[int] = ..., loss: _Optional[float] = ..., message: _Optional[str] = ..., version: _Optional[_Union[VersionInfo, _Mapping]] = ...) -> None: ...
+    forgetting: _containers.RepeatedCompositeFieldContainer[ClassForgetting]
+    def __init__(self, stage: _Optional[_Union[AddClassProgress.Stage, str]] = ..., job_id: _Optional[str] = ..., queue_position: _Optional[int] = ..., images_done: _Optional[int] = ..., images_total: _Optional[int] = ..., epoch: _Optional[int] = ..., epochs: _Optional[int] = ..., loss: _Optional[float] = ..., message: _Optional[str] = ..., version: _Optional[_Union[VersionInfo, _Mapping]] = ..., forgetting: _Optional[_Iterable[_Union[ClassForgetting, _Mapping]]] = ...) -> None: ...
+
+class UpdateClassRequest(_message.Message):
+    __slots__ = ("model_id", "samples", "holdout_fraction", "note", "max_forgetting_points", "validate_only")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    HOLDOUT_FRACTION_FIELD_NUMBER: _ClassVar[int]
+    NOTE_FIELD_NUMBER: _ClassVar[int]
+    MAX_FORGETTING_POINTS_FIELD_NUMBER: _ClassVar[int]
+    VALIDATE_ONLY_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    samples: ClassSamples
+    holdout_fraction: float
+    note: str
+    max_forgetting_points: float
+    validate_only: bool
+    def __init__(self, model_id: _Optional[str] = ..., samples: _Optional[_Union[ClassSamples, _Mapping]] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ...) -> None: ...
+
+class RemoveClassRequest(_message.Message):
+    __slots__ = ("model_id", "class_name", "note")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    CLASS_NAME_FIELD_NUMBER: _ClassVar[int]
+    NOTE_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    class_name: str
+    note: str
+    def __init__(self, model_id: _Optional[str] = ..., class_name: _Optional[str] = ..., note: _Optional[str] = ...) -> None: ...
+
+class RenameClassRequest(_message.Message):
+    __slots__ = ("model_id", "class_name", "new_name", "note")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    CLASS_NAME_FIELD_NUMBER: _ClassVar[int]
+    NEW_NAME_FIELD_NUMBER: _ClassVar[int]
+    NOTE_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    class_name: str
+    new_name: str
+    note: str
+    def __init__(self, model_id: _Optional[str] = ..., class_name: _Optional[str] = ..., new_name: _Optional[str] = ..., note: _Optional[str] = ...) -> None: ...
+
+class MergeClassesRequest(_message.Message):
+    __slots__ = ("model_id", "class_names", "into", "note")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    CLASS_NAMES_FIELD_NUMBER: _ClassVar[int]
+    INTO_FIELD_NUMBER: _ClassVar[int]
+    NOTE_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    class_names: _containers.RepeatedScalarFieldContainer[str]
+    into: str
+    note: str
+    def __init__(self, model_id: _Optional[str] = ..., class_names: _Optional[_Iterable[str]] = ..., into: _Optional[str] = ..., note: _Optional[str] = ...) -> None: ...
+
+class EraseSubjectRequest(_message.Message):
+    __slots__ = ("model_id", "subject")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    SUBJECT_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    subject: str
+    def __init__(self, model_id: _Optional[str] = ..., subject: _Optional[str] = ...) -> None: ...
+
+class EraseSubjectResponse(_message.Message):
+    __slots__ = ("version", "exemplars_removed", "holdout_removed", "rewritten_versions", "deleted_versions", "deleted_files", "removed_classes")
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    EXEMPLARS_REMOVED_FIELD_NUMBER: _ClassVar[int]
+    HOLDOUT_REMOVED_FIELD_NUMBER: _ClassVar[int]
+    REWRITTEN_VERSIONS_FIELD_NUMBER: _ClassVar[int]
+    DELETED_VERSIONS_FIELD_NUMBER: _ClassVar[int]
+    DELETED_FILES_FIELD_NUMBER: _ClassVar[int]
+    REMOVED_CLASSES_FIELD_NUMBER: _ClassVar[int]
+    version: VersionInfo
+    exemplars_removed: int
+    holdout_removed: int
+    rewritten_versions: _containers.RepeatedScalarFieldContainer[int]
+    deleted_versions: _containers.RepeatedScalarFieldContainer[int]
+    deleted_files: int
+    removed_classes: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, version: _Optional[_Union[VersionInfo, _Mapping]] = ..., exemplars_removed: _Optional[int] = ..., holdout_removed: _Optional[int] = ..., rewritten_versions: _Optional[_Iterable[int]] = ..., deleted_versions: _Optional[_Iterable[int]] = ..., deleted_files: _Optional[int] = ..., removed_classes: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class LabelledSamples(_message.Message):
     __slots__ = ("label", "images", "landmarks")
@@ -313,7 +409,7 @@ class AccuracyFigures(_message.Message):
     def __init__(self, overall: _Optional[float] = ..., new_classes: _Optional[float] = ..., old_classes: _Optional[float] = ..., per_class: _Optional[_Mapping[str, float]] = ..., samples: _Optional[int] = ..., has_overall: _Optional[bool] = ..., has_new_classes: _Optional[bool] = ..., has_old_classes: _Optional[bool] = ...) -> None: ...
 
 class VersionInfo(_message.Message):
-    __slots__ = ("model_id", "version", "kind", "parent_version", "parent_model_id", "created_at", "content_hash", "size_bytes", "class_names", "new_classes", "num_tasks", "strategy", "strategy_params", "features", "feature_dims", "feature_normalization", "backend", "backend_version", "train_seconds", "total_seconds", "epochs", "train_samples", "accuracy", "current", "note")
+    __slots__ = ("model_id", "version", "kind", "parent_version", "parent_model_id", "created_at", "content_hash", "size_bytes", "class_names", "new_classes", "num_tasks", "strategy", "strategy_params", "features", "feature_dims", "feature_normalization", "backend", "backend_version", "train_seconds", "total_seconds", "epochs", "train_samples", "accuracy", "current", "note", "operation", "arguments_json")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
@@ -339,6 +435,8 @@ class VersionInfo(_message.Message):
     ACCURACY_FIELD_NUMBER: _ClassVar[int]
     CURRENT_FIELD_NUMBER: _ClassVar[int]
     NOTE_FIELD_NUMBER: _ClassVar[int]
+    OPERATION_FIELD_NUMBER: _ClassVar[int]
+    ARGUMENTS_JSON_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     version: int
     kind: str
@@ -364,7 +462,9 @@ class VersionInfo(_message.Message):
     accuracy: AccuracyFigures
     current: bool
     note: str
-    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., kind: _Optional[str] = ..., parent_version: _Optional[int] = ..., parent_model_id: _Optional[str] = ..., created_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., content_hash: _Optional[str] = ..., size_bytes: _Optional[int] = ..., class_names: _Optional[_Iterable[str]] = ..., new_classes: _Optional[_Iterable[str]] = ..., num_tasks: _Optional[int] = ..., strategy: _Optional[str] = ..., strategy_params: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ..., features: _Optional[str] = ..., feature_dims: _Optional[int] = ..., feature_normalization: _Optional[str] = ..., backend: _Optional[str] = ..., backend_version: _Optional[str] = ..., train_seconds: _Optional[float] = ..., total_seconds: _Optional[float] = ..., epochs: _Optional[int] = ..., train_samples: _Optional[int] = ..., accuracy: _Optional[_Union[AccuracyFigures, _Mapping]] = ..., current: _Optional[bool] = ..., note: _Optional[str] = ...) -> None: ...
+    operation: str
+    arguments_json: str
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., kind: _Optional[str] = ..., parent_version: _Optional[int] = ..., parent_model_id: _Optional[str] = ..., created_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., content_hash: _Optional[str] = ..., size_bytes: _Optional[int] = ..., class_names: _Optional[_Iterable[str]] = ..., new_classes: _Optional[_Iterable[str]] = ..., num_tasks: _Optional[int] = ..., strategy: _Optional[str] = ..., strategy_params: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ..., features: _Optional[str] = ..., feature_dims: _Optional[int] = ..., feature_normalization: _Optional[str] = ..., backend: _Optional[str] = ..., backend_version: _Optional[str] = ..., train_seconds: _Optional[float] = ..., total_seconds: _Optional[float] = ..., epochs: _Optional[int] = ..., train_samples: _Optional[int] = ..., accuracy: _Optional[_Union[AccuracyFigures, _Mapping]] = ..., current: _Optional[bool] = ..., note: _Optional[str] = ..., operation: _Optional[str] = ..., arguments_json: _Optional[str] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("model_id", "current_version", "num_versions", "class_names", "strategy", "backend", "updated_at", "pending_jobs")

@@ -5,7 +5,7 @@ import warnings
 
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as hagil_dot_v1_dot_gesture__service__pb2
 
-GRPC_GENERATED_VERSION = '1.85.4'
+GRPC_GENERATED_VERSION = '1.86.0'
 GRPC_VERSION = grpc.__version__
 _version_not_supported = False
 
@@ -79,6 +79,31 @@ class GestureServiceStub:
                 request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListClassesRequest.SerializeToString,
                 response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListClassesResponse.FromString,
                 _registered_method=True)
+        self.UpdateClass = channel.unary_stream(
+                '/hagil.v1.GestureService/UpdateClass',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.UpdateClassRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.AddClassProgress.FromString,
+                _registered_method=True)
+        self.RemoveClass = channel.unary_unary(
+                '/hagil.v1.GestureService/RemoveClass',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.RemoveClassRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.VersionInfo.FromString,
+                _registered_method=True)
+        self.RenameClass = channel.unary_unary(
+                '/hagil.v1.GestureService/RenameClass',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.RenameClassRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.VersionInfo.FromString,
+                _registered_method=True)
+        self.MergeClasses = channel.unary_unary(
+                '/hagil.v1.GestureService/MergeClasses',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.MergeClassesRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.VersionInfo.FromString,
+                _registered_method=True)
+        self.EraseSubject = channel.unary_unary(
+                '/hagil.v1.GestureService/EraseSubject',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectResponse.FromString,
+                _registered_method=True)
 
 
 class GestureServiceServicer:
@@ -150,6 +175,44 @@ class GestureServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def UpdateClass(self, request, context):
+        """----- class lifecycle (role "teach"); each commits a new version that records its operation -----
+        Teach an existing class more samples (e.g. of a person it does not recognise). Streams progress
+        like AddClass; the class becomes the newest of the model.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def RemoveClass(self, request, context):
+        """The class is gone from the new version: head row, exemplars, class mean, statistics, held-out
+        samples. No training.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def RenameClass(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def MergeClasses(self, request, context):
+        """Join classes into one ("2" and "v" -> "2/v"): exemplars joined and re-selected, means recomputed.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def EraseSubject(self, request, context):
+        """Drop every exemplar and held-out sample tagged with the subject, from the new version and every
+        older version of the model (see docs/LIFECYCLE.md for what is and is not erased).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GestureServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -197,6 +260,31 @@ def add_GestureServiceServicer_to_server(servicer, server):
                     servicer.ListClasses,
                     request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListClassesRequest.FromString,
                     response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListClassesResponse.SerializeToString,
+            ),
+            'UpdateClass': grpc.unary_stream_rpc_method_handler(
+                    servicer.UpdateClass,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.UpdateClassRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.AddClassProgress.SerializeToString,
+            ),
+            'RemoveClass': grpc.unary_unary_rpc_method_handler(
+                    servicer.RemoveClass,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.RemoveClassRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.VersionInfo.SerializeToString,
+            ),
+            'RenameClass': grpc.unary_unary_rpc_method_handler(
+                    servicer.RenameClass,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.RenameClassRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.VersionInfo.SerializeToString,
+            ),
+            'MergeClasses': grpc.unary_unary_rpc_method_handler(
+                    servicer.MergeClasses,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.MergeClassesRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.VersionInfo.SerializeToString,
+            ),
+            'EraseSubject': grpc.unary_unary_rpc_method_handler(
+                    servicer.EraseSubject,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -442,6 +530,141 @@ class GestureService:
             '/hagil.v1.GestureService/ListClasses',
             hagil_dot_v1_dot_gesture__service__pb2.ListClassesRequest.SerializeToString,
             hagil_dot_v1_dot_gesture__service__pb2.ListClassesResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def UpdateClass(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_stream(
+            request,
+            target,
+            '/hagil.v1.GestureService/UpdateClass',
+            hagil_dot_v1_dot_gesture__service__pb2.UpdateClassRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.AddClassProgress.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RemoveClass(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/RemoveClass',
+            hagil_dot_v1_dot_gesture__service__pb2.RemoveClassRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.VersionInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RenameClass(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/RenameClass',
+            hagil_dot_v1_dot_gesture__service__pb2.RenameClassRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.VersionInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def MergeClasses(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/MergeClasses',
+            hagil_dot_v1_dot_gesture__service__pb2.MergeClassesRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.VersionInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def EraseSubject(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/EraseSubject',
+            hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectResponse.FromString,
             options,
             channel_credentials,
             insecure,

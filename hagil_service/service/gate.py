@@ -1,0 +1,61 @@
+"""The forgetting gate of AddClass and UpdateClass, and their dry run's figures.
+
+After training, the classes the model knew are scored on their held-out samples with the old and
+the new model; if the mean falls by more than ``max_forgetting_points`` (request, else the model's
+config; off when neither is set), nothing is committed and the job fails FAILED_PRECONDITION with
+the per-class figures in its message and, structured, in the last progress event.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hagil_service.config import HagilSettings
+from hagil_service.errors import FailedPreconditionError
+from hagil_service.learner import IncrementalLearner
+from hagil_service.learner.lifecycle import forgetting
+from hagil_service.service.holdout import HoldoutSet
+from hagil_service.service.jobs import Job
+from hagil_service.service.types import AddClassSpec
+
+
+class GateRefusedError(FailedPreconditionError):
+    """The forgetting gate refused a version (FAILED_PRECONDITION); ``rows`` has the figures."""
+
+    def __init__(self, message: str, rows: tuple[tuple[str, float, float], ...]) -> None:
+        super().__init__(message)
+        self.rows = rows
+
+
+def gate_points(settings: HagilSettings, spec: AddClassSpec) -> float | None:
+    if spec.max_forgetting_points is not None:
+        return spec.max_forgetting_points
+    return settings.model_settings(spec.model_id).max_forgetting_points
+
+
+def check_gate(
+    job: Job,
+    settings: HagilSettings,
+    base_bytes: bytes | None,
+    learner: IncrementalLearner,
+    holdout: HoldoutSet,
+    exclude: set[str],
+) -> tuple[tuple[str, float, float], ...]:
+    """Old classes' held-out accuracy before and after (streamed); GateRefusedError past the gate."""
+    points = gate_points(settings, job.spec)
+    if base_bytes is None or (points is None and not job.spec.validate_only):
+        return ()
+    base = IncrementalLearner.from_bytes(base_bytes)
+    dims = base.feature_spec.dims
+    old = [c for c in base.class_names if c in holdout and c not in exclude and len(holdout[c])]
+    if not old:
+        return ()
+    lms = np.concatenate([holdout[c][:, :, :dims] for c in old])
+    labels = [c for c in old for _ in range(len(holdout[c]))]
+    report = forgetting(base, learner, lms, labels, points)
+    rows = tuple((c, report.before[c], report.after.get(c, 0.0)) for c in sorted(report.before))
+    summary = f"old classes' held-out accuracy {report.mean_before:.1%} -> {report.mean_after:.1%}"
+    job.emit("evaluating", message=summary, forgetting=rows)
+    if not report.passed:
+        raise GateRefusedError(report.message() + "; nothing was committed", rows)
+    return rows

@@ -1,0 +1,243 @@
+"""Class-lifecycle jobs (update, remove, rename, merge, erase) and the forgetting gate.
+
+Each operation is a job on its model's queue (so it applies in order with AddClass) and commits a
+version whose ``extra`` records its ``operation`` and ``arguments`` (the lineage ``hagil client
+versions`` shows). Update trains in the training executor like AddClass; the others are cheap
+learner edits done on the queue thread. The held-out samples follow the operation (dropped,
+renamed, joined), so the accuracy each version reports stays comparable.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hagil_service.config import HagilSettings
+from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
+from hagil_service.learner import IncrementalLearner
+from hagil_service.learner.lifecycle import merge_classes, remove_class, rename_class
+from hagil_service.registry import VersionMeta, VersionRecord, validate_model_id
+from hagil_service.registry.registry import LEARNER
+from hagil_service.registry.types import AccuracyFigures
+from hagil_service.service.add_class import heldout_accuracy
+from hagil_service.service.cache import VersionCache
+from hagil_service.service.decoding import extract_samples
+from hagil_service.service.gate import check_gate
+from hagil_service.service.holdout import (
+    HOLDOUT,
+    HoldoutSet,
+    holdout_from_bytes,
+    holdout_subjects_from_bytes,
+    holdout_to_bytes,
+    split_holdout,
+)
+from hagil_service.service.jobs import Job
+from hagil_service.service.limits import check_class_names, check_note
+from hagil_service.service.predictor import Predictor
+from hagil_service.service.runner import JobRunner
+from hagil_service.service.state import READY, ServiceState
+from hagil_service.service.training import TrainRequest
+from hagil_service.service.types import AddClassSpec
+
+log = logging.getLogger("hagil.service")
+OPERATIONS = ("update", "remove", "rename", "merge", "erase")
+Tags = dict[str, list[str]]
+
+
+def version_meta(
+    learner: IncrementalLearner, parent: VersionRecord, figures: AccuracyFigures, **fields: Any
+) -> VersionMeta:
+    return VersionMeta(
+        kind="train",
+        parent_version=parent.version,
+        class_names=list(learner.class_names),
+        tasks=[list(t) for t in learner.tasks],
+        strategy=learner.config.strategy,
+        strategy_params=learner.strategy.params.model_dump(mode="json"),
+        features=learner.feature_spec.name,
+        feature_dims=learner.feature_spec.dims,
+        feature_normalization=learner.feature_spec.normalization,
+        accuracy=figures,
+        **fields,
+    )
+
+
+def _edit_holdout(holdout: HoldoutSet, tags: Tags, op: str, args: dict[str, Any]) -> None:
+    if op == "remove":
+        holdout.pop(args["class"], None)
+        tags.pop(args["class"], None)
+    elif op == "rename" and args["class"] in holdout:
+        holdout[args["new_name"]] = holdout.pop(args["class"])
+        if args["class"] in tags:
+            tags[args["new_name"]] = tags.pop(args["class"])
+    elif op == "merge":
+        parts = [c for c in args["classes"] if c in holdout]
+        if parts:
+            joined_tags = [t for c in parts for t in (tags.pop(c, None) or [""] * len(holdout[c]))]
+            holdout[args["into"]] = np.concatenate([holdout.pop(c) for c in parts])
+            tags[args["into"]] = joined_tags
+
+
+@dataclass
+class LifecycleWork:
+    """The JobWork of update / remove / rename / merge / erase jobs."""
+
+    settings: HagilSettings
+    cache: VersionCache
+    predictor: Predictor
+    runner: JobRunner
+
+    def __call__(self, job: Job) -> VersionRecord | None:
+        spec = job.spec
+        if spec.operation == "erase":
+            return self._erase(job)
+        t0 = time.perf_counter()
+        current = self.cache.current(spec.model_id)
+        if current is None:
+            raise FailedPreconditionError(f"model {spec.model_id!r} has no version yet")
+        record, registry = current.record, self.cache.registry
+        base_bytes = registry.read_artifact(record, LEARNER)
+        holdout: HoldoutSet = {}
+        tags: Tags = {}
+        if HOLDOUT in record.artifacts:
+            raw = registry.read_artifact(record, HOLDOUT)
+            holdout, tags = holdout_from_bytes(raw), holdout_subjects_from_bytes(raw)
+        args = dict(spec.arguments)
+        stats = {"train_seconds": 0.0, "epochs": 0, "samples": 0}
+        if spec.operation == "update":
+            learner, stats, new = self._update(job, current.class_names, base_bytes, holdout, tags)
+            args = {"class": new, "samples": stats.pop("given")}
+            new_classes = [new]
+        else:
+            learner = IncrementalLearner.from_bytes(base_bytes)
+            if spec.operation == "remove":
+                remove_class(learner, args["class"])
+            elif spec.operation == "rename":
+                rename_class(learner, args["class"], args["new_name"])
+            else:
+                merge_classes(learner, args["classes"], args["into"])
+            _edit_holdout(holdout, tags, spec.operation, args)
+            new_classes = [args["into"]] if spec.operation == "merge" else []
+        job.emit("evaluating")
+        holdout = {k: v for k, v in holdout.items() if k in learner.class_names}
+        figures = heldout_accuracy(learner, holdout, new_classes)
+        if spec.validate_only:
+            overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
+            job.emit("validated", message=f"dry run: held-out accuracy {overall}; nothing committed")
+            return None
+        meta = version_meta(
+            learner,
+            record,
+            figures,
+            new_classes=new_classes,
+            train_seconds=float(stats["train_seconds"]),
+            total_seconds=time.perf_counter() - t0,
+            epochs=int(stats["epochs"]),
+            train_samples=int(stats["samples"]),
+            note=spec.note,
+            extra={"job_id": job.id, "operation": spec.operation, "arguments": args},
+        )
+        artifacts = {LEARNER: learner.to_bytes(), HOLDOUT: holdout_to_bytes(holdout, tags)}
+        committed = self.runner.commit(spec.model_id, meta, artifacts, record.version, learner)
+        log.info(
+            "model %s: version %d committed (%s %s)", spec.model_id, committed.version, spec.operation, args
+        )
+        return committed
+
+    def _update(
+        self, job: Job, known: list[str], base_bytes: bytes, holdout: HoldoutSet, tags: Tags
+    ) -> tuple[IncrementalLearner, dict[str, Any], str]:
+        spec = job.spec
+        [c] = spec.classes
+        if c.name not in known:
+            raise NotFoundError(f"model {spec.model_id!r} has no class {c.name!r}; teach it with AddClass")
+        dims = IncrementalLearner.from_bytes(base_bytes).feature_spec.dims
+        backend = self.predictor.backend_for(spec.model_id) if c.images else None
+        if c.images:
+            job.emit("extracting", images_done=0, images_total=len(c.images))
+        arr, _missing = extract_samples(backend, c, dims, self.settings.limits, lambda n: None)
+        if arr is None:
+            raise InvalidInputError(f"class {c.name!r}: no hand found in any of its {len(c.images)} images")
+        fraction = (
+            self.settings.training.holdout_fraction
+            if spec.holdout_fraction is None
+            else spec.holdout_fraction
+        )
+        seed = len(known) * 7919 + len(arr)
+        train, held = split_holdout({c.name: arr}, fraction, np.random.default_rng(seed))
+        subjects = {c.name: [c.subject] * len(train[c.name])} if c.subject else None
+        job.emit("training", epoch=0, epochs=0)
+        result = self.runner.train(
+            TrainRequest(base_bytes, {}, train, subjects=subjects, operation="update"),
+            progress=lambda e, n, loss: job.emit("training", epoch=e, epochs=n, loss=loss),
+        )
+        learner = IncrementalLearner.from_bytes(result.learner)
+        if c.name in held:
+            old = holdout.get(c.name)
+            old_tags = tags.get(c.name) or ([""] * len(old) if old is not None else [])
+            holdout[c.name] = held[c.name] if old is None else np.concatenate([old, held[c.name]])
+            tags[c.name] = old_tags + [c.subject] * len(held[c.name])
+        check_gate(job, self.settings, base_bytes, learner, holdout, exclude={c.name})
+        return learner, {**result.report, "given": int(len(arr))}, c.name
+
+    def _erase(self, job: Job) -> VersionRecord | None:
+        from hagil_service.lifecycle.erasure import erase_subject_everywhere
+
+        spec = job.spec
+        slot = self.cache.slot(spec.model_id)
+        with slot.lock:  # no commit, swap or rollback of this model meanwhile
+            report = erase_subject_everywhere(self.cache.registry, spec.model_id, spec.arguments["subject"])
+            slot.pinned.clear()  # loaded older versions may still hold their samples
+            record = self.cache.registry.get(spec.model_id)
+            if report.new_version is not None:
+                self.cache.swap_in(record)
+        job.erasure = report  # type: ignore[attr-defined]
+        if report.new_version is not None:
+            self.cache.notify(spec.model_id, record)
+        return record
+
+
+class LifecycleFront:
+    """Checks a lifecycle request and queues it on its model (all need an existing model)."""
+
+    def __init__(
+        self,
+        settings: HagilSettings,
+        cache: VersionCache,
+        runner: JobRunner,
+        state: ServiceState,
+        work: LifecycleWork,
+    ) -> None:
+        self.settings, self.cache, self.runner, self.state, self.work = settings, cache, runner, state, work
+
+    def submit(self, spec: AddClassSpec) -> Job:
+        self.state.require(READY)
+        validate_model_id(spec.model_id)
+        if spec.operation not in OPERATIONS:
+            raise InvalidInputError(f"unknown operation {spec.operation!r}")
+        check_note(self.settings.limits, spec.note)
+        args = spec.arguments
+        names = [c.name for c in spec.classes] + [args[k] for k in ("class", "new_name", "into") if k in args]
+        names += list(args.get("classes", []))
+        if any(not isinstance(n, str) or not n for n in names):
+            raise InvalidInputError(f"{spec.operation} needs class names, got {names}")
+        if spec.operation == "update" and len(spec.classes) != 1:
+            raise InvalidInputError("UpdateClass takes the samples of exactly one class")
+        if spec.operation == "merge" and len(set(args.get("classes", []))) < 2:
+            raise InvalidInputError("MergeClasses needs two or more different classes")
+        if spec.operation == "erase" and not args.get("subject"):
+            raise InvalidInputError("EraseSubject needs a subject")
+        check_class_names([n for n in (args.get("new_name"), args.get("into")) if n])
+        slot = self.cache.slot(spec.model_id)  # NOT_FOUND for an unknown model
+        with slot.lock:
+            self.state.require(READY)
+            if slot.current is None:
+                raise FailedPreconditionError(f"model {spec.model_id!r} has no version yet")
+            job = Job(spec)
+            self.runner.admit(job, self.work)
+        log.info("model %s: job %s queued (%s)", spec.model_id, job.id, spec.operation)
+        return job

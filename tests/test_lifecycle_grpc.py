@@ -1,0 +1,115 @@
+"""Class lifecycle over a real gRPC server in this process: lineage, rollback, gate, dry run, erasure.
+
+Real Massey landmarks (inline training, short schedules); the accuracy targets are measured by
+``hagil bench lifecycle``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from service_helpers import landmarks, requires_landmarks
+
+from hagil_client import FailedPreconditionError, HagilClient, InvalidArgumentError, NotFoundError
+from hagil_client import lifecycle as lc
+from hagil_client.client import NO_RETRY
+from hagil_service.config import load_settings
+from hagil_service.service.server import HagilServer
+
+pytestmark = requires_landmarks
+
+
+@pytest.fixture()
+def served(tmp_path):
+    settings = load_settings(
+        None,
+        server={"port": 0, "grace_seconds": 2},
+        storage={"data_dir": tmp_path / "data"},
+        training={"isolation": "thread"},
+        model_defaults={"strategy_params": {"epochs_first": 10, "epochs_incremental": 5}},
+    )
+    server = HagilServer(settings)
+    port = server.start()
+    client = HagilClient(f"127.0.0.1:{port}", retry=NO_RETRY, timeout=120)
+    yield server, client, tmp_path / "data"
+    client.close()
+    server.stop(2)
+
+
+def test_each_operation_is_a_version_with_its_lineage_and_rollback_crosses_them(served):
+    _, client, _ = served
+    client.add_class({c: landmarks(c) for c in ("a", "b", "l", "v", "2")})
+    seen: list[str] = []
+    updated = lc.update_class(
+        client, "b", landmarks("b", (3,), 8), subject="carol", on_progress=lambda p: seen.append(p.stage)
+    )
+    assert updated is not None and updated.operation == "update" and updated.arguments["class"] == "b"
+    assert seen[0] == "queued" and "training" in seen and seen[-1] == "committed"
+    removed = lc.remove_class(client, "l")
+    assert removed.operation == "remove" and "l" not in removed.class_names
+    assert "l" not in {h.label for h in client.predict(landmarks=landmarks("l", (1, 2), 10)).hands}
+    renamed = lc.rename_class(client, "a", "stop")
+    assert renamed.class_names[0] == "stop" and renamed.arguments == {"class": "a", "new_name": "stop"}
+    merged = lc.merge_classes(client, ["2", "v"], "2/v")
+    assert "2/v" in merged.class_names and "2" not in merged.class_names and merged.operation == "merge"
+    both = np.concatenate([landmarks("2", (1,), 6), landmarks("v", (1,), 6)])
+    labels = [h.label for h in client.predict(landmarks=both).hands]
+    assert labels.count("2/v") >= 9 and set(labels) <= {"2/v", "stop", "b"}
+
+    versions = client.list_versions()
+    assert [v.operation for v in versions] == ["add", "update", "remove", "rename", "merge"]
+    back = client.rollback(2)  # to before remove / rename / merge
+    assert back.operation == "rollback" and "l" in back.class_names and "a" in back.class_names
+    assert client.list_versions()[-1].current
+
+
+def test_lifecycle_errors_have_the_right_status(served):
+    _, client, _ = served
+    with pytest.raises(NotFoundError):
+        lc.remove_class(client, "a", model_id="ghost")
+    client.add_class({c: landmarks(c) for c in ("a", "b")})
+    with pytest.raises(NotFoundError, match="no class 'zz'"):
+        lc.remove_class(client, "zz")
+    with pytest.raises(NotFoundError, match="no class 'zz'"):
+        lc.update_class(client, "zz", landmarks("a", (3,), 4))
+    with pytest.raises(InvalidArgumentError, match="two or more"):
+        lc.merge_classes(client, ["a", "a"], "x")
+    with pytest.raises(InvalidArgumentError):
+        lc.rename_class(client, "a", "bad\nname")
+    assert len(client.list_versions()) == 1  # nothing committed by any of them
+
+
+def test_gate_refuses_a_harmful_increment_and_dry_run_commits_nothing(served):
+    _, client, _ = served
+    client.add_class({c: landmarks(c, (1, 2), 20) for c in ("a", "b", "c")}, holdout_fraction=0.3)
+    # b's own samples under a new name: b's held-out accuracy collapses
+    events = []
+    with pytest.raises(FailedPreconditionError, match=r"more than the gate's 5.0 points.*b \d+->\d+"):
+        for p in client.add_class_stream({"b-again": landmarks("b", (1, 2), 20)}, max_forgetting_points=5):
+            events.append(p)
+    rows = {label: (before, after) for label, before, after in events[-1].forgetting}
+    assert set(rows) == {"a", "b", "c"} and rows["b"][0] - rows["b"][1] > 0.3
+    assert len(client.list_versions()) == 1
+    # an ordinary increment passes the same gate, a dry run reports and commits nothing
+    stages = [p.stage for p in client.add_class_stream({"l": landmarks("l", (1, 2), 20)}, validate_only=True)]
+    assert stages[-1] == "validated" and len(client.list_versions()) == 1
+    version = client.add_class({"l": landmarks("l", (1, 2), 20)}, max_forgetting_points=5)
+    assert version.version == 2
+
+
+def test_erase_subject_over_grpc_leaves_no_row_of_theirs_on_disk(served):
+    _, client, data_dir = served
+    alice = {c: landmarks(c, (1,), 10) for c in ("a", "b")}
+    bob = {c: landmarks(c, (2,), 10) for c in ("a", "b")}
+    client.add_class(alice, subject="alice")
+    client.add_class({"c": landmarks("c", (2,), 10)}, subject="bob")
+    lc.update_class(client, "a", bob["a"], subject="bob")
+    lc.update_class(client, "b", bob["b"], subject="bob")
+    blob = b"".join(p.read_bytes() for p in data_dir.rglob("*") if p.is_file())
+    rows = np.concatenate(list(alice.values())).astype(np.float32)
+    assert any(r.tobytes() in blob for r in rows)
+    out = lc.erase_subject(client, "alice")
+    assert out.version is not None and out.version.operation == "erase" and out.rewritten_versions
+    blob = b"".join(p.read_bytes() for p in data_dir.rglob("*") if p.is_file())
+    assert not any(r.tobytes() in blob for r in rows)
+    assert {h.label for h in client.predict(landmarks=landmarks("a", (3,), 5)).hands} <= {"a", "b", "c"}
