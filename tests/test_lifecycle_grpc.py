@@ -14,6 +14,7 @@ from hagil_client import FailedPreconditionError, HagilClient, InvalidArgumentEr
 from hagil_client import lifecycle as lc
 from hagil_client.client import NO_RETRY
 from hagil_service.config import load_settings
+from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.service.server import HagilServer
 
 pytestmark = requires_landmarks
@@ -36,8 +37,18 @@ def served(tmp_path):
     server.stop(2)
 
 
+class _Recorder(ServiceObserver):
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, str]] = []
+
+    def class_operation(self, model_id: str, operation: str, outcome: str, seconds: float) -> None:
+        self.calls.append((operation, outcome))
+
+
 def test_each_operation_is_a_version_with_its_lineage_and_rollback_crosses_them(served):
-    _, client, _ = served
+    server, client, _ = served
+    recorder = _Recorder()
+    server.observability.group.add(recorder)  # the observer hooks metrics and Rerun use
     client.add_class({c: landmarks(c) for c in ("a", "b", "l", "v", "2")})
     seen: list[str] = []
     updated = lc.update_class(
@@ -58,6 +69,7 @@ def test_each_operation_is_a_version_with_its_lineage_and_rollback_crosses_them(
 
     versions = client.list_versions()
     assert [v.operation for v in versions] == ["add", "update", "remove", "rename", "merge"]
+    assert recorder.calls == [(op, "committed") for op in ("update", "remove", "rename", "merge")]
     back = client.rollback(2)  # to before remove / rename / merge
     assert back.operation == "rollback" and "l" in back.class_names and "a" in back.class_names
     assert client.list_versions()[-1].current
@@ -113,3 +125,25 @@ def test_erase_subject_over_grpc_leaves_no_row_of_theirs_on_disk(served):
     blob = b"".join(p.read_bytes() for p in data_dir.rglob("*") if p.is_file())
     assert not any(r.tobytes() in blob for r in rows)
     assert {h.label for h in client.predict(landmarks=landmarks("a", (3,), 5)).hands} <= {"a", "b", "c"}
+
+
+def test_client_cli_commands_and_versions_show_lineage(served, tmp_path, capsys):
+    from hagil_client.cli import main as client_main
+
+    server, client, _ = served
+    client.add_class({c: landmarks(c) for c in ("a", "b", "l")})
+    npz = tmp_path / "new.npz"
+    rows = landmarks("b", (3,), 6)
+    np.savez(npz, landmarks=rows, labels=np.zeros(len(rows), np.int64), class_names=np.array(["b"]))
+    base = ["--target", f"127.0.0.1:{server.port}"]
+    assert (
+        client_main([*base, "update-class", "b", "--landmarks", str(npz), "--subject", "dan", "--quiet"]) == 0
+    )
+    assert client_main([*base, "rename-class", "l", "ell"]) == 0
+    assert client_main([*base, "merge-classes", "a", "ell", "--into", "a+ell"]) == 0
+    assert client_main([*base, "remove-class", "b"]) == 0
+    capsys.readouterr()
+    assert client_main([*base, "versions"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[1].startswith("  2: update") and '"class": "b"' in out[1]
+    assert "rename" in out[2] and "merge" in out[3] and out[4].startswith("* 5: remove")

@@ -235,6 +235,21 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
     else:
         raise SystemExit("add-class: give --name N --images DIR, --images ROOT, or --landmarks F.npz")
     show, close = _progress_printer(args)
+    if args.validate_only:  # a dry run: figures, no version
+        from hagil_client.cli_lifecycle import dry_run
+
+        return dry_run(
+            args,
+            client.add_class_stream(
+                classes,
+                model_id=args.model,
+                validate_only=True,
+                max_forgetting_points=args.max_forgetting,
+                holdout_fraction=args.holdout,
+            ),
+            show,
+            close,
+        )
     try:
         version = client.add_class(
             classes,
@@ -245,6 +260,9 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
             note=args.note,
             on_progress=show,
             timeout=args.timeout or 0,
+            subject=args.subject,
+            max_forgetting_points=args.max_forgetting,
+            validate_only=args.validate_only,
         )
     finally:
         close()
@@ -313,6 +331,8 @@ def cmd_versions(client: HagilClient, args: argparse.Namespace) -> int:
     for v in versions:
         acc = "" if v.accuracy.overall is None else f", held-out {100 * v.accuracy.overall:.1f}%"
         what = f"+{','.join(v.new_classes)}" if v.kind == "train" else f"{v.kind} of {v.parent_version}"
+        if v.operation not in ("", "add", "rollback", "import"):
+            what = f"{v.operation} {json.dumps(v.arguments, sort_keys=True)}"
         lines.append(
             f"{'*' if v.current else ' '} {v.version}: {what}, {len(v.class_names)} classes{acc} "
             f"({v.created_at:%Y-%m-%d %H:%M:%S}, {v.content_hash[:19]})"
@@ -409,6 +429,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--base-version", type=int, default=0)
     p.add_argument("--note", default="")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--subject", default="", help="the person the samples show (for erasure)")
+    p.add_argument("--max-forgetting", type=float, help="refuse if old classes lose more points than this")
+    p.add_argument("--validate-only", action="store_true", help="train and measure, commit nothing")
 
     p = command("evaluate", cmd_evaluate, "accuracy on labelled images or landmarks")
     p.add_argument("--images", type=Path, help="ROOT with one folder of images per class")
@@ -428,6 +451,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = command("rollback", cmd_rollback, "make an older version current again")
     p.add_argument("--version", type=int, required=True)
     p.add_argument("--note", default="")
+    from hagil_client.cli_lifecycle import add_commands  # update/remove/rename/merge-class, erase
+
+    add_commands(command)
     parser.set_defaults(func=run)
 
 

@@ -41,6 +41,10 @@ class ServiceObserver:
     def job_finished(self, model_id: str, outcome: str, seconds: float) -> None:
         """A started job ended: ``outcome`` is "succeeded" or "failed"; ``seconds`` since it started."""
 
+    def class_operation(self, model_id: str, operation: str, outcome: str, seconds: float) -> None:
+        """A lifecycle job (update, remove, rename, merge, erase) ended: "committed", "validated",
+        "refused" (the forgetting gate) or "failed"."""
+
 
 class ObserverGroup(ServiceObserver):
     """Fans each call out to several observers; one that raises is logged and the rest still run."""
@@ -83,3 +87,10 @@ class ObserverGroup(ServiceObserver):
                 o.job_finished(model_id, outcome, seconds)
             except Exception:
                 log.exception("observer %s failed in job_finished()", type(o).__name__)
+
+    def class_operation(self, model_id: str, operation: str, outcome: str, seconds: float) -> None:
+        for o in self.observers:
+            try:
+                o.class_operation(model_id, operation, outcome, seconds)
+            except Exception:
+                log.exception("observer %s failed in class_operation()", type(o).__name__)

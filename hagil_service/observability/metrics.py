@@ -103,6 +103,12 @@ JOB_DURATION = Histogram(
     ["strategy", "outcome"],
     buckets=JOB_BUCKETS,
 )
+CLASS_OPERATIONS = Histogram(
+    "hagil_class_operation_duration_seconds",
+    "Lifecycle jobs (update, remove, rename, merge, erase) from start to end, by outcome",
+    ["operation", "outcome"],
+    buckets=JOB_BUCKETS,
+)
 JOBS_RUNNING = Gauge("hagil_training_jobs_running", "AddClass jobs running now")
 
 BUILD_INFO = Info("hagil_build", "Versions of hagil-service and the libraries it serves with")
@@ -472,6 +478,9 @@ class MetricsObserver(ServiceObserver):
         JOBS_RUNNING.dec()
         JOBS_COMPLETED.labels(strategy, outcome).inc()
         JOB_DURATION.labels(strategy, outcome).observe(seconds)
+
+    def class_operation(self, model_id: str, operation: str, outcome: str, seconds: float) -> None:
+        CLASS_OPERATIONS.labels(operation, outcome).observe(seconds)
 
 
 class ManagerCollector(Collector):

@@ -582,6 +582,9 @@ class RerunLogger(ServiceObserver):
         for i, (name, lm) in enumerate(exemplars.items()):
             log_hands(rec, _entity("models", model_id, "exemplars", name), _tile(lm, i), [name])
         kind = "rolled back" if record.kind == "rollback" else "committed"
+        operation = record.extra.get("operation", "add")
+        if record.kind != "rollback" and operation != "add":  # a lifecycle operation, with its arguments
+            kind = f"committed ({operation} {record.extra.get('arguments', {})})"
         overall = "n/a" if acc.overall is None else f"{acc.overall:.1%}"
         rec.log(
             _entity("models", model_id, "events"),

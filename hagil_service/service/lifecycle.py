@@ -26,7 +26,7 @@ from hagil_service.registry.types import AccuracyFigures
 from hagil_service.service.add_class import heldout_accuracy
 from hagil_service.service.cache import VersionCache
 from hagil_service.service.decoding import extract_samples
-from hagil_service.service.gate import check_gate
+from hagil_service.service.gate import GateRefusedError, check_gate
 from hagil_service.service.holdout import (
     HOLDOUT,
     HoldoutSet,
@@ -92,9 +92,21 @@ class LifecycleWork:
     runner: JobRunner
 
     def __call__(self, job: Job) -> VersionRecord | None:
+        t0 = time.perf_counter()
+        outcome = "failed"
+        try:
+            record = self._erase(job) if job.spec.operation == "erase" else self._edit(job)
+            outcome = "validated" if record is None else "committed"
+            return record
+        except GateRefusedError:
+            outcome = "refused"
+            raise
+        finally:
+            seconds = time.perf_counter() - t0
+            self.runner.observer.class_operation(job.model_id, job.spec.operation, outcome, seconds)
+
+    def _edit(self, job: Job) -> VersionRecord | None:
         spec = job.spec
-        if spec.operation == "erase":
-            return self._erase(job)
         t0 = time.perf_counter()
         current = self.cache.current(spec.model_id)
         if current is None:
