@@ -66,6 +66,11 @@ def version_meta(
     )
 
 
+def refresh_calibration(learner: IncrementalLearner, holdout: HoldoutSet) -> None:
+    """Where the open-set calibration (issue 10) is refreshed after each operation, from the new
+    version's held-out samples. It is not on this branch yet; the open-set change fills this in."""
+
+
 def _edit_holdout(holdout: HoldoutSet, tags: Tags, op: str, args: dict[str, Any]) -> None:
     if op == "remove":
         holdout.pop(args["class"], None)
@@ -136,6 +141,7 @@ class LifecycleWork:
             new_classes = [args["into"]] if spec.operation == "merge" else []
         job.emit("evaluating")
         holdout = {k: v for k, v in holdout.items() if k in learner.class_names}
+        refresh_calibration(learner, holdout)
         figures = heldout_accuracy(learner, holdout, new_classes)
         if spec.validate_only:
             overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
