@@ -91,7 +91,15 @@ REQUESTS = {
     "GetVersion": pb.GetVersionRequest(),
     "Rollback": pb.RollbackRequest(version=1),
     "ListClasses": pb.ListClassesRequest(),
+    "UpdateClass": pb.UpdateClassRequest(
+        samples=pb.ClassSamples(name="a", landmarks=pb.LandmarkArray(dims=3, values=hands("a").ravel()))
+    ),
+    "RemoveClass": pb.RemoveClassRequest(class_name="a"),
+    "RenameClass": pb.RenameClassRequest(class_name="a", new_name="aa"),
+    "MergeClasses": pb.MergeClassesRequest(class_names=["a", "b"], into="ab"),
+    "EraseSubject": pb.EraseSubjectRequest(subject="someone"),
 }
+LIFECYCLE = ("UpdateClass", "RemoveClass", "RenameClass", "MergeClasses", "EraseSubject")
 
 
 def snapshot(srv) -> list[tuple[str, int, int]]:
@@ -102,7 +110,7 @@ def test_every_rpc_has_a_rule_and_a_request_here():
     names = {m.name for m in pb.DESCRIPTOR.services_by_name["GestureService"].methods}
     assert {SERVICE + n for n in names} == set(RULES)
     assert names == set(REQUESTS)
-    assert {r.role for n, r in RULES.items() if n.endswith(("AddClass", "Rollback"))} == {"teach"}
+    assert {r.role for n, r in RULES.items() if n.endswith(("AddClass", "Rollback", *LIFECYCLE))} == {"teach"}
 
 
 @pytest.mark.parametrize(
@@ -138,6 +146,9 @@ def test_predict_role_reads_but_may_not_teach(server):
             reader.add_class({"c": hands("c")})
         with pytest.raises(PermissionDeniedError, match="may not call Rollback"):
             reader.rollback(1)
+        for method in LIFECYCLE:  # every class-lifecycle RPC needs the teach role
+            code, details = raw_call(server, method, REQUESTS[method], (("authorization", f"Bearer {READ}"),))
+            assert code == grpc.StatusCode.PERMISSION_DENIED and f"may not call {method}" in details
     assert snapshot(server) == before
 
 

@@ -52,4 +52,9 @@ def test_descriptor_matches_a_fresh_compile(tmp_path):
         "GetVersion",
         "Rollback",
         "ListClasses",
+        "UpdateClass",
+        "RemoveClass",
+        "RenameClass",
+        "MergeClasses",
+        "EraseSubject",
     ]
