@@ -221,7 +221,8 @@ def test_a_failed_operation_changes_nothing(monkeypatch):
     with pytest.raises(RuntimeError):
         update_class(learner, "g0", data["g0"][:5])
     assert _state_equal(learner, snap) and learner.class_names == ["g0", "g1", "g2"]
-    monkeypatch.setattr(learner.strategy, "refresh", boom)
+    # fails half-way: after the head and the memory were relabelled
+    monkeypatch.setattr(learner.strategy, "relabel_classes", boom)
     for op in (lambda: remove_class(learner, "g1"), lambda: merge_classes(learner, ["g0", "g1"], "m")):
         with pytest.raises(RuntimeError):
             op()
