@@ -54,6 +54,7 @@ def _erase_artifacts(
 ) -> tuple[dict[str, bytes], IncrementalLearner, int, int, list[str]] | None:
     """The artifacts without ``subject`` (None when they hold nothing of theirs)."""
     learner = IncrementalLearner.from_bytes(artifacts[LEARNER])
+    learner.strategy.forget_subject(subject)  # raises where samples are kept untagged (Joint)
     has_exemplars = any(subject in learner.memory.subjects_of(c) for c in learner.memory.classes)
     tags = holdout_subjects_from_bytes(artifacts[HOLDOUT]) if HOLDOUT in artifacts else {}
     has_holdout = any(subject in t for t in tags.values())
