@@ -105,3 +105,24 @@ def test_erase_leaves_no_byte_of_their_landmarks_in_any_version(tmp_path, capsys
     # erasing again finds nothing left
     assert main(["registry", "--data-dir", str(data_dir), "erase", "--model", "m", "--subject", "alice"]) == 0
     assert "no new version needed" in capsys.readouterr().out
+
+
+def test_erase_refuses_a_joint_model_and_changes_nothing(tmp_path):
+    import pytest
+
+    from hagil_service.errors import FailedPreconditionError
+    from hagil_service.lifecycle.erasure import erase_subject_everywhere
+
+    data = synthetic_gestures(2, 8, seed=2)
+    learner = IncrementalLearner(LearnerConfig(strategy="joint", strategy_params=FAST))
+    learner.learn(data, subjects={"g0": ["alice"] * 8, "g1": ["bob"] * 8})
+    reg = ModelRegistry.open(tmp_path / "data")
+    try:
+        _commit(reg, learner, {}, {}, ["g0", "g1"])
+        blobs = sorted(p.name for p in (tmp_path / "data" / "blobs").rglob("*") if p.is_file())
+        with pytest.raises(FailedPreconditionError, match="joint"):
+            erase_subject_everywhere(reg, "m", "alice")
+        assert [v.version for v in reg.list_versions("m")] == [1]
+        assert sorted(p.name for p in (tmp_path / "data" / "blobs").rglob("*") if p.is_file()) == blobs
+    finally:
+        reg.close()
