@@ -4,7 +4,8 @@ Precedence, highest first: explicit overrides (command-line flags), environment 
 config file, the defaults below. Nested keys use ``__`` in variable names, e.g.
 ``HAGIL_SERVER__PORT=50052`` or ``HAGIL_MODEL_DEFAULTS__STRATEGY=lwf``. The file is named by
 ``--config`` or ``HAGIL_CONFIG``. The defaults alone give a working server: loopback port 50051,
-registry in ``./data``, iCaRL with the paper's parameters, the MediaPipe backend.
+registry in ``./data``, iCaRL with the paper's parameters, the MediaPipe backend, Prometheus
+``/metrics`` on port 9464 of the same (loopback) address; ``metrics_port: off`` turns it off.
 
 This module imports neither torch nor grpc, so tools that only read the config stay light.
 """
@@ -16,7 +17,7 @@ import os
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -32,6 +33,8 @@ from hagil_service.security.settings import SecuritySettings
 
 _CONFIG_FILE: contextvars.ContextVar[Path | None] = contextvars.ContextVar("hagil_config_file", default=None)
 MiB = 1024 * 1024
+DEFAULT_METRICS_PORT = 9464  # /metrics is on by default, on server.host (loopback unless changed)
+METRICS_OFF = ("off", "none", "no", "false", "")
 
 
 class _Section(BaseModel):
@@ -142,7 +145,10 @@ class RerunSettings(_Section):
 
 class ObservabilitySettings(_Section):
     metrics_port: int | None = Field(
-        None, ge=0, le=65535, description="serve Prometheus /metrics here (0: any free port); unset: off"
+        DEFAULT_METRICS_PORT,
+        ge=0,
+        le=65535,
+        description="Prometheus /metrics on this port, on by default (0: any free port; off: none)",
     )
     metrics_host: str | None = Field(None, description="address of /metrics (default: server.host)")
     metrics_token_env: str | None = Field(
@@ -151,6 +157,14 @@ class ObservabilitySettings(_Section):
     metrics_token_file: Path | None = Field(
         None, description="file holding a bearer token that /metrics then requires"
     )
+
+    @field_validator("metrics_port", mode="before")
+    @classmethod
+    def _metrics_off(cls, value: Any) -> Any:
+        """``off`` (``false`` / ``null`` in YAML, ``off`` in a variable or flag) turns /metrics off."""
+        if value is False or (isinstance(value, str) and value.strip().lower() in METRICS_OFF):
+            return None
+        return value
 
     def metrics_token(self) -> str | None:
         """The secret /metrics requires, read now (checked like the gRPC tokens); None: open."""

@@ -86,6 +86,8 @@ class ServerProcess:
     def start(self, timeout: float = 180.0) -> ServerProcess:
         self.port_file.unlink(missing_ok=True)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        if "metrics_port" in (yaml.safe_load(self.config.read_text()) or {}).get("observability", {}):
+            env.pop("HAGIL_OBSERVABILITY__METRICS_PORT", None)  # the config's port, not conftest's "off"
         with self.log.open("ab") as log:
             self.proc = subprocess.Popen(
                 [

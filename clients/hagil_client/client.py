@@ -21,6 +21,7 @@ import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from hagil_client.errors import HagilRpcError, UnavailableError, from_grpc
+from hagil_client.teaching import DEFAULT_MIN_CHANGE, FrameStats, local_detector, select_frames
 from hagil_client.types import (
     ClassInfo,
     Evaluation,
@@ -221,10 +222,14 @@ class HagilClient:
         model_id: str = DEFAULT_MODEL,
         version: int = 0,
         top_k: int = 0,
+        strict: bool = False,
         timeout: float | None = None,
     ) -> Prediction:
-        """Classify the hands in images (files or encoded bytes), or landmark rows, not both."""
-        req = pb.PredictRequest(model_id=model_id, version=version, top_k=top_k)
+        """Classify the hands in images (files or encoded bytes), or landmark rows, not both.
+
+        An image the server cannot decode is listed in ``images_unreadable`` with the reason, unless
+        ``strict``, where it fails the whole call (INVALID_ARGUMENT)."""
+        req = pb.PredictRequest(model_id=model_id, version=version, top_k=top_k, strict=strict)
         if images is not None:
             if isinstance(images, bytes | str | os.PathLike):
                 images = [images]
@@ -324,6 +329,42 @@ class HagilClient:
         if version is None:
             raise HagilRpcError("AddClass ended without committing a version", grpc.StatusCode.INTERNAL)
         return version
+
+    def teach_from_frames(
+        self,
+        name: str,
+        frames: Iterable[np.ndarray],
+        *,
+        detector: Any = None,
+        min_change: float = DEFAULT_MIN_CHANGE,
+        max_frames: int | None = None,
+        min_frames: int = 1,
+        on_frame: Callable[[FrameStats], None] | None = None,
+        on_progress: Callable[[Progress], None] | None = None,
+        **add_class_kwargs: Any,
+    ) -> tuple[VersionInfo, FrameStats]:
+        """Teach class ``name`` from RGB frames (a camera, a video): landmarks are found here with
+        ``detector`` (default: the MediaPipe backend), frames with exactly one hand and a pose
+        different enough from the ones kept (``min_change``, see ``hagil_client.teaching``) are sent
+        with AddClass. Returns the new version and what became of the frames."""
+        own = detector is None
+        det = local_detector() if own else detector
+        try:
+            detect = det.detect if hasattr(det, "detect") else det
+            chosen = select_frames(
+                frames, detect, min_change=min_change, max_frames=max_frames, on_frame=on_frame
+            )
+        finally:
+            if own:
+                det.close()
+        if chosen.stats.kept < min_frames:
+            raise ValueError(
+                f"only {chosen.stats.kept} usable frame(s), {min_frames} needed: {chosen.stats.summary()}"
+            )
+        version = self.add_class(
+            {name: Samples(landmarks=chosen.landmarks())}, on_progress=on_progress, **add_class_kwargs
+        )
+        return version, chosen.stats
 
     def evaluate(
         self,

@@ -62,6 +62,8 @@ class Prediction:
     hands: list[Hand]
     images_without_hand: list[int] = field(default_factory=list)
     backend: str = ""
+    # (input index, reason) of each image the server could not decode (not strict mode)
+    images_unreadable: list[tuple[int, str]] = field(default_factory=list)
 
     @classmethod
     def from_proto(cls, m: pb.PredictResponse) -> Prediction:
@@ -71,6 +73,7 @@ class Prediction:
             [Hand.from_proto(h) for h in m.hands],
             list(m.images_without_hand),
             m.backend,
+            [(u.input_index, u.reason) for u in m.images_unreadable],
         )
 
 
@@ -111,6 +114,11 @@ def _time(ts: Any) -> datetime | None:
     if not ts.seconds and not ts.nanos:
         return None
     return datetime.fromtimestamp(ts.seconds + ts.nanos / 1e9, tz=UTC)
+
+
+def _whole_numbers(params: dict[str, Any]) -> dict[str, Any]:
+    """A protobuf Struct holds every number as a double: give whole ones back as ints (epochs: 50)."""
+    return {k: int(v) if isinstance(v, float) and v.is_integer() else v for k, v in params.items()}
 
 
 @dataclass
@@ -158,7 +166,7 @@ class VersionInfo:
             new_classes=list(m.new_classes),
             num_tasks=m.num_tasks,
             strategy=m.strategy,
-            strategy_params=MessageToDict(m.strategy_params),
+            strategy_params=_whole_numbers(MessageToDict(m.strategy_params)),
             features=m.features,
             feature_dims=m.feature_dims,
             feature_normalization=m.feature_normalization,

@@ -3,7 +3,8 @@
 Each command is a module of this package with ``register(subparsers)``; the module sets
 ``func`` on its parser, which receives the parsed arguments and returns an exit code. Only the
 module of the command being run is imported (torch alone costs a second or two), except for
-``--help`` without a command, which lists them all.
+``--help`` without a command, which lists them all. Every (sub)command's parser records itself as
+``args.parser``, so that a mistyped flag is answered with that command's usage.
 """
 
 from __future__ import annotations
@@ -23,18 +24,38 @@ ALIASES = {"strategies": "experiment"}  # commands registered by another command
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hagil", description="Continual learning of hand gestures (HAGIL).")
     parser.add_argument("--version", action="version", version=f"hagil-service {__version__}")
+    parser.add_argument(
+        "--verbose",
+        action="store_true",
+        help="show the native MediaPipe / LiteRT / XNNPACK log lines (hidden by default)",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     module = ALIASES.get(command or "", command)
     for name in [module] if module in COMMANDS else COMMANDS:
         importlib.import_module(f"hagil_service.cli.{name}").register(sub)
+    _remember_parsers(parser)
     return parser
+
+
+def _remember_parsers(parser: argparse.ArgumentParser) -> None:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                child.set_defaults(parser=child)
+                _remember_parsers(child)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command)
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # a typo'd flag: the usage of the command it was given to, not the top-level one
+        getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
+    if not args.verbose and str(getattr(args, "log_level", "") or "").upper() != "DEBUG":
+        from hagil_service.landmarks.native_logs import filter_native_logs
+
+        filter_native_logs()
     try:
         return int(args.func(args) or 0)
     except HagilError as exc:

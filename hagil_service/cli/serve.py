@@ -16,7 +16,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "serve",
         help="run the gRPC service (Predict, AddClass, Evaluate, registry)",
         description="Serve GestureService on HOST:PORT. Defaults: 127.0.0.1:50051, registry in ./data, "
-        "iCaRL, MediaPipe. Settings come from --config (YAML or TOML), HAGIL_* variables and these flags.",
+        "iCaRL, MediaPipe, Prometheus /metrics on 127.0.0.1:9464 (--metrics-port off: none). "
+        "Settings come from --config (YAML or TOML), HAGIL_* variables and these flags.",
     )
     p.add_argument("--config", type=Path, help="YAML or TOML config file (default: $HAGIL_CONFIG)")
     p.add_argument("--host", help="listen address (config: server.host)")
@@ -33,8 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     o = p.add_argument_group("observability")
     o.add_argument(
-        "--metrics-port", type=int, help="serve Prometheus /metrics on this port, 0 for any free one "
-        "(config: observability.metrics_port; default off)",
+        "--metrics-port", type=_metrics_port, metavar="PORT|off",
+        help="Prometheus /metrics port, on by default: 9464 on the --host address; 0 for any free port, "
+        "off for none (config: observability.metrics_port)",
     )  # fmt: skip
     r = o.add_mutually_exclusive_group()
     r.add_argument("--rerun-save", type=Path, metavar="FILE.rrd", help="record to a Rerun file")
@@ -80,6 +82,20 @@ def run(args: argparse.Namespace) -> int:
     finally:
         server.stop()
     return 0
+
+
+def _metrics_port(text: str) -> int | str:
+    from hagil_service.config import METRICS_OFF
+
+    if text.strip().lower() in METRICS_OFF:
+        return "off"
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number or 'off', got {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0..65535, got {port}")
+    return port
 
 
 def _rerun_overrides(args: argparse.Namespace) -> dict[str, object]:

@@ -28,18 +28,28 @@ class ImageInput(_message.Message):
     def __init__(self, data: _Optional[bytes] = ..., name: _Optional[str] = ...) -> None: ...
 
 class PredictRequest(_message.Message):
-    __slots__ = ("model_id", "version", "images", "landmarks", "top_k")
+    __slots__ = ("model_id", "version", "images", "landmarks", "top_k", "strict")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     IMAGES_FIELD_NUMBER: _ClassVar[int]
     LANDMARKS_FIELD_NUMBER: _ClassVar[int]
     TOP_K_FIELD_NUMBER: _ClassVar[int]
+    STRICT_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     version: int
     images: _containers.RepeatedCompositeFieldContainer[ImageInput]
     landmarks: LandmarkArray
     top_k: int
-    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., top_k: _Optional[int] = ...) -> None: ...
+    strict: bool
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., top_k: _Optional[int] = ..., strict: _Optional[bool] = ...) -> None: ...
+
+class ImageProblem(_message.Message):
+    __slots__ = ("input_index", "reason")
+    INPUT_INDEX_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    input_index: int
+    reason: str
+    def __init__(self, input_index: _Optional[int] = ..., reason: _Optional[str] = ...) -> None: ...
 
 class ClassScore(_message.Message):
     __slots__ = ("label", "score")
@@ -90,18 +100,20 @@ class HandPrediction(_message.Message):
     def __init__(self, input_index: _Optional[int] = ..., label: _Optional[str] = ..., score: _Optional[float] = ..., top_k: _Optional[_Iterable[_Union[ClassScore, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., world_landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., handedness: _Optional[str] = ..., handedness_score: _Optional[float] = ..., bbox: _Optional[_Union[BoundingBox, _Mapping]] = ..., detection_score: _Optional[float] = ..., raw_label: _Optional[str] = ..., smoothed_frames: _Optional[int] = ...) -> None: ...
 
 class PredictResponse(_message.Message):
-    __slots__ = ("model_id", "model_version", "hands", "images_without_hand", "backend")
+    __slots__ = ("model_id", "model_version", "hands", "images_without_hand", "backend", "images_unreadable")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     HANDS_FIELD_NUMBER: _ClassVar[int]
     IMAGES_WITHOUT_HAND_FIELD_NUMBER: _ClassVar[int]
     BACKEND_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_UNREADABLE_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     model_version: int
     hands: _containers.RepeatedCompositeFieldContainer[HandPrediction]
     images_without_hand: _containers.RepeatedScalarFieldContainer[int]
     backend: str
-    def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ..., images_without_hand: _Optional[_Iterable[int]] = ..., backend: _Optional[str] = ...) -> None: ...
+    images_unreadable: _containers.RepeatedCompositeFieldContainer[ImageProblem]
+    def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ..., images_without_hand: _Optional[_Iterable[int]] = ..., backend: _Optional[str] = ..., images_unreadable: _Optional[_Iterable[_Union[ImageProblem, _Mapping]]] = ...) -> None: ...
 
 class StreamConfig(_message.Message):
     __slots__ = ("model_id", "version", "smoothing_window", "top_k", "skip_bad_frames")

@@ -5,7 +5,7 @@ import warnings
 
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as hagil_dot_v1_dot_gesture__service__pb2
 
-GRPC_GENERATED_VERSION = '1.85.4'
+GRPC_GENERATED_VERSION = '1.86.0'
 GRPC_VERSION = grpc.__version__
 _version_not_supported = False
 
@@ -105,7 +105,8 @@ class GestureServiceServicer:
         queue), EXTRACTING (landmarks from images), TRAINING (epoch e of E), EVALUATING, and finally
         COMMITTED with the new version. Calls for one model run one after another; different models train
         independently. Cancelling the call while it is queued drops the job; once training has started the
-        job runs to its end and commits.
+        job runs to its end and commits. A model_id the server does not know is created by its first AddClass
+        (with model_defaults, or from base_model_id); the hagil CLI asks for --create before it sends one.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')

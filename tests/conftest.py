@@ -1,0 +1,12 @@
+"""Test-wide settings.
+
+``hagil serve`` serves ``/metrics`` on 127.0.0.1:9464 by default. Test servers (many per run, and
+several engineers' runs on one machine) must not fight over that port, so every server a test starts
+has metrics off unless its config asks for a port (tests that check metrics ask for port 0).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("HAGIL_OBSERVABILITY__METRICS_PORT", "off")
