@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import types
+import typing
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from tqdm import tqdm
 
@@ -97,7 +99,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     g = p.add_argument_group("protocol")
     g.add_argument("--first-classes", type=int, default=2)
     g.add_argument("--classes-per-task", type=int, default=1)
-    g.add_argument("--runs", type=int, default=10)
+    g.add_argument(
+        "--runs", type=int, default=10, help="runs, each with its own shuffled class order (default 10)"
+    )
     g.add_argument("--workers", type=int, default=0, help="processes (0 = one per CPU)")
     g.add_argument("--max-classes", type=int, default=None, help="use a random subset of classes")
     g.add_argument("--test-subjects", type=int_list, default=None, help="subjects held out, e.g. 3,4")
@@ -139,6 +143,14 @@ def run(args: argparse.Namespace) -> int:
     )
     strategy_class(cfg.learner.strategy)  # fail fast on an unknown name
     total = cfg.runs * count_tasks(len(data.class_names), cfg)
+    per_class = len(data) // max(1, len(data.class_names))
+    noisy = f" ({per_class} per class: expect noisy figures)" if per_class < 50 else ""
+    default = " (the default; --runs N to change)" if args.runs == 10 else ""
+    print(  # said even with --quiet: how much work this is, and how far the figures can be trusted
+        f"{cfg.runs} run(s){default}, each with its own shuffled class order, on {len(data)} samples "
+        f"of {len(data.class_names)} classes{noisy}",
+        file=sys.stderr,
+    )
     with tqdm(
         total=total, desc=f"{cfg.learner.strategy} on {data.name}", unit="task", disable=args.quiet
     ) as bar:
@@ -152,7 +164,8 @@ def run(args: argparse.Namespace) -> int:
         f"{summary['strategy']} on {summary['dataset']} ({summary['split']}, "
         f"{summary['num_classes']} classes, {summary['runs']} runs): "
         f"final accuracy {fa['mean']:.2f} +- {fa['std']:.2f} %, "
-        f"forgetting {summary['final_forgetting']['mean']:.2f}, "
+        f"forgetting {summary['final_forgetting']['mean']:.2f} points "
+        f"({forgetting_words(summary['final_forgetting']['mean'])}), "
         f"median train time per incremental task {inc['median'] * 1000:.0f} ms, "
         f"wall {result.wall_seconds:.1f} s"
     )
@@ -168,12 +181,31 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def forgetting_words(value: float) -> str:
+    """Forgetting = an old task's best accuracy minus its final one, averaged over the old tasks."""
+    if value < 0:
+        return "negative: old classes ended more accurate than at their best before, no forgetting"
+    return "mean drop of old classes from their best accuracy"
+
+
+def type_words(annotation: Any) -> str:
+    """``Literal['bce', 'kd']`` -> ``one of 'bce', 'kd'``; ``int | None`` -> ``int or None``."""
+    args = typing.get_args(annotation)
+    if typing.get_origin(annotation) is Literal:
+        return "one of " + ", ".join(repr(a) for a in args)
+    if args and typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        return " or ".join(type_words(a) for a in args)
+    return "None" if annotation is type(None) else getattr(annotation, "__name__", str(annotation))
+
+
 def list_strategies(args: argparse.Namespace) -> int:
     for name in available_strategies():
         cls = strategy_class(name)
         doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
         print(f"{name}: {doc}")
+        fields = cls.Params.model_fields
         for p in cls.describe_params():
-            print(f"    {p['name']} ({p['type']}, default {p['default']!r}): {p['description']}")
+            kind = type_words(fields[p["name"]].annotation) if p["name"] in fields else p["type"]
+            print(f"    {p['name']} ({kind}, default {p['default']!r}): {p['description']}")
     sys.stdout.flush()
     return 0

@@ -48,6 +48,16 @@ def _auto_subjects(subjects: np.ndarray) -> list[int]:
     return chosen
 
 
+def _blocks_in_words(blocks: list[int], total: int) -> str:
+    """[-1], 5 -> "the last of 5 blocks of consecutive frames"; [0, 2], 5 -> "blocks 1 and 3 of 5 ..."."""
+    names = []
+    for b in blocks:
+        i = b % total
+        names.append("the last" if i == total - 1 else "the first" if i == 0 else f"block {i + 1}")
+    what = " and ".join(names)
+    return f"{what} of {total} blocks of consecutive frames"
+
+
 def make_split(data: LandmarkDataset, cfg: SplitConfig, seed: int = 0) -> Split:
     kind = cfg.kind
     if kind == "auto":
@@ -76,7 +86,7 @@ def make_split(data: LandmarkDataset, cfg: SplitConfig, seed: int = 0) -> Split:
             idx = idx[np.argsort(frames[idx], kind="stable")]
             for b in cfg.test_blocks:
                 test[np.array_split(idx, cfg.blocks)[b]] = True
-        desc = f"frame blocks {cfg.test_blocks} of {cfg.blocks} per class held out"
+        desc = f"{_blocks_in_words(cfg.test_blocks, cfg.blocks)} of each class held out"
     else:
         rng = np.random.default_rng(seed)
         test = np.zeros(len(data), dtype=bool)
