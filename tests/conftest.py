@@ -10,3 +10,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("HAGIL_OBSERVABILITY__METRICS_PORT", "off")
+
+# The CLI filters native log lines by putting a pipe on fd 2; tests call the CLI in-process, where
+# that would take stderr away from pytest's capture. The test of the filter runs it in a child.
+os.environ.setdefault("HAGIL_NATIVE_LOGS", "1")

@@ -1,8 +1,11 @@
 """Stream a webcam or a video file to StreamPredict and draw the landmarks and labels.
 
-    python clients/examples/stream_video.py                       # webcam 0, window (GUI OpenCV)
-    python clients/examples/stream_video.py --video in.mp4 --output out.mp4
-    python clients/examples/stream_video.py --camera 1 --model robot-arm --smoothing 5
+    .venv/bin/python clients/examples/stream_video.py --video in.mp4 --output out.mp4
+    .venv/bin/python clients/examples/stream_video.py --camera 0 --output cam.mp4 --max-frames 300
+    .venv/bin/python clients/examples/stream_video.py --camera 1 --model robot-arm --smoothing 5
+
+The install sets up headless OpenCV (no windows): write the annotated video with --output. --show
+opens a window only where a GUI build of OpenCV is installed instead.
 
 Frames are JPEG-encoded and sent on one bidirectional stream; the server runs its landmark backend
 in tracking (video) mode and answers one message per frame, in order. At most ``--in-flight``
@@ -13,16 +16,19 @@ rather than queued, so what you see stays current.
 from __future__ import annotations
 
 import argparse
+import os
 import queue
 import sys
 import threading
 import time
 from collections.abc import Iterator
 
-import cv2
-import numpy as np
+os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")  # a file that is no video: our one line, not ffmpeg's
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
-from hagil_client import FramePrediction, HagilClient, HagilRpcError
+from hagil_client import FramePrediction, HagilClient, HagilRpcError  # noqa: E402
 
 # The 21-landmark hand skeleton of MediaPipe Hands (wrist = 0; thumb, index, middle, ring, pinky).
 HAND_CONNECTIONS = (
@@ -32,6 +38,17 @@ HAND_CONNECTIONS = (
     (9, 13), (13, 14), (14, 15), (15, 16),
     (13, 17), (0, 17), (17, 18), (18, 19), (19, 20),
 )  # fmt: skip
+
+
+LABEL_SCALE = 0.6
+
+
+def label_origin(text: str, x0: int, y0: int, width: int) -> tuple[int, int]:
+    """Bottom-left corner for a label above the box, or just inside its top when there is no room
+    above (a hand at the top of a small frame), kept inside the frame horizontally."""
+    (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, LABEL_SCALE, 2)
+    y = y0 - 6 if y0 - 6 - th >= 0 else y0 + th + base + 2
+    return max(0, min(x0, width - tw)), y
 
 
 def draw(frame: np.ndarray, result: FramePrediction) -> np.ndarray:
@@ -51,9 +68,8 @@ def draw(frame: np.ndarray, result: FramePrediction) -> np.ndarray:
             )
             cv2.rectangle(out, (x0, y0), (x1, y1), (0, 200, 0), 2)
             text = f"{hand.label} {hand.score:.2f}" + (f" ({hand.handedness})" if hand.handedness else "")
-            cv2.putText(
-                out, text, (x0, max(15, y0 - 6)), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 200, 0), 2, cv2.LINE_AA
-            )
+            cv2.putText(out, text, label_origin(text, x0, y0, w), cv2.FONT_HERSHEY_SIMPLEX, LABEL_SCALE,
+                        (0, 200, 0), 2, cv2.LINE_AA)  # fmt: skip
     status = f"skipped: {result.error}" if result.error else f"v{result.model_version}"
     cv2.putText(out, f"{status} #{result.frame_index}", (8, h - 8),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.5, (200, 200, 200), 1, cv2.LINE_AA)  # fmt: skip
@@ -91,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     live = args.video is None
     capture = cv2.VideoCapture(args.camera if live else args.video)
     if not capture.isOpened():
-        print(f"cannot open {'camera ' + str(args.camera) if live else args.video}", file=sys.stderr)
+        what = f"camera {args.camera}" if live else f"{args.video} as a video"
+        print(f"cannot open {what}", file=sys.stderr)
         return 1
     fps = capture.get(cv2.CAP_PROP_FPS) or 30.0
     sent: queue.Queue[np.ndarray] = queue.Queue()

@@ -49,13 +49,13 @@ def _auto_subjects(subjects: np.ndarray) -> list[int]:
 
 
 def _blocks_in_words(blocks: list[int], total: int) -> str:
-    """[-1], 5 -> "the last of 5 blocks of consecutive frames"; [0, 2], 5 -> "blocks 1 and 3 of 5 ..."."""
+    """[-1], 5 -> "the last of 5 frame blocks (...)"; [0, 2], 5 -> "the first and block 3 of 5 ..."."""
     names = []
     for b in blocks:
         i = b % total
         names.append("the last" if i == total - 1 else "the first" if i == 0 else f"block {i + 1}")
     what = " and ".join(names)
-    return f"{what} of {total} blocks of consecutive frames"
+    return f"{what} of {total} frame blocks (runs of consecutive frames)"
 
 
 def make_split(data: LandmarkDataset, cfg: SplitConfig, seed: int = 0) -> Split:

@@ -17,8 +17,9 @@ import re
 import sys
 import threading
 
-# INFO: / WARNING: lines of LiteRT and TFLite, absl/glog I and W lines ("W0000 00:00:17.. 123 file.cc:1] ...")
-NOISE = re.compile(rb"^(INFO: |WARNING: |[IW]\d{4} \d\d:\d\d:\d\d\.\d+ +\d+ [\w.]+:\d+\])")
+# INFO: / WARNING: lines of LiteRT and TFLite; absl/glog I and W lines ("W0000 00:00:1797432775.000855
+# 23998 inference_runner_litert.cc:1433] ..."); E (error) and F (fatal) lines pass
+NOISE = re.compile(rb"^(INFO: |WARNING: |[IW]\d{4} [\d:.]+ +\d+ [\w.-]+:\d+\])")
 ENV_VERBOSE = "HAGIL_NATIVE_LOGS"
 
 _installed = False

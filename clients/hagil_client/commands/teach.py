@@ -57,7 +57,13 @@ def cmd_teach(client: HagilClient, args: argparse.Namespace) -> int:
         bar.update(1)
         bar.set_postfix(usable=stats.kept, refresh=False)
 
-    show, close = progress_printer(args)
+    show_training, close = progress_printer(args)
+
+    def show(progress: Any) -> None:  # the frames are done once AddClass reports
+        bar.close()
+        if show_training is not None:
+            show_training(progress)
+
     detector = local_detector(args.backend)
     try:
         version, stats = client.teach_from_frames(
@@ -81,7 +87,7 @@ def cmd_teach(client: HagilClient, args: argparse.Namespace) -> int:
         detector.close()
     lines = [stats.summary(), version_line(version)]
     if creating:
-        lines.insert(1, created_line(version))
+        lines.insert(1, created_line(client, version))
     data = {**version_dict(version), "created_model": creating, "frames": stats.__dict__}
     emit(args, data, "\n".join(lines))
     return 0

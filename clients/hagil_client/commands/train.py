@@ -34,8 +34,11 @@ def require_model(client: HagilClient, args: argparse.Namespace) -> bool:
     return True
 
 
-def created_line(version: VersionInfo) -> str:
-    return f"created model {version.model_id!r} ({version.strategy}, {version.backend})"
+def created_line(client: HagilClient, version: VersionInfo) -> str:
+    """The model's strategy and landmark backend (a version trained from landmarks names no backend)."""
+    model = next((m for m in client.list_models() if m.model_id == version.model_id), None)
+    strategy, backend = (model.strategy, model.backend) if model else (version.strategy, version.backend)
+    return f"created model {version.model_id!r} ({strategy}, {backend or 'no backend'})"
 
 
 def _classes(args: argparse.Namespace) -> dict[str, Samples]:
@@ -81,7 +84,7 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
         close()
     text = version_line(version)
     if creating:
-        text = f"{created_line(version)}\n{text}"
+        text = f"{created_line(client, version)}\n{text}"
     emit(args, {**version_dict(version), "created_model": creating}, text)
     return 0
 

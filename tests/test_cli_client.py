@@ -1,0 +1,272 @@
+"""`hagil client` as a new user meets it: every subcommand with bad arguments answers with one line,
+no traceback, exit 2 for a mistake on the command line and 1 (with the gRPC status code) for an
+error of the server; a refused connection says to start `hagil serve` or check --target."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from service_helpers import landmarks, photo_tree, photos, requires_landmarks, requires_photos
+
+from hagil_client.cli import user_words
+from hagil_client.commands.inputs import UsageError, class_folders
+from hagil_service.cli.main import main
+from hagil_service.config import load_settings
+from hagil_service.service.server import HagilServer
+
+pytestmark = [requires_photos, requires_landmarks]
+CLASSES = ("a", "b", "l")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory):
+    root = tmp_path_factory.mktemp("cli")
+    settings = load_settings(
+        None,
+        server={"port": 0},
+        storage={"data_dir": root / "data"},
+        training={"isolation": "thread"},
+        model_defaults={"strategy_params": {"epochs_first": 10, "epochs_incremental": 5}},
+    )
+    srv = HagilServer(settings)
+    port = srv.start()
+    from hagil_client import HagilClient
+
+    with HagilClient(f"127.0.0.1:{port}") as client:
+        client.add_class({c: landmarks(c) for c in CLASSES})
+    yield f"127.0.0.1:{port}", root
+    srv.stop(1)
+
+
+@pytest.fixture(scope="module")
+def files(server, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("inputs")
+    lm = np.concatenate([landmarks(c, limit=8) for c in ("y", "i")])
+    labels = np.repeat([0, 1], 8)
+    np.savez(root / "yi.npz", landmarks=lm, labels=labels, class_names=np.array(["y", "i"]))
+    (root / "notes.txt").write_text("not an image\n")
+    tree = photo_tree(root / "tree", ["a", "b"], (5,), 2)
+    return {
+        "npz": root / "yi.npz",
+        "text": root / "notes.txt",
+        "tree": tree,
+        "photo": photos("a", (5,), 1)[0],
+        "missing": root / "no-such-file.jpg",
+    }
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def hagil(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    """Exit code, stdout, stderr of `hagil ARGV` in this process; an escaping exception fails the test."""
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exc:  # argparse
+        code = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_one_line(err: str, marker: str, *words: str) -> str:
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if marker in ln]
+    assert len(lines) == 1, err
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+# (subcommand and arguments, exit code, what the one line says); {x} are filled from `files`
+MISTAKES = [
+    (["predict", "--image", "{missing}"], 2, ["--image", "no such file"]),
+    (["predict", "--image", "{tree}"], 2, ["is a folder"]),
+    (["predict", "--image", "{photo}", "--version", "-1"], 2, ["--version", ">= 0"]),
+    (["predict"], 2, ["--image", "--landmarks"]),
+    (["predict", "--landmarks", "{text}"], 2, ["cannot read"]),
+    (["predict", "--image", "{photo}", "--bogus"], 2, ["unrecognized arguments: --bogus"]),
+    (["add-class", "--images", "{missing}", "--name", "x"], 2, ["no such folder"]),
+    (["add-class", "--images", "{photo}", "--name", "x"], 2, ["is a file, not a folder"]),
+    (["add-class", "--images", "{tree}", "--name", "a", "--glob", "zz*"], 2, ["'zz*'", "tree/a"]),
+    (["add-class", "--images", "{tree}", "--name", "q"], 2, ["no folder of images named q"]),
+    (["add-class", "--landmarks", "{npz}", "--holdout", "2"], 2, ["--holdout"]),
+    (["add-class", "--landmarks", "{npz}", "--model", "defualt"], 2, ["'defualt'", "--create", "default"]),
+    (["add-class", "--landmarks", "{npz}", "--limit", "0"], 2, ["--limit"]),
+    (["evaluate", "--images", "{missing}"], 2, ["no such folder"]),
+    (["evaluate", "--landmarks", "{npz}", "--version", "-3"], 2, ["--version"]),
+    (["teach", "--name", "x", "--video", "{missing}"], 2, ["no such file"]),
+    (["teach", "--name", "x", "--video", "{text}"], 2, ["cannot open", "as a video"]),
+    (["teach", "--name", "x"], 2, ["--camera", "--video"]),
+    (["teach", "--name", "x", "--video", "{photo}", "--every", "0"], 2, ["--every"]),
+    (["show", "--version", "-1"], 2, ["--version"]),
+    (["classes", "--version", "x"], 2, ["--version"]),
+    (["rollback"], 2, ["--version"]),
+    (["rollback", "--version", "-1"], 2, ["--version", ">= 1"]),
+    (["versions", "--bogus"], 2, ["unrecognized arguments"]),
+]
+SERVER_ERRORS = [
+    (["predict", "--image", "{photo}", "--model", "nosuch"], "NOT_FOUND", ["nosuch"]),
+    (["predict", "--landmarks", "{npz}", "--version", "99"], "NOT_FOUND", ["99"]),
+    (["evaluate", "--landmarks", "{npz}", "--model", "nosuch"], "NOT_FOUND", ["nosuch"]),
+    (["show", "--version", "99"], "NOT_FOUND", ["99"]),
+    (["classes", "--model", "nosuch"], "NOT_FOUND", ["nosuch"]),
+    (["versions", "--model", "nosuch"], "NOT_FOUND", ["nosuch"]),
+    (["rollback", "--version", "99"], "NOT_FOUND", ["99"]),
+]
+# every subcommand with arguments that would be fine if a server were there
+VALID = [
+    ["predict", "--image", "{photo}"],
+    ["add-class", "--landmarks", "{npz}"],
+    ["teach", "--name", "x", "--video", "{photo}"],
+    ["evaluate", "--landmarks", "{npz}"],
+    ["models"],
+    ["versions"],
+    ["show"],
+    ["classes"],
+    ["rollback", "--version", "1"],
+]
+
+
+def _fill(argv: list[str], files: dict[str, Path]) -> list[str]:
+    return [a.format(**files) if a.startswith("{") else a for a in argv]
+
+
+@pytest.mark.parametrize(("argv", "code", "words"), MISTAKES, ids=[" ".join(m[0]) for m in MISTAKES])
+def test_a_mistake_is_one_line_and_exit_2(server, files, capsys, argv, code, words):
+    target, _ = server
+    got, _, err = hagil(capsys, "client", *_fill(argv, files), "--target", target)
+    assert got == code, err
+    assert_one_line(err, "error:", *words)
+
+
+@pytest.mark.parametrize(
+    ("argv", "status", "words"), SERVER_ERRORS, ids=[" ".join(m[0]) for m in SERVER_ERRORS]
+)
+def test_a_server_error_keeps_its_status_code_and_exits_1(server, files, capsys, argv, status, words):
+    target, _ = server
+    got, _, err = hagil(capsys, "client", *_fill(argv, files), "--target", target)
+    assert got == 1, err
+    assert_one_line(err, status, *words)
+
+
+@pytest.mark.parametrize("argv", VALID, ids=[v[0] for v in VALID])
+def test_a_refused_connection_says_start_hagil_serve_or_check_target(files, capsys, argv):
+    target = f"127.0.0.1:{free_port()}"
+    got, _, err = hagil(capsys, "client", *_fill(argv, files), "--target", target)
+    assert got == 1, err
+    assert_one_line(err, "UNAVAILABLE", target, "hagil serve", "--target")
+
+
+def test_a_flag_typo_shows_the_subcommand_usage(server, capsys):
+    code, _, err = hagil(capsys, "client", "evaluate", "--globb", "x", "--target", server[0])
+    assert code == 2
+    assert "usage: hagil client evaluate" in err and "unrecognized arguments: --globb x" in err
+
+
+def test_broken_pipe_ends_quietly(server):
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hagil_service.cli.main",
+            "client",
+            "--target",
+            server[0],
+            "versions",
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env={**os.environ},
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # like `| head` that has read what it wanted
+    err = proc.stderr.read().decode()
+    assert proc.wait(60) == 141 and "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+def test_add_class_creates_a_model_only_with_create_and_says_so(server, files, capsys):
+    target, _ = server
+    code, _, err = hagil(
+        capsys, "client", "add-class", "--landmarks", files["npz"], "--model", "fresh", "--target", target
+    )
+    assert code == 2 and "--create" in err
+    code, out, _ = hagil(capsys, "client", "models", "--target", target)
+    assert "fresh" not in out  # nothing was created by the refused call
+    code, out, err = hagil(
+        capsys, "client", "add-class", "--landmarks", files["npz"], "--model", "fresh", "--create", "--quiet",
+        "--target", target,
+    )  # fmt: skip
+    assert code == 0, err
+    assert out.splitlines()[0] == "created model 'fresh' (icarl, mediapipe)"
+    assert "model fresh version 1: y, i (+y, i;" in out
+    # an existing model needs no --create: the call reaches the server, which refuses a known class
+    code, out, err = hagil(capsys, "client", "add-class", "--landmarks", files["npz"], "--name", "i",
+                           "--model", "fresh", "--quiet", "--target", target)  # fmt: skip
+    assert code == 1 and not out
+    assert_one_line(err, "ALREADY_EXISTS", "'i'")
+
+
+def test_show_prints_whole_numbers_as_integers(server, capsys):
+    code, out, _ = hagil(capsys, "client", "show", "--json", "--target", server[0])
+    assert code == 0
+    import json
+
+    params = json.loads(out)["strategy_params"]
+    assert params["epochs_first"] == 10 and isinstance(params["epochs_first"], int)
+    assert isinstance(params["lr"], float)
+
+
+def test_evaluate_quiet_prints_only_the_overall_line(server, files, capsys):
+    code, out, _ = hagil(
+        capsys, "client", "evaluate", "--images", files["tree"], "--quiet", "--target", server[0]
+    )
+    assert code == 0
+    assert len(out.strip().splitlines()) == 1 and out.startswith("model default version 1: accuracy ")
+
+
+def test_predict_reports_an_unreadable_image_and_answers_the_others(server, files, capsys):
+    target, _ = server
+    code, out, err = hagil(
+        capsys, "client", "predict", "--image", files["photo"], "--image", files["text"], "--target", target
+    )
+    assert code == 0, err
+    assert f"{files['photo']}: a (" in out
+    assert f"{files['text']}: unreadable: " in out and "not an image" in out
+    code, _, err = hagil(
+        capsys,
+        "client",
+        "predict",
+        "--image",
+        files["photo"],
+        "--image",
+        files["text"],
+        "--strict",
+        "--target",
+        target,
+    )
+    assert code == 1
+    assert_one_line(err, "INVALID_ARGUMENT", "notes.txt")
+
+
+def test_glob_that_matches_nothing_names_the_folder_and_pattern(tmp_path):
+    photo_tree(tmp_path, ["d"], (1,), 2)
+    with pytest.raises(UsageError) as info:
+        class_folders(tmp_path, ["d"], "hand9_*")
+    assert str(info.value) == f"--glob 'hand9_*' matches no image in {tmp_path / 'd'}"
+    assert list(class_folders(tmp_path, ["d"], "hand1_*")) == ["d"]
+
+
+def test_server_messages_name_the_flag_not_the_protocol_field():
+    assert user_words("RollbackRequest.version must name the version") == "--version must name the version"
+    assert user_words("AddClassRequest.holdout_fraction is 2") == "--holdout is 2"
+    assert user_words("model 'x' has no version 3") == "model 'x' has no version 3"
