@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 WRIST, MIDDLE_MCP = 0, 9
-DEFAULT_MIN_CHANGE = 0.04
+DEFAULT_MIN_CHANGE = 0.02  # copies of one photo in an mp4 differ by <= 0.009 (MediaPipe + codec)
 
 
 def normalised_pose(landmarks: np.ndarray) -> np.ndarray:

@@ -72,7 +72,7 @@ def cmd_teach(client: HagilClient, args: argparse.Namespace) -> int:
             detector=detector,
             min_change=args.min_change,
             max_frames=args.max_frames,
-            min_frames=args.min_frames,
+            min_frames=min(args.min_frames, args.max_frames),
             on_frame=on_frame,
             on_progress=show,
             model_id=args.model,
