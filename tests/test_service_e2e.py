@@ -77,7 +77,9 @@ def test_teach_from_photos_predict_evaluate_rollback(server, capsys):
         "b",
         "--name",
         "l",
+        "--create",  # the model does not exist yet: the CLI asks for --create
     )
+    assert v1["created_model"]
     assert v1["version"] == 1 and v1["class_names"] == ["a", "b", "l"] and v1["current"]
     assert v1["backend"] == "mediapipe" and v1["backend_version"]
     assert v1["train_seconds"] > 0 and v1["accuracy"]["overall"] is not None
@@ -94,6 +96,7 @@ def test_teach_from_photos_predict_evaluate_rollback(server, capsys):
 
     v2 = cli(capsys, server.target, "add-class", "--name", "y", "--images", str(extra / "y"))
     assert v2["version"] == 2 and v2["new_classes"] == ["y"] and v2["parent_version"] == 1
+    assert not v2["created_model"]
     assert set(v2["accuracy"]["per_class"]) == {"a", "b", "l", "y"}
 
     plot = root / "confusion.png"
