@@ -270,3 +270,21 @@ def test_server_messages_name_the_flag_not_the_protocol_field():
     assert user_words("RollbackRequest.version must name the version") == "--version must name the version"
     assert user_words("AddClassRequest.holdout_fraction is 2") == "--holdout is 2"
     assert user_words("model 'x' has no version 3") == "model 'x' has no version 3"
+
+
+def test_predict_rpc_lists_unreadable_images_unless_strict(server):
+    from hagil_client import HagilClient, InvalidArgumentError
+    from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+
+    good = [pb.ImageInput(data=p.read_bytes(), name=p.name) for p in photos("b", (5,), 2)]
+    junk = pb.ImageInput(data=b"\xff\xd8\xffjunk", name="broken.jpg")
+    with HagilClient(server[0]) as client:
+        resp = client.predict_raw(pb.PredictRequest(images=[good[0], junk, good[1]]))
+        assert [h.input_index for h in resp.hands] == [0, 2] and [h.label for h in resp.hands] == ["b", "b"]
+        assert [(u.input_index, u.reason.split(":")[0]) for u in resp.images_unreadable] == [
+            (1, "image 'broken.jpg'")
+        ]
+        with pytest.raises(InvalidArgumentError, match="image 'broken.jpg'"):
+            client.predict_raw(pb.PredictRequest(images=[good[0], junk], strict=True))
+        with pytest.raises(InvalidArgumentError, match="image 'broken.jpg'"):  # nothing usable at all
+            client.predict_raw(pb.PredictRequest(images=[junk]))

@@ -102,6 +102,8 @@ def predict_to_proto(result: PredictResult) -> pb.PredictResponse:
     )
     for hand in result.hands:
         hand_to_proto(hand, resp.hands.add())
+    for index, reason in result.images_unreadable:
+        resp.images_unreadable.add(input_index=index, reason=reason)
     return resp
 
 

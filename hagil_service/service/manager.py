@@ -145,8 +145,9 @@ class ModelManager:
         version: int = 0,
         top_k: int = 0,
         video: tuple[Any, int, str] | None = None,
+        strict: bool = False,
     ) -> PredictResult:
-        return self.predictor.predict_images(model_id, images, version, top_k, video)
+        return self.predictor.predict_images(model_id, images, version, top_k, video, strict)
 
     def open_stream(
         self,

@@ -70,8 +70,13 @@ class Predictor:
         version: int = 0,
         top_k: int = 0,
         video: tuple[Any, int, str] | None = None,
+        strict: bool = False,
     ) -> PredictResult:
-        """Every hand in every image. ``video`` = (backend, timestamp_ms, stream_id) for tracking mode."""
+        """Every hand in every image. ``video`` = (backend, timestamp_ms, stream_id) for tracking mode.
+
+        An image that cannot be decoded is reported in ``images_unreadable`` and the others are
+        answered, unless ``strict`` (or a video frame, or no image at all is readable): then the
+        call fails with INVALID_ARGUMENT naming it."""
         self.state.require(READY, STOPPING)
         if not images:
             raise InvalidInputError("no images to predict")
@@ -80,13 +85,21 @@ class Predictor:
         backend = video[0] if video else self.backend_for(model_id)
         found: list[tuple[int, Any]] = []
         empty: list[int] = []
+        unreadable: list[tuple[int, str]] = []
         for i, image in enumerate(images):
-            rgb = decode(image, i, self.settings.limits)
+            try:
+                rgb = decode(image, i, self.settings.limits)
+            except InvalidInputError as exc:
+                if strict or video or len(unreadable) + 1 == len(images):
+                    raise
+                unreadable.append((i, str(exc)))
+                continue
             hands = backend.detect_video(rgb, video[1], video[2]) if video else backend.detect(rgb)
             if not hands:
                 empty.append(i)
             found.extend((i, h) for h in hands)
         result = PredictResult(model_id, loaded.version, [], empty, backend_name(backend))
+        result.images_unreadable = unreadable
         if not found:
             self.observer.predicted(result, images)
             return result

@@ -84,7 +84,9 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
             result = self.manager.predict_landmarks(model_id, landmarks, request.version, request.top_k)
         elif request.images:
             images = convert.images_from_proto(request.images)
-            result = self.manager.predict_images(model_id, images, request.version, request.top_k)
+            result = self.manager.predict_images(
+                model_id, images, request.version, request.top_k, strict=request.strict
+            )
         else:
             raise InvalidInputError("PredictRequest has neither images nor landmarks")
         return convert.predict_to_proto(result)

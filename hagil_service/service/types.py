@@ -67,6 +67,7 @@ class PredictResult:
     hands: list[HandResult]
     images_without_hand: list[int] = field(default_factory=list)
     backend: str = ""
+    images_unreadable: list[tuple[int, str]] = field(default_factory=list)  # (index, reason)
     scores: np.ndarray | None = None  # hands x classes, for smoothing; not sent to clients
 
 
