@@ -27,7 +27,7 @@ import grpc
 
 from hagil_client.auth import bearer, tls_credentials, token_from
 from hagil_client.client import DEFAULT_MODEL, HagilClient
-from hagil_client.commands.inputs import UsageError
+from hagil_client.commands.inputs import UsageError, positive_float
 from hagil_client.errors import HagilRpcError, UnavailableError
 
 # one module per group of subcommands in hagil_client.commands, each with register(command)
@@ -59,7 +59,9 @@ def _common(p: argparse.ArgumentParser, suppress: bool) -> None:
     p.add_argument(
         "--json", action="store_true", default=d if suppress else False, help="machine-readable output"
     )
-    p.add_argument("--timeout", type=float, default=d if suppress else None, help="seconds per call")
+    p.add_argument(
+        "--timeout", type=positive_float, default=d if suppress else None, help="seconds per call"
+    )
     p.add_argument(
         "--token-file",
         type=Path,

@@ -117,6 +117,10 @@ def npz_classes(
     path: Path, names: Sequence[str] | None = None, limit: int | None = None
 ) -> dict[str, np.ndarray]:
     """{class: landmarks} from a dataset .npz (landmarks, labels, class_names) or a one-class .npz."""
+    import zipfile
+
+    if not zipfile.is_zipfile(path):
+        raise UsageError(f"{path} is not a .npz file (arrays saved with numpy.savez)")
     try:
         z = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
