@@ -2,8 +2,8 @@
 
 ``HagilServer`` builds one ``Observability`` next to its ModelManager: it becomes the manager's
 observer, ``start`` serves ``/metrics`` (before the gRPC port, so the port file can name both) and
-opens the recording, ``close`` flushes and stops them. With the defaults (no metrics port, Rerun
-off) it adds nothing to a call but one no-op method call.
+opens the recording, ``close`` flushes and stops them. With metrics off (``metrics_port: off``; they
+are on by default) and Rerun off, it adds nothing to a call but one no-op method call.
 """
 
 from __future__ import annotations
