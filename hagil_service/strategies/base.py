@@ -2,16 +2,19 @@
 
 A strategy declares its typed parameters (a pydantic model, so each is validated and documented)
 and overrides a few hooks: which samples to train on, the loss, what to do after a task, and how
-to score a batch at prediction time. The generic loop (Adam, lr / 3 on a 5-epoch plateau) lives
-here so every strategy trains the same way and timings compare fairly.
+to score a batch at prediction time. The generic loop (Adam, lr / 3 after 5 epochs without a
+lower loss) lives here so every strategy trains the same way and timings compare fairly. It runs
+one of two schedules: FACIL's (``train_loop`` of ``Inc_Learning_Appr``: a validation split per
+task, best-model restore on each lr drop, stop below ``lr_min``) or a plateau on the training loss.
 """
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -51,6 +54,10 @@ def softmax_np(z: np.ndarray) -> np.ndarray:
     return e / e.sum(axis=1, keepdims=True)
 
 
+SCHEDULE_DEFAULT: Literal["facil", "plateau"] = "plateau"
+"""The default schedule, chosen by the comparison in docs/RESULTS.md ('Training schedule')."""
+
+
 class StrategyParams(BaseModel):
     """Parameters every strategy has. Subclasses add their own fields."""
 
@@ -61,8 +68,22 @@ class StrategyParams(BaseModel):
     batch_size: int = Field(64, ge=1, description="mini-batch size")
     lr: float = Field(1e-3, gt=0, description="Adam learning rate (paper: 1e-3)")
     lr_factor: float = Field(3.0, gt=1, description="divide the lr by this on a loss plateau (paper: 3)")
-    lr_patience: int = Field(5, ge=1, description="epochs without improvement before the lr drops (paper: 5)")
+    lr_patience: int = Field(
+        5, ge=1, description="the lr drops after this many epochs in a row without a lower loss (paper: 5)"
+    )
     weight_decay: float = Field(0.0, ge=0, description="Adam weight decay")
+    schedule: Literal["facil", "plateau"] = Field(
+        SCHEDULE_DEFAULT,
+        description=(
+            "'facil': watch the loss on a validation split of each task, restore the best model at each "
+            "lr drop and at the end, stop once the lr falls below lr_min (FACIL's train_loop); "
+            "'plateau': watch the training loss, no restore, no early stop"
+        ),
+    )
+    val_fraction: float = Field(
+        0.1, ge=0, lt=1, description="'facil': share of each new class held out for validation (FACIL: 0.1)"
+    )
+    lr_min: float = Field(1e-4, ge=0, description="'facil': stop once the lr falls below this (FACIL: 1e-4)")
 
 
 @dataclass
@@ -79,7 +100,8 @@ class TaskContext:
     generator: torch.Generator
     rng: np.random.Generator
     progress: ProgressFn | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
+    val_x: torch.Tensor | None = None  # 'facil' schedule: the held-out part of the new samples
+    val_y: torch.Tensor | None = None
 
     @property
     def num_old(self) -> int:
@@ -92,10 +114,14 @@ class TaskContext:
 
 @dataclass
 class TrainStats:
-    epochs: int
+    epochs: int  # epochs actually run (the 'facil' schedule may stop early)
     seconds: float
-    final_loss: float
-    samples: int
+    final_loss: float  # mean training loss of the last epoch
+    samples: int  # training samples (without the validation split)
+    lrs: list[float] = field(default_factory=list)  # lr each epoch ran with
+    monitored: list[float] = field(default_factory=list)  # loss the schedule watched, per epoch
+    best_epoch: int = 0  # 1-based epoch whose weights the net ends with ('facil'), else the last
+    val_samples: int = 0
 
 
 class Strategy:
@@ -123,13 +149,20 @@ class Strategy:
         return torch.cat([ctx.x, torch.from_numpy(mx)]), torch.cat([ctx.y, torch.from_numpy(my)])
 
     def prepare_training(self, ctx: TaskContext, x: torch.Tensor, y: torch.Tensor) -> None:
-        """Runs once on the full training set before the first epoch (e.g. cache old-model outputs)."""
+        """Runs once before the first epoch (e.g. cache old-model outputs).
+
+        ``x`` is the training set, followed by the validation rows when the schedule holds some out;
+        ``loss`` gets row indices into this ``x``.
+        """
 
     def loss(
         self, ctx: TaskContext, idx: torch.Tensor, xb: torch.Tensor, yb: torch.Tensor, logits: torch.Tensor
     ) -> torch.Tensor:
         """Loss of one mini-batch; ``idx`` indexes the batch's rows in the training set."""
         return F.cross_entropy(logits, yb)
+
+    def before_step(self, ctx: TaskContext) -> None:
+        """Runs after each backward pass, before the optimiser step (e.g. mask gradients)."""
 
     def after_task(self, ctx: TaskContext) -> None:
         """Runs after training: by default, adds the new classes' exemplars to memory."""
@@ -163,44 +196,129 @@ class Strategy:
         return self.params.epochs_first if ctx.task_index == 0 else self.params.epochs_incremental
 
     def train_loop(self, ctx: TaskContext) -> TrainStats:
-        """Adam, lr divided by ``lr_factor`` after ``lr_patience`` epochs without a lower loss."""
+        """Adam; the lr is divided by ``lr_factor`` after ``lr_patience`` epochs without a lower loss.
+
+        Paper, 'Network Architecture': "decreased by a factor of 3 when the loss did not decrease
+        for 5 consecutive epochs": the drop comes after exactly ``lr_patience`` bad epochs (torch's
+        ReduceLROnPlateau waits one more). With ``schedule='facil'`` the watched loss is the
+        strategy's own loss on a validation split of the new classes, the best weights so far are
+        restored at each drop and at the end, and training stops once the lr falls below
+        ``lr_min``, as FACIL's ``Inc_Learning_Appr.train_loop`` does.
+        """
         start = time.perf_counter()
         net, p = ctx.net, self.params
+        facil = p.schedule == "facil"
+        if facil:
+            self.split_validation(ctx)
         x, y = self.training_set(ctx)
         n = x.shape[0]
+        val_x, val_y = ctx.val_x, ctx.val_y
+        has_val = facil and val_x is not None and len(val_x) > 0
         epochs = self.epochs_for(ctx)
-        self.prepare_training(ctx, x, y)
+        if has_val:
+            assert val_x is not None and val_y is not None
+            # Validation rows follow the training rows, so a strategy's cached per-row values
+            # (e.g. the old model's logits) cover both and ``loss`` works on either.
+            self.prepare_training(ctx, torch.cat([x, val_x]), torch.cat([y, val_y]))
+        else:
+            self.prepare_training(ctx, x, y)
         # The fused kernel updates all parameters in one call: about 4x less optimiser time here.
         opt = torch.optim.Adam(net.parameters(), lr=p.lr, weight_decay=p.weight_decay, fused=True)
-        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
-            opt, mode="min", factor=1.0 / p.lr_factor, patience=p.lr_patience
-        )
+        lr = p.lr
         batch = min(p.batch_size, n)
-        mean_loss = float("nan")
-        net.train()
+        stats = TrainStats(0, 0.0, float("nan"), n, val_samples=len(val_x) if has_val else 0)
+        best_loss, best_state, patience = float("inf"), None, p.lr_patience
         for epoch in range(epochs):
-            perm = torch.randperm(n, generator=ctx.generator)
-            # Fold a trailing batch of one into the previous batch: BN statistics of one are noise.
-            starts = list(range(0, n, batch))
-            if len(starts) > 1 and n - starts[-1] == 1:
-                starts.pop()
-            total = 0.0
-            for i, s in enumerate(starts):
-                e = starts[i + 1] if i + 1 < len(starts) else n
-                idx = perm[s:e]
-                xb, yb = x[idx], y[idx]
-                logits = net(xb)
-                loss = self.loss(ctx, idx, xb, yb, logits)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                total += float(loss.detach()) * len(idx)
-            mean_loss = total / n
-            sched.step(mean_loss)
+            net.train()
+            stats.lrs.append(lr)
+            stats.final_loss = self._train_epoch(ctx, opt, x, y, batch)
+            watched = self._validation_loss(ctx, n, val_x, val_y) if has_val else stats.final_loss
+            stats.monitored.append(watched)
+            stats.epochs = epoch + 1
             if ctx.progress is not None:
-                ctx.progress(epoch + 1, epochs, mean_loss)
+                ctx.progress(epoch + 1, epochs, stats.final_loss)
+            if watched < best_loss:
+                best_loss, patience, stats.best_epoch = watched, p.lr_patience, epoch + 1
+                if facil:
+                    best_state = copy.deepcopy(net.state_dict())
+                continue
+            patience -= 1
+            if patience > 0:
+                continue
+            lr /= p.lr_factor
+            if facil and lr < p.lr_min:
+                break
+            patience = p.lr_patience
+            for group in opt.param_groups:
+                group["lr"] = lr
+            if best_state is not None:
+                net.load_state_dict(best_state)
+        if best_state is not None:
+            net.load_state_dict(best_state)
+        else:
+            stats.best_epoch = stats.epochs
         net.eval()
-        return TrainStats(epochs, time.perf_counter() - start, mean_loss, n)
+        stats.seconds = time.perf_counter() - start
+        return stats
+
+    def _train_epoch(
+        self, ctx: TaskContext, opt: torch.optim.Optimizer, x: torch.Tensor, y: torch.Tensor, batch: int
+    ) -> float:
+        """One pass over shuffled mini-batches; returns the mean training loss."""
+        n = x.shape[0]
+        perm = torch.randperm(n, generator=ctx.generator)
+        # Fold a trailing batch of one into the previous batch: BN statistics of one are noise.
+        starts = list(range(0, n, batch))
+        if len(starts) > 1 and n - starts[-1] == 1:
+            starts.pop()
+        total = 0.0
+        for i, s in enumerate(starts):
+            e = starts[i + 1] if i + 1 < len(starts) else n
+            idx = perm[s:e]
+            xb, yb = x[idx], y[idx]
+            logits = ctx.net(xb)
+            loss = self.loss(ctx, idx, xb, yb, logits)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.before_step(ctx)
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        return total / n
+
+    @torch.no_grad()
+    def _validation_loss(
+        self, ctx: TaskContext, offset: int, val_x: torch.Tensor | None, val_y: torch.Tensor | None
+    ) -> float:
+        """The strategy's loss on the validation rows, in eval mode (FACIL's ``eval``)."""
+        assert val_x is not None and val_y is not None
+        ctx.net.eval()
+        idx = torch.arange(offset, offset + len(val_x))
+        return float(self.loss(ctx, idx, val_x, val_y, ctx.net(val_x)))
+
+    def split_validation(self, ctx: TaskContext) -> None:
+        """Hold out ``val_fraction`` of each new class (FACIL's per-task validation split).
+
+        ``ctx.x``, ``ctx.y`` and ``ctx.landmarks`` keep the training part, so exemplars and
+        statistics chosen after the task see only what was trained on, as in FACIL. Each class
+        keeps at least one training sample; with too few samples nothing is held out and the
+        schedule watches the training loss.
+        """
+        frac = self.params.val_fraction
+        y = ctx.y.numpy()
+        val_rows: list[np.ndarray] = []
+        for c in ctx.new_classes:
+            rows = np.flatnonzero(y == c)
+            k = min(int(np.round(len(rows) * frac)), len(rows) - 1)
+            if k > 0:
+                val_rows.append(ctx.rng.permutation(rows)[:k])
+        if not val_rows:
+            ctx.val_x = ctx.val_y = None
+            return
+        val = np.sort(np.concatenate(val_rows))
+        keep = np.ones(len(y), dtype=bool)
+        keep[val] = False
+        ctx.val_x, ctx.val_y = ctx.x[val], ctx.y[val]
+        ctx.x, ctx.y, ctx.landmarks = ctx.x[keep], ctx.y[keep], ctx.landmarks[keep]
 
     def update_memory(self, ctx: TaskContext) -> None:
         """Choose exemplars of each new class (herding on L2-normalised features, or random)."""
