@@ -32,3 +32,20 @@ def kd_distillation(new_logits: torch.Tensor, old_logits: torch.Tensor, temperat
     log_p = F.log_softmax(new_logits[:, :num_old] / temperature, dim=1)
     q = F.softmax(old_logits / temperature, dim=1)
     return F.kl_div(log_p, q, reduction="batchmean") * temperature**2
+
+
+def facil_distillation(
+    new_logits: torch.Tensor, old_logits: torch.Tensor, temperature: float, eps: float = 1e-5
+) -> torch.Tensor:
+    """FACIL's LwF term (``Appr.cross_entropy`` with ``exp=1/T``): no T² factor.
+
+    Cross-entropy between the old model's softened outputs and the new model's, whose
+    probabilities are smoothed by ``eps / C`` and renormalised before the log, as FACIL does.
+    softmax(z)^(1/T), renormalised, is softmax(z / T).
+    """
+    num_old = old_logits.shape[1]
+    out = F.softmax(new_logits[:, :num_old] / temperature, dim=1)
+    tar = F.softmax(old_logits / temperature, dim=1)
+    out = out + eps / num_old
+    out = out / out.sum(dim=1, keepdim=True)
+    return -(tar * out.log()).sum(dim=1).mean()

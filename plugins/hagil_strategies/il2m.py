@@ -3,22 +3,33 @@
 When a class is first learned, the mean score of its true class and the model's mean top score
 on that task are stored. Later models are biased towards new classes; when the top prediction is
 a new class, each old class's score is scaled by (score when it was learned / score now) x
-(confidence now / confidence then). Scores are softmax probabilities (FACIL uses raw logits, whose
-signs make the ratios ill-defined).
+(confidence now / confidence then) (Belouadah & Popescu 2019, Eq. 1).
+
+``scores="logits"`` computes the statistics and rectifies on raw logits, as FACIL's
+``src/approach/il2m.py`` does (the ratios then carry the logits' signs); ``"softmax"`` on
+softmax probabilities, where every ratio is positive. Either way the rectified scores are
+returned as probabilities (a softmax of rectified logits keeps FACIL's ranking).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import torch
+from pydantic import Field
 
 from hagil_service.nn import HagilNet
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
 
+IL2M_SCORES_DEFAULT: Literal["logits", "softmax"] = "softmax"
+"""Chosen by the comparison in docs/RESULTS.md ('IL2M on logits or softmax')."""
+
 
 class IL2MParams(StrategyParams):
-    pass
+    scores: Literal["logits", "softmax"] = Field(
+        IL2M_SCORES_DEFAULT,
+        description="what the statistics and the rectification use: raw logits (FACIL) or softmax",
+    )
 
 
 class IL2M(Strategy):
@@ -26,6 +37,7 @@ class IL2M(Strategy):
 
     name = "il2m"
     Params = IL2MParams
+    params: IL2MParams
 
     def __init__(self, params: IL2MParams | None = None) -> None:
         super().__init__(params)
@@ -39,7 +51,7 @@ class IL2M(Strategy):
     def after_task(self, ctx: TaskContext) -> None:
         ctx.net.eval()
         x, y = self.training_set(ctx)
-        probs = torch.softmax(ctx.net(x), dim=1)
+        probs = self._raw_scores(ctx.net, x)
         true = probs.gather(1, y[:, None]).squeeze(1)
         c_total = ctx.num_classes
         sums = torch.zeros(c_total).index_add_(0, y, true)
@@ -60,19 +72,29 @@ class IL2M(Strategy):
         self.num_old = ctx.num_old
         self.update_memory(ctx)
 
+    def _raw_scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
+        logits = net(x)
+        return logits if self.params.scores == "logits" else torch.softmax(logits, dim=1)
+
     @torch.no_grad()
     def scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
-        probs = torch.softmax(net(x), dim=1)
+        raw = self._raw_scores(net, x)
+        logits_mode = self.params.scores == "logits"
         k = self.num_old
         if k == 0 or not self.confidence:
-            return probs
+            return torch.softmax(raw, dim=1) if logits_mode else raw
         conf = torch.tensor(self.confidence)
-        factor = (self.init_means[:k] / self.current_means[:k].clamp_min(1e-8)) * (
-            conf[-1] / conf[self.class_task[:k]].clamp_min(1e-8)
-        )
-        rectify = probs.argmax(dim=1) >= k
-        out = probs.clone()
-        out[rectify, :k] = probs[rectify, :k] * factor
+        if logits_mode:  # FACIL divides as is
+            factor = (self.init_means[:k] / self.current_means[:k]) * (conf[-1] / conf[self.class_task[:k]])
+        else:
+            factor = (self.init_means[:k] / self.current_means[:k].clamp_min(1e-8)) * (
+                conf[-1] / conf[self.class_task[:k]].clamp_min(1e-8)
+            )
+        rectify = raw.argmax(dim=1) >= k
+        out = raw.clone()
+        out[rectify, :k] = raw[rectify, :k] * factor
+        if logits_mode:
+            return torch.softmax(out, dim=1)
         return out / out.sum(dim=1, keepdim=True)
 
     def state_dict(self) -> dict[str, Any]:

@@ -1,29 +1,49 @@
-"""Joint training: keep every sample seen and retrain on all of them (the upper bound)."""
+"""Joint training: keep every sample seen and retrain on all of them (the upper bound).
+
+By default each task continues from the previous weights on all data seen so far, as FACIL's
+``src/approach/joint.py`` does. ``from_scratch=True`` re-initialises the network and trains it for
+``epochs_first`` epochs on everything seen, which is what "retraining" usually means and what
+Avalanche's JointTraining does at the end; docs/RESULTS.md reports both bounds.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
 import torch
+from pydantic import Field
 
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
 
 
 class JointParams(StrategyParams):
-    pass
+    from_scratch: bool = Field(
+        False, description="re-initialise and train epochs_first epochs each task (off: continue, FACIL)"
+    )
 
 
 class Joint(Strategy):
-    """Continues from the previous weights on all data seen so far, as FACIL's joint does."""
+    """Trains on all data seen so far: from the previous weights (FACIL) or from scratch."""
 
     name = "joint"
     Params = JointParams
+    params: JointParams
     uses_memory = False
 
     def __init__(self, params: JointParams | None = None) -> None:
         super().__init__(params)
         self.seen_x = torch.zeros(0)
         self.seen_y = torch.zeros(0, dtype=torch.long)
+
+    def before_task(self, ctx: TaskContext) -> None:
+        if self.params.from_scratch and ctx.task_index > 0:
+            for module in ctx.net.modules():  # seeded by the learner, so reproducible
+                reset = getattr(module, "reset_parameters", None)
+                if callable(reset):
+                    reset()
+
+    def epochs_for(self, ctx: TaskContext) -> int:
+        return self.params.epochs_first if self.params.from_scratch else super().epochs_for(ctx)
 
     def training_set(self, ctx: TaskContext) -> tuple[torch.Tensor, torch.Tensor]:
         if self.seen_x.numel() == 0:
