@@ -10,7 +10,7 @@ import copy
 import io
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -232,6 +232,7 @@ class IncrementalLearner:
             "net": self.net.state_dict(),
             "memory": _to_storable(self.memory.state_dict()),
             "strategy": _to_storable(self.strategy.state_dict()),
+            "reports": [asdict(r) for r in self.reports],  # what each task cost, for the history
         }
 
     @classmethod
@@ -247,6 +248,7 @@ class IncrementalLearner:
         learner.net.eval()
         learner.memory = ExemplarMemory.from_state_dict(_to_numpy(state["memory"]))
         learner.strategy.load_state_dict(state["strategy"])
+        learner.reports = [TaskReport(**r) for r in state.get("reports", [])]  # absent in older states
         return learner
 
     def to_bytes(self) -> bytes:
