@@ -106,7 +106,8 @@ def test_cli_experiment_writes_the_documented_json(tmp_path, strategy):
         assert key in report
     assert report["strategy"] == strategy and report["runs"] == 2 and report["num_classes"] == 6
     assert len(report["accuracy_per_task"]["mean"]) == 5
-    assert 0 <= report["final_accuracy"]["mean"] <= 100
+    finals = [np.nanmean(np.array(r["acc_matrix"], dtype=float)[-1]) for r in report["per_run"]]
+    assert report["final_accuracy"]["mean"] == pytest.approx(np.mean(finals))  # A_T, mean over runs
     assert np.isfinite(report["incremental_train_seconds"]["median"])
     assert "final accuracy" in proc.stdout
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ from hagil_service.reproduce.runner import (
     result_to_json,
     run_variants,
 )
+from hagil_service.strategies.base import SCHEDULE_DEFAULT
 
 from helpers_core import SHARED, synthetic_gestures
 
@@ -68,21 +68,32 @@ def test_every_experiment_writes_json_markdown_and_figures(quick):
 
 def test_ablation_has_every_row_with_joint_well_above_chance_and_icarl_near_it(quick):
     r = rows(quick, "ablation")
+    other = "plateau" if SCHEDULE_DEFAULT == "facil" else "facil"
     assert list(r) == [
         "Joint",
+        "Joint (from scratch)",
         "HAGIL",
+        f"HAGIL ({other} schedule)",
         "iCaRL -kdl",
         "iCaRL -kdl-NEM",
         "iCaRL -NEM",
         "iCaRL Raw",
+        "IL2M (logits)",
+        "IL2M (softmax)",
         "LwF",
         "LwF (FACIL)",
     ]
     for res in r.values():
         assert res["num_classes"] == 6 and res["num_tasks"] == 5 and res["runs"] == 2
         assert len(res["accuracy_per_task"]["mean"]) == 5 and len(res["per_run_final_accuracy"]) == 2
-        assert 0 <= res["final_accuracy"]["mean"] <= 100
+        # the headline is the mean of the runs it summarises
+        assert res["final_accuracy"]["mean"] == pytest.approx(np.mean(res["per_run_final_accuracy"]))
+        assert res["accuracy_per_task"]["mean"][-1] == pytest.approx(res["final_accuracy"]["mean"])
         assert "subjects" in res["split"]
+    params = {k: r[k]["config"]["learner"]["strategy_params"] for k in r}
+    assert params["LwF (FACIL)"]["mode"] == "facil" and params["IL2M (logits)"]["scores"] == "logits"
+    assert params["Joint (from scratch)"]["from_scratch"] is True
+    assert params[f"HAGIL ({other} schedule)"]["schedule"] == other
     joint = r["Joint"]["final_accuracy"]["mean"]
     assert joint > 50  # chance is 16.7 % on 6 classes
     assert r["HAGIL"]["final_accuracy"]["mean"] > joint - 15
@@ -99,7 +110,9 @@ def test_static_tables_cover_each_row_and_beat_chance(quick):
             assert res["num_tasks"] == (5 if incremental else 1), label  # else all classes in one task
             assert res["final_accuracy"]["mean"] > 30, label
     md = (quick / "features.md").read_text()
-    assert "98.57 ± 0.48" in md  # the paper's number sits beside ours
+    for label, res in rows(quick, "features").items():  # each row shows what this run measured
+        line = next(row for row in md.splitlines() if row.startswith(f"| {label} "))
+        assert pm(res["final_accuracy"]) in line, label
 
 
 def test_figure_experiments_have_one_curve_per_setting(quick):
@@ -122,7 +135,8 @@ def test_timing_measures_every_step(quick):
     lr, inf = m["learning"], m["inference"]
     assert lr["joint_samples"] > lr["hagil_samples"] > 0
     assert lr["joint_s"] > 0 and lr["hagil_s"] > 0
-    assert 0 < inf["features_us"] < 5000 and 0 < inf["inference_us"] < 50_000
+    # how fast is a benchmark's question (`hagil bench core`); here: each step was measured
+    assert inf["features_us"] > 0 and inf["inference_us"] == inf[f"inference_{inf['inference_path']}_us"]
     assert inf["feature_size"] == 670
     mp = m["mediapipe"]
     if "error" not in mp:  # the backend is optional: the row then says why it is missing
@@ -131,9 +145,8 @@ def test_timing_measures_every_step(quick):
 
 def test_resume_reuses_finished_configurations(quick):
     before = json.loads((quick / "features.json").read_text())
-    t = time.perf_counter()
     res = run_suite(Settings.make(quick=True), only=["features"], out=quick, resume=True, show_progress=False)
-    assert time.perf_counter() - t < 30  # nothing trained again
+    assert res.summary["runs_made"] == 0  # nothing trained again
     after = json.loads((quick / "features.json").read_text())
     assert [r["result"]["final_accuracy"] for r in after["rows"]] == [
         r["result"]["final_accuracy"] for r in before["rows"]

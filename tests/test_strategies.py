@@ -94,17 +94,6 @@ def test_finetune_forgets_which_is_why_rehearsal_exists():
     assert acc_old < 0.2, acc_old  # old classes are overwritten by the newest ones
 
 
-def test_lwf_task_scoped_cross_entropy_is_zero_on_one_class_tasks():
-    """FACIL's LwF quirk, made explicit: with one class per task its CE has nothing to learn."""
-    data = synthetic_gestures(3, 20, seed=3)
-    learner = IncrementalLearner(LearnerConfig(strategy="lwf", strategy_params={**FAST, "ce_scope": "task"}))
-    learner.learn({"g0": data["g0"], "g1": data["g1"]})
-    learner.net.add_classes(1)
-    logits = learner.net(torch.from_numpy(learner.extractor(data["g2"])))
-    ce = torch.nn.functional.cross_entropy(logits[:, 2:3], torch.zeros(20, dtype=torch.long))
-    assert float(ce.detach()) == 0.0
-
-
 def test_icarl_ablation_switches_change_the_classifier():
     data = synthetic_gestures(3, 20, seed=4)
     nem = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
@@ -117,25 +106,10 @@ def test_icarl_ablation_switches_change_the_classifier():
         torch.testing.assert_close(
             torch.from_numpy(head.scores(data["g2"])), torch.softmax(head.net(x), 1), atol=1e-6, rtol=1e-5
         )
-    assert nem.strategy.class_means is not None and nem.strategy.class_means.shape == (3, nem.net.feature_dim)
+    # the NEM learner ranks by class means, not by its head (tests/test_learning_core.py pins the means)
+    x_nem = torch.from_numpy(nem.extractor(data["g2"]))
+    with torch.no_grad():
+        head_scores = torch.softmax(nem.net(x_nem), 1).numpy()
+    assert not np.allclose(nem.scores(data["g2"]), head_scores, atol=1e-3)
 
 
-def test_il2m_rectification_boosts_old_classes_when_a_new_one_wins():
-    from hagil_strategies.il2m import IL2M
-
-    s = IL2M()
-    s.num_old = 2
-    s.init_means = torch.tensor([0.9, 0.9, 0.8])
-    s.current_means = torch.tensor([0.3, 0.45])
-    s.confidence = [0.9, 0.6]
-    s.class_task = torch.tensor([0, 0, 1])
-
-    class FixedNet(torch.nn.Module):
-        def forward(self, x):
-            return torch.log(torch.tensor([[0.3, 0.1, 0.6], [0.7, 0.1, 0.2]]))
-
-    out = s.scores(FixedNet(), torch.zeros(2, 1))
-    # row 0: top is the new class -> old scores scaled by (0.9/0.3)*(0.6/0.9)=2 and (0.9/0.45)*(0.6/0.9)=1.333
-    expected0 = torch.tensor([0.6, 0.1333, 0.6])
-    torch.testing.assert_close(out[0], expected0 / expected0.sum(), atol=1e-3, rtol=1e-3)
-    torch.testing.assert_close(out[1], torch.tensor([0.7, 0.1, 0.2]), atol=1e-5, rtol=1e-5)

@@ -1,4 +1,9 @@
-"""Strategy ablation: Joint, HAGIL, iCaRL without distillation / NEM, with Raw features, and LwF."""
+"""Strategy ablation: Joint, HAGIL, iCaRL without distillation / NEM, with Raw features, and LwF.
+
+Beside the paper's rows, the modes docs/RESULTS.md compares: Joint from scratch (the usual meaning
+of retraining), HAGIL under the other lr schedule, IL2M on logits (FACIL) and on softmax, and LwF
+as FACIL runs it.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +20,9 @@ from hagil_service.reproduce.base import (
 )
 from hagil_service.reproduce.common import final_headline, incremental_rows, write_outputs
 from hagil_service.reproduce.report import accuracy_per_task_figure
+from hagil_service.strategies.base import SCHEDULE_DEFAULT
+
+OTHER_SCHEDULE = "plateau" if SCHEDULE_DEFAULT == "facil" else "facil"
 
 
 class Ablation(Experiment):
@@ -24,8 +32,15 @@ class Ablation(Experiment):
 
     def variants(self, s: Settings, info: dict[str, DatasetInfo]) -> list[Variant]:
         rows = [
-            ("Joint", learner("joint"), "94.29 ± 4.48", ""),
-            ("HAGIL", learner("icarl"), "93.04 ± 5.25", ""),
+            ("Joint", learner("joint"), "94.29 ± 4.48", "continues from the previous weights"),
+            ("Joint (from scratch)", learner("joint", params={"from_scratch": True}), None, "retrained"),
+            ("HAGIL", learner("icarl"), "93.04 ± 5.25", f"{SCHEDULE_DEFAULT} schedule"),
+            (
+                f"HAGIL ({OTHER_SCHEDULE} schedule)",
+                learner("icarl", params={"schedule": OTHER_SCHEDULE}),
+                None,
+                "the other lr schedule",
+            ),
             ("iCaRL -kdl", learner("icarl", params={"distillation": False}), "92.52 ± 4.85", ""),
             (
                 "iCaRL -kdl-NEM",
@@ -35,12 +50,14 @@ class Ablation(Experiment):
             ),
             ("iCaRL -NEM", learner("icarl", params={"nem": False}), None, "not in the paper"),
             ("iCaRL Raw", learner("icarl", features="Raw"), "86.05 ± 7.04", ""),
+            ("IL2M (logits)", learner("il2m", params={"scores": "logits"}), None, "as FACIL"),
+            ("IL2M (softmax)", learner("il2m", params={"scores": "softmax"}), None, ""),
             ("LwF", learner("lwf", params={"ce_scope": "all"}), "16.09 ± 19.59", "CE over all classes"),
             (
                 "LwF (FACIL)",
-                learner("lwf", params={"ce_scope": "task"}),
+                learner("lwf", params={"mode": "facil"}),
                 "16.09 ± 19.59",
-                "CE over the task's head",
+                "task-head CE, no T², old head rows frozen",
             ),
         ]
         return [

@@ -53,6 +53,8 @@ def estimated_cost(v: Variant, split: Split) -> float:
     e_first, e_inc = float(params.get("epochs_first", 50)), float(params.get("epochs_incremental", 15))
     cost = cfg.first_classes * per_class * e_first
     exemplars = cfg.learner.memory.per_class or 5
+    if params.get("from_scratch") in (True, "true", "True", "1"):
+        e_inc = e_first  # Joint from scratch trains each task like the first
     for seen in range(cfg.first_classes + cfg.classes_per_task, total + 1, cfg.classes_per_task):
         if cfg.learner.strategy == "joint":
             cost += seen * per_class * e_inc
