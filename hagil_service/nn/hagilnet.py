@@ -130,9 +130,3 @@ class HagilNet(nn.Module):
         if self.head is None:
             raise RuntimeError("HagilNet has no classes yet")
         return self.head(self.features(x))
-
-    def forward_with_features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        if self.head is None:
-            raise RuntimeError("HagilNet has no classes yet")
-        f = self.body(x)
-        return self.head(f), f

@@ -1,10 +1,9 @@
 """Continual-learning strategies: one small base class, plugins found by entry point."""
 
 from hagil_service.strategies.base import Strategy, StrategyParams, TaskContext, TrainStats
-from hagil_service.strategies.registry import STRATEGY_GROUP, available_strategies, load_strategy
+from hagil_service.strategies.registry import available_strategies, load_strategy
 
 __all__ = [
-    "STRATEGY_GROUP",
     "Strategy",
     "StrategyParams",
     "TaskContext",
