@@ -41,9 +41,6 @@ FORBIDDEN = {
     grpc.StatusCode.UNIMPLEMENTED,
 }
 MUTATING = {"AddClass", "Rollback"}
-SENT: Counter[str] = Counter()
-STATUSES: Counter[str] = Counter()
-T0 = [0.0]
 LIMITS = {
     "max_message_bytes": 4 * 1024 * 1024,
     "max_classes_per_model": 6,
@@ -76,6 +73,9 @@ class Target:
         self.methods = pb.DESCRIPTOR.services_by_name["GestureService"].methods_by_name
         self.probe: np.ndarray = np.zeros(0)  # hands asked before and after the fuzzing
         self.pinned: Any = None  # what anchor v1 answered to them before
+        self.sent: Counter[str] = Counter()  # requests per RPC, over the module's fuzz tests
+        self.statuses: Counter[str] = Counter()  # answers per status code
+        self.started = time.perf_counter()
 
     def snapshot(self) -> tuple:
         reg = self.srv.manager.registry
@@ -100,8 +100,8 @@ class Target:
         except grpc.RpcError as exc:
             code, details = exc.code(), exc.details() or ""
         assert len(details) <= 1000, f"{method}: a {len(details)}-character status message"
-        SENT[method] += 1
-        STATUSES[code.name] += 1
+        self.sent[method] += 1
+        self.statuses[code.name] += 1
         assert code not in FORBIDDEN, f"{method} -> {code.name}: {details}\nrequest: {str(request)[:2000]}"
         after = self.snapshot()
         if code != grpc.StatusCode.OK or method not in MUTATING:
@@ -119,7 +119,6 @@ def target(tmp_path_factory):
             client.add_class({"c": hands("c")}, model_id="anchor")
             probe = np.concatenate([hands(c, 4, seed=99) for c in "abc"])
             pinned = client.predict(landmarks=probe, model_id="anchor", version=1, top_k=2)
-        T0[0] = time.perf_counter()
         target = Target(srv)
         target.probe, target.pinned = probe, pinned
         yield target
@@ -359,10 +358,11 @@ def test_fuzz_raw_bytes(target, case):
 
 def test_after_fuzzing(target):
     """At least 5,000 requests across every RPC, and the server still answers Predict correctly."""
-    total = sum(SENT.values())
-    elapsed = time.perf_counter() - T0[0]
-    print(f"\nfuzz: {total} requests in {elapsed:.0f} s; by RPC {dict(SENT)}; by status {dict(STATUSES)}")
-    assert set(SENT) == set(pb.DESCRIPTOR.services_by_name["GestureService"].methods_by_name)
+    sent, statuses = target.sent, target.statuses  # the module's target fixture owns the counters
+    total = sum(sent.values())
+    elapsed = time.perf_counter() - target.started
+    print(f"\nfuzz: {total} requests in {elapsed:.0f} s; by RPC {dict(sent)}; by status {dict(statuses)}")
+    assert set(sent) == set(pb.DESCRIPTOR.services_by_name["GestureService"].methods_by_name)
     assert total >= 5000 * min(SCALE, 1.0)
     with HagilClient(f"127.0.0.1:{target.srv.port}", retry=NO_RETRY, timeout=60) as client:
         assert client.health() == "SERVING"
