@@ -11,6 +11,8 @@ on the exact padded array the backend hands MediaPipe, (c) the same bare call on
 (it misses ~28% of these tight crops, so it is cheaper but not the same work). The backend's own
 overhead is (a) against (b). Throughput runs `extract` end to end (process start included) with 1
 and with N workers on the same files.
+
+    hagil bench backend --retry-sizes 0,100,64 --retry-only   # what the no-hand retries buy and cost
 """
 
 from __future__ import annotations
@@ -26,7 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from hagil_service.bench.detection_retry import retry_figures
 from hagil_service.cli.extract import parse_backend_params, positive_int
+from hagil_service.errors import InvalidInputError
 from hagil_service.landmarks import apply_transform, decode_image, load_backend
 from hagil_service.landmarks.extract import ImageSet, extract_images, scan_image_dir
 
@@ -49,6 +53,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--throughput-images", type=int, default=0, help="photos per extract run (0: all)")
     p.add_argument("--workers", type=positive_int, default=2, help="workers of the parallel extract run")
     p.add_argument("--skip-throughput", action="store_true", help="only detection rate, agreement, latency")
+    p.add_argument(
+        "--retry-sizes",
+        default="",
+        metavar="N,N",
+        help="also measure the retries on the photos downscaled to NxN (0: as they are), e.g. 100,64",
+    )
+    p.add_argument("--retry-images", type=int, default=0, help="photos per retry size (0: all)")
+    p.add_argument("--retry-only", action="store_true", help="only the --retry-sizes figures")
     p.add_argument("--json", type=Path, default=None, help="also write the figures here")
 
 
@@ -133,14 +145,32 @@ def _agreement(result_arrays: dict[str, np.ndarray], reference: Path) -> dict[st
     }
 
 
+def _retry_sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise InvalidInputError(f"--retry-sizes expects integers like 100,64, got {text!r}") from None
+    if any(s < 0 for s in sizes):
+        raise InvalidInputError(f"--retry-sizes must be >= 0, got {text!r}")
+    return sizes
+
+
 def run(args: argparse.Namespace) -> int:
     params = parse_backend_params(args.param)
     images = scan_image_dir(args.images)
+    sizes = _retry_sizes(args.retry_sizes)
     out: dict[str, Any] = {
         "images": str(args.images),
         "cpus": os.cpu_count(),
         "load_avg_start": os.getloadavg()[0],
     }
+    if sizes:
+        files = [images.root / images.files[i] for i in _spread(len(images), args.retry_images)]
+        for size in sizes:
+            print(f"retries on {size or 'original'} px photos ...", file=sys.stderr, flush=True)
+            out[f"retry_{size or 'original'}"] = retry_figures(files, size, params)
+    if args.retry_only:
+        return _report(args, out)
     sample = images.subset(_spread(len(images), args.throughput_images))
     print(f"extract, 1 worker, {len(sample)} photos ...", file=sys.stderr, flush=True)
     one = extract_images(sample, "mediapipe", params, workers=1)
@@ -169,9 +199,18 @@ def run(args: argparse.Namespace) -> int:
         )
     print("latency ...", file=sys.stderr, flush=True)
     out.update(_latency(images, _spread(len(images), args.latency_images), params))
+    return _report(args, out)
+
+
+def _report(args: argparse.Namespace, out: dict[str, Any]) -> int:
     out["load_avg_end"] = os.getloadavg()[0]
-    width = max(len(k) for k in out)
-    for key, value in out.items():
+    flat = {
+        (f"{k}.{kk}" if isinstance(v, dict) else k): vv
+        for k, v in out.items()
+        for kk, vv in (v.items() if isinstance(v, dict) else [(k, v)])
+    }
+    width = max(len(k) for k in flat)
+    for key, value in flat.items():
         shown = f"{value:.4g}" if isinstance(value, float) else value
         print(f"{key:<{width}}  {shown}")
     if args.json:
