@@ -124,12 +124,12 @@ class MediaPipeParams(BackendParams):
     )
     retries: list[DetectAttempt] = Field(
         default_factory=lambda: [
-            DetectAttempt(padding=0.25, min_size=192),
-            DetectAttempt(padding=1.0, min_size=128),
+            DetectAttempt(padding=1.5, min_size=192),
+            DetectAttempt(padding=1.0, min_size=192),
         ],
         max_length=MAX_RETRIES,
         description="when no hand is found, try again at these 'padding:min_size' settings in order, "
-        "stopping at the first hit (e.g. '0.25:192,1.0:128'; '' = never); "
+        "stopping at the first hit (e.g. '1.5:192,1.0:192'; '' = never); "
         "a photo found at the first attempt costs nothing more",
     )
     max_instances: int = Field(
