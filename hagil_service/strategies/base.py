@@ -226,7 +226,9 @@ class Strategy:
         opt = torch.optim.Adam(net.parameters(), lr=p.lr, weight_decay=p.weight_decay, fused=True)
         lr = p.lr
         batch = min(p.batch_size, n)
-        stats = TrainStats(0, 0.0, float("nan"), n, val_samples=len(val_x) if has_val else 0)
+        stats = TrainStats(
+            0, 0.0, float("nan"), n, val_samples=len(val_x) if val_x is not None and has_val else 0
+        )
         best_loss, best_state, patience = float("inf"), None, p.lr_patience
         for epoch in range(epochs):
             net.train()
