@@ -22,11 +22,16 @@ from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, In
 from hagil_service.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec, validate_landmarks
 from hagil_service.memory import ExemplarMemory, MemoryConfig
 from hagil_service.nn import HagilNet, NetConfig
+from hagil_service.openset import OpenSetCalibration, calibrate, knownness
+from hagil_service.openset.calibration import MIN_HELD_OUT
+from hagil_service.openset.scores import l2_normalize
 from hagil_service.strategies import TaskContext
-from hagil_service.strategies.base import ProgressFn
+from hagil_service.strategies.base import ProgressFn, mlp_np
 from hagil_service.strategies.registry import load_strategy
 
 STATE_FORMAT = 1
+OpenScorer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""Input features (N x D) -> (class scores N x C, known-ness N)."""
 
 
 class LearnerConfig(BaseModel):
@@ -60,6 +65,14 @@ class Prediction:
     labels: np.ndarray  # N class indices
     names: list[str]
     scores: np.ndarray  # N x C, rows sum to 1
+    knownness: np.ndarray | None = None  # N, higher = more like the taught classes
+    threshold: float | None = None  # knownness below it is "unknown"; None = open set off
+
+    @property
+    def unknown(self) -> np.ndarray:
+        if self.knownness is None or self.threshold is None:
+            return np.zeros(len(self.labels), dtype=bool)
+        return self.knownness < self.threshold
 
 
 def _to_storable(obj: Any) -> Any:
@@ -100,6 +113,10 @@ class IncrementalLearner:
         self.tasks: list[list[str]] = []
         self.reports: list[TaskReport] = []
         self._scorer: Callable[[np.ndarray], np.ndarray] | None = None  # built lazily, reset on change
+        self._open_scorer: OpenScorer | None = None
+        self.solo: np.ndarray | None = None
+        """Landmarks of the only class of a one-class model: a detector, trained on at the next task."""
+        self.open_set: OpenSetCalibration | None = None
 
     # ----- learning ------------------------------------------------------------------------------
     @property
@@ -122,23 +139,60 @@ class IncrementalLearner:
         arrays = {n: validate_landmarks(samples[n], self.feature_spec.dims) for n in names}
         if self.num_classes == 0 and sum(len(a) for a in arrays.values()) < 2:
             raise InvalidInputError("the first task needs at least two samples")
+        if self.solo is not None and self.solo.shape[2] != next(iter(arrays.values())).shape[2]:
+            arrays = {n: a[:, :, : min(a.shape[2], self.solo.shape[2])] for n, a in arrays.items()}
         dims = {a.shape[2] for a in arrays.values()}
         if len(dims) > 1:
             arrays = {n: a[:, :, : min(dims)] for n, a in arrays.items()}
 
         snapshot = self._snapshot()
-        self._scorer = None
+        self._reset_scorers()
         try:
+            if self.num_classes == 0 and len(names) == 1:
+                return self._learn_solo(names[0], arrays[names[0]], start)
             return self._learn(names, arrays, progress, start)
         except BaseException:
             self._restore(snapshot)
             raise
         finally:
-            self._scorer = None
+            self._reset_scorers()
+
+    def _reset_scorers(self) -> None:
+        self._scorer = None
+        self._open_scorer = None
+        self.open_set = None  # a changed model needs a new threshold (``calibrate_open_set``)
+
+    def _learn_solo(self, name: str, landmarks: np.ndarray, start: float) -> TaskReport:
+        """A one-class model: a detector from the class's own samples, no training.
+
+        Cross-entropy over one logit is 0, so training would leave the body at its random start.
+        The model keeps the samples instead and answers with the cosine of a hand's input features
+        to their mean (see ``_solo_knownness``); the next task trains on them as its first task.
+        """
+        self.solo = landmarks.copy()
+        self.class_names.append(name)
+        self.tasks.append([name])
+        report = TaskReport(
+            len(self.tasks) - 1, [name], len(landmarks), 0, 0.0, time.perf_counter() - start, 0.0
+        )
+        self.reports.append(report)
+        return report
+
+    @property
+    def is_one_class(self) -> bool:
+        return self.solo is not None
 
     def _learn(
         self, names: list[str], arrays: dict[str, np.ndarray], progress: ProgressFn | None, start: float
     ) -> TaskReport:
+        if self.solo is not None:
+            # The first trained task: the one-class model's samples join the new ones, and the
+            # strategy sees task 0 (epochs_first, nothing to distil from an untrained network).
+            solo_name = self.class_names.pop()
+            self.tasks.pop()
+            names = [solo_name, *names]
+            arrays = {solo_name: self.solo[:, :, : next(iter(arrays.values())).shape[2]], **arrays}
+            self.solo = None
         first = self.num_classes
         new_idx = list(range(first, first + len(names)))
         lms = np.concatenate([arrays[n] for n in names])
@@ -187,20 +241,105 @@ class IncrementalLearner:
         """N x C class scores for a batch of hands (or one hand, 21 x D)."""
         if self.num_classes == 0:
             raise FailedPreconditionError("the model has not learned any class yet")
+        if self.solo is not None:
+            return self._scores_and_knownness(landmarks)[0]
         x = self.extractor(landmarks)
         scorer = self._scorer
         if scorer is None:
             scorer = self._scorer = self.strategy.numpy_scorer(self.net) or self._torch_scorer
         return scorer(x)
 
+    def _scores_and_knownness(self, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.num_classes == 0:
+            raise FailedPreconditionError("the model has not learned any class yet")
+        scorer = self._open_scorer
+        if scorer is None:
+            scorer = self._open_scorer = self._build_open_scorer()
+        return scorer(self.extractor(landmarks))
+
+    def _build_open_scorer(self) -> OpenScorer:
+        """Class scores and known-ness from ONE pass over the body where the strategy allows it."""
+        if self.solo is not None:
+            mean = l2_normalize(self.extractor(self.solo).mean(axis=0, keepdims=True))[0]
+
+            def solo(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                return np.ones((len(x), 1), np.float32), l2_normalize(x) @ mean
+
+            return solo
+        kind, state = self.strategy.open_set_fit(self.net, self.memory)
+        body, head = self.net.numpy_layers()
+        assert head is not None
+        tail = self.strategy.numpy_feature_scorer(self.net)
+        if tail is not None:
+
+            def fused(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                f = mlp_np(x, body)
+                z = f @ head[0] + head[1] if kind in ("msp", "energy") else None
+                return tail(f), knownness(kind, state, f, z)
+
+            return fused
+        class_scores = self.strategy.numpy_scorer(self.net) or self._torch_scorer
+
+        def two_pass(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            f = mlp_np(x, body)
+            return class_scores(x), knownness(kind, state, f, f @ head[0] + head[1])
+
+        return two_pass
+
+    def knownness(self, landmarks: np.ndarray) -> np.ndarray:
+        """N known-ness scores (higher = more like the taught classes); see ``hagil_service.openset``."""
+        return self._scores_and_knownness(landmarks)[1]
+
+    def calibrate_open_set(
+        self, held_out: Mapping[str, np.ndarray], target_tpr: float = 0.95
+    ) -> OpenSetCalibration:
+        """Fit the unknown threshold on held-out hands of known classes (see openset.calibration).
+
+        Fewer than ``MIN_HELD_OUT`` held-out hands, and it uses what the model keeps (exemplars, or
+        a one-class model's samples) instead: those are training samples, so their known-ness is
+        optimistic; the threshold is then widened by spread 2 whatever the model.
+        """
+        rows = [
+            validate_landmarks(a, self.feature_spec.dims)
+            for n, a in held_out.items()
+            if n in self.class_names
+        ]
+        rows = [r for r in rows if len(r)]
+        source = "held-out"
+        lms = np.concatenate(rows) if rows else np.zeros((0, 21, self.feature_spec.dims), np.float32)
+        if len(lms) < MIN_HELD_OUT:
+            source = "training"
+            lms = self.solo if self.solo is not None else self.memory_landmarks()
+        kind = (
+            "cosine-input" if self.solo is not None else self.strategy.open_set_fit(self.net, self.memory)[0]
+        )
+        spread = 2.0 if (self.solo is not None or source == "training") else 1.0
+        scores = self.knownness(lms[:, :, : self.feature_spec.dims]) if len(lms) else np.zeros(0)
+        self.open_set = calibrate(kind, scores, target_tpr, spread, source)
+        return self.open_set
+
+    def memory_landmarks(self) -> np.ndarray:
+        parts = [self.memory.landmarks[c] for c in self.memory.classes if c in self.memory.landmarks]
+        return np.concatenate(parts) if parts else np.zeros((0, 21, self.feature_spec.dims), np.float32)
+
     def _torch_scorer(self, x: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             return self.strategy.scores(self.net, torch.from_numpy(x)).numpy()
 
-    def predict(self, landmarks: np.ndarray) -> Prediction:
-        s = self.scores(landmarks)
+    def predict(
+        self, landmarks: np.ndarray, open_set: bool = False, threshold: float | None = None
+    ) -> Prediction:
+        """Best class per hand; with ``open_set`` also the known-ness and the threshold to use
+        (``threshold``, else the calibrated one, else None: nothing is called unknown)."""
+        if not open_set:
+            s = self.scores(landmarks)
+            labels = s.argmax(axis=1)
+            return Prediction(labels=labels, names=[self.class_names[i] for i in labels], scores=s)
+        s, known = self._scores_and_knownness(landmarks)
         labels = s.argmax(axis=1)
-        return Prediction(labels=labels, names=[self.class_names[i] for i in labels], scores=s)
+        if threshold is None and self.open_set is not None:
+            threshold = self.open_set.threshold
+        return Prediction(labels, [self.class_names[i] for i in labels], s, known, threshold)
 
     # ----- state ---------------------------------------------------------------------------------
     def _snapshot(self) -> dict[str, Any]:
@@ -211,16 +350,20 @@ class IncrementalLearner:
             "class_names": list(self.class_names),
             "tasks": copy.deepcopy(self.tasks),
             "reports": list(self.reports),
+            "solo": self.solo,
+            "open_set": self.open_set,
         }
 
     def _restore(self, snap: dict[str, Any]) -> None:
         self.net, self.memory, self.strategy = snap["net"], snap["memory"], snap["strategy"]
         self.class_names, self.tasks, self.reports = snap["class_names"], snap["tasks"], snap["reports"]
+        self.solo, self.open_set = snap["solo"], snap["open_set"]
 
     def clone(self) -> IncrementalLearner:
         """An independent copy (the service trains a clone while the original keeps serving)."""
         twin = copy.deepcopy(self)
         twin._scorer = None
+        twin._open_scorer = None
         return twin
 
     def state_dict(self) -> dict[str, Any]:
@@ -232,6 +375,8 @@ class IncrementalLearner:
             "net": self.net.state_dict(),
             "memory": _to_storable(self.memory.state_dict()),
             "strategy": _to_storable(self.strategy.state_dict()),
+            "solo": None if self.solo is None else torch.from_numpy(np.ascontiguousarray(self.solo)),
+            "open_set": None if self.open_set is None else self.open_set.to_dict(),
         }
 
     @classmethod
@@ -241,12 +386,16 @@ class IncrementalLearner:
         learner = cls(LearnerConfig.model_validate(state["config"]))
         learner.class_names = list(state["class_names"])
         learner.tasks = [list(t) for t in state["tasks"]]
-        if learner.class_names:
+        solo = state.get("solo")
+        learner.solo = None if solo is None else solo.numpy()
+        if learner.class_names and learner.solo is None:
             learner.net.add_classes(len(learner.class_names))
         learner.net.load_state_dict(state["net"])
         learner.net.eval()
         learner.memory = ExemplarMemory.from_state_dict(_to_numpy(state["memory"]))
         learner.strategy.load_state_dict(state["strategy"])
+        if state.get("open_set"):
+            learner.open_set = OpenSetCalibration.from_dict(state["open_set"])
         return learner
 
     def to_bytes(self) -> bytes:

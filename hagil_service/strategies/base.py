@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hagil_service.memory import ExemplarMemory, herding_select, random_select
 from hagil_service.nn import HagilNet
+from hagil_service.openset.scores import OpenState, fit_score
 
 ProgressFn = Callable[[int, int, float], None]
 """Called after each epoch with (epoch, epochs, mean loss)."""
@@ -233,3 +234,31 @@ class Strategy:
                 }
             )
         return out
+
+    # ----- open set: known-ness (see hagil_service/openset) -------------------------------------
+    def open_set_fit(self, net: HagilNet, memory: ExemplarMemory) -> tuple[str, OpenState]:
+        """Which known-ness score this strategy answers with, fitted on what it keeps.
+
+        With exemplars: cosine to the class means of their L2-normalised penultimate features
+        (iCaRL's NEM space), chosen over Mahalanobis, kNN, energy and MSP by ``hagil bench
+        openset`` (docs/RESULTS.md). Without exemplars (LwF, finetune) there is nothing to take a
+        mean of, so the fallback is the energy of the logits (Liu et al. 2020), which needs no fit.
+        """
+        if not self.uses_memory or len(memory) == 0:
+            return "energy", {}
+        mx, my = memory.arrays()
+        with torch.inference_mode():
+            feats = net.features(torch.from_numpy(mx)).numpy()
+        return "cosine", fit_score("cosine", feats, my)
+
+    def numpy_feature_scorer(self, net: HagilNet) -> Callable[[np.ndarray], np.ndarray] | None:
+        """Class scores from penultimate features (the tail of ``numpy_scorer``), or None.
+
+        Lets the learner run the body once and compute class scores and known-ness from the same
+        features. None when the strategy's rule is not written this way (it then costs 2 passes).
+        """
+        if type(self).scores is not Strategy.scores or type(self).numpy_scorer is not Strategy.numpy_scorer:
+            return None
+        _, head = net.numpy_layers()
+        assert head is not None
+        return lambda f: softmax_np(f @ head[0] + head[1])

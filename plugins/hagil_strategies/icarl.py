@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -102,3 +103,18 @@ class ICaRL(Strategy):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.class_means = state.get("class_means")
+
+    def numpy_feature_scorer(self, net: HagilNet) -> Callable[[np.ndarray], np.ndarray] | None:
+        """NEM (or head softmax) scores from penultimate features: the tail of ``numpy_scorer``."""
+        if not self.params.nem or self.class_means is None:
+            _, head = net.numpy_layers()
+            assert head is not None
+            return lambda f: softmax_np(f @ head[0] + head[1])
+        means_t = self.class_means.numpy().T.copy()
+        temperature = self.params.nem_temperature
+
+        def score(f: np.ndarray) -> np.ndarray:
+            fn = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+            return softmax_np(-(2.0 - 2.0 * (fn @ means_t)) / temperature)
+
+        return score
