@@ -1,0 +1,215 @@
+"""Open-set benchmark: how well the known-ness score tells taught gestures from others, on real data.
+
+Each run learns a random share of the classes with the paper's protocol (2 classes, then 1 per
+task); the test hands of the other classes are the unknowns. It reports the AUROC and FPR at 95 %
+TPR of the model's score beside MSP (Hendrycks & Gimpel 2017) and every other candidate of
+``hagil_service.openset.scores`` in the same runs, the operating point at the threshold calibrated
+on held-out samples as the service does, and one-class detectors for each class.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from hagil_service.cli.experiment import int_list
+from hagil_service.data import LandmarkDataset, load_dataset
+from hagil_service.experiments.protocol import SplitConfig, make_split, make_tasks
+from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.openset import SCORE_KINDS, auroc, fit_score, fpr_at_tpr, knownness, roc_curve
+from hagil_service.strategies.base import mlp_np
+
+DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/massey_asl_mediapipe"
+HOLDOUT = 0.2  # the service's training.holdout_fraction default
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dataset", type=Path, default=DEFAULT_DATASET, help="landmark .npz (or its folder)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--test-subjects", type=int_list, default=None, help="subjects held out, e.g. 3,4")
+    g.add_argument("--split", choices=("frame-blocks",), default=None, help="hold out the last frame block")
+    p.add_argument("--known-fraction", type=float, default=0.5, help="share of the classes taught")
+    p.add_argument("--strategy", default="icarl")
+    p.add_argument("--runs", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--target-tpr", type=float, default=0.95, help="calibration target (open_set.target_tpr)")
+    p.add_argument("--one-class", type=int, default=None, help="one-class models for this many classes (all)")
+    p.add_argument("--plot-dir", type=Path, default=None, help="write ROC and histogram PNGs here")
+    p.add_argument("--json", type=Path, default=None)
+
+
+def _held_out(
+    data: LandmarkDataset, classes: list[int], rng: np.random.Generator
+) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
+    train, held = {}, {}
+    for c in classes:
+        a = data.landmarks[data.labels == c]
+        order = rng.permutation(len(a))
+        k = min(max(1, round(len(a) * HOLDOUT)), len(a) - 1)
+        held[c], train[c] = a[order[:k]], a[order[k:]]
+    return train, held
+
+
+def one_run(data: LandmarkDataset, split: Any, args: argparse.Namespace, run: int) -> dict[str, Any]:
+    rng = np.random.default_rng(args.seed * 1000 + run)
+    n_cls = len(data.class_names)
+    known = sorted(rng.permutation(n_cls)[: max(2, round(n_cls * args.known_fraction))].tolist())
+    tasks = [[known[i] for i in t] for t in make_tasks(len(known), 2, 1, rng)]
+    train, held = _held_out(split.train, known, rng)
+    learner = IncrementalLearner(LearnerConfig(strategy=args.strategy, seed=args.seed * 1000 + run))
+    for task in tasks:
+        learner.learn({data.class_names[c]: train[c] for c in task})
+    cal = learner.calibrate_open_set({data.class_names[c]: held[c] for c in known}, args.target_tpr)
+    test = split.test
+    is_known = np.isin(test.labels, known)
+    pred = learner.predict(test.landmarks, open_set=True)
+    sk, su = pred.knownness[is_known], pred.knownness[~is_known]  # type: ignore[index]
+    truth = np.array([data.class_names[c] for c in test.labels[is_known]])
+    out: dict[str, Any] = {
+        "score": cal.kind,
+        "auroc": auroc(sk, su),
+        "fpr_at_95_tpr": fpr_at_tpr(sk, su),
+        "known_accepted": float((sk >= cal.threshold).mean()),
+        "unknown_rejected": float((su < cal.threshold).mean()),
+        "known_accuracy": float((np.array(pred.names)[is_known] == truth).mean() * 100),
+        "threshold": cal.threshold,
+        "calibration_samples": cal.samples,
+        "_known": sk,
+        "_unknown": su,
+    }
+    # Every candidate in the same run, on the same features (fitted on the exemplars).
+    body, head = learner.net.numpy_layers()
+    assert head is not None
+    f = mlp_np(learner.extractor(test.landmarks), body)
+    z = f @ head[0] + head[1]
+    mx, my = learner.memory.arrays()
+    fe = mlp_np(mx, body) if len(mx) else f[:0]
+    for kind in SCORE_KINDS:
+        if kind not in ("msp", "energy") and len(fe) == 0:
+            continue
+        kwargs: dict[str, Any] = {"k": 3} if kind == "knn" else {}
+        s = knownness(kind, fit_score(kind, fe, my, **kwargs), f, z)
+        out[f"{kind}_auroc"] = auroc(s[is_known], s[~is_known])
+        out[f"{kind}_fpr_at_95_tpr"] = fpr_at_tpr(s[is_known], s[~is_known])
+        if kind == "msp":
+            out["_msp_known"], out["_msp_unknown"] = s[is_known], s[~is_known]
+    return out
+
+
+def one_class(data: LandmarkDataset, split: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """A one-class model per class: acceptance of new people's hands of it, rejection of the rest."""
+    rng = np.random.default_rng(args.seed)
+    classes = rng.permutation(len(data.class_names))[: args.one_class].tolist()
+    train, held = _held_out(split.train, classes, rng)
+    rows, known_s, unknown_s = [], [], []
+    for c in tqdm(classes, desc="one-class models", unit="class", leave=False):
+        learner = IncrementalLearner(LearnerConfig(strategy=args.strategy))
+        name = data.class_names[c]
+        learner.learn({name: train[c]})
+        cal = learner.calibrate_open_set({name: held[c]}, args.target_tpr)
+        s = learner.knownness(split.test.landmarks)
+        pos = split.test.labels == c
+        rows.append(
+            (auroc(s[pos], s[~pos]), (s[pos] >= cal.threshold).mean(), (s[~pos] < cal.threshold).mean())
+        )
+        known_s.append(s[pos] - cal.threshold)
+        unknown_s.append(s[~pos] - cal.threshold)
+    a = np.array(rows)
+    return {
+        "classes": len(classes),
+        "auroc": float(a[:, 0].mean()),
+        "accepted": float(a[:, 1].mean()),
+        "rejected": float(a[:, 2].mean()),
+        "_known": np.concatenate(known_s),
+        "_unknown": np.concatenate(unknown_s),
+    }
+
+
+def _plots(runs: list[dict[str, Any]], oc: dict[str, Any], out_dir: Path, title: str) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    r0 = runs[0]
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    for key, label in (("", f"{r0['score']} (AUROC {r0['auroc']:.3f})"), ("_msp", "MSP")):
+        fpr, tpr = roc_curve(r0[f"{key}_known"], r0[f"{key}_unknown"])
+        if key == "_msp":
+            label += f" (AUROC {auroc(r0['_msp_known'], r0['_msp_unknown']):.3f})"
+        ax[0].plot(fpr, tpr, label=label)
+    ax[0].plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax[0].axhline(0.95, color="grey", lw=0.8, ls="--")
+    ax[0].set(xlabel="unknown hands accepted (FPR)", ylabel="known hands accepted (TPR)", title="ROC, run 0")
+    ax[0].legend(loc="lower right")
+    bins = np.linspace(min(r0["_known"].min(), r0["_unknown"].min()), max(r0["_known"].max(), 1.0), 40)
+    ax[1].hist(r0["_known"], bins=bins, alpha=0.6, density=True, label="known classes (new people)")
+    ax[1].hist(r0["_unknown"], bins=bins, alpha=0.6, density=True, label="other classes")
+    ax[1].axvline(r0["threshold"], color="k", ls="--", label="calibrated threshold")
+    ax[1].set(xlabel=f"known-ness ({r0['score']})", ylabel="density", title="scores, run 0")
+    ax[1].legend(loc="upper left", fontsize=8)
+    if oc:
+        bins = np.linspace(min(oc["_known"].min(), oc["_unknown"].min()), max(oc["_known"].max(), 0.05), 40)
+        ax[2].hist(oc["_known"], bins=bins, alpha=0.6, density=True, label="its class (new people)")
+        ax[2].hist(oc["_unknown"], bins=bins, alpha=0.6, density=True, label="other classes")
+        ax[2].axvline(0.0, color="k", ls="--", label="calibrated threshold")
+        ax[2].set(xlabel="known-ness - threshold", title=f"one-class models (AUROC {oc['auroc']:.3f})")
+        ax[2].legend(loc="upper left", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = out_dir / "openset.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+def run(args: argparse.Namespace) -> int:
+    from hagil_service.cli.bench import emit
+
+    torch.set_num_threads(1)
+    data = load_dataset(args.dataset)
+    if args.split == "frame-blocks":
+        cfg = SplitConfig(kind="frame-blocks")
+    elif args.test_subjects:
+        cfg = SplitConfig(kind="subjects", test_subjects=args.test_subjects)
+    else:
+        cfg = SplitConfig()
+    split = make_split(data, cfg, args.seed)
+    runs = [one_run(data, split, args, r) for r in tqdm(range(args.runs), desc="open-set runs", unit="run")]
+    oc = one_class(data, split, args)
+
+    def ms(key: str) -> dict[str, float]:
+        v = np.array([r[key] for r in runs if key in r], dtype=float)
+        return {"mean": float(v.mean()), "std": float(v.std())}
+
+    res: dict[str, Any] = {
+        "dataset": data.name,
+        "split": split.description,
+        "strategy": args.strategy,
+        "runs": args.runs,
+        "known_fraction": args.known_fraction,
+        "score": runs[0]["score"],
+        "auroc": ms("auroc"),
+        "fpr_at_95_tpr": ms("fpr_at_95_tpr"),
+        "msp_auroc": ms("msp_auroc"),
+        "msp_fpr_at_95_tpr": ms("msp_fpr_at_95_tpr"),
+        "known_accepted": ms("known_accepted"),
+        "unknown_rejected": ms("unknown_rejected"),
+        "known_accuracy": ms("known_accuracy"),
+        "candidates": {
+            k: {"auroc": ms(f"{k}_auroc"), "fpr_at_95_tpr": ms(f"{k}_fpr_at_95_tpr")}
+            for k in SCORE_KINDS
+            if f"{k}_auroc" in runs[0]
+        },
+        "one_class": {k: v for k, v in oc.items() if not k.startswith("_")},
+    }
+    if args.plot_dir:
+        res["plots"] = [str(p) for p in _plots(runs, oc, args.plot_dir, f"{data.name}, {split.description}")]
+    emit(res, args.json)
+    return 0
