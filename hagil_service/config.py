@@ -60,6 +60,26 @@ class BackendSettings(_Section):
     params: dict[str, Any] = Field(default_factory=dict)
 
 
+class OpenSetSettings(_Section):
+    """Open-set recognition: answer "unknown" for hands that look like no taught class."""
+
+    enabled: bool = Field(True, description="say 'unknown' below the calibrated known-ness threshold")
+    target_tpr: float = Field(
+        0.95, gt=0, lt=1, description="share of held-out hands of known classes the threshold accepts"
+    )
+
+
+class TeachingSettings(_Section):
+    """Checks AddClass runs on the new samples against the current version before training."""
+
+    on_confusable: Literal["warn", "reject"] = Field(
+        "warn", description="new samples that look like an existing class: warn, or fail the job"
+    )
+    confusable_share: float = Field(
+        0.3, gt=0, le=1, description="share of a new class's samples taken for one existing class"
+    )
+
+
 class ModelSettings(_Section):
     """How a new model learns. Applied when a model is created; its versions then record it."""
 
@@ -72,10 +92,12 @@ class ModelSettings(_Section):
     memory: dict[str, Any] = Field(default_factory=dict, description="exemplar memory fields")
     seed: int = 0
     backend: BackendSettings = Field(default_factory=BackendSettings)
+    open_set: OpenSetSettings = Field(default_factory=OpenSetSettings)
+    teaching: TeachingSettings = Field(default_factory=TeachingSettings)
 
     def learner_fields(self) -> dict[str, Any]:
         """The fields of ``LearnerConfig`` (validated there, where the strategy is known)."""
-        return self.model_dump(exclude={"backend"})
+        return self.model_dump(exclude={"backend", "open_set", "teaching"})
 
 
 class TrainingSettings(_Section):

@@ -286,6 +286,11 @@ class IncrementalLearner:
 
         return two_pass
 
+    def scores_open(self, landmarks: np.ndarray) -> np.ndarray:
+        """N x (C + 1): the class scores, then the known-ness, from one scoring pass."""
+        s, known = self._scores_and_knownness(landmarks)
+        return np.concatenate([s, known[:, None].astype(s.dtype)], axis=1)
+
     def knownness(self, landmarks: np.ndarray) -> np.ndarray:
         """N known-ness scores (higher = more like the taught classes); see ``hagil_service.openset``."""
         return self._scores_and_knownness(landmarks)[1]

@@ -406,7 +406,7 @@ class _TimedExtractor:
 _timing = threading.local()
 
 
-def timed_scorer(learner: Any) -> Callable[[np.ndarray], np.ndarray]:
+def timed_scorer(learner: Any, method: str = "scores") -> Callable[[np.ndarray], np.ndarray]:
     """``learner.scores``, with each batch's feature computation and inference timed apart.
 
     The learner still does all the work (whatever its scoring path is); only its extractor is
@@ -419,7 +419,7 @@ def timed_scorer(learner: Any) -> Callable[[np.ndarray], np.ndarray]:
         _timing.on, _timing.features = True, 0.0
         t0 = time.perf_counter()
         try:
-            out: np.ndarray = learner.scores(landmarks)
+            out: np.ndarray = getattr(learner, method)(landmarks)
         finally:
             _timing.on = False
         total = time.perf_counter() - t0

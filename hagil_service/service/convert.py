@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import numpy as np
@@ -74,6 +75,16 @@ def add_class_spec(req: pb.AddClassRequest) -> AddClassSpec:
     )
 
 
+def unknown_threshold_of(msg: pb.PredictRequest | pb.StreamConfig) -> float | None:
+    """The caller's open-set threshold, or None (use the version's); must be a finite number."""
+    if not msg.HasField("unknown_threshold"):
+        return None
+    value = float(msg.unknown_threshold)
+    if not math.isfinite(value):
+        raise InvalidInputError(f"unknown_threshold must be a finite number, got {value}")
+    return value
+
+
 def hand_to_proto(hand: HandResult, out: pb.HandPrediction) -> None:
     out.input_index = hand.input_index
     out.label = hand.label
@@ -91,6 +102,9 @@ def hand_to_proto(hand: HandResult, out: pb.HandPrediction) -> None:
     out.detection_score = hand.detection_score
     out.raw_label = hand.raw_label
     out.smoothed_frames = hand.smoothed_frames
+    out.unknown = hand.unknown
+    out.knownness = hand.knownness
+    out.unknown_threshold = hand.unknown_threshold
 
 
 def predict_to_proto(result: PredictResult) -> pb.PredictResponse:
@@ -164,6 +178,22 @@ def version_to_proto(record: VersionRecord, current: int = 0) -> pb.VersionInfo:
         note=record.note,
     )
     accuracy_to_proto(record.accuracy, info.accuracy)
+    open_set = record.extra.get("open_set")
+    if isinstance(open_set, dict):
+        info.open_set.enabled = bool(open_set.get("enabled", True))
+        info.open_set.score = str(open_set.get("kind", ""))
+        info.open_set.threshold = float(open_set.get("threshold", 0.0))
+        info.open_set.target_tpr = float(open_set.get("target_tpr", 0.0))
+        info.open_set.accepted = float(open_set.get("accepted", 0.0))
+        info.open_set.samples = int(open_set.get("samples", 0))
+        info.open_set.source = str(open_set.get("source", ""))
+    for c in record.extra.get("confusable", []):
+        info.confusable.add(
+            new_class=str(c["new_class"]),
+            existing=str(c["existing"]),
+            share=float(c["share"]),
+            when=str(c.get("when", "before")),
+        )
     return info
 
 
@@ -203,6 +233,7 @@ def evaluation_to_proto(result: EvaluationResult) -> pb.EvaluateResponse:
             accuracy=c.accuracy,
             precision=c.precision,
             recall=c.recall,
+            unknown=c.unknown,
         )
     for t in result.per_task:
         resp.per_task.add(task_index=t.task_index, classes=t.classes, samples=t.samples, accuracy=t.accuracy)

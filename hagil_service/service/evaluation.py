@@ -20,6 +20,7 @@ class ClassMetrics:
     correct: int
     precision: float
     recall: float
+    unknown: int = 0  # open set: samples of this class answered "unknown"
 
     @property
     def accuracy(self) -> float:

@@ -14,6 +14,7 @@ Concurrency model:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -38,6 +39,7 @@ from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionMeta, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
 from hagil_service.service.backends import BackendPool
+from hagil_service.service.confusability import Confusable, check_confusable, confusable
 from hagil_service.service.errors import UnavailableError
 from hagil_service.service.evaluation import EvaluationResult, holdout_figures, score_predictions
 from hagil_service.service.holdout import HoldoutSet, holdout_from_bytes, holdout_to_bytes, split_holdout
@@ -96,6 +98,7 @@ class ModelManager:
         self._state = "new"  # new -> loading -> ready -> stopping -> stopped
         self._listeners: list[Callable[[str, VersionRecord], None]] = []
         self.observer = ServiceObserver()  # metrics / Rerun hooks (observability.hooks); no-op default
+        self._open_set_enabled: dict[str, bool] = {}  # open_set.enabled per model, read once
 
     # ----- life cycle ------------------------------------------------------------------------------
     @property
@@ -226,18 +229,43 @@ class ModelManager:
     def _top_k(self, top_k: int) -> int:
         return top_k or self.settings.prediction.top_k
 
+    def _open_enabled(self, model_id: str) -> bool:
+        cached = self._open_set_enabled.get(model_id)
+        if cached is None:
+            cached = self._open_set_enabled[model_id] = self.settings.model_settings(
+                model_id
+            ).open_set.enabled
+        return cached
+
     def predict_landmarks(
-        self, model_id: str, landmarks: np.ndarray, version: int = 0, top_k: int = 0
+        self,
+        model_id: str,
+        landmarks: np.ndarray,
+        version: int = 0,
+        top_k: int = 0,
+        unknown_threshold: float | None = None,
     ) -> PredictResult:
         self._require("ready", "stopping")
         self._check_rows(len(landmarks) if np.ndim(landmarks) == 3 else 1)
         loaded = self.serving(model_id, version)
-        scores = loaded.scores(landmarks)
+        scores, known = loaded.open_scores(landmarks)
+        unknown, thr = loaded.open_set(known, unknown_threshold, self._open_enabled(model_id))
         hands = [
-            HandResult(i, t.labels[0], t.scores[0], t.labels, t.scores)
+            HandResult(
+                i,
+                t.labels[0],
+                t.scores[0],
+                t.labels,
+                t.scores,
+                unknown=bool(unknown[i]),
+                knownness=float(known[i]),
+                unknown_threshold=thr or 0.0,
+            )
             for i, t in enumerate(loaded.top_k(scores, self._top_k(top_k)))
         ]
-        result = PredictResult(model_id, loaded.version, hands, scores=scores)
+        result = PredictResult(
+            model_id, loaded.version, hands, scores=scores, knownness=known, unknown_threshold=thr
+        )
         self.observer.predicted(result, landmarks=landmarks)
         return result
 
@@ -248,6 +276,7 @@ class ModelManager:
         version: int = 0,
         top_k: int = 0,
         video: tuple[Any, int, str] | None = None,
+        unknown_threshold: float | None = None,
     ) -> PredictResult:
         """Every hand in every image. ``video`` = (backend, timestamp_ms, stream_id) for tracking mode."""
         self._require("ready", "stopping")
@@ -268,8 +297,10 @@ class ModelManager:
         if not found:
             self.observer.predicted(result, images)
             return result
-        scores = loaded.scores(np.stack([h.landmarks for _, h in found]))
-        for (i, det), top in zip(found, loaded.top_k(scores, self._top_k(top_k)), strict=True):
+        scores, known = loaded.open_scores(np.stack([h.landmarks for _, h in found]))
+        unknown, thr = loaded.open_set(known, unknown_threshold, self._open_enabled(model_id))
+        tops = loaded.top_k(scores, self._top_k(top_k))
+        for j, ((i, det), top) in enumerate(zip(found, tops, strict=True)):
             result.hands.append(
                 HandResult(
                     input_index=i,
@@ -283,9 +314,12 @@ class ModelManager:
                     handedness_score=det.handedness_score,
                     bbox=det.bbox,
                     detection_score=det.score,
+                    unknown=bool(unknown[j]),
+                    knownness=float(known[j]),
+                    unknown_threshold=thr or 0.0,
                 )
             )
-        result.scores = scores
+        result.scores, result.knownness, result.unknown_threshold = scores, known, thr
         self.observer.predicted(result, images)
         return result
 
@@ -296,10 +330,14 @@ class ModelManager:
         smoothing_window: int = 0,
         top_k: int = 0,
         skip_bad_frames: bool = False,
+        unknown_threshold: float | None = None,
+        hold_frames: int = 0,
     ) -> PredictStream:
         self._require("ready")
         self._slot(model_id)
-        return PredictStream(self, model_id, version, smoothing_window, top_k, skip_bad_frames)
+        stream = PredictStream(self, model_id, version, smoothing_window, top_k, skip_bad_frames)
+        stream.unknown_threshold, stream.hold_frames = unknown_threshold, hold_frames
+        return stream
 
     def _decode(self, image: ImageData, index: int) -> np.ndarray:
         from hagil_service.landmarks import decode_image
@@ -378,10 +416,15 @@ class ModelManager:
         if not xs:
             raise InvalidInputError(f"no hand found in any of the {no_hand} images")
         true = np.concatenate(ys)
-        pred = loaded.scores(np.concatenate(xs)).argmax(axis=1)
+        scores, known = loaded.open_scores(np.concatenate(xs))
+        pred = scores.argmax(axis=1)
+        is_unknown, _ = loaded.open_set(known, None, self._open_enabled(model_id))
         order = list(dict.fromkeys(s.name for s in samples if s.name in index))
         order = [n for n in order if (true == index[n]).any()]
         correct, per_class, cm, per_task = score_predictions(true, pred, names, loaded.learner.tasks, order)
+        per_class = [
+            dataclasses.replace(c, unknown=int(is_unknown[true == index[c.label]].sum())) for c in per_class
+        ]
         result = EvaluationResult(
             model_id=model_id,
             model_version=loaded.version,
@@ -634,6 +677,17 @@ class ModelManager:
                 )
             samples[c.name] = arr
 
+        # 1b. confusability: what the current version takes the new samples for (open set)
+        model_cfg = self.settings.model_settings(spec.model_id)
+        before: list[Confusable] = []
+        if current is not None and current.class_names:
+            before = confusable(current.learner, samples, "before")
+            warnings = check_confusable(
+                before, model_cfg.teaching.confusable_share, model_cfg.teaching.on_confusable
+            )
+            if warnings:
+                job.emit("extracting", message="; ".join(warnings))
+
         # 2. held-out split, then training (in a worker process by default)
         fraction = (
             self.settings.training.holdout_fraction
@@ -659,6 +713,9 @@ class ModelManager:
         holdout = {k: v for k, v in base_holdout.items() if k in learner.class_names}
         holdout.update(held)
         figures = self._holdout_figures(learner, holdout, list(samples))
+        calibration = learner.calibrate_open_set(holdout, model_cfg.open_set.target_tpr)
+        after = confusable(learner, {k: v for k, v in held.items()}, "after", exclude=True)
+        learner_bytes = learner.to_bytes()  # with its calibrated threshold
 
         # 4. commit and swap
         report = result.report
@@ -687,9 +744,11 @@ class ModelManager:
                 "samples_per_class": {k: int(len(v)) for k, v in samples.items()},
                 "holdout_per_class": {k: int(len(v)) for k, v in held.items()},
                 "images_without_hand": no_hand,
+                "open_set": {**calibration.to_dict(), "enabled": model_cfg.open_set.enabled},
+                "confusable": [c.to_dict() for c in before + after],
             },
         )
-        artifacts = {LEARNER: result.learner, HOLDOUT: holdout_to_bytes(holdout)}
+        artifacts = {LEARNER: learner_bytes, HOLDOUT: holdout_to_bytes(holdout)}
         with slot.lock:
             record = self.registry.commit(spec.model_id, meta, artifacts, expect_current=expect)
             slot.current = LoadedVersion(record, learner, self.settings.prediction.max_batch)
@@ -713,7 +772,7 @@ class ModelManager:
         index = {n: i for i, n in enumerate(names)}
         dims = learner.feature_spec.dims
         parts = [(index[k], v) for k, v in holdout.items() if k in index and len(v) and v.shape[2] >= dims]
-        if not parts:
+        if not parts or learner.is_one_class:  # accuracy over one class means nothing: see open_set
             return holdout_figures(np.zeros(0, np.int64), np.zeros(0, np.int64), names, new_classes)
         x = np.concatenate([v[:, :, :dims] for _, v in parts])
         true = np.concatenate([np.full(len(v), i, np.int64) for i, v in parts])

@@ -128,9 +128,12 @@ class LoadedVersion:
         self.learner = learner
         self.class_names = list(learner.class_names)
         self.dims = learner.feature_spec.dims
-        self._predict = CombiningPredictor(timed_scorer(learner), max_batch)  # learner.scores, timed
+        # learner.scores_open, timed: class scores and known-ness (last column) from one pass.
+        self._predict = CombiningPredictor(timed_scorer(learner, "scores_open"), max_batch)
+        cal = learner.open_set
+        self.unknown_threshold: float | None = None if cal is None else cal.threshold
         if self.class_names:  # warm caches (folded weights) before the first request
-            learner.scores(np.zeros((1, 21, self.dims), np.float32))
+            learner.scores_open(np.zeros((1, 21, self.dims), np.float32))
 
     @property
     def model_id(self) -> str:
@@ -142,6 +145,14 @@ class LoadedVersion:
 
     def scores(self, landmarks: np.ndarray) -> np.ndarray:
         """N x C class scores; rows of concurrent calls go through one forward pass."""
+        return self.open_scores(landmarks)[0]
+
+    def open_scores(self, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N x C class scores, N known-ness) from the same pass."""
+        out = self._open(landmarks)
+        return out[:, :-1], out[:, -1]
+
+    def _open(self, landmarks: np.ndarray) -> np.ndarray:
         lm = np.asarray(landmarks, dtype=np.float32)
         if lm.ndim == 2:
             lm = lm[None]
@@ -155,6 +166,19 @@ class LoadedVersion:
             validate_landmarks(landmarks, self.dims)  # raises, naming the problem
         # Values (NaN, infinity) are checked by the learner's feature extractor.
         return self._predict(np.ascontiguousarray(lm[:, :, : self.dims]))
+
+    def open_set(
+        self, known: np.ndarray, threshold: float | None, enabled: bool = True
+    ) -> tuple[np.ndarray, float | None]:
+        """Which hands are unknown, and the threshold used: the caller's, else the calibrated one.
+
+        ``enabled`` False (open_set.enabled off for the model) calls nothing unknown unless the
+        caller set a threshold.
+        """
+        thr = threshold if threshold is not None else (self.unknown_threshold if enabled else None)
+        if thr is None:
+            return np.zeros(len(known), dtype=bool), None
+        return known < thr, float(thr)
 
     def top_k(self, scores: np.ndarray, k: int) -> list[TopK]:
         k = max(1, min(k, scores.shape[1]))

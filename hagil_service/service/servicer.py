@@ -80,11 +80,16 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         landmarks = convert.landmarks_from_proto(request.landmarks)
         if request.images and landmarks is not None:
             raise InvalidInputError("send images or landmarks in one PredictRequest, not both")
+        thr = convert.unknown_threshold_of(request)
         if landmarks is not None:
-            result = self.manager.predict_landmarks(model_id, landmarks, request.version, request.top_k)
+            result = self.manager.predict_landmarks(
+                model_id, landmarks, request.version, request.top_k, unknown_threshold=thr
+            )
         elif request.images:
             images = convert.images_from_proto(request.images)
-            result = self.manager.predict_images(model_id, images, request.version, request.top_k)
+            result = self.manager.predict_images(
+                model_id, images, request.version, request.top_k, unknown_threshold=thr
+            )
         else:
             raise InvalidInputError("PredictRequest has neither images nor landmarks")
         return convert.predict_to_proto(result)
@@ -109,6 +114,8 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
                         cfg.smoothing_window,
                         cfg.top_k,
                         cfg.skip_bad_frames,
+                        unknown_threshold=convert.unknown_threshold_of(cfg),
+                        hold_frames=cfg.hold_frames,
                     )
                     continue
                 if kind != "frame":

@@ -21,10 +21,16 @@ if TYPE_CHECKING:
 class PredictStream:
     """One video stream. Not thread-safe: a stream's frames arrive in order on one RPC.
 
-    Smoothing averages each hand's class scores over its last ``window`` frames. Hands are matched
-    across frames by handedness when each is unique in the frame, else by position; a hand missing
-    from a frame starts afresh, and so does every hand when the model version changes.
+    Smoothing averages each hand's class scores and known-ness over its last ``window`` frames, so
+    "unknown" is smoothed too. Hands are matched across frames by handedness when each is unique in
+    the frame, else by position; a hand missing from a frame starts afresh, and so does every hand
+    when the model version changes. With ``hold_frames`` N > 1, a new label (unknown included) is
+    reported only once it has been the frame's label N frames in a row (hysteresis), so a hand
+    passing from one sign to another does not fire the signs in between.
     """
+
+    unknown_threshold: float | None = None
+    hold_frames: int = 0
 
     def __init__(
         self,
@@ -46,6 +52,8 @@ class PredictStream:
         self._last_ts = -1
         self._t0 = time.monotonic()
         self._history: dict[str, deque[np.ndarray]] = {}
+        self._known_history: dict[str, deque[float]] = {}
+        self._held: dict[str, tuple[str, str, int]] = {}  # key -> (reported, candidate, run length)
         self._history_version = -1
         self._backend: Any = None
         self._on_close: list[Callable[[], None]] = []
@@ -81,11 +89,17 @@ class PredictStream:
                 self.version,
                 self.top_k,
                 video=(self._backend, ts, self.stream_id),
+                unknown_threshold=self.unknown_threshold,
             )
         else:
             assert landmarks is not None
-            result = self.manager.predict_landmarks(self.model_id, landmarks, self.version, self.top_k)
-        hands = self._smooth(result.model_version, result.hands, result.scores)
+            result = self.manager.predict_landmarks(
+                self.model_id, landmarks, self.version, self.top_k, unknown_threshold=self.unknown_threshold
+            )
+        hands = self._smooth(
+            result.model_version, result.hands, result.scores, result.knownness, result.unknown_threshold
+        )
+        hands = self._hold(hands)
         frame = FrameResult(self.frame_index, ts, result.model_version, hands)
         self.frame_index += 1
         return frame
@@ -102,19 +116,55 @@ class PredictStream:
         self.frame_index += 1
         return frame
 
-    def _smooth(self, version: int, hands: list[HandResult], scores: np.ndarray | None) -> list[HandResult]:
+    @staticmethod
+    def _keys(hands: list[HandResult]) -> list[str]:
+        sides = [h.handedness for h in hands]
+        return [s if s and sides.count(s) == 1 else f"#{i}" for i, s in enumerate(sides)]
+
+    def _hold(self, hands: list[HandResult]) -> list[HandResult]:
+        """Hysteresis: keep reporting the previous label until a new one lasts ``hold_frames``."""
+        if self.hold_frames <= 1:
+            return hands
+        keys = self._keys(hands)
+        for stale in set(self._held) - set(keys):
+            del self._held[stale]
+        for hand, key in zip(hands, keys, strict=True):
+            label = "" if hand.unknown else hand.label
+            reported, candidate, run = self._held.get(key, (label, label, self.hold_frames))
+            run = run + 1 if label == candidate else 1
+            candidate = label
+            if run >= self.hold_frames:
+                reported = label
+            self._held[key] = (reported, candidate, run)
+            if reported != label:  # still showing the previous label
+                hand.raw_label = hand.raw_label or hand.label
+                hand.unknown = reported == ""
+                if reported:
+                    hand.label = reported
+                    hand.score = dict(zip(hand.top_labels, hand.top_scores, strict=True)).get(reported, 0.0)
+        return hands
+
+    def _smooth(
+        self,
+        version: int,
+        hands: list[HandResult],
+        scores: np.ndarray | None,
+        known: np.ndarray | None = None,
+        threshold: float | None = None,
+    ) -> list[HandResult]:
         if self.window <= 1 or scores is None:
             return hands
         if version != self._history_version:
             self._history.clear()
+            self._known_history.clear()
             self._history_version = version
-        sides = [h.handedness for h in hands]
-        keys = [s if s and sides.count(s) == 1 else f"#{i}" for i, s in enumerate(sides)]
+        keys = self._keys(hands)
         for stale in set(self._history) - set(keys):
             del self._history[stale]
+            self._known_history.pop(stale, None)
         loaded = self.manager.serving(self.model_id, version)
         k = self.top_k or self.manager.settings.prediction.top_k
-        out = []
+        out: list[HandResult] = []
         for hand, key, row in zip(hands, keys, scores, strict=True):
             hist = self._history.setdefault(key, deque(maxlen=self.window))
             hist.append(row)
@@ -124,6 +174,12 @@ class PredictStream:
             hand.label, hand.score = top.labels[0], top.scores[0]
             hand.top_labels, hand.top_scores = top.labels, top.scores
             hand.smoothed_frames = len(hist)
+            if known is not None:
+                khist = self._known_history.setdefault(key, deque(maxlen=self.window))
+                khist.append(float(known[len(out)]))
+                hand.knownness = float(np.mean(khist))
+                if threshold is not None:
+                    hand.unknown = hand.knownness < threshold
             out.append(hand)
         return out
 

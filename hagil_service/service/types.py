@@ -58,6 +58,9 @@ class HandResult:
     detection_score: float = 1.0
     raw_label: str = ""
     smoothed_frames: int = 0
+    unknown: bool = False  # open set: looks like no taught class
+    knownness: float = 0.0
+    unknown_threshold: float = 0.0
 
 
 @dataclass
@@ -68,6 +71,8 @@ class PredictResult:
     images_without_hand: list[int] = field(default_factory=list)
     backend: str = ""
     scores: np.ndarray | None = None  # hands x classes, for smoothing; not sent to clients
+    knownness: np.ndarray | None = None  # per hand, for smoothing the open-set answer
+    unknown_threshold: float | None = None  # None: open set off for this call
 
 
 @dataclass

@@ -28,18 +28,20 @@ class ImageInput(_message.Message):
     def __init__(self, data: _Optional[bytes] = ..., name: _Optional[str] = ...) -> None: ...
 
 class PredictRequest(_message.Message):
-    __slots__ = ("model_id", "version", "images", "landmarks", "top_k")
+    __slots__ = ("model_id", "version", "images", "landmarks", "top_k", "unknown_threshold")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     IMAGES_FIELD_NUMBER: _ClassVar[int]
     LANDMARKS_FIELD_NUMBER: _ClassVar[int]
     TOP_K_FIELD_NUMBER: _ClassVar[int]
+    UNKNOWN_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     version: int
     images: _containers.RepeatedCompositeFieldContainer[ImageInput]
     landmarks: LandmarkArray
     top_k: int
-    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., top_k: _Optional[int] = ...) -> None: ...
+    unknown_threshold: float
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., top_k: _Optional[int] = ..., unknown_threshold: _Optional[float] = ...) -> None: ...
 
 class ClassScore(_message.Message):
     __slots__ = ("label", "score")
@@ -62,7 +64,7 @@ class BoundingBox(_message.Message):
     def __init__(self, x_min: _Optional[float] = ..., y_min: _Optional[float] = ..., x_max: _Optional[float] = ..., y_max: _Optional[float] = ...) -> None: ...
 
 class HandPrediction(_message.Message):
-    __slots__ = ("input_index", "label", "score", "top_k", "landmarks", "world_landmarks", "handedness", "handedness_score", "bbox", "detection_score", "raw_label", "smoothed_frames")
+    __slots__ = ("input_index", "label", "score", "top_k", "landmarks", "world_landmarks", "handedness", "handedness_score", "bbox", "detection_score", "raw_label", "smoothed_frames", "unknown", "knownness", "unknown_threshold")
     INPUT_INDEX_FIELD_NUMBER: _ClassVar[int]
     LABEL_FIELD_NUMBER: _ClassVar[int]
     SCORE_FIELD_NUMBER: _ClassVar[int]
@@ -75,6 +77,9 @@ class HandPrediction(_message.Message):
     DETECTION_SCORE_FIELD_NUMBER: _ClassVar[int]
     RAW_LABEL_FIELD_NUMBER: _ClassVar[int]
     SMOOTHED_FRAMES_FIELD_NUMBER: _ClassVar[int]
+    UNKNOWN_FIELD_NUMBER: _ClassVar[int]
+    KNOWNNESS_FIELD_NUMBER: _ClassVar[int]
+    UNKNOWN_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
     input_index: int
     label: str
     score: float
@@ -87,7 +92,10 @@ class HandPrediction(_message.Message):
     detection_score: float
     raw_label: str
     smoothed_frames: int
-    def __init__(self, input_index: _Optional[int] = ..., label: _Optional[str] = ..., score: _Optional[float] = ..., top_k: _Optional[_Iterable[_Union[ClassScore, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., world_landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., handedness: _Optional[str] = ..., handedness_score: _Optional[float] = ..., bbox: _Optional[_Union[BoundingBox, _Mapping]] = ..., detection_score: _Optional[float] = ..., raw_label: _Optional[str] = ..., smoothed_frames: _Optional[int] = ...) -> None: ...
+    unknown: bool
+    knownness: float
+    unknown_threshold: float
+    def __init__(self, input_index: _Optional[int] = ..., label: _Optional[str] = ..., score: _Optional[float] = ..., top_k: _Optional[_Iterable[_Union[ClassScore, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., world_landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., handedness: _Optional[str] = ..., handedness_score: _Optional[float] = ..., bbox: _Optional[_Union[BoundingBox, _Mapping]] = ..., detection_score: _Optional[float] = ..., raw_label: _Optional[str] = ..., smoothed_frames: _Optional[int] = ..., unknown: _Optional[bool] = ..., knownness: _Optional[float] = ..., unknown_threshold: _Optional[float] = ...) -> None: ...
 
 class PredictResponse(_message.Message):
     __slots__ = ("model_id", "model_version", "hands", "images_without_hand", "backend")
@@ -104,18 +112,22 @@ class PredictResponse(_message.Message):
     def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ..., images_without_hand: _Optional[_Iterable[int]] = ..., backend: _Optional[str] = ...) -> None: ...
 
 class StreamConfig(_message.Message):
-    __slots__ = ("model_id", "version", "smoothing_window", "top_k", "skip_bad_frames")
+    __slots__ = ("model_id", "version", "smoothing_window", "top_k", "skip_bad_frames", "unknown_threshold", "hold_frames")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     SMOOTHING_WINDOW_FIELD_NUMBER: _ClassVar[int]
     TOP_K_FIELD_NUMBER: _ClassVar[int]
     SKIP_BAD_FRAMES_FIELD_NUMBER: _ClassVar[int]
+    UNKNOWN_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
+    HOLD_FRAMES_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     version: int
     smoothing_window: int
     top_k: int
     skip_bad_frames: bool
-    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., smoothing_window: _Optional[int] = ..., top_k: _Optional[int] = ..., skip_bad_frames: _Optional[bool] = ...) -> None: ...
+    unknown_threshold: float
+    hold_frames: int
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., smoothing_window: _Optional[int] = ..., top_k: _Optional[int] = ..., skip_bad_frames: _Optional[bool] = ..., unknown_threshold: _Optional[float] = ..., hold_frames: _Optional[int] = ...) -> None: ...
 
 class VideoFrame(_message.Message):
     __slots__ = ("image", "landmarks", "timestamp_ms")
@@ -234,20 +246,22 @@ class EvaluateRequest(_message.Message):
     def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., samples: _Optional[_Iterable[_Union[LabelledSamples, _Mapping]]] = ...) -> None: ...
 
 class ClassMetrics(_message.Message):
-    __slots__ = ("label", "samples", "correct", "accuracy", "precision", "recall")
+    __slots__ = ("label", "samples", "correct", "accuracy", "precision", "recall", "unknown")
     LABEL_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     CORRECT_FIELD_NUMBER: _ClassVar[int]
     ACCURACY_FIELD_NUMBER: _ClassVar[int]
     PRECISION_FIELD_NUMBER: _ClassVar[int]
     RECALL_FIELD_NUMBER: _ClassVar[int]
+    UNKNOWN_FIELD_NUMBER: _ClassVar[int]
     label: str
     samples: int
     correct: int
     accuracy: float
     precision: float
     recall: float
-    def __init__(self, label: _Optional[str] = ..., samples: _Optional[int] = ..., correct: _Optional[int] = ..., accuracy: _Optional[float] = ..., precision: _Optional[float] = ..., recall: _Optional[float] = ...) -> None: ...
+    unknown: int
+    def __init__(self, label: _Optional[str] = ..., samples: _Optional[int] = ..., correct: _Optional[int] = ..., accuracy: _Optional[float] = ..., precision: _Optional[float] = ..., recall: _Optional[float] = ..., unknown: _Optional[int] = ...) -> None: ...
 
 class TaskMetrics(_message.Message):
     __slots__ = ("task_index", "classes", "samples", "accuracy")
@@ -313,7 +327,7 @@ class AccuracyFigures(_message.Message):
     def __init__(self, overall: _Optional[float] = ..., new_classes: _Optional[float] = ..., old_classes: _Optional[float] = ..., per_class: _Optional[_Mapping[str, float]] = ..., samples: _Optional[int] = ..., has_overall: _Optional[bool] = ..., has_new_classes: _Optional[bool] = ..., has_old_classes: _Optional[bool] = ...) -> None: ...
 
 class VersionInfo(_message.Message):
-    __slots__ = ("model_id", "version", "kind", "parent_version", "parent_model_id", "created_at", "content_hash", "size_bytes", "class_names", "new_classes", "num_tasks", "strategy", "strategy_params", "features", "feature_dims", "feature_normalization", "backend", "backend_version", "train_seconds", "total_seconds", "epochs", "train_samples", "accuracy", "current", "note")
+    __slots__ = ("model_id", "version", "kind", "parent_version", "parent_model_id", "created_at", "content_hash", "size_bytes", "class_names", "new_classes", "num_tasks", "strategy", "strategy_params", "features", "feature_dims", "feature_normalization", "backend", "backend_version", "train_seconds", "total_seconds", "epochs", "train_samples", "accuracy", "current", "note", "open_set", "confusable")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
@@ -339,6 +353,8 @@ class VersionInfo(_message.Message):
     ACCURACY_FIELD_NUMBER: _ClassVar[int]
     CURRENT_FIELD_NUMBER: _ClassVar[int]
     NOTE_FIELD_NUMBER: _ClassVar[int]
+    OPEN_SET_FIELD_NUMBER: _ClassVar[int]
+    CONFUSABLE_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     version: int
     kind: str
@@ -364,7 +380,39 @@ class VersionInfo(_message.Message):
     accuracy: AccuracyFigures
     current: bool
     note: str
-    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., kind: _Optional[str] = ..., parent_version: _Optional[int] = ..., parent_model_id: _Optional[str] = ..., created_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., content_hash: _Optional[str] = ..., size_bytes: _Optional[int] = ..., class_names: _Optional[_Iterable[str]] = ..., new_classes: _Optional[_Iterable[str]] = ..., num_tasks: _Optional[int] = ..., strategy: _Optional[str] = ..., strategy_params: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ..., features: _Optional[str] = ..., feature_dims: _Optional[int] = ..., feature_normalization: _Optional[str] = ..., backend: _Optional[str] = ..., backend_version: _Optional[str] = ..., train_seconds: _Optional[float] = ..., total_seconds: _Optional[float] = ..., epochs: _Optional[int] = ..., train_samples: _Optional[int] = ..., accuracy: _Optional[_Union[AccuracyFigures, _Mapping]] = ..., current: _Optional[bool] = ..., note: _Optional[str] = ...) -> None: ...
+    open_set: OpenSetInfo
+    confusable: _containers.RepeatedCompositeFieldContainer[Confusable]
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., kind: _Optional[str] = ..., parent_version: _Optional[int] = ..., parent_model_id: _Optional[str] = ..., created_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., content_hash: _Optional[str] = ..., size_bytes: _Optional[int] = ..., class_names: _Optional[_Iterable[str]] = ..., new_classes: _Optional[_Iterable[str]] = ..., num_tasks: _Optional[int] = ..., strategy: _Optional[str] = ..., strategy_params: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ..., features: _Optional[str] = ..., feature_dims: _Optional[int] = ..., feature_normalization: _Optional[str] = ..., backend: _Optional[str] = ..., backend_version: _Optional[str] = ..., train_seconds: _Optional[float] = ..., total_seconds: _Optional[float] = ..., epochs: _Optional[int] = ..., train_samples: _Optional[int] = ..., accuracy: _Optional[_Union[AccuracyFigures, _Mapping]] = ..., current: _Optional[bool] = ..., note: _Optional[str] = ..., open_set: _Optional[_Union[OpenSetInfo, _Mapping]] = ..., confusable: _Optional[_Iterable[_Union[Confusable, _Mapping]]] = ...) -> None: ...
+
+class OpenSetInfo(_message.Message):
+    __slots__ = ("enabled", "score", "threshold", "target_tpr", "accepted", "samples", "source")
+    ENABLED_FIELD_NUMBER: _ClassVar[int]
+    SCORE_FIELD_NUMBER: _ClassVar[int]
+    THRESHOLD_FIELD_NUMBER: _ClassVar[int]
+    TARGET_TPR_FIELD_NUMBER: _ClassVar[int]
+    ACCEPTED_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    enabled: bool
+    score: str
+    threshold: float
+    target_tpr: float
+    accepted: float
+    samples: int
+    source: str
+    def __init__(self, enabled: _Optional[bool] = ..., score: _Optional[str] = ..., threshold: _Optional[float] = ..., target_tpr: _Optional[float] = ..., accepted: _Optional[float] = ..., samples: _Optional[int] = ..., source: _Optional[str] = ...) -> None: ...
+
+class Confusable(_message.Message):
+    __slots__ = ("new_class", "existing", "share", "when")
+    NEW_CLASS_FIELD_NUMBER: _ClassVar[int]
+    EXISTING_FIELD_NUMBER: _ClassVar[int]
+    SHARE_FIELD_NUMBER: _ClassVar[int]
+    WHEN_FIELD_NUMBER: _ClassVar[int]
+    new_class: str
+    existing: str
+    share: float
+    when: str
+    def __init__(self, new_class: _Optional[str] = ..., existing: _Optional[str] = ..., share: _Optional[float] = ..., when: _Optional[str] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("model_id", "current_version", "num_versions", "class_names", "strategy", "backend", "updated_at", "pending_jobs")

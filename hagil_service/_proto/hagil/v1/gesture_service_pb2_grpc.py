@@ -5,7 +5,7 @@ import warnings
 
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as hagil_dot_v1_dot_gesture__service__pb2
 
-GRPC_GENERATED_VERSION = '1.85.4'
+GRPC_GENERATED_VERSION = '1.86.0'
 GRPC_VERSION = grpc.__version__
 _version_not_supported = False
 
