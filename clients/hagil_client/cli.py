@@ -109,6 +109,8 @@ def prediction_dict(p: Prediction, names: Sequence[str] | None = None) -> dict[s
             "input_index": h.input_index,
             "label": h.label,
             "score": round(h.score, 6),
+            "unknown": h.unknown,
+            "knownness": round(h.knownness, 6),
             "model_version": p.model_version,
             "top_k": [{"label": lab, "score": round(s, 6)} for lab, s in h.top_k],
             "handedness": h.handedness,
@@ -162,18 +164,26 @@ def cmd_predict(client: HagilClient, args: argparse.Namespace) -> int:
     if args.image:
         names = [str(p) for p in args.image]
         result = client.predict(
-            images=args.image, model_id=args.model, top_k=args.top_k, version=args.version
+            images=args.image,
+            model_id=args.model,
+            top_k=args.top_k,
+            version=args.version,
+            unknown_threshold=args.unknown_threshold,
         )
     else:
         lm = np.concatenate(list(npz_classes(args.landmarks, args.name or None, args.limit).values()))
         names = [f"row {i}" for i in range(len(lm))]
-        result = client.predict(landmarks=lm, model_id=args.model, top_k=args.top_k, version=args.version)
+        result = client.predict(
+            landmarks=lm,
+            model_id=args.model,
+            top_k=args.top_k,
+            version=args.version,
+            unknown_threshold=args.unknown_threshold,
+        )
     lines = [f"model {result.model_id} version {result.model_version}"]
     for h in result.hands:
         alts = ", ".join(f"{lab} {s:.2f}" for lab, s in h.top_k[1:])
-        lines.append(
-            f"  {names[h.input_index]}: {h.label} ({h.score:.2f}){'  [' + alts + ']' if alts else ''}"
-        )
+        lines.append(f"  {names[h.input_index]}: {h.shown}{'  [' + alts + ']' if alts else ''}")
     lines.extend(f"  {names[i]}: no hand found" for i in result.images_without_hand)
     _emit(args, prediction_dict(result, names), "\n".join(lines))
     return 0
@@ -278,6 +288,7 @@ def cmd_evaluate(client: HagilClient, args: argparse.Namespace) -> int:
     ]
     lines += [
         f"  {c.label}: {100 * c.accuracy:.1f}% of {c.samples} (precision {100 * c.precision:.1f}%)"
+        + (f", {c.unknown} answered unknown" if c.unknown else "")
         for c in result.per_class
     ]
     lines += [
@@ -312,6 +323,21 @@ def cmd_versions(client: HagilClient, args: argparse.Namespace) -> int:
     lines = []
     for v in versions:
         acc = "" if v.accuracy.overall is None else f", held-out {100 * v.accuracy.overall:.1f}%"
+        os_ = v.open_set
+        if os_:
+            acc += (
+                f", unknown below {os_.get('threshold', 0.0):.3g} ({os_.get('score', '')}; accepts "
+                f"{100 * os_.get('accepted', 0.0):.0f}% of {os_.get('samples', 0)} "
+                f"{os_.get('source', '')} hands"
+                + ("" if os_.get("enabled", False) else ", off")
+                + ")"
+            )
+        looks = [c for c in v.confusable if c.get("when") == "before"]
+        if looks:
+            acc += "; " + ", ".join(
+                f"{c['new_class']} looks like {c['existing']} ({100 * c['share']:.0f}% of its samples)"
+                for c in looks
+            )
         what = f"+{','.join(v.new_classes)}" if v.kind == "train" else f"{v.kind} of {v.parent_version}"
         lines.append(
             f"{'*' if v.current else ' '} {v.version}: {what}, {len(v.class_names)} classes{acc} "
@@ -392,6 +418,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, help="at most this many rows per class")
     p.add_argument("--top-k", type=int, default=0)
     p.add_argument("--version", type=int, default=0, help="version to ask (default: current)")
+    p.add_argument(
+        "--unknown-threshold",
+        type=float,
+        default=None,
+        help="known-ness below this is unknown (default: the version's)",
+    )
 
     p = command("add-class", cmd_add_class, "teach new classes from images or landmarks (one task)")
     p.add_argument("--name", action="append", help="class name (repeatable; pairs with --images DIR)")

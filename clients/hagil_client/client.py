@@ -222,9 +222,15 @@ class HagilClient:
         version: int = 0,
         top_k: int = 0,
         timeout: float | None = None,
+        unknown_threshold: float | None = None,
     ) -> Prediction:
-        """Classify the hands in images (files or encoded bytes), or landmark rows, not both."""
+        """Classify the hands in images (files or encoded bytes), or landmark rows, not both.
+
+        ``unknown_threshold``: call a hand unknown below this known-ness (default: the version's).
+        """
         req = pb.PredictRequest(model_id=model_id, version=version, top_k=top_k)
+        if unknown_threshold is not None:
+            req.unknown_threshold = unknown_threshold
         if images is not None:
             if isinstance(images, bytes | str | os.PathLike):
                 images = [images]

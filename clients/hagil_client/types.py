@@ -34,6 +34,16 @@ class Hand:
     world_landmarks: np.ndarray | None = None
     raw_label: str = ""
     smoothed_frames: int = 0
+    unknown: bool = False  # open set: looks like no taught class; label/top_k are the closest
+    knownness: float = 0.0
+    unknown_threshold: float = 0.0
+
+    @property
+    def shown(self) -> str:
+        """'a (0.97)', or 'unknown (closest: a, 0.41)'."""
+        if self.unknown:
+            return f"unknown (closest: {self.label}, {self.score:.2f})"
+        return f"{self.label} ({self.score:.2f})"
 
     @classmethod
     def from_proto(cls, m: pb.HandPrediction) -> Hand:
@@ -52,6 +62,9 @@ class Hand:
             world_landmarks=None if wl is None else wl[0],
             raw_label=m.raw_label,
             smoothed_frames=m.smoothed_frames,
+            unknown=m.unknown,
+            knownness=m.knownness,
+            unknown_threshold=m.unknown_threshold,
         )
 
 
@@ -140,6 +153,8 @@ class VersionInfo:
     accuracy: AccuracyFigures
     current: bool
     note: str
+    open_set: dict[str, Any] = field(default_factory=dict)  # OpenSetInfo fields; {} = none stored
+    confusable: list[dict[str, Any]] = field(default_factory=list)  # new_class, existing, share, when
 
     @classmethod
     def from_proto(cls, m: pb.VersionInfo) -> VersionInfo:
@@ -171,6 +186,10 @@ class VersionInfo:
             accuracy=AccuracyFigures.from_proto(m.accuracy),
             current=m.current,
             note=m.note,
+            open_set=MessageToDict(m.open_set, preserving_proto_field_name=True)
+            if m.HasField("open_set")
+            else {},
+            confusable=[MessageToDict(c, preserving_proto_field_name=True) for c in m.confusable],
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -218,6 +237,7 @@ class ClassMetrics:
     accuracy: float
     precision: float
     recall: float
+    unknown: int = 0  # open set: samples of this class answered "unknown"
 
 
 @dataclass
@@ -252,7 +272,7 @@ class Evaluation:
             correct=m.correct,
             accuracy=m.accuracy,
             per_class=[
-                ClassMetrics(c.label, c.samples, c.correct, c.accuracy, c.precision, c.recall)
+                ClassMetrics(c.label, c.samples, c.correct, c.accuracy, c.precision, c.recall, c.unknown)
                 for c in m.per_class
             ],
             labels=list(m.confusion_labels),

@@ -239,17 +239,18 @@ class Strategy:
     def open_set_fit(self, net: HagilNet, memory: ExemplarMemory) -> tuple[str, OpenState]:
         """Which known-ness score this strategy answers with, fitted on what it keeps.
 
-        With exemplars: cosine to the class means of their L2-normalised penultimate features
-        (iCaRL's NEM space), chosen over Mahalanobis, kNN, energy and MSP by ``hagil bench
-        openset`` (docs/RESULTS.md). Without exemplars (LwF, finetune) there is nothing to take a
-        mean of, so the fallback is the energy of the logits (Liu et al. 2020), which needs no fit.
+        With exemplars: Mahalanobis distance to the nearest class mean of their penultimate
+        features, one tied and shrunk covariance (Lee et al. 2018), chosen over cosine (NEM space),
+        kNN, energy and MSP by ``hagil bench openset`` (docs/RESULTS.md): as good as cosine on
+        Massey, far better on borisgraudt. Without exemplars (LwF, finetune) there is nothing to
+        take a mean of, so the fallback is the energy of the logits (Liu et al. 2020), no fit.
         """
         if not self.uses_memory or len(memory) == 0:
             return "energy", {}
         mx, my = memory.arrays()
         with torch.inference_mode():
             feats = net.features(torch.from_numpy(mx)).numpy()
-        return "cosine", fit_score("cosine", feats, my)
+        return "mahalanobis", fit_score("mahalanobis", feats, my)
 
     def numpy_feature_scorer(self, net: HagilNet) -> Callable[[np.ndarray], np.ndarray] | None:
         """Class scores from penultimate features (the tail of ``numpy_scorer``), or None.
