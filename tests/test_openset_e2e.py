@@ -1,0 +1,109 @@
+"""Open set end to end over gRPC against a real `hagil serve`, with real Massey photos.
+
+Teach three classes from photos, predict photos of a fourth: the answer must be "unknown" with
+the closest class still named. Also: the calibrated threshold in VersionInfo, a per-request
+threshold, Evaluate's unknown counts, confusability (warn, and reject with FAILED_PRECONDITION).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from service_helpers import (
+    ServerProcess,
+    landmarks,
+    photos,
+    requires_landmarks,
+    requires_photos,
+    write_config,
+)
+
+from hagil_client import HagilClient
+from hagil_client.cli import main as client_main
+from hagil_client.errors import FailedPreconditionError
+
+pytestmark = [requires_photos, requires_landmarks, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    root = tmp_path_factory.mktemp("openset")
+    config = write_config(
+        root / "hagil.yaml",
+        {
+            "server": {"grace_seconds": 3},
+            "storage": {"data_dir": str(root / "data")},
+            "training": {"workers": 1},
+            "model_defaults": {"strategy_params": {"epochs_first": 20, "epochs_incremental": 10}},
+            "models": {
+                "strict": {"teaching": {"on_confusable": "reject", "confusable_share": 0.3}},
+                "closed": {"open_set": {"enabled": False}},
+            },
+        },
+    )
+    proc = ServerProcess(config, root / "server.log").start()
+    yield proc
+    assert proc.stop() == 0
+
+
+def test_three_classes_from_photos_then_a_fourth_is_unknown(server, capsys):
+    with HagilClient(server.target) as client:
+        v = client.add_class({c: photos(c, (1, 2), 25) for c in "abl"}, model_id="abl")
+        assert v.open_set["score"] == "mahalanobis"
+        assert v.open_set["source"] == "held-out" and v.open_set["samples"] >= 10
+        assert v.open_set["accepted"] >= 0.9
+        unseen = photos("y", (5,), 8)
+        pred = client.predict(unseen, model_id="abl")
+        assert len(pred.hands) >= 6
+        unknown = [h for h in pred.hands if h.unknown]
+        assert len(unknown) >= 0.75 * len(pred.hands)
+        assert all(h.label in "abl" and h.top_k for h in unknown)  # the closest class still comes back
+        assert all(h.knownness < h.unknown_threshold for h in unknown)
+        known = client.predict([p for c in "abl" for p in photos(c, (5,), 4)], model_id="abl")
+        assert np.mean([not h.unknown for h in known.hands]) >= 0.6
+        # a caller's own threshold overrides the calibrated one
+        lenient = client.predict(unseen, model_id="abl", unknown_threshold=-1e30)
+        assert not any(h.unknown for h in lenient.hands)
+
+    assert (
+        client_main(["--target", server.target, "predict", "--model", "abl", "--image", str(unseen[0])]) == 0
+    )
+    out = capsys.readouterr().out
+    assert "unknown (closest: " in out
+    assert client_main(["--target", server.target, "versions", "--model", "abl"]) == 0
+    assert "unknown below" in capsys.readouterr().out
+
+
+def test_evaluate_counts_unknown_per_class_and_open_set_can_be_off(server):
+    samples = {c: landmarks(c, (1, 2), 25) for c in "abl"}
+    with HagilClient(server.target) as client:
+        client.add_class(samples, model_id="closed")
+        client.add_class(samples, model_id="lm")
+        y = landmarks("y", (5,), 10)
+        assert not any(h.unknown for h in client.predict(landmarks=y, model_id="closed").hands)
+        assert sum(h.unknown for h in client.predict(landmarks=y, model_id="lm").hands) >= 7
+        ev = client.evaluate({c: landmarks(c, (5,), 10) for c in "abl"}, model_id="lm")
+        counts = {c.label: c.unknown for c in ev.per_class}
+        assert set(counts) == set("abl")
+        assert all(0 <= n <= 10 for n in counts.values())
+        predicted = client.predict(
+            landmarks=np.concatenate([landmarks(c, (5,), 10) for c in "abl"]), model_id="lm"
+        )
+        assert sum(counts.values()) == sum(h.unknown for h in predicted.hands)
+
+
+def test_confusable_class_warns_or_is_rejected(server):
+    base = {c: landmarks(c, (1, 2), 25) for c in "abl"}
+    twin = {"a2": landmarks("a", (1, 2), 40)[25:]}  # more photos of `a` under another name
+    with HagilClient(server.target) as client:
+        client.add_class(base, model_id="warned")
+        messages: list[str] = []
+        v = client.add_class(twin, model_id="warned", on_progress=lambda p: messages.append(p.message))
+        assert any("a2 looks like a (" in m for m in messages)
+        before = [c for c in v.confusable if c.get("when") == "before"]
+        assert before and before[0]["existing"] == "a" and before[0]["share"] >= 0.3
+
+        client.add_class(base, model_id="strict")
+        with pytest.raises(FailedPreconditionError, match=r"a2 looks like a \(\d+% of its samples\)"):
+            client.add_class(twin, model_id="strict")
+        assert client.get_version("strict").class_names == list("abl")  # nothing committed
