@@ -67,6 +67,11 @@ class OpenSetSettings(_Section):
     target_tpr: float = Field(
         0.95, gt=0, lt=1, description="share of held-out hands of known classes the threshold accepts"
     )
+    spread: float = Field(
+        2.0,
+        ge=1,
+        description="widen the threshold around the held-out median for new people (openset.calibration)",
+    )
 
 
 class TeachingSettings(_Section):

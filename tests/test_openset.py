@@ -79,7 +79,7 @@ def test_one_pass_scoring_keeps_the_class_scores(tmp_path):
     both = learner.scores_open(x)
     np.testing.assert_allclose(both[:, :-1], learner.scores(x), rtol=1e-6)
     np.testing.assert_allclose(both[:, -1], learner.knownness(x), rtol=1e-6)
-    learner.calibrate_open_set({})  # too few held-out: the exemplars, widened
+    learner.calibrate_open_set({})  # too few held-out: the exemplars instead
     assert learner.open_set is not None and learner.open_set.source == "training"
     twin = IncrementalLearner.from_bytes(learner.to_bytes())
     assert twin.open_set == learner.open_set

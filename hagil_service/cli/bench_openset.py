@@ -38,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--target-tpr", type=float, default=0.95, help="calibration target (open_set.target_tpr)")
+    p.add_argument("--spread", type=float, default=None, help="calibration spread (default: the learner's)")
     p.add_argument("--one-class", type=int, default=None, help="one-class models for this many classes (all)")
     p.add_argument("--plot-dir", type=Path, default=None, help="write ROC and histogram PNGs here")
     p.add_argument("--json", type=Path, default=None)
@@ -64,7 +65,9 @@ def one_run(data: LandmarkDataset, split: Any, args: argparse.Namespace, run: in
     learner = IncrementalLearner(LearnerConfig(strategy=args.strategy, seed=args.seed * 1000 + run))
     for task in tasks:
         learner.learn({data.class_names[c]: train[c] for c in task})
-    cal = learner.calibrate_open_set({data.class_names[c]: held[c] for c in known}, args.target_tpr)
+    cal = learner.calibrate_open_set(
+        {data.class_names[c]: held[c] for c in known}, args.target_tpr, args.spread
+    )
     test = split.test
     is_known = np.isin(test.labels, known)
     pred = learner.predict(test.landmarks, open_set=True)
@@ -148,11 +151,22 @@ def _plots(runs: list[dict[str, Any]], oc: dict[str, Any], out_dir: Path, title:
     ax[0].axhline(0.95, color="grey", lw=0.8, ls="--")
     ax[0].set(xlabel="unknown hands accepted (FPR)", ylabel="known hands accepted (TPR)", title="ROC, run 0")
     ax[0].legend(loc="lower right")
-    bins = np.linspace(min(r0["_known"].min(), r0["_unknown"].min()), max(r0["_known"].max(), 1.0), 40)
-    ax[1].hist(r0["_known"], bins=bins, alpha=0.6, density=True, label="known classes (new people)")
-    ax[1].hist(r0["_unknown"], bins=bins, alpha=0.6, density=True, label="other classes")
+    both = np.concatenate([r0["_known"], r0["_unknown"]])
+    bins = np.linspace(np.percentile(both, 2), both.max(), 40)  # the far tail of unknowns squashes the rest
+    ax[1].hist(
+        np.maximum(r0["_known"], bins[0]),
+        bins=bins,
+        alpha=0.6,
+        density=True,
+        label="known classes (new people)",
+    )
+    ax[1].hist(np.maximum(r0["_unknown"], bins[0]), bins=bins, alpha=0.6, density=True, label="other classes")
     ax[1].axvline(r0["threshold"], color="k", ls="--", label="calibrated threshold")
-    ax[1].set(xlabel=f"known-ness ({r0['score']})", ylabel="density", title="scores, run 0")
+    ax[1].set(
+        xlabel=f"known-ness ({r0['score']}; lowest 2 % piled at the left edge)",
+        ylabel="density",
+        title="scores, run 0",
+    )
     ax[1].legend(loc="upper left", fontsize=8)
     if oc:
         bins = np.linspace(min(oc["_known"].min(), oc["_unknown"].min()), max(oc["_known"].max(), 0.05), 40)
@@ -182,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = SplitConfig()
     split = make_split(data, cfg, args.seed)
     runs = [one_run(data, split, args, r) for r in tqdm(range(args.runs), desc="open-set runs", unit="run")]
-    oc = one_class(data, split, args)
+    oc = one_class(data, split, args) if args.one_class != 0 else {}
 
     def ms(key: str) -> dict[str, float]:
         v = np.array([r[key] for r in runs if key in r], dtype=float)

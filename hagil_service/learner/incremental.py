@@ -23,7 +23,7 @@ from hagil_service.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSp
 from hagil_service.memory import ExemplarMemory, MemoryConfig
 from hagil_service.nn import HagilNet, NetConfig
 from hagil_service.openset import OpenSetCalibration, calibrate, knownness
-from hagil_service.openset.calibration import MIN_HELD_OUT
+from hagil_service.openset.calibration import DEFAULT_SPREAD, MIN_HELD_OUT
 from hagil_service.openset.scores import l2_normalize
 from hagil_service.strategies import TaskContext
 from hagil_service.strategies.base import ProgressFn, mlp_np
@@ -296,13 +296,14 @@ class IncrementalLearner:
         return self._scores_and_knownness(landmarks)[1]
 
     def calibrate_open_set(
-        self, held_out: Mapping[str, np.ndarray], target_tpr: float = 0.95
+        self, held_out: Mapping[str, np.ndarray], target_tpr: float = 0.95, spread: float | None = None
     ) -> OpenSetCalibration:
         """Fit the unknown threshold on held-out hands of known classes (see openset.calibration).
 
         Fewer than ``MIN_HELD_OUT`` held-out hands, and it uses what the model keeps (exemplars, or
-        a one-class model's samples) instead: those are training samples, so their known-ness is
-        optimistic; the threshold is then widened by spread 2 whatever the model.
+        a one-class model's samples) instead. Either way those hands come from the training people,
+        so their known-ness is optimistic for new people: ``spread`` (default ``DEFAULT_SPREAD``)
+        widens the threshold around their median (see ``hagil_service.openset.calibration``).
         """
         rows = [
             validate_landmarks(a, self.feature_spec.dims)
@@ -318,7 +319,8 @@ class IncrementalLearner:
         kind = (
             "cosine-input" if self.solo is not None else self.strategy.open_set_fit(self.net, self.memory)[0]
         )
-        spread = 2.0 if (self.solo is not None or source == "training") else 1.0
+        if spread is None:
+            spread = DEFAULT_SPREAD
         scores = self.knownness(lms[:, :, : self.feature_spec.dims]) if len(lms) else np.zeros(0)
         self.open_set = calibrate(kind, scores, target_tpr, spread, source)
         return self.open_set

@@ -7,9 +7,10 @@ is too strict for new people. ``spread`` widens the accepted range around the me
 
     threshold = q50 - spread * (q50 - q_{1 - target_tpr})
 
-``spread`` 1 is the plain quantile (right for trained multi-class features, where the network has
-learned to ignore who signs); one-class detectors work in the untrained input space, where the
-person matters most, and use 2 (measured on Massey, checked on borisgraudt: docs/RESULTS.md).
+``spread`` 1 is the plain quantile. The default 2 was chosen on a validation split that is not
+the one the figures are reported on (Massey with subject 5 held out: spread 1 accepts 64 % of the
+new person's known hands, 1.5 75 %, 2 84 %), for one-class detectors and multi-class models
+alike; docs/RESULTS.md reports it on subjects 3,4 and on borisgraudt.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from hagil_service.openset.metrics import threshold_at_tpr
 
+DEFAULT_SPREAD = 2.0
 MIN_HELD_OUT = 10
 """Fewer held-out known hands than this, and the calibration falls back to the training samples."""
 

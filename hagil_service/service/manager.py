@@ -713,7 +713,9 @@ class ModelManager:
         holdout = {k: v for k, v in base_holdout.items() if k in learner.class_names}
         holdout.update(held)
         figures = self._holdout_figures(learner, holdout, list(samples))
-        calibration = learner.calibrate_open_set(holdout, model_cfg.open_set.target_tpr)
+        calibration = learner.calibrate_open_set(
+            holdout, model_cfg.open_set.target_tpr, model_cfg.open_set.spread
+        )
         after = confusable(learner, {k: v for k, v in held.items()}, "after", exclude=True)
         learner_bytes = learner.to_bytes()  # with its calibrated threshold
 
