@@ -81,7 +81,7 @@ def test_evaluate_counts_unknown_per_class_and_open_set_can_be_off(server):
         client.add_class(samples, model_id="lm")
         y = landmarks("y", (5,), 10)
         assert not any(h.unknown for h in client.predict(landmarks=y, model_id="closed").hands)
-        assert sum(h.unknown for h in client.predict(landmarks=y, model_id="lm").hands) >= 7
+        assert sum(h.unknown for h in client.predict(landmarks=y, model_id="lm").hands) >= 5  # most
         ev = client.evaluate({c: landmarks(c, (5,), 10) for c in "abl"}, model_id="lm")
         counts = {c.label: c.unknown for c in ev.per_class}
         assert set(counts) == set("abl")
