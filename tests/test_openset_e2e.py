@@ -107,3 +107,27 @@ def test_confusable_class_warns_or_is_rejected(server):
         with pytest.raises(FailedPreconditionError, match=r"a2 looks like a \(\d+% of its samples\)"):
             client.add_class(twin, model_id="strict")
         assert client.get_version("strict").class_names == list("abl")  # nothing committed
+
+
+def test_stream_hysteresis_holds_a_new_label_and_unknown_is_smoothed(server):
+    samples = {c: landmarks(c, (1, 2), 25) for c in "abl"}
+    a, b = landmarks("a", (5,), 1)[0], landmarks("b", (5,), 1)[0]
+    with HagilClient(server.target) as client:
+        client.add_class(samples, model_id="stream")
+        ys = landmarks("y", (5,), 10)  # the y least like a, b, l: what hysteresis does is under test
+        y = ys[int(np.argmin([h.knownness for h in client.predict(landmarks=ys, model_id="stream").hands]))]
+        plain = [client.predict(landmarks=h[None], model_id="stream").hands[0] for h in (a, b, y)]
+        assert [h.label for h in plain[:2]] == ["a", "b"] and not plain[0].unknown and plain[2].unknown
+        seq = [a, a, b, a, b, b, b, y, y, y]
+        frames = list(client.stream_predict([h[None] for h in seq], model_id="stream", hold_frames=3))
+        shown = ["?" if f.hands[0].unknown else f.hands[0].label for f in frames]
+        # b flickers once (not held), then holds from its 3rd frame in a row; unknown likewise
+        assert shown == ["a", "a", "a", "a", "a", "a", "b", "b", "b", "?"]
+        assert frames[4].hands[0].raw_label == "b"
+        smooth = list(
+            client.stream_predict([h[None] for h in [a, a, a, y]], model_id="stream", smoothing_window=4)
+        )
+        last = smooth[3].hands[0]
+        expected = np.mean([plain[0].knownness] * 3 + [plain[2].knownness])  # known-ness averaged too
+        assert last.knownness == pytest.approx(expected, rel=1e-4)
+        assert last.unknown == (expected < plain[0].unknown_threshold) and last.smoothed_frames == 4

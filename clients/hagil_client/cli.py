@@ -328,9 +328,7 @@ def cmd_versions(client: HagilClient, args: argparse.Namespace) -> int:
             acc += (
                 f", unknown below {os_.get('threshold', 0.0):.3g} ({os_.get('score', '')}; accepts "
                 f"{100 * os_.get('accepted', 0.0):.0f}% of {os_.get('samples', 0)} "
-                f"{os_.get('source', '')} hands"
-                + ("" if os_.get("enabled", False) else ", off")
-                + ")"
+                f"{os_.get('source', '')} hands" + ("" if os_.get("enabled", False) else ", off") + ")"
             )
         looks = [c for c in v.confusable if c.get("when") == "before"]
         if looks:

@@ -253,21 +253,26 @@ class HagilClient:
         top_k: int = 0,
         skip_bad_frames: bool = False,
         timeout: float | None = None,
+        hold_frames: int = 0,
+        unknown_threshold: float | None = None,
     ) -> Iterator[FramePrediction]:
         """One FramePrediction per frame: encoded images or landmark arrays, optionally
         ``(frame, timestamp_ms)``; frames are sent as the iterator yields them. With
-        ``skip_bad_frames`` an unusable frame comes back with ``error`` set instead of ending the stream."""
+        ``skip_bad_frames`` an unusable frame comes back with ``error`` set instead of ending the stream.
+        ``hold_frames`` N: a new label (or unknown) shows only after N frames in a row."""
 
         def requests() -> Iterator[pb.StreamPredictRequest]:
-            yield pb.StreamPredictRequest(
-                config=pb.StreamConfig(
-                    model_id=model_id,
-                    version=version,
-                    smoothing_window=smoothing_window,
-                    top_k=top_k,
-                    skip_bad_frames=skip_bad_frames,
-                )
+            cfg = pb.StreamConfig(
+                model_id=model_id,
+                version=version,
+                smoothing_window=smoothing_window,
+                top_k=top_k,
+                skip_bad_frames=skip_bad_frames,
+                hold_frames=hold_frames,
             )
+            if unknown_threshold is not None:
+                cfg.unknown_threshold = unknown_threshold
+            yield pb.StreamPredictRequest(config=cfg)
             for item in frames:
                 frame, ts = item if isinstance(item, tuple) else (item, 0)
                 vf = pb.VideoFrame(timestamp_ms=ts)

@@ -1,8 +1,9 @@
 """The predictor: answers Predict, StreamPredict frames and Evaluate from a loaded version.
 
-It reads versions from the version cache and never changes them. What plugs in here later:
-known-ness / "unknown" scores next to the class scores (``_hands``), and response-size bounds;
-image decoding and its budgets live in ``decoding`` (one place for a decode pool).
+It reads versions from the version cache and never changes them. Every hand gets its known-ness
+from the same scoring pass as its class scores, and "unknown" against the caller's threshold or the
+version's calibrated one (open_set.enabled per model). What plugs in here later: response-size
+bounds; image decoding and its budgets live in ``decoding`` (one place for a decode pool).
 """
 
 from __future__ import annotations
