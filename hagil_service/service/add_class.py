@@ -19,6 +19,7 @@ from hagil_service.registry import VersionMeta, VersionRecord
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import AccuracyFigures
 from hagil_service.service.cache import VersionCache
+from hagil_service.service.confusability import Confusable, check_confusable, confusable
 from hagil_service.service.decoding import extract_samples
 from hagil_service.service.evaluation import holdout_figures
 from hagil_service.service.holdout import HoldoutSet, holdout_from_bytes, holdout_to_bytes, split_holdout
@@ -108,6 +109,16 @@ class AddClassWork:
                 )
             samples[c.name] = arr
 
+        # 1b. confusability: what the current version takes the new samples for (open set)
+        model_cfg = self.settings.model_settings(spec.model_id)
+        before: list[Confusable] = []
+        if current is not None and current.class_names:
+            before = confusable(current.learner, samples, "before")
+            teaching = model_cfg.teaching
+            warnings = check_confusable(before, teaching.confusable_share, teaching.on_confusable)
+            if warnings:
+                job.emit("extracting", message="; ".join(warnings))
+
         # 2. held-out split, then training (in a worker process by default)
         fraction = (
             self.settings.training.holdout_fraction
@@ -133,6 +144,12 @@ class AddClassWork:
         holdout = {k: v for k, v in base_holdout.items() if k in learner.class_names}
         holdout.update(held)
         figures = heldout_accuracy(learner, holdout, list(samples))
+        # open set: the "unknown" threshold, fitted on the same held-out samples, stored in the learner
+        calibration = learner.calibrate_open_set(
+            holdout, model_cfg.open_set.target_tpr, model_cfg.open_set.spread
+        )
+        after = confusable(learner, held, "after", exclude=True)
+        learner_bytes = learner.to_bytes()
 
         # 4. commit and swap
         report = result.report
@@ -161,9 +178,11 @@ class AddClassWork:
                 "samples_per_class": {k: int(len(v)) for k, v in samples.items()},
                 "holdout_per_class": {k: int(len(v)) for k, v in held.items()},
                 "images_without_hand": no_hand,
+                "open_set": {**calibration.to_dict(), "enabled": model_cfg.open_set.enabled},
+                "confusable": [c.to_dict() for c in before + after],
             },
         )
-        artifacts = {LEARNER: result.learner, HOLDOUT: holdout_to_bytes(holdout)}
+        artifacts = {LEARNER: learner_bytes, HOLDOUT: holdout_to_bytes(holdout)}
         record = self.runner.commit(spec.model_id, meta, artifacts, expect, learner)
         log.info(
             "model %s: version %d committed (+%s) in %.1f s, held-out accuracy %s",
@@ -184,7 +203,7 @@ def heldout_accuracy(
     index = {n: i for i, n in enumerate(names)}
     dims = learner.feature_spec.dims
     parts = [(index[k], v) for k, v in holdout.items() if k in index and len(v) and v.shape[2] >= dims]
-    if not parts:
+    if not parts or learner.is_one_class:  # accuracy over one class means nothing: see open_set
         return holdout_figures(np.zeros(0, np.int64), np.zeros(0, np.int64), names, new_classes)
     x = np.concatenate([v[:, :, :dims] for _, v in parts])
     true = np.concatenate([np.full(len(v), i, np.int64) for i, v in parts])

@@ -1,12 +1,14 @@
 """The predictor: answers Predict, StreamPredict frames and Evaluate from a loaded version.
 
-It reads versions from the version cache and never changes them. What plugs in here later:
-known-ness / "unknown" scores next to the class scores (``_hands``), and response-size bounds;
-image decoding and its budgets live in ``decoding`` (one place for a decode pool).
+It reads versions from the version cache and never changes them. Every hand gets its known-ness
+from the same scoring pass as its class scores, and "unknown" against the caller's threshold or the
+version's calibrated one (open_set.enabled per model). What plugs in here later: response-size
+bounds; image decoding and its budgets live in ``decoding`` (one place for a decode pool).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -35,6 +37,7 @@ class Predictor:
         self.backends = backends
         self.state = state
         self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
+        self._open_set_enabled: dict[str, bool] = {}  # open_set.enabled per model, read once
 
     def serving(self, model_id: str, version: int = 0) -> LoadedVersion:
         return self.cache.serving(model_id, version)
@@ -48,18 +51,43 @@ class Predictor:
     def _top_k(self, top_k: int) -> int:
         return top_k or self.settings.prediction.top_k
 
+    def _open_enabled(self, model_id: str) -> bool:
+        cached = self._open_set_enabled.get(model_id)
+        if cached is None:
+            cached = self.settings.model_settings(model_id).open_set.enabled
+            self._open_set_enabled[model_id] = cached
+        return cached
+
     def predict_landmarks(
-        self, model_id: str, landmarks: np.ndarray, version: int = 0, top_k: int = 0
+        self,
+        model_id: str,
+        landmarks: np.ndarray,
+        version: int = 0,
+        top_k: int = 0,
+        unknown_threshold: float | None = None,
     ) -> PredictResult:
+        """``unknown_threshold``: the caller's open-set threshold (None: the version's calibrated one)."""
         self.state.require(READY, STOPPING)
         check_rows(self.settings.limits, len(landmarks) if np.ndim(landmarks) == 3 else 1)
         loaded = self.cache.serving(model_id, version)
-        scores = loaded.scores(landmarks)
+        scores, known = loaded.open_scores(landmarks)  # one pass: class scores and known-ness
+        unknown, thr = loaded.open_set(known, unknown_threshold, self._open_enabled(model_id))
         hands = [
-            HandResult(i, t.labels[0], t.scores[0], t.labels, t.scores)
+            HandResult(
+                i,
+                t.labels[0],
+                t.scores[0],
+                t.labels,
+                t.scores,
+                unknown=bool(unknown[i]),
+                knownness=float(known[i]),
+                unknown_threshold=thr or 0.0,
+            )
             for i, t in enumerate(loaded.top_k(scores, self._top_k(top_k)))
         ]
-        result = PredictResult(model_id, loaded.version, hands, scores=scores)
+        result = PredictResult(
+            model_id, loaded.version, hands, scores=scores, knownness=known, unknown_threshold=thr
+        )
         self.observer.predicted(result, landmarks=landmarks)
         return result
 
@@ -70,6 +98,7 @@ class Predictor:
         version: int = 0,
         top_k: int = 0,
         video: tuple[Any, int, str] | None = None,
+        unknown_threshold: float | None = None,
     ) -> PredictResult:
         """Every hand in every image. ``video`` = (backend, timestamp_ms, stream_id) for tracking mode."""
         self.state.require(READY, STOPPING)
@@ -90,8 +119,10 @@ class Predictor:
         if not found:
             self.observer.predicted(result, images)
             return result
-        scores = loaded.scores(np.stack([h.landmarks for _, h in found]))
-        for (i, det), top in zip(found, loaded.top_k(scores, self._top_k(top_k)), strict=True):
+        scores, known = loaded.open_scores(np.stack([h.landmarks for _, h in found]))
+        unknown, thr = loaded.open_set(known, unknown_threshold, self._open_enabled(model_id))
+        tops = loaded.top_k(scores, self._top_k(top_k))
+        for j, ((i, det), top) in enumerate(zip(found, tops, strict=True)):
             result.hands.append(
                 HandResult(
                     input_index=i,
@@ -105,9 +136,12 @@ class Predictor:
                     handedness_score=det.handedness_score,
                     bbox=det.bbox,
                     detection_score=det.score,
+                    unknown=bool(unknown[j]),
+                    knownness=float(known[j]),
+                    unknown_threshold=thr or 0.0,
                 )
             )
-        result.scores = scores
+        result.scores, result.knownness, result.unknown_threshold = scores, known, thr
         self.observer.predicted(result, images)
         return result
 
@@ -118,10 +152,14 @@ class Predictor:
         smoothing_window: int = 0,
         top_k: int = 0,
         skip_bad_frames: bool = False,
+        unknown_threshold: float | None = None,
+        hold_frames: int = 0,
     ) -> PredictStream:
         self.state.require(READY)
         self.cache.slot(model_id)
-        return PredictStream(self, model_id, version, smoothing_window, top_k, skip_bad_frames)
+        stream = PredictStream(self, model_id, version, smoothing_window, top_k, skip_bad_frames)
+        stream.unknown_threshold, stream.hold_frames = unknown_threshold, hold_frames
+        return stream
 
     def evaluate(self, model_id: str, samples: Sequence[SampleSet], version: int = 0) -> EvaluationResult:
         self.state.require(READY, STOPPING)
@@ -151,10 +189,15 @@ class Predictor:
         if not xs:
             raise InvalidInputError(f"no hand found in any of the {no_hand} images")
         true = np.concatenate(ys)
-        pred = loaded.scores(np.concatenate(xs)).argmax(axis=1)
+        scores, known = loaded.open_scores(np.concatenate(xs))
+        pred = scores.argmax(axis=1)
+        is_unknown, _ = loaded.open_set(known, None, self._open_enabled(model_id))
         order = list(dict.fromkeys(s.name for s in samples if s.name in index))
         order = [n for n in order if (true == index[n]).any()]
         correct, per_class, cm, per_task = score_predictions(true, pred, names, loaded.learner.tasks, order)
+        per_class = [
+            dataclasses.replace(c, unknown=int(is_unknown[true == index[c.label]].sum())) for c in per_class
+        ]
         result = EvaluationResult(
             model_id=model_id,
             model_version=loaded.version,
