@@ -23,3 +23,7 @@ class FailedPreconditionError(HagilError):
 
 class ResourceExhaustedError(HagilError):
     """A configured limit was hit (queue full, too many classes)."""
+
+
+class ExportNotSupportedError(FailedPreconditionError):
+    """The model's strategy does not declare how its scores are exported (e.g. to ONNX)."""

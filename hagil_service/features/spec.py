@@ -118,6 +118,19 @@ def _difference_matrix(first: np.ndarray, second: np.ndarray, dims: int) -> np.n
     return m
 
 
+@dataclass(frozen=True)
+class LinearPlan:
+    """A spec as one matrix product and, per output part, where it comes from (used by ONNX export).
+
+    Each slice is (offset in the product, width there, offset in the features); a norm slice's
+    width covers ``width // dims`` groups of ``dims`` consecutive columns.
+    """
+
+    matrix: np.ndarray
+    linear_slices: tuple[tuple[int, int, int], ...]
+    norm_slices: tuple[tuple[int, int, int], ...]
+
+
 @dataclass
 class FeatureExtractor:
     """Compiled form of a FeatureSpec: ``extractor(landmarks N x 21 x D) -> N x spec.size``."""
@@ -151,6 +164,9 @@ class FeatureExtractor:
             offset += width
         self._matrix = np.ascontiguousarray(np.concatenate(mats, axis=1))
         self.size = out
+
+    def plan(self) -> LinearPlan:
+        return LinearPlan(self._matrix.copy(), tuple(self._linear_slices), tuple(self._norm_slices))
 
     def __call__(self, landmarks: np.ndarray) -> np.ndarray:
         lm = validate_landmarks(landmarks, self.spec.dims)[:, :, : self.spec.dims]

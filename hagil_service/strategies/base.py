@@ -11,15 +11,19 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 
+from hagil_service.errors import ExportNotSupportedError
 from hagil_service.memory import ExemplarMemory, herding_select, random_select
 from hagil_service.nn import HagilNet
+
+if TYPE_CHECKING:
+    from hagil_service.export.graph import ScoreGraph
 
 ProgressFn = Callable[[int, int, float], None]
 """Called after each epoch with (epoch, epochs, mean loss)."""
@@ -233,3 +237,26 @@ class Strategy:
                 }
             )
         return out
+
+    # ----- export (hagil export: one ONNX graph per version) ----------------------------------
+    def export_scores(self, graph: ScoreGraph) -> str:
+        """Write ``scores`` into an exported graph and return the name of its N x C output.
+
+        ``graph`` offers the shared parts (``features()``, ``penultimate()``, ``logits()``) and a few
+        ops; the default is the base rule, softmax of the head. A strategy that changes ``scores``
+        must override this too, or its models cannot be exported.
+        """
+        if type(self).scores is not Strategy.scores:
+            raise ExportNotSupportedError(
+                f"strategy {self.name!r} ({type(self).__module__}.{type(self).__qualname__}) has its own "
+                "scoring rule but does not declare how it exports: implement Strategy.export_scores"
+            )
+        return graph.softmax(graph.logits())
+
+    def export_extra_outputs(self, graph: ScoreGraph) -> dict[str, str]:
+        """Further N-long float outputs of an export (public name -> tensor), e.g. a known-ness score."""
+        return {}
+
+    def export_metadata(self) -> dict[str, str]:
+        """Further metadata of an export (key -> string; stored as ``hagil.<key>``), e.g. thresholds."""
+        return {}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
@@ -13,6 +13,9 @@ from hagil_service.nn import HagilNet
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
 from hagil_service.strategies.base import NumpyScorer, head_softmax_scorer, mlp_np, softmax_np
 from hagil_strategies._distill import bce_distillation, frozen_copy, kd_distillation
+
+if TYPE_CHECKING:
+    from hagil_service.export.graph import ScoreGraph
 
 
 class ICaRLParams(StrategyParams):
@@ -102,3 +105,13 @@ class ICaRL(Strategy):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.class_means = state.get("class_means")
+
+    def export_scores(self, graph: ScoreGraph) -> str:
+        """NEM in the graph: softmax(-(2 - 2 f.mu) / T) over unit-norm features and class means."""
+        if not self.params.nem or self.class_means is None:
+            return graph.softmax(graph.logits())
+        f = graph.l2_normalize(graph.penultimate())
+        means_t = graph.const(self.class_means.numpy().T, "class_means_t")
+        # Gemm: alpha * f @ means_t + beta * 2 = 2 - 2 f.mu, the squared distance of unit vectors.
+        dist2 = graph.op("Gemm", f, means_t, graph.const(np.float32(2.0)), alpha=-2.0, beta=1.0, what="nem")
+        return graph.softmax(graph.op("Div", dist2, graph.const(np.float32(-self.params.nem_temperature))))

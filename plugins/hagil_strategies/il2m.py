@@ -9,12 +9,16 @@ signs make the ratios ill-defined).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 
 from hagil_service.nn import HagilNet
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
+
+if TYPE_CHECKING:
+    from hagil_service.export.graph import ScoreGraph
 
 
 class IL2MParams(StrategyParams):
@@ -90,3 +94,21 @@ class IL2M(Strategy):
         self.confidence = list(state["confidence"])
         self.class_task = state["class_task"]
         self.num_old = int(state["num_old"])
+
+    @torch.no_grad()
+    def export_scores(self, graph: ScoreGraph) -> str:
+        """``scores`` in the graph: old-class scores scaled by the stored factors when a new class wins."""
+        probs = graph.softmax(graph.logits())
+        k = self.num_old
+        if k == 0 or not self.confidence:
+            return probs
+        conf = torch.tensor(self.confidence)
+        factor = (self.init_means[:k] / self.current_means[:k].clamp_min(1e-8)) * (
+            conf[-1] / conf[self.class_task[:k]].clamp_min(1e-8)
+        )
+        full = np.ones(graph.net.num_classes, dtype=np.float32)
+        full[:k] = factor.numpy()
+        top = graph.op("ArgMax", probs, axis=1, keepdims=1)
+        rectify = graph.op("GreaterOrEqual", top, graph.const(np.array([k], dtype=np.int64)))
+        out = graph.op("Where", rectify, graph.op("Mul", probs, graph.const(full, "il2m_factor")), probs)
+        return graph.op("Div", out, graph.op("ReduceSum", out, graph.const([1]), keepdims=1))

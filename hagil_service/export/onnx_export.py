@@ -1,0 +1,151 @@
+"""One ONNX graph per model version: landmarks in, class scores (and labels) out, no server needed.
+
+The graph is the learner's prediction path made portable: the feature transform, HagilNet's
+eval-mode body with batch norm folded, the head, and the strategy's scoring rule, which the
+strategy itself writes through its ``export_scores`` hook. Everything a caller needs to read the
+scores (class names, model id, version, the registry's content hash, the feature spec) goes
+into the model's metadata. Building it involves no clock or randomness and serialises
+deterministically, so one version always gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import onnx
+from onnx import TensorProto, helper
+
+from hagil_service import __version__
+from hagil_service.errors import FailedPreconditionError, InvalidInputError
+from hagil_service.export.graph import INPUT, ScoreGraph
+from hagil_service.features.spec import NUM_LANDMARKS
+from hagil_service.learner import IncrementalLearner
+from hagil_service.registry import ModelRegistry, VersionRecord
+
+SCORES = "scores"
+"""Output: N x C float32 class scores, rows summing to 1, in the order of ``class_names``."""
+LABELS = "labels"
+"""Output: N int64, the index of each row's top score."""
+META_PREFIX = "hagil."
+
+
+@dataclass(frozen=True)
+class Target:
+    """What runtime an export is meant for: the ONNX opset and IR version it may use."""
+
+    name: str
+    opset: int
+    ir_version: int
+    description: str
+
+
+TARGETS = {
+    t.name: t
+    for t in (
+        Target("onnxruntime", 17, 8, "onnxruntime >= 1.13 (desktop, server, ROS 2 nodes); the default"),
+        Target("edge", 13, 7, "older or smaller runtimes (onnxruntime >= 1.8, ONNX opset 13)"),
+    )
+}
+DEFAULT_TARGET = "onnxruntime"
+
+
+def export_learner(
+    learner: IncrementalLearner,
+    *,
+    model_id: str = "",
+    version: int = 0,
+    content_hash: str = "",
+    target: str = DEFAULT_TARGET,
+) -> bytes:
+    """Serialised ONNX model of the learner's prediction path (deterministic bytes)."""
+    if learner.num_classes == 0:
+        raise FailedPreconditionError("the model has not learned any class yet: nothing to export")
+    tgt = TARGETS.get(target)
+    if tgt is None:
+        raise InvalidInputError(f"unknown export target {target!r}; known: {', '.join(TARGETS)}")
+    graph = ScoreGraph(learner.feature_spec, learner.net)
+    scores = learner.strategy.export_scores(graph)
+    outputs = [(scores, SCORES, [None, learner.num_classes], TensorProto.FLOAT)]
+    labels = graph.op("ArgMax", scores, axis=1, keepdims=0, what="argmax")
+    outputs.append((labels, LABELS, [None], TensorProto.INT64))
+    for name, extra in learner.strategy.export_extra_outputs(graph).items():
+        outputs.append((extra, name, [None], TensorProto.FLOAT))
+    value_infos = []
+    for inner, public, shape, dtype in outputs:
+        graph.op("Identity", inner, output=public)
+        value_infos.append(helper.make_tensor_value_info(public, dtype, ["N", *shape[1:]]))
+    g = helper.make_graph(
+        graph.nodes,
+        f"hagil_{model_id or 'model'}_v{version}",
+        [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["N", NUM_LANDMARKS, 3])],
+        value_infos,
+        initializer=graph.initializers,
+    )
+    model = helper.make_model(
+        g,
+        opset_imports=[helper.make_opsetid("", tgt.opset)],
+        producer_name="hagil-service",
+        producer_version=__version__,
+        doc_string=(
+            f"HAGIL gesture model {model_id!r} version {version}: {INPUT} (N x 21 x 3 float32, MediaPipe "
+            f"image-normalised x, y, z) -> {SCORES} (N x C) and {LABELS} (N)."
+        ),
+    )
+    model.ir_version = tgt.ir_version
+    meta = metadata(learner, model_id, version, content_hash, tgt)
+    meta.update({f"{META_PREFIX}{k}": v for k, v in learner.strategy.export_metadata().items()})
+    helper.set_model_props(model, meta)
+    onnx.checker.check_model(model, full_check=True)
+    return model.SerializeToString(deterministic=True)
+
+
+def metadata(
+    learner: IncrementalLearner, model_id: str, version: int, content_hash: str, target: Target
+) -> dict[str, str]:
+    """The model's metadata_props: everything needed to read its outputs, as strings (JSON where lists)."""
+    cfg = learner.config
+    return {
+        f"{META_PREFIX}model_id": model_id,
+        f"{META_PREFIX}version": str(version),
+        f"{META_PREFIX}content_hash": content_hash,
+        f"{META_PREFIX}class_names": json.dumps(learner.class_names),
+        f"{META_PREFIX}strategy": cfg.strategy,
+        f"{META_PREFIX}strategy_params": json.dumps(learner.strategy.params.model_dump(), sort_keys=True),
+        f"{META_PREFIX}feature_spec": json.dumps(learner.feature_spec.to_dict(), sort_keys=True),
+        f"{META_PREFIX}input": f"{INPUT}: N x 21 x 3 float32, MediaPipe image-normalised (x, y, z)",
+        f"{META_PREFIX}outputs": json.dumps([SCORES, LABELS]),
+        f"{META_PREFIX}target": target.name,
+    }
+
+
+def export_version(
+    registry: ModelRegistry, model_id: str, version: int | None = None, target: str = DEFAULT_TARGET
+) -> tuple[bytes, VersionRecord]:
+    """Export one committed version (``None`` or 0: the current one) from the registry."""
+    record = registry.get(model_id, version)
+    learner = IncrementalLearner.from_bytes(registry.read_artifact(record))
+    data = export_learner(
+        learner,
+        model_id=record.model_id,
+        version=record.version,
+        content_hash=record.content_hash,
+        target=target,
+    )
+    return data, record
+
+
+def read_metadata(model: bytes | onnx.ModelProto) -> dict[str, Any]:
+    """The hagil.* metadata of an exported model, JSON values decoded."""
+    proto = onnx.load_from_string(model) if isinstance(model, bytes) else model
+    out: dict[str, Any] = {}
+    for prop in proto.metadata_props:
+        if not prop.key.startswith(META_PREFIX):
+            continue
+        key = prop.key[len(META_PREFIX) :]
+        try:
+            out[key] = json.loads(prop.value) if prop.value[:1] in "[{" else prop.value
+        except json.JSONDecodeError:
+            out[key] = prop.value
+    return out
