@@ -13,6 +13,11 @@ if [ "${1:-}" = "--test-tools" ]; then
     apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus docker-compose >/dev/null
   fi
+  # C++ client (clients/cpp, built by tests/test_cpp_client.py): gRPC C++, protobuf headers, code generators.
+  if ! command -v grpc_cpp_plugin >/dev/null || [ ! -f /usr/include/google/protobuf/message.h ]; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends libgrpc++-dev libprotobuf-dev protobuf-compiler-grpc cmake make g++ pkg-config >/dev/null
+  fi
 fi
 PY="${PYTHON:-python3}"
 if [ ! -x "$VENV/bin/python" ]; then
