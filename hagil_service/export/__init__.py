@@ -1,25 +1,6 @@
-"""Export of a model version to ONNX, for inference without the server (robots, edge devices)."""
+"""Export of a model version to ONNX, for inference without the server (robots, edge devices).
 
-from hagil_service.errors import ExportNotSupportedError
-from hagil_service.export.onnx_export import (
-    DEFAULT_TARGET,
-    LABELS,
-    SCORES,
-    TARGETS,
-    export_learner,
-    export_version,
-    read_metadata,
-)
-from hagil_service.export.runtime import OnnxScorer
-
-__all__ = [
-    "DEFAULT_TARGET",
-    "LABELS",
-    "SCORES",
-    "TARGETS",
-    "ExportNotSupportedError",
-    "OnnxScorer",
-    "export_learner",
-    "export_version",
-    "read_metadata",
-]
+``onnx_export`` builds the graph (``graph`` is the builder strategies write their scoring rule
+with), ``runtime`` runs it in onnxruntime, ``targets`` names the runtimes an export can aim at.
+Nothing is imported here, so naming a target (the CLI's --help) costs no onnx or torch import.
+"""

@@ -105,7 +105,8 @@ class ScoreGraph:
         lm = self.slice(INPUT, 2, 0, d)
         if spec.normalization == "scale":
             wrist = self.slice(lm, 1, WRIST, WRIST + 1)
-            dist = self.op("ReduceL2", self.slice(self.op("Sub", lm, wrist), 1, 1, NUM_LANDMARKS), axes=[2])
+            centred = self.slice(self.op("Sub", lm, wrist), 1, 1, NUM_LANDMARKS)
+            dist = self.op("ReduceL2", centred, axes=[2], keepdims=0)  # N x 20 wrist distances
             scale = self.op(
                 "Max", self.op("ReduceMean", dist, axes=[1], keepdims=1), self.const(np.float32(1e-6))
             )

@@ -11,7 +11,6 @@ deterministically, so one version always gives the same bytes.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from typing import Any
 
 import onnx
@@ -20,6 +19,7 @@ from onnx import TensorProto, helper
 from hagil_service import __version__
 from hagil_service.errors import FailedPreconditionError, InvalidInputError
 from hagil_service.export.graph import INPUT, ScoreGraph
+from hagil_service.export.targets import DEFAULT_TARGET, TARGETS, Target
 from hagil_service.features.spec import NUM_LANDMARKS
 from hagil_service.learner import IncrementalLearner
 from hagil_service.registry import ModelRegistry, VersionRecord
@@ -29,26 +29,6 @@ SCORES = "scores"
 LABELS = "labels"
 """Output: N int64, the index of each row's top score."""
 META_PREFIX = "hagil."
-
-
-@dataclass(frozen=True)
-class Target:
-    """What runtime an export is meant for: the ONNX opset and IR version it may use."""
-
-    name: str
-    opset: int
-    ir_version: int
-    description: str
-
-
-TARGETS = {
-    t.name: t
-    for t in (
-        Target("onnxruntime", 17, 8, "onnxruntime >= 1.13 (desktop, server, ROS 2 nodes); the default"),
-        Target("edge", 13, 7, "older or smaller runtimes (onnxruntime >= 1.8, ONNX opset 13)"),
-    )
-}
-DEFAULT_TARGET = "onnxruntime"
 
 
 def export_learner(

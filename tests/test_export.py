@@ -1,0 +1,255 @@
+"""ONNX export: onnxruntime gives the server's scores on real hands, deterministically, with metadata."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import pytest
+import torch
+from service_helpers import LANDMARKS, requires_landmarks
+
+from hagil_client import HagilClient
+from hagil_service.cli.main import main
+from hagil_service.config import load_settings
+from hagil_service.errors import ExportNotSupportedError, FailedPreconditionError, InvalidInputError
+from hagil_service.export.onnx_export import export_learner, export_version, read_metadata
+from hagil_service.export.runtime import OnnxScorer
+from hagil_service.learner import IncrementalLearner
+from hagil_service.nn import HagilNet, NetConfig
+from hagil_service.registry import ModelRegistry
+from hagil_service.service.server import HagilServer
+from hagil_service.strategies import Strategy
+
+STRATEGIES = ("icarl", "il2m", "lwf", "joint", "finetune")
+FIRST, SECOND = [str(c) for c in "0123abcd"], ["e", "f", "g", "h"]
+PARITY = 1e-5
+
+
+def real_hands() -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
+    with np.load(LANDMARKS, allow_pickle=False) as z:
+        return z["landmarks"], z["labels"], [str(c) for c in z["class_names"]], z["subjects"]
+
+
+def task(names: list[str]) -> dict[str, np.ndarray]:
+    lm, labels, classes, subjects = real_hands()
+    return {n: lm[(labels == classes.index(n)) & (subjects <= 2)][:30] for n in names}
+
+
+def synthetic(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(0.2, 0.8, size=(1, 21, 3)).astype(np.float32)
+    return (base + rng.normal(0, 0.05, size=(n, 21, 3))).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    """A real server that taught one model per built-in strategy, two tasks each, from real hands."""
+    tmp = tmp_path_factory.mktemp("export")
+    settings = load_settings(
+        None,
+        server={"port": 0},
+        storage={"data_dir": tmp / "data"},
+        training={"isolation": "thread"},
+        model_defaults={"strategy_params": {"epochs_first": 15, "epochs_incremental": 8}},
+        models={f"m-{s}": {"strategy": s} for s in STRATEGIES},
+    )
+    server = HagilServer(settings)
+    port = server.start()
+    try:
+        with HagilClient(f"127.0.0.1:{port}", timeout=600) as client:
+            for s in STRATEGIES:
+                client.add_class({n: v for n, v in task(FIRST).items()}, model_id=f"m-{s}")
+                client.add_class({n: v for n, v in task(SECOND).items()}, model_id=f"m-{s}")
+            yield client, tmp / "data"
+    finally:
+        server.stop(1)
+
+
+@requires_landmarks
+@pytest.mark.slow
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, strategy):
+    client, data_dir = served
+    registry = ModelRegistry.open(data_dir)
+    try:
+        blob, record = export_version(registry, f"m-{strategy}")
+        learner = IncrementalLearner.from_bytes(registry.read_artifact(record))
+    finally:
+        registry.close()
+    assert record.version == 2 and learner.class_names == FIRST + SECOND
+    hands = real_hands()[0][:2000]
+    onnx_out = OnnxScorer(blob).run(hands)
+    onnx_scores, onnx_labels = onnx_out["scores"], onnx_out["labels"]
+    assert onnx_scores.shape == (2000, 12) and onnx_scores.dtype == np.float32
+
+    numpy_scores = learner.scores(hands)  # the learner's own path (NumPy, or torch for IL2M)
+    assert np.abs(onnx_scores - numpy_scores).max() <= PARITY
+    assert np.array_equal(onnx_labels, numpy_scores.argmax(axis=1))
+
+    reply = client.predict(landmarks=hands, model_id=f"m-{strategy}", top_k=12)
+    assert reply.model_version == 2 and len(reply.hands) == 2000
+    order = {n: i for i, n in enumerate(learner.class_names)}
+    grpc_scores = np.zeros_like(onnx_scores)
+    for i, hand in enumerate(reply.hands):
+        for label, score in hand.top_k:
+            grpc_scores[i, order[label]] = score
+    assert np.abs(onnx_scores - grpc_scores).max() <= PARITY
+    assert [learner.class_names[i] for i in onnx_labels] == [h.label for h in reply.hands]
+
+    # The strategy's own rule is what was exported, not a plain softmax of the head.
+    with torch.no_grad():
+        head = torch.softmax(learner.net(torch.from_numpy(learner.extractor(hands))), dim=1).numpy()
+    if strategy in ("icarl", "il2m"):
+        assert np.abs(onnx_scores - head).max() > 1e-3
+        if strategy == "il2m":  # rows whose top class is new get old-class scores rectified
+            assert learner.strategy.num_old == 8 and (head.argmax(axis=1) >= 8).sum() > 100
+    else:
+        assert np.abs(onnx_scores - head).max() <= PARITY
+
+
+@requires_landmarks
+@pytest.mark.slow
+def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_path):
+    _, data_dir = served
+    out = tmp_path / "icarl.onnx"
+    code = main(
+        ["export", "--data-dir", str(data_dir), "--model", "m-icarl", "--format", "onnx", "--out", str(out)]
+    )
+    assert code == 0
+    again = tmp_path / "again.onnx"
+    assert (
+        main(
+            [
+                "export",
+                "--data-dir",
+                str(data_dir),
+                "--model",
+                "m-icarl",
+                "--version",
+                "2",
+                "--out",
+                str(again),
+            ]
+        )
+        == 0
+    )
+    assert out.read_bytes() == again.read_bytes()
+    registry = ModelRegistry.open(data_dir)
+    try:
+        v1, r1 = export_version(registry, "m-icarl", 1)
+        record = registry.get("m-icarl", 2)
+    finally:
+        registry.close()
+    assert v1 != out.read_bytes()
+    meta = read_metadata(out.read_bytes())
+    assert meta["class_names"] == FIRST + SECOND and read_metadata(v1)["class_names"] == FIRST
+    assert meta["model_id"] == "m-icarl" and meta["version"] == "2" and r1.version == 1
+    assert meta["content_hash"] == record.content_hash and meta["content_hash"].startswith("sha256:")
+    assert meta["feature_spec"] == {
+        "parts": ["AllEuclidean", "WristDiff", "AllDiff"],
+        "dims": 2,
+        "normalization": "none",
+    }
+    assert meta["strategy"] == "icarl" and meta["strategy_params"]["nem_temperature"] == 0.05
+    model = onnx.load_from_string(out.read_bytes())
+    assert [i.name for i in model.graph.input] == ["landmarks"]
+    dims = [d.dim_param or d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim]
+    assert dims == ["N", 21, 3]
+    assert [o.name for o in model.graph.output] == ["scores", "labels"]
+    assert (
+        main(["export", "--data-dir", str(data_dir), "--model", "nope", "--out", str(tmp_path / "x.onnx")])
+        == 2
+    )
+    assert not (tmp_path / "x.onnx").exists()
+
+
+@requires_landmarks
+@pytest.mark.slow
+def test_edge_target_uses_opset_13_and_gives_the_same_scores(served, tmp_path):
+    _, data_dir = served
+    out = tmp_path / "il2m-edge.onnx"
+    assert (
+        main(
+            [
+                "export",
+                "--data-dir",
+                str(data_dir),
+                "--model",
+                "m-il2m",
+                "--target",
+                "edge",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    model = onnx.load(str(out))
+    assert [o.version for o in model.opset_import] == [13] and model.ir_version == 7
+    registry = ModelRegistry.open(data_dir)
+    try:
+        default, _ = export_version(registry, "m-il2m")
+    finally:
+        registry.close()
+    hands = real_hands()[0][:300]
+    assert np.abs(OnnxScorer(out).scores(hands) - OnnxScorer(default).scores(hands)).max() <= 1e-6
+
+
+@pytest.mark.parametrize(
+    ("features", "dims", "normalization"),
+    [("Raw+WristEuclidean", 3, "scale"), ("WristDiff+AllEuclidean", 2, "scale"), ("AllDiff", 3, "none")],
+)
+def test_every_feature_part_dims_and_normalisation_export_exactly(features, dims, normalization):
+    learner = IncrementalLearner(
+        strategy="finetune",
+        strategy_params={"epochs_first": 3},
+        features=features,
+        feature_dims=dims,
+        feature_normalization=normalization,
+        net=NetConfig(hidden=(32,)),
+    )
+    hands = synthetic(40)
+    learner.learn({"x": hands[:20], "y": hands[20:] + 0.05})
+    query = synthetic(200, seed=1)
+    got = OnnxScorer(export_learner(learner)).scores(query)
+    assert np.abs(got - learner.scores(query)).max() <= PARITY
+
+
+def test_nem_without_exemplar_means_and_a_single_task_il2m_export_their_softmax():
+    hands = synthetic(40)
+    for strategy, params in (("icarl", {"nem": False}), ("il2m", {})):
+        learner = IncrementalLearner(strategy=strategy, strategy_params={"epochs_first": 3, **params})
+        learner.learn({"x": hands[:20], "y": hands[20:] + 0.05})
+        got = OnnxScorer(export_learner(learner)).scores(synthetic(50, seed=2))
+        assert np.abs(got - learner.scores(synthetic(50, seed=2))).max() <= PARITY
+
+
+class Margin(Strategy):
+    """A third-party rule with no export hook: scores are softmax of twice the logits."""
+
+    name = "margin"
+
+    @torch.no_grad()
+    def scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
+        return torch.softmax(2 * net(x), dim=1)
+
+
+def test_a_strategy_with_its_own_rule_and_no_export_hook_is_refused_by_name():
+    learner = IncrementalLearner(strategy="finetune", strategy_params={"epochs_first": 2})
+    hands = synthetic(20)
+    learner.learn({"x": hands[:10], "y": hands[10:] + 0.05})
+    learner.strategy = Margin()
+    with pytest.raises(
+        ExportNotSupportedError, match=r"'margin' .*Margin\) has its own scoring rule.*export_scores"
+    ):
+        export_learner(learner)
+
+
+def test_an_untrained_model_or_an_unknown_target_is_refused():
+    with pytest.raises(FailedPreconditionError, match="not learned any class"):
+        export_learner(IncrementalLearner())
+    learner = IncrementalLearner(strategy="finetune", strategy_params={"epochs_first": 2})
+    hands = synthetic(20)
+    learner.learn({"x": hands[:10], "y": hands[10:] + 0.05})
+    with pytest.raises(InvalidInputError, match="unknown export target 'tflite'; known: onnxruntime, edge"):
+        export_learner(learner, target="tflite")
