@@ -11,6 +11,7 @@ deterministically, so one version always gives the same bytes.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import onnx
@@ -29,6 +30,8 @@ SCORES = "scores"
 LABELS = "labels"
 """Output: N int64, the index of each row's top score."""
 META_PREFIX = "hagil."
+ExtraOutputs = Callable[[ScoreGraph, IncrementalLearner], tuple[dict[str, str], dict[str, str]]]
+"""(graph, learner) -> ({public output name: tensor}, {metadata key: value})."""
 
 
 def export_learner(
@@ -38,8 +41,14 @@ def export_learner(
     version: int = 0,
     content_hash: str = "",
     target: str = DEFAULT_TARGET,
+    extras: Sequence[ExtraOutputs] = (),
 ) -> bytes:
-    """Serialised ONNX model of the learner's prediction path (deterministic bytes)."""
+    """Serialised ONNX model of the learner's prediction path (deterministic bytes).
+
+    ``extras`` add outputs beyond scores and labels: each hook gets the graph (whose
+    ``penultimate()`` and ``logits()`` are shared with the scores) and returns N-long float outputs
+    by public name plus metadata entries (e.g. a known-ness score and its threshold).
+    """
     if learner.num_classes == 0:
         raise FailedPreconditionError("the model has not learned any class yet: nothing to export")
     tgt = TARGETS.get(target)
@@ -50,8 +59,11 @@ def export_learner(
     outputs = [(scores, SCORES, [None, learner.num_classes], TensorProto.FLOAT)]
     labels = graph.op("ArgMax", scores, axis=1, keepdims=0, what="argmax")
     outputs.append((labels, LABELS, [None], TensorProto.INT64))
-    for name, extra in learner.strategy.export_extra_outputs(graph).items():
-        outputs.append((extra, name, [None], TensorProto.FLOAT))
+    extra_meta: dict[str, str] = {}
+    for hook in extras:
+        more, meta_more = hook(graph, learner)
+        outputs.extend((tensor, name, [None], TensorProto.FLOAT) for name, tensor in more.items())
+        extra_meta.update(meta_more)
     value_infos = []
     for inner, public, shape, dtype in outputs:
         graph.op("Identity", inner, output=public)
@@ -75,7 +87,8 @@ def export_learner(
     )
     model.ir_version = tgt.ir_version
     meta = metadata(learner, model_id, version, content_hash, tgt)
-    meta.update({f"{META_PREFIX}{k}": v for k, v in learner.strategy.export_metadata().items()})
+    meta.update({f"{META_PREFIX}{k}": v for k, v in extra_meta.items()})
+    meta[f"{META_PREFIX}outputs"] = json.dumps([public for _, public, _, _ in outputs])
     helper.set_model_props(model, meta)
     onnx.checker.check_model(model, full_check=True)
     return model.SerializeToString(deterministic=True)
@@ -95,7 +108,6 @@ def metadata(
         f"{META_PREFIX}strategy_params": json.dumps(learner.strategy.params.model_dump(), sort_keys=True),
         f"{META_PREFIX}feature_spec": json.dumps(learner.feature_spec.to_dict(), sort_keys=True),
         f"{META_PREFIX}input": f"{INPUT}: N x 21 x 3 float32, MediaPipe image-normalised (x, y, z)",
-        f"{META_PREFIX}outputs": json.dumps([SCORES, LABELS]),
         f"{META_PREFIX}target": target.name,
     }
 

@@ -252,11 +252,3 @@ class Strategy:
                 "scoring rule but does not declare how it exports: implement Strategy.export_scores"
             )
         return graph.softmax(graph.logits())
-
-    def export_extra_outputs(self, graph: ScoreGraph) -> dict[str, str]:
-        """Further N-long float outputs of an export (public name -> tensor), e.g. a known-ness score."""
-        return {}
-
-    def export_metadata(self) -> dict[str, str]:
-        """Further metadata of an export (key -> string; stored as ``hagil.<key>``), e.g. thresholds."""
-        return {}
