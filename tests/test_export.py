@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import onnx
 import pytest
@@ -253,3 +255,40 @@ def test_an_untrained_model_or_an_unknown_target_is_refused():
     learner.learn({"x": hands[:10], "y": hands[10:] + 0.05})
     with pytest.raises(InvalidInputError, match="unknown export target 'tflite'; known: onnxruntime, edge"):
         export_learner(learner, target="tflite")
+
+
+@requires_landmarks
+@pytest.mark.slow
+def test_export_version_rpc_returns_the_clis_bytes_and_refuses_bad_requests(served, tmp_path):
+    import grpc
+
+    from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+
+    client, data_dir = served
+    reply = client.stub.ExportVersion(pb.ExportVersionRequest(model_id="m-il2m"), timeout=60)
+    out = tmp_path / "cli.onnx"
+    assert main(["export", "--data-dir", str(data_dir), "--model", "m-il2m", "--out", str(out)]) == 0
+    assert reply.model == out.read_bytes()
+    assert reply.sha256 == "sha256:" + hashlib.sha256(reply.model).hexdigest()
+    assert (reply.model_id, reply.version, reply.format, reply.target) == ("m-il2m", 2, "onnx", "onnxruntime")
+    assert list(reply.class_names) == FIRST + SECOND
+    assert reply.content_hash == read_metadata(reply.model)["content_hash"]
+    old = client.stub.ExportVersion(pb.ExportVersionRequest(model_id="m-il2m", version=1, target="edge"))
+    assert old.version == 1 and list(old.class_names) == FIRST and old.target == "edge"
+    for request, code, text in (
+        (
+            pb.ExportVersionRequest(model_id="m-il2m", target="tflite"),
+            "INVALID_ARGUMENT",
+            "unknown export target",
+        ),
+        (
+            pb.ExportVersionRequest(model_id="m-il2m", format="pt"),
+            "INVALID_ARGUMENT",
+            "unknown export format",
+        ),
+        (pb.ExportVersionRequest(model_id="nope"), "NOT_FOUND", "nope"),
+        (pb.ExportVersionRequest(model_id="m-il2m", version=9), "NOT_FOUND", "has no version 9"),
+    ):
+        with pytest.raises(grpc.RpcError) as info:
+            client.stub.ExportVersion(request, timeout=60)
+        assert info.value.code().name == code and text in info.value.details(), info.value.details()

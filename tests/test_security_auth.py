@@ -91,6 +91,7 @@ REQUESTS = {
     "GetVersion": pb.GetVersionRequest(),
     "Rollback": pb.RollbackRequest(version=1),
     "ListClasses": pb.ListClassesRequest(),
+    "ExportVersion": pb.ExportVersionRequest(),
 }
 
 
@@ -102,7 +103,8 @@ def test_every_rpc_has_a_rule_and_a_request_here():
     names = {m.name for m in pb.DESCRIPTOR.services_by_name["GestureService"].methods}
     assert {SERVICE + n for n in names} == set(RULES)
     assert names == set(REQUESTS)
-    assert {r.role for n, r in RULES.items() if n.endswith(("AddClass", "Rollback"))} == {"teach"}
+    teach_only = ("AddClass", "Rollback", "ExportVersion")
+    assert {r.role for n, r in RULES.items() if n.endswith(teach_only)} == {"teach"}
 
 
 @pytest.mark.parametrize(

@@ -52,4 +52,5 @@ def test_descriptor_matches_a_fresh_compile(tmp_path):
         "GetVersion",
         "Rollback",
         "ListClasses",
+        "ExportVersion",
     ]

@@ -40,7 +40,7 @@ class ScoreGraph:
         self._count += 1
         return f"{what}_{self._count}"
 
-    def const(self, value: np.ndarray | float | list[int], what: str = "const") -> str:
+    def const(self, value: np.ndarray | np.generic | float | list[int], what: str = "const") -> str:
         """A constant tensor (float values become float32, integer lists int64)."""
         if isinstance(value, list):
             arr = np.asarray(value, dtype=np.int64)

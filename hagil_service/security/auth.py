@@ -74,6 +74,7 @@ RULES: dict[str, Rule] = {
     SERVICE + "ListClasses": Rule("predict", _model),
     SERVICE + "AddClass": Rule("teach", _add_class_models),
     SERVICE + "Rollback": Rule("teach", _model),
+    SERVICE + "ExportVersion": Rule("teach", _model),
 }
 """Role per GestureService method; 'teach' includes everything 'predict' allows."""
 

@@ -176,3 +176,22 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         model_id = convert.model_id_of(request.model_id)
         version, classes = self.manager.list_classes(model_id, request.version)
         return convert.classes_to_proto(model_id, version, classes)
+
+    @_guarded
+    def ExportVersion(
+        self, request: pb.ExportVersionRequest, context: grpc.ServicerContext
+    ) -> pb.ExportVersionResponse:
+        from hagil_service.export.serving import export_served_version  # onnx only when asked
+
+        model_id = convert.model_id_of(request.model_id)
+        out = export_served_version(self.manager, model_id, request.version, request.format, request.target)
+        return pb.ExportVersionResponse(
+            model_id=out.model_id,
+            version=out.version,
+            format=out.format,
+            target=out.target,
+            model=out.model,
+            sha256=out.sha256,
+            content_hash=out.content_hash,
+            class_names=list(out.class_names),
+        )

@@ -453,3 +453,35 @@ class ListClassesResponse(_message.Message):
     model_version: int
     classes: _containers.RepeatedCompositeFieldContainer[ClassInfo]
     def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., classes: _Optional[_Iterable[_Union[ClassInfo, _Mapping]]] = ...) -> None: ...
+
+class ExportVersionRequest(_message.Message):
+    __slots__ = ("model_id", "version", "format", "target")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    FORMAT_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    format: str
+    target: str
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., format: _Optional[str] = ..., target: _Optional[str] = ...) -> None: ...
+
+class ExportVersionResponse(_message.Message):
+    __slots__ = ("model_id", "version", "format", "target", "model", "sha256", "content_hash", "class_names")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    FORMAT_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
+    SHA256_FIELD_NUMBER: _ClassVar[int]
+    CONTENT_HASH_FIELD_NUMBER: _ClassVar[int]
+    CLASS_NAMES_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    format: str
+    target: str
+    model: bytes
+    sha256: str
+    content_hash: str
+    class_names: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., format: _Optional[str] = ..., target: _Optional[str] = ..., model: _Optional[bytes] = ..., sha256: _Optional[str] = ..., content_hash: _Optional[str] = ..., class_names: _Optional[_Iterable[str]] = ...) -> None: ...

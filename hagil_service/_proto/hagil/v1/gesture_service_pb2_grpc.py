@@ -5,7 +5,7 @@ import warnings
 
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as hagil_dot_v1_dot_gesture__service__pb2
 
-GRPC_GENERATED_VERSION = '1.85.4'
+GRPC_GENERATED_VERSION = '1.86.0'
 GRPC_VERSION = grpc.__version__
 _version_not_supported = False
 
@@ -79,6 +79,11 @@ class GestureServiceStub:
                 request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListClassesRequest.SerializeToString,
                 response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListClassesResponse.FromString,
                 _registered_method=True)
+        self.ExportVersion = channel.unary_unary(
+                '/hagil.v1.GestureService/ExportVersion',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionResponse.FromString,
+                _registered_method=True)
 
 
 class GestureServiceServicer:
@@ -150,6 +155,15 @@ class GestureServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ExportVersion(self, request, context):
+        """A version as one standalone ONNX model (landmarks -> class scores and labels), so a robot can keep
+        recognising gestures without the server. Needs the 'teach' role: the model holds the weights and
+        the class means of the exemplars. The bytes equal `hagil export` of the same version and target.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GestureServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -197,6 +211,11 @@ def add_GestureServiceServicer_to_server(servicer, server):
                     servicer.ListClasses,
                     request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListClassesRequest.FromString,
                     response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListClassesResponse.SerializeToString,
+            ),
+            'ExportVersion': grpc.unary_unary_rpc_method_handler(
+                    servicer.ExportVersion,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -442,6 +461,33 @@ class GestureService:
             '/hagil.v1.GestureService/ListClasses',
             hagil_dot_v1_dot_gesture__service__pb2.ListClassesRequest.SerializeToString,
             hagil_dot_v1_dot_gesture__service__pb2.ListClassesResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ExportVersion(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/ExportVersion',
+            hagil_dot_v1_dot_gesture__service__pb2.ExportVersionRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.ExportVersionResponse.FromString,
             options,
             channel_credentials,
             insecure,
