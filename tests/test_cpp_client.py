@@ -23,6 +23,8 @@ from service_helpers import (
 )
 
 from hagil_client import HagilClient
+from hagil_service.cli.main import main
+from hagil_service.export.runtime import OnnxScorer
 
 ROOT = Path(__file__).resolve().parents[1]
 CPP = ROOT / "clients" / "cpp"
@@ -79,6 +81,7 @@ def server(tmp_path_factory):
         },
     )
     proc = ServerProcess(config, tmp / "serve.log").start()
+    proc.data_dir = tmp / "data"
     try:
         yield proc
     finally:
@@ -147,6 +150,19 @@ def test_cpp_example_teaches_predicts_streams_and_is_refused_a_wrong_token(examp
     frame_lines = [ln for ln in streamed.stdout.splitlines() if ln.startswith("frame ")]
     assert [ln.split()[1] for ln in frame_lines] == [str(i) for i in range(6)]
     assert sum(h[0] == "l" for h in parse_hands(streamed.stdout, "frame ")) >= 5, frame_lines
+
+    # ExportVersion from C++: the CLI's bytes, and offline scores equal to the server's.
+    onnx_file = tmp_path / "cpp.onnx"
+    exported = run(example, "export", str(onnx_file), target=target)
+    assert exported.returncode == 0, exported.stderr
+    assert exported.stdout.startswith("exported model=cpp version=1 target=onnxruntime bytes=")
+    cli_file = tmp_path / "cli.onnx"
+    assert main(["export", "--data-dir", str(server.data_dir), "--model", "cpp", "--out", str(cli_file)]) == 0
+    assert onnx_file.read_bytes() == cli_file.read_bytes()
+    offline = OnnxScorer(onnx_file)
+    assert offline.class_names == ["b", "l"]
+    expected = np.array([[dict(h.top_k)[c] for c in ("b", "l")] for h in reference.hands])
+    assert np.abs(offline.scores(held_out) - expected).max() <= 1e-5
 
     refused = run(example, "predict", str(files["b"]), token="not-the-token", target=target)
     assert refused.returncode == 3

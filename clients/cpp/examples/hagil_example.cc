@@ -7,6 +7,7 @@
 //   predict-image IMAGE ...            classify the hands in images
 //   stream IMAGE ...                   StreamPredict: the images as video frames
 //   bench LANDMARKS.txt [REPEAT]       Predict of one hand REPEAT times: p50 / p90 latency
+//   export OUT.onnx [TARGET]           ExportVersion: save the current version as an ONNX model
 //
 // LANDMARKS.txt: one hand per line, 21 x 3 (or 21 x 2) whitespace-separated floats, MediaPipe's
 // image-normalised coordinates. A failed call prints "error CODE: message" and exits with 3.
@@ -65,7 +66,7 @@ void PrintHand(const std::string& prefix, const hagil::Hand& h) {
 
 int Usage() {
   std::cerr << "usage: hagil_example [--target HOST:PORT] [--token T | --token-file F] [--tls [--ca PEM]"
-               " [--server-name N]] [--model ID] add-class|predict|predict-image|stream|bench ARGS...\n";
+               " [--server-name N]] [--model ID] add-class|predict|predict-image|stream|bench|export ARGS...\n";
   return 2;
 }
 
@@ -120,6 +121,18 @@ int Run(hagil::Client& client, const std::string& model, const std::string& comm
       for (const auto& h : p.hands) PrintHand(prefix, h);
       std::fflush(stdout);
     });
+    return 0;
+  }
+  if (command == "export" && !args.empty()) {
+    auto m = client.ExportVersion(model, 0, args.size() > 1 ? args[1] : "");
+    std::ofstream out(args[0], std::ios::binary);
+    out.write(m.onnx.data(), static_cast<std::streamsize>(m.onnx.size()));
+    if (!out) throw std::runtime_error("cannot write " + args[0]);
+    std::string names;
+    for (const auto& n : m.class_names) names += (names.empty() ? "" : ",") + n;
+    std::printf("exported model=%s version=%llu target=%s bytes=%zu %s classes=%s\n", m.model_id.c_str(),
+                static_cast<unsigned long long>(m.version), m.target.c_str(), m.onnx.size(), m.sha256.c_str(),
+                names.c_str());
     return 0;
   }
   if (command == "bench" && !args.empty()) {

@@ -202,4 +202,24 @@ Version Client::AddClass(const std::string& model_id, const std::map<std::string
   return committed;
 }
 
+ExportedModel Client::ExportVersion(const std::string& model_id, uint64_t version, const std::string& target) {
+  pb::ExportVersionRequest request;
+  request.set_model_id(model_id);
+  request.set_version(version);
+  request.set_format("onnx");
+  request.set_target(target);
+  pb::ExportVersionResponse response;
+  grpc::ClientContext context;
+  Prepare(context, options_.timeout_seconds);
+  Check(stub_->ExportVersion(&context, request, &response));
+  ExportedModel out;
+  out.model_id = response.model_id();
+  out.version = response.version();
+  out.target = response.target();
+  out.onnx = response.model();
+  out.sha256 = response.sha256();
+  out.class_names.assign(response.class_names().begin(), response.class_names().end());
+  return out;
+}
+
 }  // namespace hagil

@@ -97,6 +97,15 @@ struct ClassSamples {
   std::vector<std::string> images;
 };
 
+struct ExportedModel {
+  std::string model_id;
+  uint64_t version = 0;
+  std::string target;
+  std::string onnx;    // the serialised model
+  std::string sha256;  // "sha256:<hex>" of `onnx`
+  std::vector<std::string> class_names;
+};
+
 struct StreamOptions {
   std::string model_id;
   uint64_t version = 0;
@@ -122,6 +131,11 @@ class Client {
   Version AddClass(const std::string& model_id, const std::map<std::string, ClassSamples>& classes,
                    const std::function<void(const Progress&)>& on_progress = nullptr,
                    const std::string& note = "");
+
+  // The version (0: current) as a standalone ONNX model (needs the 'teach' role). target: "" (the
+  // default, "onnxruntime") or "edge". Save it and run it with onnxruntime when the server is away.
+  ExportedModel ExportVersion(const std::string& model_id = "", uint64_t version = 0,
+                              const std::string& target = "");
 
   hagil::v1::GestureService::Stub& stub() { return *stub_; }
 
