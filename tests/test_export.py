@@ -292,3 +292,25 @@ def test_export_version_rpc_returns_the_clis_bytes_and_refuses_bad_requests(serv
         with pytest.raises(grpc.RpcError) as info:
             client.stub.ExportVersion(request, timeout=60)
         assert info.value.code().name == code and text in info.value.details(), info.value.details()
+
+
+def test_an_extras_hook_adds_an_output_beside_the_scores_and_its_metadata():
+    """The extension point for a known-ness score: computed from the shared penultimate features."""
+    learner = IncrementalLearner(strategy="icarl", strategy_params={"epochs_first": 3})
+    hands = synthetic(40)
+    learner.learn({"x": hands[:20], "y": hands[20:] + 0.05})
+
+    def max_logit(graph, learner):
+        return {"knownness": graph.op("ReduceMax", graph.logits(), axes=[1], keepdims=0)}, {
+            "threshold": "1.5"
+        }
+
+    blob = export_learner(learner, extras=[max_logit])
+    query = synthetic(30, seed=3)
+    out = OnnxScorer(blob).run(query)
+    with torch.no_grad():
+        expected = learner.net(torch.from_numpy(learner.extractor(query))).max(dim=1).values.numpy()
+    assert np.abs(out["knownness"] - expected).max() <= PARITY
+    assert np.abs(out["scores"] - learner.scores(query)).max() <= PARITY
+    meta = read_metadata(blob)
+    assert meta["threshold"] == "1.5" and meta["outputs"] == ["scores", "labels", "knownness"]
