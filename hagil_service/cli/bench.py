@@ -14,6 +14,7 @@ SUITES = {
     "service": "hagil_service.cli.bench_service",
     "load": "hagil_service.cli.bench_load",
     "openset": "hagil_service.cli.bench_openset",
+    "export": "hagil_service.cli.bench_export",
 }
 
 

@@ -14,16 +14,20 @@ import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 
+from hagil_service.errors import ExportNotSupportedError
 from hagil_service.memory import ExemplarMemory, herding_select, random_select
 from hagil_service.nn import HagilNet
 from hagil_service.openset.scores import OpenState, fit_score
+
+if TYPE_CHECKING:
+    from hagil_service.export.graph import ScoreGraph
 
 ProgressFn = Callable[[int, int, float], None]
 """Called after each epoch with (epoch, epochs, mean loss)."""
@@ -383,3 +387,18 @@ class Strategy:
         _, head = net.numpy_layers()
         assert head is not None
         return lambda f: softmax_np(f @ head[0] + head[1])
+
+    # ----- export (hagil export: one ONNX graph per version) ----------------------------------
+    def export_scores(self, graph: ScoreGraph) -> str:
+        """Write ``scores`` into an exported graph and return the name of its N x C output.
+
+        ``graph`` offers the shared parts (``features()``, ``penultimate()``, ``logits()``) and a few
+        ops; the default is the base rule, softmax of the head. A strategy that changes ``scores``
+        must override this too, or its models cannot be exported.
+        """
+        if type(self).scores is not Strategy.scores:
+            raise ExportNotSupportedError(
+                f"strategy {self.name!r} ({type(self).__module__}.{type(self).__qualname__}) has its own "
+                "scoring rule but does not declare how it exports: implement Strategy.export_scores"
+            )
+        return graph.softmax(graph.logits())
