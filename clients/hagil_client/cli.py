@@ -59,9 +59,7 @@ def _common(p: argparse.ArgumentParser, suppress: bool) -> None:
     p.add_argument(
         "--json", action="store_true", default=d if suppress else False, help="machine-readable output"
     )
-    p.add_argument(
-        "--timeout", type=positive_float, default=d if suppress else None, help="seconds per call"
-    )
+    p.add_argument("--timeout", type=positive_float, default=d if suppress else None, help="seconds per call")
     p.add_argument(
         "--token-file",
         type=Path,

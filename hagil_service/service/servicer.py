@@ -80,12 +80,15 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         landmarks = convert.landmarks_from_proto(request.landmarks)
         if request.images and landmarks is not None:
             raise InvalidInputError("send images or landmarks in one PredictRequest, not both")
+        thr = convert.unknown_threshold_of(request)
         if landmarks is not None:
-            result = self.manager.predict_landmarks(model_id, landmarks, request.version, request.top_k)
+            result = self.manager.predict_landmarks(
+                model_id, landmarks, request.version, request.top_k, unknown_threshold=thr
+            )
         elif request.images:
             images = convert.images_from_proto(request.images)
             result = self.manager.predict_images(
-                model_id, images, request.version, request.top_k, strict=request.strict
+                model_id, images, request.version, request.top_k, unknown_threshold=thr, strict=request.strict
             )
         else:
             raise InvalidInputError("PredictRequest has neither images nor landmarks")
@@ -111,6 +114,8 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
                         cfg.smoothing_window,
                         cfg.top_k,
                         cfg.skip_bad_frames,
+                        unknown_threshold=convert.unknown_threshold_of(cfg),
+                        hold_frames=cfg.hold_frames,
                     )
                     continue
                 if kind != "frame":
@@ -178,3 +183,22 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         model_id = convert.model_id_of(request.model_id)
         version, classes = self.manager.list_classes(model_id, request.version)
         return convert.classes_to_proto(model_id, version, classes)
+
+    @_guarded
+    def ExportVersion(
+        self, request: pb.ExportVersionRequest, context: grpc.ServicerContext
+    ) -> pb.ExportVersionResponse:
+        from hagil_service.export.serving import export_served_version  # onnx only when asked
+
+        model_id = convert.model_id_of(request.model_id)
+        out = export_served_version(self.manager, model_id, request.version, request.format, request.target)
+        return pb.ExportVersionResponse(
+            model_id=out.model_id,
+            version=out.version,
+            format=out.format,
+            target=out.target,
+            model=out.model,
+            sha256=out.sha256,
+            content_hash=out.content_hash,
+            class_names=list(out.class_names),
+        )

@@ -3,22 +3,37 @@
 When a class is first learned, the mean score of its true class and the model's mean top score
 on that task are stored. Later models are biased towards new classes; when the top prediction is
 a new class, each old class's score is scaled by (score when it was learned / score now) x
-(confidence now / confidence then). Scores are softmax probabilities (FACIL uses raw logits, whose
-signs make the ratios ill-defined).
+(confidence now / confidence then) (Belouadah & Popescu 2019, Eq. 1).
+
+``scores="logits"`` computes the statistics and rectifies on raw logits, as FACIL's
+``src/approach/il2m.py`` does (the ratios then carry the logits' signs); ``"softmax"`` on
+softmax probabilities, where every ratio is positive. Either way the rectified scores are
+returned as probabilities (a softmax of rectified logits keeps FACIL's ranking).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
 import torch
+from pydantic import Field
 
 from hagil_service.nn import HagilNet
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
 
+IL2M_SCORES_DEFAULT: Literal["logits", "softmax"] = "softmax"
+"""Chosen by the comparison in docs/RESULTS.md ('IL2M on logits or softmax')."""
+
+if TYPE_CHECKING:
+    from hagil_service.export.graph import ScoreGraph
+
 
 class IL2MParams(StrategyParams):
-    pass
+    scores: Literal["logits", "softmax"] = Field(
+        IL2M_SCORES_DEFAULT,
+        description="what the statistics and the rectification use: raw logits (FACIL) or softmax",
+    )
 
 
 class IL2M(Strategy):
@@ -26,6 +41,7 @@ class IL2M(Strategy):
 
     name = "il2m"
     Params = IL2MParams
+    params: IL2MParams
 
     def __init__(self, params: IL2MParams | None = None) -> None:
         super().__init__(params)
@@ -39,7 +55,7 @@ class IL2M(Strategy):
     def after_task(self, ctx: TaskContext) -> None:
         ctx.net.eval()
         x, y = self.training_set(ctx)
-        probs = torch.softmax(ctx.net(x), dim=1)
+        probs = self._raw_scores(ctx.net, x)
         true = probs.gather(1, y[:, None]).squeeze(1)
         c_total = ctx.num_classes
         sums = torch.zeros(c_total).index_add_(0, y, true)
@@ -60,19 +76,29 @@ class IL2M(Strategy):
         self.num_old = ctx.num_old
         self.update_memory(ctx)
 
+    def _raw_scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
+        logits = net(x)
+        return logits if self.params.scores == "logits" else torch.softmax(logits, dim=1)
+
     @torch.no_grad()
     def scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
-        probs = torch.softmax(net(x), dim=1)
+        raw = self._raw_scores(net, x)
+        logits_mode = self.params.scores == "logits"
         k = self.num_old
         if k == 0 or not self.confidence:
-            return probs
+            return torch.softmax(raw, dim=1) if logits_mode else raw
         conf = torch.tensor(self.confidence)
-        factor = (self.init_means[:k] / self.current_means[:k].clamp_min(1e-8)) * (
-            conf[-1] / conf[self.class_task[:k]].clamp_min(1e-8)
-        )
-        rectify = probs.argmax(dim=1) >= k
-        out = probs.clone()
-        out[rectify, :k] = probs[rectify, :k] * factor
+        if logits_mode:  # FACIL divides as is
+            factor = (self.init_means[:k] / self.current_means[:k]) * (conf[-1] / conf[self.class_task[:k]])
+        else:
+            factor = (self.init_means[:k] / self.current_means[:k].clamp_min(1e-8)) * (
+                conf[-1] / conf[self.class_task[:k]].clamp_min(1e-8)
+            )
+        rectify = raw.argmax(dim=1) >= k
+        out = raw.clone()
+        out[rectify, :k] = raw[rectify, :k] * factor
+        if logits_mode:
+            return torch.softmax(out, dim=1)
         return out / out.sum(dim=1, keepdim=True)
 
     def state_dict(self) -> dict[str, Any]:
@@ -90,3 +116,21 @@ class IL2M(Strategy):
         self.confidence = list(state["confidence"])
         self.class_task = state["class_task"]
         self.num_old = int(state["num_old"])
+
+    @torch.no_grad()
+    def export_scores(self, graph: ScoreGraph) -> str:
+        """``scores`` in the graph: old-class scores scaled by the stored factors when a new class wins."""
+        probs = graph.softmax(graph.logits())
+        k = self.num_old
+        if k == 0 or not self.confidence:
+            return probs
+        conf = torch.tensor(self.confidence)
+        factor = (self.init_means[:k] / self.current_means[:k].clamp_min(1e-8)) * (
+            conf[-1] / conf[self.class_task[:k]].clamp_min(1e-8)
+        )
+        full = np.ones(graph.net.num_classes, dtype=np.float32)
+        full[:k] = factor.numpy()
+        top = graph.op("ArgMax", probs, axis=1, keepdims=1)
+        rectify = graph.op("GreaterOrEqual", top, graph.const(np.array([k], dtype=np.int64)))
+        out = graph.op("Where", rectify, graph.op("Mul", probs, graph.const(full, "il2m_factor")), probs)
+        return graph.op("Div", out, graph.op("ReduceSum", out, graph.const([1]), keepdims=1))

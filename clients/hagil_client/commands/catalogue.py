@@ -8,7 +8,7 @@ from typing import Any
 
 from hagil_client.client import HagilClient
 from hagil_client.commands.inputs import non_negative_int, positive_int
-from hagil_client.commands.output import emit, version_dict
+from hagil_client.commands.output import emit, open_set_words, version_dict
 
 
 def cmd_models(client: HagilClient, args: argparse.Namespace) -> int:
@@ -28,6 +28,7 @@ def cmd_versions(client: HagilClient, args: argparse.Namespace) -> int:
     lines = []
     for v in versions:
         acc = "" if v.accuracy.overall is None else f", held-out {100 * v.accuracy.overall:.1f}%"
+        acc += open_set_words(v)
         what = f"+{','.join(v.new_classes)}" if v.kind == "train" else f"{v.kind} of {v.parent_version}"
         created = f"{v.created_at:%Y-%m-%d %H:%M:%S}" if v.created_at else "-"
         lines.append(

@@ -40,7 +40,27 @@ def version_line(version: VersionInfo) -> str:
     return (
         f"model {version.model_id} version {version.version}: {', '.join(version.class_names)} "
         f"(+{', '.join(version.new_classes)}; trained {version.train_seconds:.1f} s{held_out})"
+        + open_set_words(version)
     )
+
+
+def open_set_words(v: VersionInfo) -> str:
+    """The version's open-set threshold and the classes a new one looked like before it was taught."""
+    words = ""
+    os_ = v.open_set
+    if os_:
+        words += (
+            f", unknown below {os_.get('threshold', 0.0):.3g} ({os_.get('score', '')}; accepts "
+            f"{100 * os_.get('accepted', 0.0):.0f}% of {os_.get('samples', 0)} "
+            f"{os_.get('source', '')} hands" + ("" if os_.get("enabled", False) else ", off") + ")"
+        )
+    looks = [c for c in v.confusable if c.get("when") == "before"]
+    if looks:
+        words += "; " + ", ".join(
+            f"{c['new_class']} looks like {c['existing']} ({100 * c['share']:.0f}% of its samples)"
+            for c in looks
+        )
+    return words
 
 
 def prediction_dict(p: Prediction, names: Sequence[str] | None = None) -> dict[str, Any]:
@@ -50,6 +70,8 @@ def prediction_dict(p: Prediction, names: Sequence[str] | None = None) -> dict[s
             "input_index": h.input_index,
             "label": h.label,
             "score": round(h.score, 6),
+            "unknown": h.unknown,
+            "knownness": round(h.knownness, 6),
             "model_version": p.model_version,
             "top_k": [{"label": lab, "score": round(s, 6)} for lab, s in h.top_k],
             "handedness": h.handedness,

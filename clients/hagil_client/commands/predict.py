@@ -24,18 +24,27 @@ def cmd_predict(client: HagilClient, args: argparse.Namespace) -> int:
     if args.image:
         names = [str(p) for p in args.image]
         result = client.predict(
-            images=args.image, model_id=args.model, top_k=args.top_k, version=args.version, strict=args.strict
+            images=args.image,
+            model_id=args.model,
+            top_k=args.top_k,
+            version=args.version,
+            strict=args.strict,
+            unknown_threshold=args.unknown_threshold,
         )
     else:
         lm = np.concatenate(list(npz_classes(args.landmarks, args.name or None, args.limit).values()))
         names = [f"row {i}" for i in range(len(lm))]
-        result = client.predict(landmarks=lm, model_id=args.model, top_k=args.top_k, version=args.version)
+        result = client.predict(
+            landmarks=lm,
+            model_id=args.model,
+            top_k=args.top_k,
+            version=args.version,
+            unknown_threshold=args.unknown_threshold,
+        )
     lines = [f"model {result.model_id} version {result.model_version}"]
     for h in result.hands:
         alts = ", ".join(f"{lab} {s:.2f}" for lab, s in h.top_k[1:])
-        lines.append(
-            f"  {names[h.input_index]}: {h.label} ({h.score:.2f}){'  [' + alts + ']' if alts else ''}"
-        )
+        lines.append(f"  {names[h.input_index]}: {h.shown}{'  [' + alts + ']' if alts else ''}")
     lines.extend(f"  {names[i]}: no hand found" for i in result.images_without_hand)
     lines.extend(f"  {names[i]}: unreadable: {reason}" for i, reason in result.images_unreadable)
     emit(args, prediction_dict(result, names), "\n".join(lines))
@@ -50,6 +59,12 @@ def register(command: Any) -> None:
     p.add_argument("--limit", type=positive_int, help="at most this many rows per class")
     p.add_argument("--top-k", type=non_negative_int, default=0, help="also show the next K labels")
     p.add_argument("--version", type=non_negative_int, default=0, help="version to ask (default: current)")
+    p.add_argument(
+        "--unknown-threshold",
+        type=float,
+        default=None,
+        help="known-ness below this is unknown (default: the version's)",
+    )
     p.add_argument(
         "--strict",
         action="store_true",

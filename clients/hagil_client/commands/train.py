@@ -104,6 +104,7 @@ def cmd_evaluate(client: HagilClient, args: argparse.Namespace) -> int:
     ]
     lines += [
         f"  {c.label}: {100 * c.accuracy:.1f}% of {c.samples} (precision {100 * c.precision:.1f}%)"
+        + (f", {c.unknown} answered unknown" if c.unknown else "")
         for c in result.per_class
     ]
     lines += [
