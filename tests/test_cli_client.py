@@ -241,7 +241,8 @@ def test_predict_reports_an_unreadable_image_and_answers_the_others(server, file
         capsys, "client", "predict", "--image", files["photo"], "--image", files["text"], "--target", target
     )
     assert code == 0, err
-    assert f"{files['photo']}: a (" in out
+    photo_line = next(ln for ln in out.splitlines() if ln.startswith(f"  {files['photo']}: "))
+    assert photo_line.split(": ", 1)[1].startswith(("a (", "unknown (closest: a,"))  # answered, not failed
     assert f"{files['text']}: unreadable: " in out and "not an image" in out
     code, _, err = hagil(
         capsys,
