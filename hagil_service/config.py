@@ -122,6 +122,33 @@ class LimitsSettings(_Section):
         64, ge=1, description="AddClass jobs queued or running on the server (each holds its samples)"
     )
     max_note_chars: int = Field(4096, ge=0, description="length of an AddClass or Rollback note")
+    max_smoothing_window: int = Field(
+        300, ge=1, description="largest StreamConfig.smoothing_window (frames of history per hand)"
+    )
+    allow_casefold_duplicate_classes: bool = Field(
+        False, description="accept a class name equal to an existing one after case-folding ('A' beside 'a')"
+    )
+    max_decoded_bytes_per_request: int = Field(
+        2048 * MiB, ge=1, description="decoded RGB bytes of all images of one request, from their headers"
+    )
+    max_decoded_bytes_in_flight: int = Field(
+        384 * MiB, ge=1, description="decoded image memory held at once by the whole server (a semaphore)"
+    )
+    decode_workers: int = Field(2, ge=1, description="threads that decode images and find hands")
+    decode_parallel_per_request: int = Field(
+        2, ge=1, description="images of one request decoded at the same time"
+    )
+    max_streams: int = Field(
+        32, ge=1, description="StreamPredict calls open at once (at most a quarter of server.grpc_threads "
+        "is always kept free for health checks and unary calls)"
+    )
+    max_streams_per_token: int = Field(8, ge=1, description="StreamPredict calls open at once per token")
+    stream_first_message_seconds: float = Field(
+        10.0, gt=0, description="a stream that sends nothing this long after opening is cancelled"
+    )
+    stream_idle_seconds: float = Field(
+        60.0, gt=0, description="a stream whose next message takes longer than this is cancelled"
+    )
 
 
 class RerunSettings(_Section):

@@ -52,13 +52,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.set_defaults(func=cmd_gc)
 
 
-def _open(args: argparse.Namespace) -> Any:
+def _open(args: argparse.Namespace, read_only: bool = False) -> Any:
+    """The registry; ``read_only`` for commands that write nothing, so they work on a full disk."""
     from hagil_service.config import load_settings
     from hagil_service.registry import ModelRegistry
 
     settings = load_settings(args.config, storage={"data_dir": args.data_dir})
     args.settings = settings
-    return ModelRegistry.open(settings.storage.data_dir)
+    return ModelRegistry.open(settings.storage.data_dir, read_only=read_only)
 
 
 def _when(ts: float) -> str:
@@ -66,7 +67,7 @@ def _when(ts: float) -> str:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    reg = _open(args)
+    reg = _open(args, read_only=True)
     try:
         if args.model is None:
             models = reg.list_models()
@@ -97,7 +98,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    reg = _open(args)
+    reg = _open(args, read_only=True)
     try:
         print(json.dumps(reg.get(args.model, args.version).model_dump(mode="json"), indent=2))
         return 0
@@ -106,7 +107,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    reg = _open(args)
+    reg = _open(args, read_only=True)
     try:
         record = reg.export_version(args.model, args.version, args.output)
         print(f"exported {record.model_id} version {record.version} ({record.content_hash}) to {args.output}")
@@ -126,7 +127,7 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 
 def cmd_gc(args: argparse.Namespace) -> int:
-    reg = _open(args)
+    reg = _open(args, read_only=args.dry_run)
     try:
         policy = args.settings.storage.retention
         updates = {

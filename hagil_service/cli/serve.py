@@ -60,7 +60,10 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
+    from hagil_service.security.exposure import check_exposure
     from hagil_service.service.server import HagilServer
+
+    check_exposure(settings.server.host, settings.security)  # refuse before the registry is created
 
     stop = threading.Event()
 

@@ -58,11 +58,15 @@ class ModelRegistry:
         self._gc_lock = threading.Lock()
 
     @classmethod
-    def open(cls, data_dir: str | Path) -> ModelRegistry:
-        """The embedded registry: ``<data_dir>/registry.sqlite3`` and ``<data_dir>/blobs/``."""
+    def open(cls, data_dir: str | Path, *, read_only: bool = False) -> ModelRegistry:
+        """The embedded registry: ``<data_dir>/registry.sqlite3`` and ``<data_dir>/blobs/``.
+
+        ``read_only`` writes nothing (not even the schema check), for commands that only read."""
         root = Path(data_dir)
-        root.mkdir(parents=True, exist_ok=True)
-        return cls(SQLiteCatalogue(root / CATALOGUE_FILE), LocalBlobStore(root / BLOB_DIR))
+        if not read_only:
+            root.mkdir(parents=True, exist_ok=True)
+        catalogue = SQLiteCatalogue(root / CATALOGUE_FILE, read_only=read_only)
+        return cls(catalogue, LocalBlobStore(root / BLOB_DIR, create=not read_only))
 
     def close(self) -> None:
         self.catalogue.close()

@@ -49,25 +49,49 @@ class SQLiteCatalogue(Catalogue):
     """Catalogue in ``path``. One connection guarded by a lock; other processes (the CLI) may open the
     same file, SQLite's own locking keeps them consistent."""
 
-    def __init__(self, path: str | Path, timeout: float = 30.0) -> None:
+    def __init__(self, path: str | Path, timeout: float = 30.0, *, read_only: bool = False) -> None:
+        """``read_only``: open without writing anything (``hagil registry list``, ``gc --dry-run``),
+        so those still work on a full disk or while another process holds the write lock. A writer
+        runs the schema transaction only when the file's schema is older than this code's."""
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.read_only = read_only
         self._lock = threading.RLock()
-        self._db = sqlite3.connect(self.path, timeout=timeout, isolation_level=None, check_same_thread=False)
+        if read_only:
+            if not self.path.is_file():
+                raise FailedPreconditionError(f"no registry catalogue at {self.path}")
+            self._db = sqlite3.connect(
+                f"{self.path.resolve().as_uri()}?mode=ro",
+                uri=True,
+                timeout=timeout,
+                isolation_level=None,
+                check_same_thread=False,
+            )
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._db = sqlite3.connect(
+                self.path, timeout=timeout, isolation_level=None, check_same_thread=False
+            )
         self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA journal_mode=WAL")
+        found = self._db.execute("PRAGMA user_version").fetchone()[0]
+        if found > SCHEMA_VERSION:
+            raise FailedPreconditionError(
+                f"{self.path} has registry schema {found}; this hagil-service reads up to {SCHEMA_VERSION}"
+            )
+        if read_only:
+            if found < SCHEMA_VERSION:
+                raise FailedPreconditionError(
+                    f"{self.path} has registry schema {found}; open it once read-write to upgrade it"
+                )
+            return
+        if self._db.execute("PRAGMA journal_mode").fetchone()[0].lower() != "wal":
+            self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.execute("PRAGMA foreign_keys=ON")
-        with self._tx():
-            found = self._db.execute("PRAGMA user_version").fetchone()[0]
-            if found > SCHEMA_VERSION:
-                raise FailedPreconditionError(
-                    f"{self.path} has registry schema {found}; this hagil-service reads up to "
-                    f"{SCHEMA_VERSION}"
-                )
-            for stmt in filter(str.strip, _SCHEMA.split(";")):
-                self._db.execute(stmt)
-            self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        if found < SCHEMA_VERSION:
+            with self._tx():
+                for stmt in filter(str.strip, _SCHEMA.split(";")):
+                    self._db.execute(stmt)
+                self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
 
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:

@@ -106,10 +106,11 @@ class LocalBlobStore(BlobStore):
     whole file, never part of one.
     """
 
-    def __init__(self, root: str | Path) -> None:
+    def __init__(self, root: str | Path, create: bool = True) -> None:
         self.root = Path(root)
         self.tmp = self.root / ".tmp"
-        self.tmp.mkdir(parents=True, exist_ok=True)
+        if create:
+            self.tmp.mkdir(parents=True, exist_ok=True)
 
     def _path(self, digest: str) -> Path:
         if not digest.startswith(HASH_PREFIX) or len(digest) != len(HASH_PREFIX) + 64:
@@ -126,11 +127,15 @@ class LocalBlobStore(BlobStore):
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.tmp / f"{uuid.uuid4().hex}.part"
         fault_point("blob.write")
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)  # a failed write (ENOSPC) must not keep the disk full until gc
+            raise
         _fsync_dir(path.parent)
         return digest
 
@@ -148,6 +153,8 @@ class LocalBlobStore(BlobStore):
         self._path(digest).unlink(missing_ok=True)
 
     def list_blobs(self) -> Iterator[tuple[str, float, int]]:
+        if not self.root.is_dir():
+            return
         for sub in sorted(self.root.iterdir()):
             if not sub.is_dir() or len(sub.name) != 2:
                 continue

@@ -9,13 +9,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hagil_service.errors import InvalidInputError
 
-_MODEL_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+_MODEL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # used with fullmatch: "$" would allow a final "\n"
 VersionKind = Literal["train", "rollback", "import"]
 
 
 def validate_model_id(model_id: str) -> str:
     """Model ids name files and URLs: 1-64 of letters, digits, '_', '.', '-', starting alphanumeric."""
-    if not isinstance(model_id, str) or not _MODEL_ID.match(model_id):
+    if not isinstance(model_id, str) or not _MODEL_ID.fullmatch(model_id):
         raise InvalidInputError(
             f"bad model id {model_id!r}: use 1-64 letters, digits, '_', '.' or '-', "
             "starting with a letter or digit"

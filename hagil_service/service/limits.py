@@ -10,13 +10,13 @@ size of notes, and the interceptor that refuses work whose deadline has already 
 from __future__ import annotations
 
 import logging
-import unicodedata
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import grpc
 
 from hagil_service.errors import InvalidInputError, ResourceExhaustedError
+from hagil_service.naming import validate_class_name
 from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
 
 if TYPE_CHECKING:
@@ -43,10 +43,9 @@ def check_note(limits: LimitsSettings, note: str, what: str = "note") -> None:
 
 
 def check_class_names(names: list[str]) -> None:
-    """No control characters (newlines, NUL...): names end up in logs, file names and tables."""
+    """No control, invisible or bidi characters (``hagil_service.naming``)."""
     for name in names:
-        if any(unicodedata.category(ch) == "Cc" for ch in name):
-            raise InvalidInputError(f"class name {name!r} contains control characters")
+        validate_class_name(name)
 
 
 def admit_job(manager: ModelManager, slot: _ModelSlot, job: Job) -> None:

@@ -54,6 +54,9 @@ def _guarded(fn: F) -> F:
             try:
                 yield from fn(self, request, context)
             except Exception as exc:
+                if not context.is_active():  # the client cancelled or went away: not a server bug
+                    log.debug("%s ended: the client cancelled or disconnected (%s)", method, type(exc).__name__)
+                    return
                 abort_with(context, exc, method)
 
         stream.__hagil_guarded__ = True  # type: ignore[attr-defined]

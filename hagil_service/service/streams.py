@@ -39,6 +39,12 @@ class PredictStream:
         self.skip_bad_frames = skip_bad_frames
         self.model_id = model_id
         self.version = version
+        cap = manager.settings.limits.max_smoothing_window
+        if not 0 <= smoothing_window <= cap:  # the history holds this many frames per hand
+            raise InvalidInputError(
+                f"smoothing_window {smoothing_window} is out of range: use 0-{cap} frames "
+                "(limits.max_smoothing_window)"
+            )
         self.window = max(1, smoothing_window)
         self.top_k = top_k
         self.stream_id = f"stream-{uuid.uuid4().hex[:12]}"

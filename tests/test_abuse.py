@@ -1,0 +1,175 @@
+"""A hostile caller (issue 11): each defect found by attacking the service, pinned by a test."""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import sqlite3
+import threading
+import time
+import unicodedata
+
+import grpc
+import numpy as np
+import pytest
+from hardening_helpers import hands, running, settings
+
+from hagil_client import NO_RETRY, AlreadyExistsError, HagilClient, InvalidArgumentError
+from hagil_service.cli.main import main
+from hagil_service.errors import AlreadyExistsError as CoreAlreadyExists
+from hagil_service.errors import InvalidInputError
+from hagil_service.naming import validate_class_name, validate_class_names
+from hagil_service.registry import ModelRegistry, VersionMeta, validate_model_id
+from hagil_service.registry.storage import LocalBlobStore
+
+PRECOMPUTED = {"backend": {"name": "precomputed"}}
+
+
+def client_of(srv, **kwargs) -> HagilClient:
+    return HagilClient(f"127.0.0.1:{srv.port}", retry=NO_RETRY, timeout=30, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    config = settings(tmp_path_factory.mktemp("abuse"), model_defaults=PRECOMPUTED)
+    with running(config) as srv, client_of(srv) as client:
+        client.add_class({"a": hands("a"), "b": hands("b")})
+        yield srv, client
+
+
+# ----- 6. model ids: fullmatch, not match-with-$ ----------------------------------------------------
+@pytest.mark.parametrize("bad", ["default\n", "robot-1-x\n", "a\nb", "", "-a", "a" * 65])
+def test_model_id_is_matched_in_full(bad):
+    with pytest.raises(InvalidInputError, match="bad model id"):
+        validate_model_id(bad)
+
+
+def test_model_id_with_final_newline_refused_over_grpc(served):
+    srv, client = served
+    before = [m.model_id for m in srv.manager.registry.list_models()]
+    with pytest.raises(InvalidArgumentError, match="bad model id"):
+        client.add_class({"c": hands("c")}, model_id="default\n")
+    assert [m.model_id for m in srv.manager.registry.list_models()] == before
+
+
+# ----- 10. class names that look the same -----------------------------------------------------------
+def test_class_name_normalised_to_nfc():
+    nfd = unicodedata.normalize("NFD", "caf\u00e9")
+    assert nfd != "caf\u00e9"
+    assert validate_class_name(nfd) == "caf\u00e9"
+    with pytest.raises(CoreAlreadyExists):
+        validate_class_name(nfd, ["caf\u00e9"])
+
+
+@pytest.mark.parametrize(
+    "name", ["f\u200b", "\u202eg", "a\u2066b", "x\u00ady", "a\ufe0f", "\u3164", "a\u00a0b", "a\nb"]
+)
+def test_invisible_and_bidi_characters_refused(name):
+    with pytest.raises(InvalidInputError, match="characters|space other"):
+        validate_class_name(name)
+
+
+def test_casefold_duplicates_refused_unless_allowed():
+    with pytest.raises(CoreAlreadyExists, match="looks the same as the existing class 'stop'"):
+        validate_class_name("Stop", ["stop"])
+    assert validate_class_name("Stop", ["stop"], allow_casefold_duplicates=True) == "Stop"
+    with pytest.raises(InvalidInputError, match="appears twice"):
+        validate_class_names(["ok", "OK"])
+
+
+def test_lookalike_class_names_refused_over_grpc(served):
+    srv, client = served
+    nfc = "\u00e9t\u00e9"
+    client.add_class({nfc: hands("e1")}, model_id="names")
+    with pytest.raises(AlreadyExistsError):
+        client.add_class({unicodedata.normalize("NFD", nfc): hands("e2")}, model_id="names")
+    with pytest.raises(AlreadyExistsError, match="looks the same"):
+        client.add_class({nfc.upper(): hands("e3")}, model_id="names")
+    with pytest.raises(InvalidArgumentError, match="invisible or bidi"):
+        client.add_class({"\u202eg": hands("g")}, model_id="names")
+    assert [c.name for c in client.list_classes("names")[1]] == [nfc]
+
+
+# ----- 8. full disk -----------------------------------------------------------------------------------
+def test_failed_blob_write_removes_its_part_file(tmp_path, monkeypatch):
+    store = LocalBlobStore(tmp_path / "blobs")
+
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(OSError):
+        store.put(b"x" * 4096)
+    assert list(store.tmp.iterdir()) == []
+
+
+def _meta() -> VersionMeta:
+    return VersionMeta(kind="train", class_names=["a"], strategy="icarl", features="f", feature_dims=2)
+
+
+def test_read_only_commands_do_not_write(tmp_path, capsys):
+    data = tmp_path / "data"
+    reg = ModelRegistry.open(data)
+    reg.commit("m", _meta(), {"learner": b"state"})
+    reg.close()
+    # Another process holds the write lock (as a full disk refuses every write): reads still work.
+    blocker = sqlite3.connect(data / "registry.sqlite3", isolation_level=None)
+    blocker.execute("BEGIN IMMEDIATE")
+    try:
+        t0 = time.monotonic()
+        assert main(["registry", "--data-dir", str(data), "list"]) == 0
+        assert main(["registry", "--data-dir", str(data), "gc", "--dry-run"]) == 0
+        assert time.monotonic() - t0 < 10  # no wait for the write lock (its timeout is 30 s)
+    finally:
+        blocker.execute("ROLLBACK")
+        blocker.close()
+    out = capsys.readouterr().out
+    assert "m: current 1, 1 version(s)" in out and "would remove 0 version(s)" in out
+    missing = tmp_path / "nothing"
+    assert main(["registry", "--data-dir", str(missing), "list"]) == 2
+    assert not missing.exists()
+
+
+# ----- 11. a refused --host 0.0.0.0 leaves nothing behind ------------------------------------------------
+def test_refused_exposure_creates_no_registry(tmp_path, capsys):
+    data = tmp_path / "data"
+    assert main(["serve", "--host", "0.0.0.0", "--port", "0", "--data-dir", str(data)]) == 2
+    assert "refusing to listen on '0.0.0.0'" in capsys.readouterr().err
+    assert not data.exists()
+
+
+# ----- 9. smoothing_window -----------------------------------------------------------------------------
+def test_smoothing_window_is_capped(served):
+    srv, client = served
+    cap = srv.settings.limits.max_smoothing_window
+    frames = [hands("a", 1)[0]]
+    assert len(list(client.stream_predict(frames, smoothing_window=cap))) == 1
+    with pytest.raises(InvalidArgumentError, match=f"smoothing_window 4294967295 is out of range: use 0-{cap}"):
+        list(client.stream_predict(frames, smoothing_window=2**32 - 1))
+
+
+# ----- 7. a cancelled stream is not a server error ------------------------------------------------------
+def test_cancelled_stream_logs_no_error(served, caplog):
+    srv, client = served
+    caplog.set_level(logging.DEBUG, logger="hagil.rpc")
+    gate = threading.Event()
+
+    def frames():
+        yield hands("a", 1)[0]
+        gate.wait(10)
+
+    for _ in range(3):
+        gate.clear()
+        it = client.stream_predict(frames())
+        next(it)
+        it.close()  # cancels the call while the server waits for the next frame
+        gate.set()
+    time.sleep(0.5)
+    errors = [r for r in caplog.records if r.name == "hagil.rpc" and r.levelno >= logging.WARNING]
+    assert errors == []
+    assert any("cancelled or disconnected" in r.getMessage() for r in caplog.records)
+    assert client.predict(landmarks=hands("a", 1)).hands[0].label == "a"
+
+
+_ = (np, grpc)
