@@ -139,8 +139,10 @@ class LimitsSettings(_Section):
         2, ge=1, description="images of one request decoded at the same time"
     )
     max_streams: int = Field(
-        32, ge=1, description="StreamPredict calls open at once (at most a quarter of server.grpc_threads "
-        "is always kept free for health checks and unary calls)"
+        32,
+        ge=1,
+        description="StreamPredict calls open at once (at most a quarter of server.grpc_threads "
+        "is always kept free for health checks and unary calls)",
     )
     max_streams_per_token: int = Field(8, ge=1, description="StreamPredict calls open at once per token")
     stream_first_message_seconds: float = Field(

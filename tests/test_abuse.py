@@ -145,7 +145,8 @@ def test_smoothing_window_is_capped(served):
     cap = srv.settings.limits.max_smoothing_window
     frames = [hands("a", 1)[0]]
     assert len(list(client.stream_predict(frames, smoothing_window=cap))) == 1
-    with pytest.raises(InvalidArgumentError, match=f"smoothing_window 4294967295 is out of range: use 0-{cap}"):
+    message = f"smoothing_window 4294967295 is out of range: use 0-{cap}"
+    with pytest.raises(InvalidArgumentError, match=message):
         list(client.stream_predict(frames, smoothing_window=2**32 - 1))
 
 
@@ -173,3 +174,47 @@ def test_cancelled_stream_logs_no_error(served, caplog):
 
 
 _ = (np, grpc)
+
+
+# ----- servers with tokens ------------------------------------------------------------------------------
+READ = "abuse-read-0123456789abcdef"
+TEACH = "abuse-teach-0123456789abcdef"
+ROBOT = "abuse-robot-0123456789abcdef"
+
+
+@pytest.fixture(scope="module")
+def authed(tmp_path_factory):
+    tokens = [
+        {"name": "reader", "token": READ, "roles": ["predict"]},
+        {"name": "teacher", "token": TEACH, "roles": ["teach"]},
+        {"name": "robot", "token": ROBOT, "roles": ["predict"], "models": ["robot-1", "robot-1-*"]},
+    ]
+    limits = {"max_streams": 4, "max_streams_per_token": 2, "stream_first_message_seconds": 1.0}
+    config = settings(
+        tmp_path_factory.mktemp("authed"),
+        security={"tokens": tokens},
+        limits=limits,
+        model_defaults=PRECOMPUTED,
+    )
+    with running(config) as srv:
+        with client_for(srv, TEACH) as teacher:
+            for model_id in ("default", "robot-1", "robot-2", "secret-customer-x"):
+                teacher.add_class({"a": hands("a"), "b": hands("b")}, model_id=model_id)
+        yield srv
+
+
+def client_for(srv, token: str | None = None) -> HagilClient:
+    metadata = (("authorization", f"Bearer {token}"),) if token else ()
+    return HagilClient(f"127.0.0.1:{srv.port}", retry=NO_RETRY, timeout=30, metadata=metadata)
+
+
+# ----- 11. garbage bytes before auth --------------------------------------------------------------------
+def test_garbage_from_an_unauthenticated_caller_is_unauthenticated(authed):
+    with grpc.insecure_channel(f"127.0.0.1:{authed.port}") as channel:
+        raw = channel.unary_unary("/hagil.v1.GestureService/Predict")  # bytes in, bytes out
+        with pytest.raises(grpc.RpcError) as info:
+            raw(b"\xff\xff\xff\xff garbage", timeout=10)
+        assert info.value.code() == grpc.StatusCode.UNAUTHENTICATED
+        with pytest.raises(grpc.RpcError) as info:
+            raw(b"\xff\xff\xff\xff garbage", timeout=10, metadata=(("authorization", f"Bearer {READ}"),))
+        assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT  # a known caller: parsed, refused

@@ -9,7 +9,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hagil_service.errors import InvalidInputError
 
-_MODEL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # used with fullmatch: "$" would allow a final "\n"
+# Used with fullmatch: re.match with "$" would also accept a final "\n".
+_MODEL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 VersionKind = Literal["train", "rollback", "import"]
 
 

@@ -200,10 +200,14 @@ class AuthInterceptor(grpc.ServerInterceptor):
     def _refuse(
         self, handler: grpc.RpcMethodHandler, method: str, code: grpc.StatusCode, message: str, who: str
     ) -> grpc.RpcMethodHandler:
+        # No deserializer: a refused call never parses its request, so garbage bytes from a caller
+        # without credentials end UNAUTHENTICATED, and parsing costs nothing before auth.
         return self._cache.get(
             (method, code, message),
             handler,
-            lambda: wrap_behavior(handler, _refusal(code, message, method, who)),
+            lambda: wrap_behavior(handler, _refusal(code, message, method, who))._replace(
+                request_deserializer=None
+            ),
         )
 
     @staticmethod

@@ -55,7 +55,7 @@ def _guarded(fn: F) -> F:
                 yield from fn(self, request, context)
             except Exception as exc:
                 if not context.is_active():  # the client cancelled or went away: not a server bug
-                    log.debug("%s ended: the client cancelled or disconnected (%s)", method, type(exc).__name__)
+                    log.debug("%s ended: the client cancelled or disconnected (%r)", method, exc)
                     return
                 abort_with(context, exc, method)
 
