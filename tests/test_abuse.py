@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 from hardening_helpers import hands, running, settings
 
-from hagil_client import NO_RETRY, AlreadyExistsError, HagilClient, InvalidArgumentError
+from hagil_client import NO_RETRY, AlreadyExistsError, HagilClient, InvalidArgumentError, NotFoundError
+from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.cli.main import main
 from hagil_service.errors import AlreadyExistsError as CoreAlreadyExists
 from hagil_service.errors import InvalidInputError
@@ -166,14 +168,14 @@ def test_cancelled_stream_logs_no_error(served, caplog):
         next(it)
         it.close()  # cancels the call while the server waits for the next frame
         gate.set()
-    time.sleep(0.5)
+    end = time.monotonic() + 10
+    while time.monotonic() < end and srv.servicer.admission.open_streams:  # each cancel noticed
+        time.sleep(0.05)
+    assert srv.servicer.admission.open_streams == 0
+    time.sleep(0.3)
     errors = [r for r in caplog.records if r.name == "hagil.rpc" and r.levelno >= logging.WARNING]
     assert errors == []
-    assert any("cancelled or disconnected" in r.getMessage() for r in caplog.records)
     assert client.predict(landmarks=hands("a", 1)).hands[0].label == "a"
-
-
-_ = (np, grpc)
 
 
 # ----- servers with tokens ------------------------------------------------------------------------------
@@ -189,7 +191,12 @@ def authed(tmp_path_factory):
         {"name": "teacher", "token": TEACH, "roles": ["teach"]},
         {"name": "robot", "token": ROBOT, "roles": ["predict"], "models": ["robot-1", "robot-1-*"]},
     ]
-    limits = {"max_streams": 4, "max_streams_per_token": 2, "stream_first_message_seconds": 1.0}
+    limits = {
+        "max_streams": 4,
+        "max_streams_per_token": 2,
+        "stream_first_message_seconds": 1.0,
+        "stream_idle_seconds": 1.5,
+    }
     config = settings(
         tmp_path_factory.mktemp("authed"),
         security={"tokens": tokens},
@@ -218,3 +225,101 @@ def test_garbage_from_an_unauthenticated_caller_is_unauthenticated(authed):
         with pytest.raises(grpc.RpcError) as info:
             raw(b"\xff\xff\xff\xff garbage", timeout=10, metadata=(("authorization", f"Bearer {READ}"),))
         assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT  # a known caller: parsed, refused
+
+
+# ----- 5. NOT_FOUND names only what the caller may see ---------------------------------------------------
+def test_not_found_lists_no_model_ids(authed):
+    with client_for(authed, ROBOT) as robot:
+        calls = [
+            lambda: robot.list_versions("robot-1-nope"),
+            lambda: robot.get_version("robot-1-nope"),
+            lambda: robot.predict(landmarks=hands("a", 1), model_id="robot-1-nope"),
+            lambda: robot.list_classes("robot-1-nope"),
+        ]
+        for call in calls:
+            with pytest.raises(NotFoundError) as info:
+                call()
+            message = str(info.value)
+            assert "robot-1-nope" in message
+            for hidden in ("secret-customer-x", "robot-2", "default"):
+                assert hidden not in message
+        assert [m.model_id for m in robot.list_models()] == ["robot-1"]
+
+
+# ----- 3. idle streams ----------------------------------------------------------------------------------
+class Silent:
+    """A request iterator that sends nothing until released."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        self.release.wait(30)
+        raise StopIteration
+
+
+def open_stream(srv, token: str, requests) -> grpc.Future:
+    channel = grpc.insecure_channel(f"127.0.0.1:{srv.port}")
+    stub = pb_grpc.GestureServiceStub(channel)
+    call = stub.StreamPredict(requests, timeout=20, metadata=(("authorization", f"Bearer {token}"),))
+    result: dict[str, object] = {"channel": channel}
+
+    def drain() -> None:
+        try:
+            result["responses"] = list(call)
+        except grpc.RpcError as exc:
+            result["code"], result["details"] = exc.code(), exc.details()
+
+    thread = threading.Thread(target=drain, daemon=True)
+    thread.start()
+    result["thread"] = thread
+    return result  # type: ignore[return-value]
+
+
+def test_stream_caps_and_first_message_timeout(authed):
+    silent = [Silent() for _ in range(5)]
+    t0 = time.monotonic()
+    tokens = [READ, READ, READ, TEACH, TEACH]
+    streams = [open_stream(authed, tok, s) for tok, s in zip(tokens, silent, strict=True)]
+    streams[2]["thread"].join(10)  # the third stream of one token: refused at once
+    assert streams[2]["code"] == grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert "already has 2 StreamPredict streams open" in streams[2]["details"]
+    extra = open_stream(authed, ROBOT, Silent())
+    extra["thread"].join(10)
+    assert extra["code"] == grpc.StatusCode.RESOURCE_EXHAUSTED  # 4 open: the server's cap
+    assert "4 StreamPredict streams are open on this server" in extra["details"]
+    with client_for(authed, READ) as reader:  # health and Predict answer while the cap is full
+        assert reader.health() == "SERVING"
+        assert reader.predict(landmarks=hands("a", 1)).hands[0].label == "a"
+    for i in (0, 1, 3, 4):
+        streams[i]["thread"].join(10)
+        assert streams[i]["code"] == grpc.StatusCode.DEADLINE_EXCEEDED
+        assert "no first message within 1 s" in streams[i]["details"]
+    assert time.monotonic() - t0 < 8
+    for s in silent:
+        s.release.set()
+    # The places are free again: a well-behaved stream runs.
+    with client_for(authed, READ) as reader:
+        assert len(list(reader.stream_predict([hands("a", 1)[0]] * 2))) == 2
+
+
+def test_idle_stream_after_first_frame_is_ended(authed):
+    gate = threading.Event()
+
+    def requests():
+        yield pb.StreamPredictRequest(config=pb.StreamConfig(model_id="default"))
+        yield pb.StreamPredictRequest(frame=pb.VideoFrame(landmarks=_landmark_proto(hands("a", 1)[0])))
+        gate.wait(20)
+
+    s = open_stream(authed, READ, requests())
+    s["thread"].join(10)
+    gate.set()
+    assert s["code"] == grpc.StatusCode.DEADLINE_EXCEEDED
+    assert "no next message within 1.5 s" in s["details"]
+
+
+def _landmark_proto(arr: np.ndarray) -> pb.LandmarkArray:
+    return pb.LandmarkArray(dims=arr.shape[-1], values=arr.astype(np.float32).ravel().tolist())

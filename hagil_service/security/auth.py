@@ -26,6 +26,7 @@ import grpc
 
 from hagil_service.errors import InvalidInputError
 from hagil_service.security.settings import Role, SecuritySettings, TokenSettings
+from hagil_service.service.errors import PermissionDeniedError
 from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
 from hagil_service.service.limits import clip_message
 
@@ -219,17 +220,21 @@ class AuthInterceptor(grpc.ServerInterceptor):
             log.info("PERMISSION_DENIED %s from %s: %s", method, context.peer(), msg)
             context.abort(grpc.StatusCode.PERMISSION_DENIED, msg)
 
+        def checked(requests: Iterator[Any], context: grpc.ServicerContext) -> Iterator[Any]:
+            # Read lazily, when the handler asks for the first message: the handler bounds how long
+            # a caller may keep the stream open without sending it (service.admission).
+            first = next(requests, None)
+            for model_id in rule.models(first) if rule.models else ():
+                if not principal.may_use(model_id):
+                    msg = clip_message(f"token {principal.name!r} may not use model {model_id!r}", 300)
+                    log.info("PERMISSION_DENIED %s from %s: %s", method, context.peer(), msg)
+                    raise PermissionDeniedError(msg)
+            yield from itertools.chain(() if first is None else (first,), requests)
+
         def check(request: Any, context: grpc.ServicerContext) -> Any:
             if rule.first_message:
-                requests: Iterator[Any] = iter(request)
-                try:
-                    first = next(requests, None)
-                except InvalidInputError as exc:  # a malformed first message
-                    context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(exc))
-                models = rule.models(first) if rule.models else ()
-                request = itertools.chain(() if first is None else (first,), requests)
-            else:
-                models = rule.models(request) if rule.models else ()
+                return behavior(checked(iter(request), context), context)
+            models = rule.models(request) if rule.models else ()
             for model_id in models:
                 if not principal.may_use(model_id):
                     deny(context, model_id)

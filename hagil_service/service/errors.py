@@ -31,6 +31,14 @@ class DeadlineExceededError(HagilError, TimeoutError):
     """The call's deadline passed before the work was done."""
 
 
+class PermissionDeniedError(HagilError):
+    """The caller's token may not do this (raised where an interceptor cannot abort first)."""
+
+
+class CancelledError(HagilError):
+    """The caller cancelled the call or went away; the work was dropped."""
+
+
 # Most specific first: the first matching class decides the code.
 STATUS_OF: tuple[tuple[type[BaseException], str], ...] = (
     (VersionConflictError, "ABORTED"),
@@ -43,6 +51,8 @@ STATUS_OF: tuple[tuple[type[BaseException], str], ...] = (
     (FailedPreconditionError, "FAILED_PRECONDITION"),
     (ResourceExhaustedError, "RESOURCE_EXHAUSTED"),
     (TimeoutError, "DEADLINE_EXCEEDED"),
+    (CancelledError, "CANCELLED"),
+    (PermissionDeniedError, "PERMISSION_DENIED"),
 )
 
 
@@ -67,6 +77,7 @@ ERROR_BY_NAME: dict[str, type[HagilError]] = {
         AbortedError,
         VersionConflictError,
         DeadlineExceededError,
+        CancelledError,
     )
 }
 """Lets a training worker process send an error back by name and the server raise the same type."""

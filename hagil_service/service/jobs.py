@@ -9,6 +9,7 @@ from collections.abc import Iterator
 from dataclasses import replace
 
 from hagil_service.registry.types import VersionRecord
+from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.errors import UnavailableError
 from hagil_service.service.types import AddClassSpec, JobEvent
 
@@ -35,6 +36,7 @@ class Job:
         self.record: VersionRecord | None = None
         self.error: BaseException | None = None
         self._finished = threading.Event()
+        self.deadline: CallDeadline = NO_DEADLINE  # the caller's: checked before extracting and training
 
     @property
     def model_id(self) -> str:

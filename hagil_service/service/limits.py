@@ -17,6 +17,7 @@ import grpc
 
 from hagil_service.errors import InvalidInputError, ResourceExhaustedError
 from hagil_service.naming import validate_class_name
+from hagil_service.service.errors import UnavailableError
 from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
 
 if TYPE_CHECKING:
@@ -61,6 +62,11 @@ def admit_job(manager: ModelManager, slot: _ModelSlot, job: Job) -> None:
     check_note(lim, spec.note)
     check_class_names([c.name for c in spec.classes])
     with manager._slots_lock:
+        listed = manager._slots.get(slot.model_id)
+        if listed is None:  # a refused request dropped the empty slot meanwhile: list it again
+            manager._slots[slot.model_id] = slot
+        elif listed is not slot:
+            raise UnavailableError(f"model {spec.model_id!r} was being created by another call; send again")
         others = [s for s in manager._slots.values() if s is not slot]
         is_new = slot.current is None and not slot.queue and not slot.broken
         if is_new:
@@ -77,6 +83,15 @@ def admit_job(manager: ModelManager, slot: _ModelSlot, job: Job) -> None:
                 f"{lim.max_jobs_per_server}); try again later"
             )
         slot.queue.append(job)
+
+
+def forget_if_empty(manager: ModelManager, slot: _ModelSlot) -> None:
+    """Drop ``slot`` when a refused AddClass created it and nothing else uses it: no phantom model
+    stays listed (and slows every lookup) after a refusal. Same lock order as ``admit_job``."""
+    with slot.lock, manager._slots_lock:
+        empty = slot.current is None and not slot.queue and not slot.broken
+        if empty and not manager._declared(slot.model_id) and manager._slots.get(slot.model_id) is slot:
+            del manager._slots[slot.model_id]
 
 
 class DeadlineInterceptor(grpc.ServerInterceptor):

@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import unicodedata
 from collections import OrderedDict, deque
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -34,15 +35,18 @@ from hagil_service.errors import (
 )
 from hagil_service.features import validate_landmarks
 from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.naming import validate_class_name, validate_class_names
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionMeta, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
 from hagil_service.service.backends import BackendPool
+from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
+from hagil_service.service.decode_pool import ImageDecoder
 from hagil_service.service.errors import UnavailableError
 from hagil_service.service.evaluation import EvaluationResult, holdout_figures, score_predictions
 from hagil_service.service.holdout import HoldoutSet, holdout_from_bytes, holdout_to_bytes, split_holdout
 from hagil_service.service.jobs import Job
-from hagil_service.service.limits import admit_job, check_note
+from hagil_service.service.limits import admit_job, check_note, forget_if_empty
 from hagil_service.service.models import LoadedVersion
 from hagil_service.service.streams import PredictStream
 from hagil_service.service.training import TrainingExecutor, TrainRequest, make_executor
@@ -91,6 +95,7 @@ class ModelManager:
             t.isolation, t.workers, t.torch_threads, t.nice, t.idle_priority, t.cpus
         )
         self.backends = backends or BackendPool()
+        self.decoder = ImageDecoder(settings.limits)  # decode pool and decoded-bytes budget
         self._slots: dict[str, _ModelSlot] = {}
         self._slots_lock = threading.Lock()
         self._state = "new"  # new -> loading -> ready -> stopping -> stopped
@@ -148,6 +153,7 @@ class ModelManager:
             if slot.worker is not None:
                 slot.worker.join(10)
         self.backends.close()
+        self.decoder.close()
         self.registry.close()
         self._state = "stopped"
 
@@ -172,8 +178,10 @@ class ModelManager:
             slot = self._slots.get(model_id)
             if slot is None:
                 if not (create or self._declared(model_id)):
-                    known = ", ".join(sorted(self._slots)) or "none yet"
-                    raise NotFoundError(f"model {model_id!r} does not exist (models: {known})")
+                    # No list of ids: the caller's token may not see them (ListModels filters by scope).
+                    raise NotFoundError(
+                        f"model {model_id!r} does not exist (ListModels names the models you may use)"
+                    )
                 slot = self._slots[model_id] = _ModelSlot(model_id)
             return slot
 
@@ -248,8 +256,12 @@ class ModelManager:
         version: int = 0,
         top_k: int = 0,
         video: tuple[Any, int, str] | None = None,
+        deadline: CallDeadline = NO_DEADLINE,
     ) -> PredictResult:
-        """Every hand in every image. ``video`` = (backend, timestamp_ms, stream_id) for tracking mode."""
+        """Every hand in every image. ``video`` = (backend, timestamp_ms, stream_id) for tracking mode.
+
+        Images are decoded and searched in the decode pool, within the decoded-bytes budget, and
+        ``deadline`` is checked before each image's decode and detection (``decode_pool``)."""
         self._require("ready", "stopping")
         if not images:
             raise InvalidInputError("no images to predict")
@@ -258,12 +270,15 @@ class ModelManager:
         backend = video[0] if video else self.backend_for(model_id)
         found: list[tuple[int, Any]] = []
         empty: list[int] = []
-        for i, image in enumerate(images):
-            rgb = self._decode(image, i)
-            hands = backend.detect_video(rgb, video[1], video[2]) if video else backend.detect(rgb)
+
+        def detect(i: int, rgb: np.ndarray) -> Any:
+            return backend.detect_video(rgb, video[1], video[2]) if video else backend.detect(rgb)
+
+        for i, hands in enumerate(self.decoder.map(images, detect, deadline)):
             if not hands:
                 empty.append(i)
             found.extend((i, h) for h in hands)
+        deadline.check("scoring the hands")
         result = PredictResult(model_id, loaded.version, [], empty, _backend_name(backend))
         if not found:
             self.observer.predicted(result, images)
@@ -302,13 +317,7 @@ class ModelManager:
         return PredictStream(self, model_id, version, smoothing_window, top_k, skip_bad_frames)
 
     def _decode(self, image: ImageData, index: int) -> np.ndarray:
-        from hagil_service.landmarks import decode_image
-
-        lim = self.settings.limits
-        try:
-            return decode_image(image.data, max_bytes=lim.max_image_bytes, max_pixels=lim.max_image_pixels)
-        except InvalidInputError as exc:
-            raise InvalidInputError(f"{image.describe(index)}: {exc}") from None
+        return self.decoder.decode(image, index)
 
     def _check_rows(self, rows: int) -> None:
         limit = self.settings.limits.max_landmarks_per_request
@@ -326,6 +335,7 @@ class ModelManager:
         sample: SampleSet,
         dims: int,
         progress: Callable[[int], None] | None = None,
+        deadline: CallDeadline = NO_DEADLINE,
     ) -> tuple[np.ndarray | None, int]:
         """One landmark array for a class (its rows, then one hand per image), and images with no hand."""
         from hagil_service.landmarks.extract import pick_hand
@@ -334,25 +344,38 @@ class ModelManager:
         if sample.landmarks is not None:
             parts.append(validate_landmarks(sample.landmarks, dims))
         no_hand = 0
-        for i, image in enumerate(sample.images):
-            try:
-                hand = pick_hand(backend.detect(self._decode(image, i)))
-            except InvalidInputError as exc:
-                raise InvalidInputError(f"class {sample.name!r}, {exc}") from None
+
+        def one_hand(i: int, rgb: np.ndarray) -> Any:
+            hand = pick_hand(backend.detect(rgb))
+            if progress is not None:
+                progress(1)
+            return hand
+
+        try:
+            hands = self.decoder.map(sample.images, one_hand, deadline, f"class {sample.name!r}")
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"class {sample.name!r}, {exc}") from None
+        for hand in hands:
             if hand is None:
                 no_hand += 1
             else:
                 parts.append(hand.landmarks[None])
-            if progress is not None:
-                progress(1)
         if not parts:
             return None, no_hand
         low = min(p.shape[2] for p in parts)
         return np.concatenate([p[:, :, :low] for p in parts]), no_hand
 
     # ----- evaluation ------------------------------------------------------------------------------
-    def evaluate(self, model_id: str, samples: Sequence[SampleSet], version: int = 0) -> EvaluationResult:
+    def evaluate(
+        self,
+        model_id: str,
+        samples: Sequence[SampleSet],
+        version: int = 0,
+        deadline: CallDeadline = NO_DEADLINE,
+    ) -> EvaluationResult:
         self._require("ready", "stopping")
+        for s in samples:  # labels are looked up as class names are stored: NFC
+            s.name = unicodedata.normalize("NFC", s.name)
         if not samples or not any(s.count for s in samples):
             raise InvalidInputError("no labelled samples to evaluate")
         self._check_images(sum(len(s.images) for s in samples))
@@ -370,7 +393,7 @@ class ModelManager:
         xs, ys, no_hand = [], [], 0
         index = {n: i for i, n in enumerate(names)}
         for s in samples:
-            arr, missing = self._extract(backend, s, loaded.dims)
+            arr, missing = self._extract(backend, s, loaded.dims, deadline=deadline)
             no_hand += missing
             if arr is not None:
                 xs.append(arr[:, :, : loaded.dims])
@@ -475,11 +498,18 @@ class ModelManager:
                 log.exception("version listener failed")
 
     # ----- training --------------------------------------------------------------------------------
-    def submit_add_class(self, spec: AddClassSpec) -> Job:
+    def submit_add_class(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
         """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED."""
         self._require("ready")
         self._validate_spec(spec)
         slot = self._slot(spec.model_id, create=True)
+        try:
+            return self._queue_job(slot, spec, deadline)
+        except BaseException:
+            forget_if_empty(self, slot)  # a refused request leaves no (phantom) model behind
+            raise
+
+    def _queue_job(self, slot: _ModelSlot, spec: AddClassSpec, deadline: CallDeadline) -> Job:
         with slot.lock:
             self._require("ready")
             known = set(slot.current.class_names) if slot.current else set()
@@ -496,6 +526,9 @@ class ModelManager:
                     raise AlreadyExistsError(f"model {spec.model_id!r} already has class {c.name!r}")
                 if c.name in pending:
                     raise AlreadyExistsError(f"class {c.name!r} is already being taught to {spec.model_id!r}")
+            allow = self.settings.limits.allow_casefold_duplicate_classes
+            for c in spec.classes:  # names that only differ in case or Unicode form
+                validate_class_name(c.name, known | pending, allow_casefold_duplicates=allow)
             total = len(known | pending) + len(spec.classes)
             if total > self.settings.limits.max_classes_per_model:
                 raise ResourceExhaustedError(
@@ -508,6 +541,7 @@ class ModelManager:
                     f"(limit {self.settings.limits.max_queue_per_model}); try again later"
                 )
             job = Job(spec)
+            job.deadline = deadline
             admit_job(self, slot, job)  # server-wide limits (models, jobs), then queued
             job.emit("queued", queue_position=len(slot.queue) - 1)
             if slot.worker is None:
@@ -529,16 +563,13 @@ class ModelManager:
             raise ResourceExhaustedError(
                 f"{len(spec.classes)} classes in one request; the limit is {lim.max_classes_per_request}"
             )
-        seen: set[str] = set()
+        check_note(lim, spec.note)
+        names = validate_class_names(  # NFC; no invisible or bidi characters; no look-alike pairs
+            [c.name for c in spec.classes], allow_casefold_duplicates=lim.allow_casefold_duplicate_classes
+        )
+        for c, name in zip(spec.classes, names, strict=True):
+            c.name = name
         for c in spec.classes:
-            if not c.name or not c.name.strip() or c.name != c.name.strip() or len(c.name) > MAX_CLASS_NAME:
-                raise InvalidInputError(
-                    f"class names must be 1-{MAX_CLASS_NAME} characters without surrounding spaces, "
-                    f"got {c.name!r}"
-                )
-            if c.name in seen:
-                raise InvalidInputError(f"class {c.name!r} appears twice in the request")
-            seen.add(c.name)
             if not c.count:
                 raise InvalidInputError(f"class {c.name!r} has no images and no landmarks")
             if c.landmarks is not None:
@@ -624,8 +655,10 @@ class ModelManager:
             job.emit("extracting", images_done=0, images_total=images_total)
         samples: dict[str, np.ndarray] = {}
         no_hand: dict[str, int] = {}
+        deadline = job.deadline
+        deadline.check("extracting landmarks")
         for c in spec.classes:
-            arr, missing = self._extract(backend, c, dims, extracted)
+            arr, missing = self._extract(backend, c, dims, extracted, deadline)
             if missing:
                 no_hand[c.name] = missing
             if arr is None:
@@ -647,6 +680,7 @@ class ModelManager:
             note = "no hand found in " + ", ".join(f"{n} image(s) of {k!r}" for k, n in no_hand.items())
         if not self.executor.available():
             note = "; ".join(filter(None, [note, "waiting for a free training worker"]))
+        deadline.check("training")  # the last step a caller who left can still save
         job.emit("training", epoch=0, epochs=0, message=note)
         result = self.executor.train(
             TrainRequest(base_bytes, learner_config, train),

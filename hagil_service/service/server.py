@@ -84,7 +84,8 @@ class HagilServer:
             options=options,
             maximum_concurrent_rpcs=lim.max_concurrent_rpcs,
         )
-        pb_grpc.add_GestureServiceServicer_to_server(GestureServicer(self.manager), server)
+        self.servicer = GestureServicer(self.manager)  # holds the stream admission (caps, timeouts)
+        pb_grpc.add_GestureServiceServicer_to_server(self.servicer, server)
         health_pb2_grpc.add_HealthServicer_to_server(self.health, server)
         for name in ("", SERVICE_NAME):
             self.health.set(name, NOT_SERVING)

@@ -8,6 +8,7 @@ with an error id that the server log repeats, so no client ever sees a bare UNKN
 from __future__ import annotations
 
 import functools
+import hashlib
 import inspect
 import logging
 import uuid
@@ -20,8 +21,11 @@ from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.errors import InvalidInputError
 from hagil_service.service import convert
+from hagil_service.service.admission import StreamAdmission
+from hagil_service.service.deadline import CallDeadline
 from hagil_service.service.errors import status_name
 from hagil_service.service.limits import clip_message
+from hagil_service.service.response_size import check_predict_response
 
 if TYPE_CHECKING:
     from hagil_service.service.manager import ModelManager
@@ -73,9 +77,44 @@ def _guarded(fn: F) -> F:
     return unary  # type: ignore[return-value]
 
 
+def call_deadline(context: grpc.ServicerContext) -> CallDeadline:
+    """The call's deadline and cancellation for the core, which never sees a grpc object."""
+    return CallDeadline(context.time_remaining, lambda: not context.is_active())
+
+
+def caller_key(context: grpc.ServicerContext) -> str:
+    """Who holds a stream place: the bearer token (as a digest), else the connection."""
+    for key, value in context.invocation_metadata() or ():
+        if key.lower() == "authorization" and isinstance(value, str):
+            return "token:" + hashlib.sha256(value.encode("utf-8")).hexdigest()[:32]
+    return "peer:" + context.peer()
+
+
+def end_call(context: grpc.ServicerContext, message: str) -> None:
+    """End a call from another thread (the stream watchdog) with DEADLINE_EXCEEDED and ``message``.
+
+    ``ServicerContext.abort`` only works from the handler's own thread, which is blocked waiting
+    for the caller; the call object's cancel with a status ends it and wakes that thread. Without
+    it (another grpc implementation) the call is cancelled plainly."""
+    call = getattr(getattr(context, "_rpc_event", None), "call", None)
+    try:
+        from grpc._cython import cygrpc
+
+        call.cancel(cygrpc.StatusCode.deadline_exceeded, message)  # type: ignore[union-attr]
+    except Exception:
+        context.cancel()
+
+
 class GestureServicer(pb_grpc.GestureServiceServicer):
     def __init__(self, manager: ModelManager) -> None:
         self.manager = manager
+        self.admission = StreamAdmission(manager.settings)
+
+    def _check_response(self, request: pb.PredictRequest, model_id: str, hands: int, images: bool) -> None:
+        names = self.manager.serving(model_id, request.version).class_names
+        top_k = request.top_k or self.manager.settings.prediction.top_k
+        limit = self.manager.settings.limits.max_message_bytes
+        check_predict_response(hands, top_k, names, limit, from_images=images)
 
     @_guarded
     def Predict(self, request: pb.PredictRequest, context: grpc.ServicerContext) -> pb.PredictResponse:
@@ -84,16 +123,29 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         if request.images and landmarks is not None:
             raise InvalidInputError("send images or landmarks in one PredictRequest, not both")
         if landmarks is not None:
+            self._check_response(request, model_id, len(landmarks) if landmarks.ndim == 3 else 1, False)
             result = self.manager.predict_landmarks(model_id, landmarks, request.version, request.top_k)
         elif request.images:
+            most = self.manager.backend_settings(model_id).params.get("num_hands", 2)
+            per_image = most if isinstance(most, int) and most > 0 else 2  # hands one image may hold
+            self._check_response(request, model_id, len(request.images) * per_image, True)
             images = convert.images_from_proto(request.images)
-            result = self.manager.predict_images(model_id, images, request.version, request.top_k)
+            result = self.manager.predict_images(
+                model_id, images, request.version, request.top_k, deadline=call_deadline(context)
+            )
         else:
             raise InvalidInputError("PredictRequest has neither images nor landmarks")
         return convert.predict_to_proto(result)
 
     @_guarded
     def StreamPredict(
+        self, request_iterator: Iterator[pb.StreamPredictRequest], context: grpc.ServicerContext
+    ) -> Iterator[pb.StreamPredictResponse]:
+        with self.admission.admit(caller_key(context)):  # RESOURCE_EXHAUSTED past a stream cap
+            requests = self.admission.watch(request_iterator, lambda message: end_call(context, message))
+            yield from self._stream(requests, context)
+
+    def _stream(
         self, request_iterator: Iterator[pb.StreamPredictRequest], context: grpc.ServicerContext
     ) -> Iterator[pb.StreamPredictResponse]:
         stream = None
@@ -133,7 +185,7 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
     def AddClass(
         self, request: pb.AddClassRequest, context: grpc.ServicerContext
     ) -> Iterator[pb.AddClassProgress]:
-        job = self.manager.submit_add_class(convert.add_class_spec(request))
+        job = self.manager.submit_add_class(convert.add_class_spec(request), call_deadline(context))
         context.add_callback(job.cancel)  # the caller left: drop the job if it has not started
         for event in job.events():
             yield convert.event_to_proto(event)
@@ -141,7 +193,9 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
     @_guarded
     def Evaluate(self, request: pb.EvaluateRequest, context: grpc.ServicerContext) -> pb.EvaluateResponse:
         samples = [convert.samples_from_proto(s.label, s.images, s.landmarks) for s in request.samples]
-        result = self.manager.evaluate(convert.model_id_of(request.model_id), samples, request.version)
+        result = self.manager.evaluate(
+            convert.model_id_of(request.model_id), samples, request.version, call_deadline(context)
+        )
         return convert.evaluation_to_proto(result)
 
     @_guarded
