@@ -6,24 +6,40 @@ import errno
 import logging
 import os
 import sqlite3
+import struct
 import threading
 import time
 import unicodedata
+import zlib
 
 import grpc
 import numpy as np
 import pytest
 from hardening_helpers import hands, running, settings
 
-from hagil_client import NO_RETRY, AlreadyExistsError, HagilClient, InvalidArgumentError, NotFoundError
+from hagil_client import (
+    NO_RETRY,
+    AlreadyExistsError,
+    HagilClient,
+    HagilRpcError,
+    InvalidArgumentError,
+    NotFoundError,
+    ResourceExhaustedError,
+)
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.cli.main import main
+from hagil_service.config import LimitsSettings
 from hagil_service.errors import AlreadyExistsError as CoreAlreadyExists
 from hagil_service.errors import InvalidInputError
+from hagil_service.errors import ResourceExhaustedError as CoreResourceExhausted
 from hagil_service.naming import validate_class_name, validate_class_names
 from hagil_service.registry import ModelRegistry, VersionMeta, validate_model_id
 from hagil_service.registry.storage import LocalBlobStore
+from hagil_service.service.deadline import CallDeadline
+from hagil_service.service.decode_pool import ImageDecoder, MiB, decoded_bytes
+from hagil_service.service.errors import CancelledError, DeadlineExceededError
+from hagil_service.service.types import ImageData
 
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 
@@ -323,3 +339,115 @@ def test_idle_stream_after_first_frame_is_ended(authed):
 
 def _landmark_proto(arr: np.ndarray) -> pb.LandmarkArray:
     return pb.LandmarkArray(dims=arr.shape[-1], values=arr.astype(np.float32).ravel().tolist())
+
+
+# ----- 2. decode cost versus bytes sent -------------------------------------------------------------------
+def bomb_png(width: int, height: int, bit_depth: int = 1, colour: int = 0) -> bytes:
+    """A tiny PNG that declares ``width`` x ``height`` (all-zero rows compress to almost nothing)."""
+    channels = {0: 1, 2: 3}[colour]
+    row = 1 + (width * channels * bit_depth + 7) // 8
+    raw = zlib.compress(b"\0" * (row * height), 9)
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, bit_depth, colour, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", raw) + chunk(b"IEND", b"")
+
+
+def test_decoded_bytes_come_from_the_header():
+    small = bomb_png(7070, 7070)
+    assert len(small) < 16_000
+    assert decoded_bytes(small) == 7070 * 7070 * 3  # a 1-bit grey file still decodes to RGB
+    assert decoded_bytes(bomb_png(100, 100, 16, 2)) == 100 * 100 * 9  # 16-bit pass, then 8-bit
+
+
+def limits_for(**values) -> LimitsSettings:
+    return LimitsSettings(**values)
+
+
+def test_request_budget_refuses_before_decoding():
+    decoder = ImageDecoder(limits_for(max_decoded_bytes_per_request=8 * MiB))
+    seen: list[int] = []
+    images = [ImageData(bomb_png(1000, 1000)) for _ in range(3)]  # 3 x 2.9 MiB
+    with pytest.raises(CoreResourceExhausted, match="would decode to 9 MiB .* limit is 8 MiB per request"):
+        decoder.map(images, lambda i, rgb: seen.append(i))
+    assert seen == []
+    assert decoder.map(images[:2], lambda i, rgb: rgb.shape) == [(1000, 1000, 3)] * 2
+    decoder.close()
+
+
+def test_server_budget_bounds_decode_memory_in_flight():
+    lim = limits_for(max_decoded_bytes_in_flight=7 * MiB, decode_workers=4, decode_parallel_per_request=4)
+    decoder = ImageDecoder(lim)
+    with pytest.raises(CoreResourceExhausted, match="decodes at most 7 MiB at once"):
+        decoder.map([ImageData(bomb_png(1600, 1600))], lambda i, rgb: None)  # 7.3 MiB alone
+    images = [ImageData(bomb_png(1000, 1000)) for _ in range(8)]
+    results: list[object] = []
+    threads = [
+        threading.Thread(target=lambda: results.append(decoder.map(images, lambda i, rgb: time.sleep(0.02))))
+        for _ in range(3)
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert len(results) == 3
+    assert 0 < decoder.budget.peak <= 7 * MiB  # never more than two decoded images at once
+    assert decoder.budget.used == 0
+    decoder.close()
+
+
+def test_deadline_and_cancellation_checked_between_images():
+    decoder = ImageDecoder(limits_for(decode_parallel_per_request=1))
+    images = [ImageData(bomb_png(64, 64)) for _ in range(20)]
+    done: list[int] = []
+
+    def slow(i: int, rgb: np.ndarray) -> None:
+        time.sleep(0.1)
+        done.append(i)
+
+    with pytest.raises(DeadlineExceededError, match="deadline passed before"):
+        decoder.map(images, slow, CallDeadline.after(0.25))
+    assert len(done) <= 4  # stopped at the next image, not after all 20
+    done.clear()
+    with pytest.raises(CancelledError, match="cancelled before"):
+        decoder.map(images, slow, CallDeadline(cancelled=lambda: len(done) >= 2))
+    assert len(done) <= 3
+    decoder.close()
+
+
+# ----- 1. response amplification ---------------------------------------------------------------------------
+def test_response_bounded_before_it_is_built(tmp_path):
+    names = [f"{i:03d}" + "x" * 125 for i in range(10)]  # 128-character class names
+    config = settings(tmp_path, limits={"max_message_bytes": 256 * 1024}, model_defaults=PRECOMPUTED)
+    with running(config) as srv, client_of(srv) as client:
+        client.add_class({n: hands(n, 6) for n in names})
+        many = np.concatenate([hands(names[0], 400, seed=1)])
+        with pytest.raises(
+            ResourceExhaustedError, match=r"the response would be about .* send at most \d+ hands"
+        ):
+            client.predict(landmarks=many, top_k=10)
+        assert len(client.predict(landmarks=many[:100], top_k=10).hands) == 100  # what the message says fits
+        assert len(client.predict(landmarks=many, top_k=1).hands) == 400  # or a smaller top_k
+
+
+# ----- 4. phantom models ------------------------------------------------------------------------------------
+def test_refused_add_class_leaves_no_model(tmp_path):
+    config = settings(tmp_path, limits={"max_models": 2, "max_note_chars": 5}, model_defaults=PRECOMPUTED)
+    with running(config) as srv, client_of(srv) as client:
+        client.add_class({"a": hands("a")}, model_id="m1")
+        before = sorted(m.model_id for m in client.list_models())
+        refusals = [
+            lambda i: client.add_class({"a": hands("a")}, model_id=f"n{i}", note="x" * 6),
+            lambda i: client.add_class({"\u202eg": hands("a")}, model_id=f"n{i}"),
+            lambda i: client.add_class({"a": hands("a")}, model_id=f"n{i}", base_model_id="ghost"),
+            lambda i: client.add_class({"a": hands("a")}, model_id=f"n{i}", base_model_id="m1"),
+        ]
+        client.add_class({"a": hands("a")}, model_id="m2")  # the server is full now
+        refusals.append(lambda i: client.add_class({"a": hands("a")}, model_id=f"n{i}"))
+        for i, refuse in enumerate(refusals * 5):
+            with pytest.raises(HagilRpcError):
+                refuse(i)
+        assert sorted(m.model_id for m in client.list_models()) == sorted([*before, "m2"])
+        assert sorted(srv.manager._slots) == ["m1", "m2"]

@@ -72,7 +72,11 @@ class _Server:
             "server": {"grpc_threads": threads, "grace_seconds": 5},
             "storage": {"data_dir": str(root / "data")},
             "training": {"isolation": args.isolation},
-            "limits": {"max_queue_per_model": args.queue},
+            "limits": {  # every client may hold a stream open at once (one connection, no token)
+                "max_queue_per_model": args.queue,
+                "max_streams": args.clients + 8,
+                "max_streams_per_token": args.clients + 8,
+            },
             "model_defaults": {
                 "strategy_params": {"epochs_first": args.epochs, "epochs_incremental": args.epochs}
             },
