@@ -13,11 +13,11 @@ at once, and the call's deadline or cancellation is checked before each image's 
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
 from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
@@ -33,6 +33,7 @@ if TYPE_CHECKING:
 
 T = TypeVar("T")
 MiB = 1024 * 1024
+DECODE_NICE = 10
 BUDGET_WAIT_S = 30.0  # longest wait for decode memory when the call has no deadline
 
 
@@ -54,6 +55,16 @@ def decoded_bytes(data: bytes, max_pixels: int | None = None) -> int:
     return width * height * per_pixel
 
 
+def _lower_priority() -> None:
+    """Decode threads run at a lower CPU priority (Linux: per-thread nice), so a flood of images
+    delays other images, not the landmark Predicts and health checks beside them."""
+    import os
+
+    with contextlib.suppress(AttributeError, OSError):
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + DECODE_NICE)
+
+
 class MemoryBudget:
     """A semaphore over bytes: ``hold(n)`` waits until ``n`` bytes fit under ``capacity``."""
 
@@ -63,7 +74,7 @@ class MemoryBudget:
         self.peak = 0
         self._cond = threading.Condition()
 
-    @contextmanager
+    @contextlib.contextmanager
     def hold(self, n: int, deadline: CallDeadline, what: str) -> Iterator[None]:
         if n > self.capacity:
             raise ResourceExhaustedError(
@@ -98,7 +109,9 @@ class ImageDecoder:
     def __init__(self, limits: LimitsSettings) -> None:
         self.limits = limits
         self.budget = MemoryBudget(limits.max_decoded_bytes_in_flight)
-        self._pool = ThreadPoolExecutor(limits.decode_workers, thread_name_prefix="hagil-decode")
+        self._pool = ThreadPoolExecutor(
+            limits.decode_workers, thread_name_prefix="hagil-decode", initializer=_lower_priority
+        )
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
