@@ -34,12 +34,8 @@ from typing import Any
 
 import numpy as np
 
-TEACH, ATTACK, HONEST, SCOPED = (
-    "bench-teach-token-0001",
-    "bench-attack-token-01",
-    "bench-honest-01",
-    "bench-robot-0001",
-)
+TEACH, ATTACK = "bench-abuse-teach-0123456789abcdef", "bench-abuse-attack-0123456789abcdef"
+HONEST, SCOPED = "bench-abuse-honest-0123456789abcdef", "bench-abuse-robot-0123456789abcdef"
 SECRET_MODELS = ("robot-2", "secret-customer-x")
 TARGETS = {"peak_rss_mb": 1536, "honest_p99_ms": 50, "honest_errors": 0, "health_failures": 0,
            "cpu_after_deadline_s": 0.5, "phantom_models": 0, "ids_leaked": 0}  # fmt: skip
@@ -102,8 +98,10 @@ class _Server:
         end = time.monotonic() + 180
         while not port_file.exists():
             if self.proc.poll() is not None or time.monotonic() > end:
+                self.log.flush()
+                tail = self.log_path.read_text(errors="replace")[-2000:]
                 self.close()
-                raise RuntimeError("abuse-bench server did not start")
+                raise RuntimeError(f"abuse-bench server did not start:\n{tail}")
             time.sleep(0.1)
         self.pid = self.proc.pid
         self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
@@ -147,6 +145,7 @@ class _Watch(threading.Thread):
         self.request = req
         self.md = (("authorization", f"Bearer {HONEST}"),)
         self.latencies: list[float] = []
+        self.times: list[float] = []  # perf_counter at each honest call's start
         self.errors: Counter[str] = Counter()
         self.health_failures = 0
         self.peak_rss = self.rss()
@@ -171,6 +170,7 @@ class _Watch(threading.Thread):
             try:
                 self.stub.Predict(self.request, timeout=2, metadata=self.md)
                 self.latencies.append(time.perf_counter() - t0)
+                self.times.append(t0)
             except grpc.RpcError as exc:
                 self.errors[exc.code().name] += 1
             if tick % 10 == 0:
@@ -417,6 +417,10 @@ def run(args: argparse.Namespace) -> int:
         watch.start()
         attacks = _Attacks(target, watch, max(1.0, args.duration / 8))
         out: dict[str, Any] = {}
+        windows: dict[str, tuple[float, float]] = {}
+        t = time.perf_counter()
+        time.sleep(3.0)  # the honest client alone: the baseline its figures compare with
+        windows["baseline"] = (t, time.perf_counter())
 
         def list_ids() -> set[str]:
             resp = attacks.stub.ListModels(
@@ -424,14 +428,30 @@ def run(args: argparse.Namespace) -> int:
             )
             return {m.model_id for m in resp.models}
 
+        t = time.perf_counter()
         out["deadline"] = attacks.deadline()
+        windows["deadline"] = (t, time.perf_counter())
+        t = time.perf_counter()
         out["amplification"] = attacks.amplification()
+        windows["amplification"] = (t, time.perf_counter())
+        t = time.perf_counter()
         out["decode_bombs"] = attacks.decode_bombs()
+        windows["decode_bombs"] = (t, time.perf_counter())
+        t = time.perf_counter()
         out["idle_streams"] = attacks.idle_streams()
+        windows["idle_streams"] = (t, time.perf_counter())
+        t = time.perf_counter()
         out["cancelled_streams"] = attacks.cancelled_streams(server.errors_logged if server else lambda: 0)
+        windows["cancelled_streams"] = (t, time.perf_counter())
+        t = time.perf_counter()
         out["phantom"] = attacks.phantom(list_ids)
+        windows["phantom"] = (t, time.perf_counter())
+        t = time.perf_counter()
         out["id_leak"] = attacks.id_leak()
+        windows["id_leak"] = (t, time.perf_counter())
+        t = time.perf_counter()
         out["small_ones"] = attacks.small_ones()
+        windows["small_ones"] = (t, time.perf_counter())
         watch.stop.set()
         watch.join(10)
         lat = np.asarray(watch.latencies) * 1000 if watch.latencies else np.zeros(1)
@@ -448,6 +468,12 @@ def run(args: argparse.Namespace) -> int:
             "ids_leaked": out["id_leak"]["ids_leaked"],
         }
         res["targets_met"] = {k: bool(res[k] <= v) for k, v in TARGETS.items()}
+        times = np.asarray(watch.times)
+        for name, (t0, t1) in windows.items():  # the honest p99 during each attack, and alone
+            inside = lat[(times >= t0) & (times < t1)] if len(times) == len(lat) else np.zeros(0)
+            entry = out.setdefault(name, {})
+            entry["honest_p99_ms"] = float(np.percentile(inside, 99)) if len(inside) else None
+        res["honest_p99_baseline_ms"] = out["baseline"]["honest_p99_ms"]
         emit({**res, "targets_met": json.dumps(res["targets_met"])}, None)
         for name, entry in out.items():
             print(f"{name}: {json.dumps(entry)}")
