@@ -119,11 +119,13 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
     @_guarded
     def Predict(self, request: pb.PredictRequest, context: grpc.ServicerContext) -> pb.PredictResponse:
         model_id = convert.model_id_of(request.model_id)
+        if request.landmarks.values:  # bound the answer before the rows are even converted
+            rows = len(request.landmarks.values) // (21 * (request.landmarks.dims or 3))
+            self._check_response(request, model_id, max(1, rows), False)
         landmarks = convert.landmarks_from_proto(request.landmarks)
         if request.images and landmarks is not None:
             raise InvalidInputError("send images or landmarks in one PredictRequest, not both")
         if landmarks is not None:
-            self._check_response(request, model_id, len(landmarks) if landmarks.ndim == 3 else 1, False)
             result = self.manager.predict_landmarks(model_id, landmarks, request.version, request.top_k)
         elif request.images:
             most = self.manager.backend_settings(model_id).params.get("num_hands", 2)
