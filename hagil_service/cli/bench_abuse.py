@@ -279,10 +279,11 @@ class _Attacks:
         }
 
     def amplification(self) -> dict[str, Any]:
-        rows = hands("x", 10_000)
-        out = _loop(
-            self.seconds, 12, lambda i: self.predict(ATTACK, model_id="wide", rows=rows, top_k=100), 3
-        )
+        req = self.pb.PredictRequest(model_id="wide", top_k=100)  # built once: the client's own CPU
+        req.landmarks.dims = 3  # (and GIL) must not slow the honest client in this process
+        req.landmarks.values.extend(hands("x", 10_000).ravel().tolist())
+        md = self.md(ATTACK)
+        out = _loop(self.seconds, 12, lambda i: self.stub.Predict(req, timeout=10, metadata=md), 3)
         return {**out, "expected": "RESOURCE_EXHAUSTED"}
 
     def decode_bombs(self) -> dict[str, Any]:
