@@ -450,4 +450,4 @@ def test_refused_add_class_leaves_no_model(tmp_path):
             with pytest.raises(HagilRpcError):
                 refuse(i)
         assert sorted(m.model_id for m in client.list_models()) == sorted([*before, "m2"])
-        assert sorted(srv.manager._slots) == ["m1", "m2"]
+        assert sorted(srv.manager.cache.slots()) == ["m1", "m2"]
