@@ -134,7 +134,12 @@ class LimitsSettings(_Section):
     max_decoded_bytes_in_flight: int = Field(
         384 * MiB, ge=1, description="decoded image memory held at once by the whole server (a semaphore)"
     )
-    decode_workers: int = Field(2, ge=1, description="threads that decode images and find hands")
+    decode_workers: int = Field(
+        default_factory=lambda: max(1, (os.cpu_count() or 2) // 2),
+        ge=1,
+        description="threads that decode images and find hands (default: half the CPUs, so serving "
+        "keeps the rest)",
+    )
     decode_parallel_per_request: int = Field(
         2, ge=1, description="images of one request decoded at the same time"
     )

@@ -183,6 +183,60 @@ class _Watch(threading.Thread):
                     self.peak_rss = max(self.peak_rss, self.rss())
 
 
+def _watch_process(target: str, pid: int | None, stop: Any, conn: Any) -> None:
+    watch = _Watch(target, pid)
+    watch.start()
+    conn.send("ready")
+    stop.wait()
+    watch.stop.set()
+    watch.join(10)
+    conn.send(
+        {
+            "latencies": watch.latencies,
+            "times": watch.times,
+            "errors": dict(watch.errors),
+            "health_failures": watch.health_failures,
+            "peak_rss": watch.peak_rss,
+        }
+    )
+
+
+class _HonestClient:
+    """The honest client and the health prober in a process of their own, so the attackers' threads
+    (and their GIL) in this process do not slow them; the server's CPU is read from here."""
+
+    def __init__(self, target: str, pid: int | None) -> None:
+        import multiprocessing
+
+        import psutil
+
+        ctx = multiprocessing.get_context("spawn")
+        self.stop = ctx.Event()
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_watch_process, args=(target, pid, self.stop, child), daemon=True)
+        self.proc.start()
+        if not self.conn.poll(120) or self.conn.recv() != "ready":
+            raise RuntimeError("the honest client did not start")
+        self.server = psutil.Process(pid) if pid else None
+
+    def rss(self) -> float:
+        return self.server.memory_info().rss / 2**20 if self.server else 0.0
+
+    def cpu(self) -> float:
+        if self.server is None:
+            return 0.0
+        t = self.server.cpu_times()
+        return float(t.user + t.system)
+
+    def finish(self) -> dict[str, Any]:
+        self.stop.set()
+        if not self.conn.poll(60):
+            raise RuntimeError("the honest client did not report")
+        result: dict[str, Any] = self.conn.recv()
+        self.proc.join(10)
+        return result
+
+
 def _code(fn: Callable[[], Any]) -> str:
     import grpc
 
@@ -218,7 +272,7 @@ def _loop(seconds: float, calls: int, fn: Callable[[int], Any], threads: int = 1
 
 # ----- attacks --------------------------------------------------------------------------------------
 class _Attacks:
-    def __init__(self, target: str, watch: _Watch, seconds: float) -> None:
+    def __init__(self, target: str, watch: _HonestClient, seconds: float) -> None:
         import grpc
 
         from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
@@ -382,7 +436,7 @@ class _Attacks:
         }
 
 
-def _cpu_rate(watch: _Watch, seconds: float) -> float:
+def _cpu_rate(watch: _HonestClient, seconds: float) -> float:
     c0 = watch.cpu()
     time.sleep(seconds)
     return (watch.cpu() - c0) / seconds
@@ -413,9 +467,8 @@ def run(args: argparse.Namespace) -> int:
     pid = server.pid if server else _server_pid(split_target(target)[1])
     try:
         _setup(target)
-        watch = _Watch(target, pid)
+        watch = _HonestClient(target, pid)
         rss_start = watch.rss()
-        watch.start()
         attacks = _Attacks(target, watch, max(1.0, args.duration / 8))
         out: dict[str, Any] = {}
         windows: dict[str, tuple[float, float]] = {}
@@ -453,23 +506,22 @@ def run(args: argparse.Namespace) -> int:
         t = time.perf_counter()
         out["small_ones"] = attacks.small_ones()
         windows["small_ones"] = (t, time.perf_counter())
-        watch.stop.set()
-        watch.join(10)
-        lat = np.asarray(watch.latencies) * 1000 if watch.latencies else np.zeros(1)
+        honest = watch.finish()
+        lat = np.asarray(honest["latencies"]) * 1000 if honest["latencies"] else np.zeros(1)
         res: dict[str, Any] = {
             "rss_start_mb": rss_start,
-            "peak_rss_mb": watch.peak_rss,
-            "honest_calls": len(watch.latencies),
+            "peak_rss_mb": max(honest["peak_rss"], watch.rss()),
+            "honest_calls": len(honest["latencies"]),
             "honest_p50_ms": float(np.percentile(lat, 50)),
             "honest_p99_ms": float(np.percentile(lat, 99)),
-            "honest_errors": sum(watch.errors.values()),
-            "health_failures": watch.health_failures,
+            "honest_errors": sum(honest["errors"].values()),
+            "health_failures": honest["health_failures"],
             "cpu_after_deadline_s": out["deadline"]["cpu_after_deadline_s"],
             "phantom_models": out["phantom"]["phantom_models"],
             "ids_leaked": out["id_leak"]["ids_leaked"],
         }
         res["targets_met"] = {k: bool(res[k] <= v) for k, v in TARGETS.items()}
-        times = np.asarray(watch.times)
+        times = np.asarray(honest["times"])
         for name, (t0, t1) in windows.items():  # the honest p99 during each attack, and alone
             inside = lat[(times >= t0) & (times < t1)] if len(times) == len(lat) else np.zeros(0)
             entry = out.setdefault(name, {})
@@ -479,9 +531,7 @@ def run(args: argparse.Namespace) -> int:
         for name, entry in out.items():
             print(f"{name}: {json.dumps(entry)}")
         if args.json:
-            args.json.write_text(
-                json.dumps({**res, "honest_error_codes": dict(watch.errors), **out}, indent=2)
-            )
+            args.json.write_text(json.dumps({**res, "honest_error_codes": honest["errors"], **out}, indent=2))
         return 0
     finally:
         if server:
