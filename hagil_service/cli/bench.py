@@ -15,6 +15,7 @@ SUITES = {
     "load": "hagil_service.cli.bench_load",
     "openset": "hagil_service.cli.bench_openset",
     "export": "hagil_service.cli.bench_export",
+    "abuse": "hagil_service.cli.bench_abuse",
 }
 
 

@@ -26,6 +26,7 @@ import grpc
 
 from hagil_service.errors import InvalidInputError
 from hagil_service.security.settings import Role, SecuritySettings, TokenSettings
+from hagil_service.service.errors import PermissionDeniedError
 from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
 from hagil_service.service.limits import clip_message
 
@@ -201,10 +202,14 @@ class AuthInterceptor(grpc.ServerInterceptor):
     def _refuse(
         self, handler: grpc.RpcMethodHandler, method: str, code: grpc.StatusCode, message: str, who: str
     ) -> grpc.RpcMethodHandler:
+        # No deserializer: a refused call never parses its request, so garbage bytes from a caller
+        # without credentials end UNAUTHENTICATED, and parsing costs nothing before auth.
         return self._cache.get(
             (method, code, message),
             handler,
-            lambda: wrap_behavior(handler, _refusal(code, message, method, who)),
+            lambda: wrap_behavior(handler, _refusal(code, message, method, who))._replace(
+                request_deserializer=None
+            ),
         )
 
     @staticmethod
@@ -216,17 +221,21 @@ class AuthInterceptor(grpc.ServerInterceptor):
             log.info("PERMISSION_DENIED %s from %s: %s", method, context.peer(), msg)
             context.abort(grpc.StatusCode.PERMISSION_DENIED, msg)
 
+        def checked(requests: Iterator[Any], context: grpc.ServicerContext) -> Iterator[Any]:
+            # Read lazily, when the handler asks for the first message: the handler bounds how long
+            # a caller may keep the stream open without sending it (service.admission).
+            first = next(requests, None)
+            for model_id in rule.models(first) if rule.models else ():
+                if not principal.may_use(model_id):
+                    msg = clip_message(f"token {principal.name!r} may not use model {model_id!r}", 300)
+                    log.info("PERMISSION_DENIED %s from %s: %s", method, context.peer(), msg)
+                    raise PermissionDeniedError(msg)
+            yield from itertools.chain(() if first is None else (first,), requests)
+
         def check(request: Any, context: grpc.ServicerContext) -> Any:
             if rule.first_message:
-                requests: Iterator[Any] = iter(request)
-                try:
-                    first = next(requests, None)
-                except InvalidInputError as exc:  # a malformed first message
-                    context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(exc))
-                models = rule.models(first) if rule.models else ()
-                request = itertools.chain(() if first is None else (first,), requests)
-            else:
-                models = rule.models(request) if rule.models else ()
+                return behavior(checked(iter(request), context), context)
+            models = rule.models(request) if rule.models else ()
             for model_id in models:
                 if not principal.may_use(model_id):
                     deny(context, model_id)

@@ -99,8 +99,9 @@ class AddClassWork:
             job.emit("extracting", images_done=0, images_total=images_total)
         samples: dict[str, np.ndarray] = {}
         no_hand: dict[str, int] = {}
+        job.deadline.check("extracting landmarks")  # the caller may have left while it was queued
         for c in spec.classes:
-            arr, missing = extract_samples(backend, c, dims, self.settings.limits, extracted)
+            arr, missing = extract_samples(backend, c, dims, self.predictor.decoder, extracted, job.deadline)
             if missing:
                 no_hand[c.name] = missing
             if arr is None:
@@ -132,6 +133,7 @@ class AddClassWork:
             note = "no hand found in " + ", ".join(f"{n} image(s) of {k!r}" for k, n in no_hand.items())
         if not self.runner.training_worker_free():
             note = "; ".join(filter(None, [note, "waiting for a free training worker"]))
+        job.deadline.check("training")  # the last step a caller who left can still save
         job.emit("training", epoch=0, epochs=0, message=note)
         result = self.runner.train(
             TrainRequest(base_bytes, config, train),

@@ -61,10 +61,20 @@ class VersionCache:
             slot = self._slots.get(model_id)
             if slot is None:
                 if not (create or self.declared(model_id)):
-                    known = ", ".join(sorted(self._slots)) or "none yet"
-                    raise NotFoundError(f"model {model_id!r} does not exist (models: {known})")
+                    # No list of ids: the caller's token may not see them (ListModels filters by scope).
+                    raise NotFoundError(
+                        f"model {model_id!r} does not exist (ListModels names the models you may use)"
+                    )
                 slot = self._slots[model_id] = ModelSlot(model_id)
             return slot
+
+    def forget_if_empty(self, slot: ModelSlot, has_jobs: Callable[[], bool]) -> None:
+        """Drop ``slot`` when a refused AddClass created it and nothing uses it, so no phantom
+        model stays listed (and slows every lookup) after a refusal."""
+        with slot.lock, self._lock:
+            empty = slot.current is None and not slot.broken and not has_jobs()
+            if empty and not self.declared(slot.model_id) and self._slots.get(slot.model_id) is slot:
+                del self._slots[slot.model_id]
 
     def slots(self) -> dict[str, ModelSlot]:
         """A snapshot of the slot table."""

@@ -15,6 +15,8 @@ import numpy as np
 from hagil_service.config import LimitsSettings
 from hagil_service.errors import InvalidInputError
 from hagil_service.features import validate_landmarks
+from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
+from hagil_service.service.decode_pool import ImageDecoder
 from hagil_service.service.types import ImageData, SampleSet
 
 
@@ -32,27 +34,35 @@ def extract_samples(
     backend: Any,
     sample: SampleSet,
     dims: int,
-    limits: LimitsSettings,
+    decoder: ImageDecoder,
     progress: Callable[[int], None] | None = None,
+    deadline: CallDeadline = NO_DEADLINE,
 ) -> tuple[np.ndarray | None, int]:
-    """One landmark array for a class (its rows, then one hand per image), and images with no hand."""
+    """One landmark array for a class (its rows, then one hand per image), and images with no hand.
+
+    Images go through ``decoder`` (decode pool, decoded-bytes budget, ``deadline`` checks)."""
     from hagil_service.landmarks.extract import pick_hand
 
     parts = []
     if sample.landmarks is not None:
         parts.append(validate_landmarks(sample.landmarks, dims))
     no_hand = 0
-    for i, image in enumerate(sample.images):
-        try:
-            hand = pick_hand(backend.detect(decode(image, i, limits)))
-        except InvalidInputError as exc:
-            raise InvalidInputError(f"class {sample.name!r}, {exc}") from None
+
+    def one_hand(i: int, rgb: np.ndarray) -> Any:
+        hand = pick_hand(backend.detect(rgb))
+        if progress is not None:
+            progress(1)
+        return hand
+
+    try:
+        hands = decoder.map(sample.images, one_hand, deadline, f"class {sample.name!r}")
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"class {sample.name!r}, {exc}") from None
+    for hand in hands:
         if hand is None:
             no_hand += 1
         else:
             parts.append(hand.landmarks[None])
-        if progress is not None:
-            progress(1)
     if not parts:
         return None, no_hand
     low = min(p.shape[2] for p in parts)

@@ -28,6 +28,7 @@ from hagil_service.registry import ModelRegistry, VersionRecord
 from hagil_service.service.add_class import AddClassWork, learner_config
 from hagil_service.service.backends import BackendPool
 from hagil_service.service.cache import DEFAULT_MODEL, VersionCache
+from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.evaluation import EvaluationResult
 from hagil_service.service.jobs import Job
 from hagil_service.service.limits import check_note
@@ -119,6 +120,7 @@ class ModelManager:
         self.state.value = STOPPING
         self.runner.shutdown(time.monotonic() + grace)
         self.backends.close()
+        self.predictor.decoder.close()
         self.registry.close()
         self.state.value = STOPPED
 
@@ -152,9 +154,10 @@ class ModelManager:
         video: tuple[Any, int, str] | None = None,
         unknown_threshold: float | None = None,
         strict: bool = False,
+        deadline: CallDeadline = NO_DEADLINE,
     ) -> PredictResult:
         return self.predictor.predict_images(
-            model_id, images, version, top_k, video, unknown_threshold, strict
+            model_id, images, version, top_k, video, unknown_threshold, strict, deadline
         )
 
     def open_stream(
@@ -171,13 +174,21 @@ class ModelManager:
             model_id, version, smoothing_window, top_k, skip_bad_frames, unknown_threshold, hold_frames
         )
 
-    def evaluate(self, model_id: str, samples: Sequence[SampleSet], version: int = 0) -> EvaluationResult:
-        return self.predictor.evaluate(model_id, samples, version)
+    def evaluate(
+        self,
+        model_id: str,
+        samples: Sequence[SampleSet],
+        version: int = 0,
+        deadline: CallDeadline = NO_DEADLINE,
+    ) -> EvaluationResult:
+        return self.predictor.evaluate(model_id, samples, version, deadline)
 
     # ----- teaching and versions -------------------------------------------------------------------
-    def submit_add_class(self, spec: AddClassSpec) -> Job:
-        """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED."""
-        return self.teaching.submit_add_class(spec)
+    def submit_add_class(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
+        """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED.
+
+        ``deadline``: the caller's, checked before the job extracts landmarks and trains."""
+        return self.teaching.submit_add_class(spec, deadline)
 
     def rollback(self, model_id: str, version: int, note: str = "") -> VersionRecord:
         """Make ``version`` current again (as a new version); loaded before anything is committed."""

@@ -9,6 +9,7 @@ bounds; image decoding and its budgets live in ``decoding`` (one place for a dec
 from __future__ import annotations
 
 import dataclasses
+import unicodedata
 from collections.abc import Sequence
 from typing import Any
 
@@ -19,7 +20,9 @@ from hagil_service.errors import InvalidInputError
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.service.backends import BackendPool
 from hagil_service.service.cache import VersionCache
-from hagil_service.service.decoding import backend_name, decode, extract_samples
+from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
+from hagil_service.service.decode_pool import ImageDecoder
+from hagil_service.service.decoding import backend_name, extract_samples
 from hagil_service.service.evaluation import EvaluationResult, score_predictions
 from hagil_service.service.limits import check_images, check_rows
 from hagil_service.service.models import LoadedVersion
@@ -38,6 +41,7 @@ class Predictor:
         self.state = state
         self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
         self._open_set_enabled: dict[str, bool] = {}  # open_set.enabled per model, read once
+        self.decoder = ImageDecoder(settings.limits)  # decode pool and decoded-bytes budget
 
     def serving(self, model_id: str, version: int = 0) -> LoadedVersion:
         return self.cache.serving(model_id, version)
@@ -100,12 +104,15 @@ class Predictor:
         video: tuple[Any, int, str] | None = None,
         unknown_threshold: float | None = None,
         strict: bool = False,
+        deadline: CallDeadline = NO_DEADLINE,
     ) -> PredictResult:
         """Every hand in every image. ``video`` = (backend, timestamp_ms, stream_id) for tracking mode.
 
-        An image that cannot be decoded is reported in ``images_unreadable`` and the others are
-        answered, unless ``strict`` (or a video frame, or no image at all is readable): then the
-        call fails with INVALID_ARGUMENT naming it."""
+        Images are decoded and searched in the decode pool within the decoded-bytes budget, and
+        ``deadline`` is checked before each image's decode and detection (``decode_pool``). An image
+        that cannot be decoded is reported in ``images_unreadable`` and the others are answered,
+        unless ``strict`` (or a video frame, or no image at all is readable): then the call fails
+        with INVALID_ARGUMENT naming it."""
         self.state.require(READY, STOPPING)
         if not images:
             raise InvalidInputError("no images to predict")
@@ -114,21 +121,23 @@ class Predictor:
         backend = video[0] if video else self.backend_for(model_id)
         found: list[tuple[int, Any]] = []
         empty: list[int] = []
-        unreadable: list[tuple[int, str]] = []
-        for i, image in enumerate(images):
-            try:
-                rgb = decode(image, i, self.settings.limits)
-            except InvalidInputError as exc:
-                if strict or video or len(unreadable) + 1 == len(images):
-                    raise
-                unreadable.append((i, str(exc)))
-                continue
-            hands = backend.detect_video(rgb, video[1], video[2]) if video else backend.detect(rgb)
+        unreadable: list[tuple[int, str]] | None = None if (strict or video) else []
+
+        def detect(i: int, rgb: np.ndarray) -> Any:
+            return backend.detect_video(rgb, video[1], video[2]) if video else backend.detect(rgb)
+
+        detected = self.decoder.map(images, detect, deadline, unreadable=unreadable)
+        if unreadable and len(unreadable) == len(images):
+            raise InvalidInputError(unreadable[0][1])
+        for i, hands in enumerate(detected):
+            if hands is None:
+                continue  # unreadable: listed in images_unreadable
             if not hands:
                 empty.append(i)
             found.extend((i, h) for h in hands)
+        deadline.check("scoring the hands")
         result = PredictResult(model_id, loaded.version, [], empty, backend_name(backend))
-        result.images_unreadable = unreadable
+        result.images_unreadable = unreadable or []
         if not found:
             self.observer.predicted(result, images)
             return result
@@ -174,8 +183,16 @@ class Predictor:
         stream.unknown_threshold, stream.hold_frames = unknown_threshold, hold_frames
         return stream
 
-    def evaluate(self, model_id: str, samples: Sequence[SampleSet], version: int = 0) -> EvaluationResult:
+    def evaluate(
+        self,
+        model_id: str,
+        samples: Sequence[SampleSet],
+        version: int = 0,
+        deadline: CallDeadline = NO_DEADLINE,
+    ) -> EvaluationResult:
         self.state.require(READY, STOPPING)
+        for s in samples:  # labels are looked up as class names are stored: NFC
+            s.name = unicodedata.normalize("NFC", s.name)
         lim = self.settings.limits
         if not samples or not any(s.count for s in samples):
             raise InvalidInputError("no labelled samples to evaluate")
@@ -194,7 +211,7 @@ class Predictor:
         xs, ys, no_hand = [], [], 0
         index = {n: i for i, n in enumerate(names)}
         for s in samples:
-            arr, missing = extract_samples(backend, s, loaded.dims, lim)
+            arr, missing = extract_samples(backend, s, loaded.dims, self.decoder, deadline=deadline)
             no_hand += missing
             if arr is not None:
                 xs.append(arr[:, :, : loaded.dims])

@@ -14,8 +14,10 @@ import logging
 from hagil_service.config import HagilSettings
 from hagil_service.errors import AlreadyExistsError, InvalidInputError, ResourceExhaustedError
 from hagil_service.features import validate_landmarks
+from hagil_service.naming import MAX_CLASS_NAME, validate_class_name, validate_class_names
 from hagil_service.registry import validate_model_id
-from hagil_service.service.cache import VersionCache
+from hagil_service.service.cache import ModelSlot, VersionCache
+from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.jobs import Job
 from hagil_service.service.limits import check_class_names, check_images, check_note, check_rows
 from hagil_service.service.runner import JobRunner, JobWork
@@ -24,7 +26,7 @@ from hagil_service.service.types import AddClassSpec
 
 log = logging.getLogger("hagil.service")
 
-MAX_CLASS_NAME = 128
+__all__ = ["MAX_CLASS_NAME", "TeachingFront", "validate_spec"]
 
 
 class TeachingFront:
@@ -42,12 +44,19 @@ class TeachingFront:
         self.state = state
         self.work = work  # what an admitted AddClass job does (add_class.AddClassWork)
 
-    def submit_add_class(self, spec: AddClassSpec) -> Job:
+    def submit_add_class(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
         """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED."""
         self.state.require(READY)
         validate_spec(self.settings, spec)
-        lim = self.settings.limits
         slot = self.cache.slot(spec.model_id, create=True)
+        try:
+            return self._admit(slot, spec, deadline)
+        except BaseException:  # a refused request leaves no (phantom) model behind
+            self.cache.forget_if_empty(slot, lambda: bool(self.runner.queued(spec.model_id)))
+            raise
+
+    def _admit(self, slot: ModelSlot, spec: AddClassSpec, deadline: CallDeadline) -> Job:
+        lim = self.settings.limits
         with slot.lock:
             self.state.require(READY)  # shutdown empties the queues under this lock
             queued = self.runner.queued(spec.model_id)
@@ -65,6 +74,9 @@ class TeachingFront:
                     raise AlreadyExistsError(f"model {spec.model_id!r} already has class {c.name!r}")
                 if c.name in pending:
                     raise AlreadyExistsError(f"class {c.name!r} is already being taught to {spec.model_id!r}")
+            allow = lim.allow_casefold_duplicate_classes
+            for c in spec.classes:  # names that only differ in case or Unicode form
+                validate_class_name(c.name, known | pending, allow_casefold_duplicates=allow)
             total = len(known | pending) + len(spec.classes)
             if total > lim.max_classes_per_model:
                 raise ResourceExhaustedError(
@@ -79,6 +91,7 @@ class TeachingFront:
             check_note(lim, spec.note)
             check_class_names([c.name for c in spec.classes])
             job = Job(spec)
+            job.deadline = deadline
             self.runner.admit(job, self.work)  # server-wide limits (models, jobs), then queued
         log.info(
             "model %s: job %s queued (%s)", spec.model_id, job.id, ", ".join(c.name for c in spec.classes)
@@ -96,16 +109,13 @@ def validate_spec(settings: HagilSettings, spec: AddClassSpec) -> None:
         raise ResourceExhaustedError(
             f"{len(spec.classes)} classes in one request; the limit is {lim.max_classes_per_request}"
         )
-    seen: set[str] = set()
+    check_note(lim, spec.note)
+    names = validate_class_names(  # NFC; no invisible or bidi characters; no look-alike pairs
+        [c.name for c in spec.classes], allow_casefold_duplicates=lim.allow_casefold_duplicate_classes
+    )
+    for c, name in zip(spec.classes, names, strict=True):
+        c.name = name
     for c in spec.classes:
-        if not c.name or not c.name.strip() or c.name != c.name.strip() or len(c.name) > MAX_CLASS_NAME:
-            raise InvalidInputError(
-                f"class names must be 1-{MAX_CLASS_NAME} characters without surrounding spaces, "
-                f"got {c.name!r}"
-            )
-        if c.name in seen:
-            raise InvalidInputError(f"class {c.name!r} appears twice in the request")
-        seen.add(c.name)
         if not c.count:
             raise InvalidInputError(f"class {c.name!r} has no images and no landmarks")
         if c.landmarks is not None:
