@@ -243,9 +243,13 @@ class ModelManager:
     def list_classes(self, model_id: str, version: int = 0) -> tuple[int, list[ClassSummary]]:
         self.state.require(READY, STOPPING)
         loaded = self.cache.serving(model_id, version)
-        memory = loaded.learner.memory
-        task_of = {c: t for t, classes in enumerate(loaded.learner.tasks) for c in classes}
+        learner = loaded.learner
+        task_of = {c: t for t, classes in enumerate(learner.tasks) for c in classes}
+
+        def kept(i: int) -> int:  # a one-class detector keeps all its samples in place of exemplars
+            solo = learner.solo
+            return len(solo) if solo is not None else len(learner.memory.features.get(i, ()))
+
         return loaded.version, [
-            ClassSummary(name, task_of.get(name, 0), len(memory.features.get(i, ())))
-            for i, name in enumerate(loaded.class_names)
+            ClassSummary(name, task_of.get(name, 0), kept(i)) for i, name in enumerate(loaded.class_names)
         ]
