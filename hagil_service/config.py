@@ -55,6 +55,30 @@ class StorageSettings(_Section):
     gc_after_commit: bool = Field(False, description="apply the retention policy after every commit")
 
 
+class RegistrySettings(_Section):
+    """Where the registry lives. Unset ``url``: the embedded SQLite + files in ``storage.data_dir``."""
+
+    url: str | None = Field(
+        None,
+        description="postgresql://USER:PASSWORD@HOST:PORT/DB to share one registry between replicas "
+        "(catalogue and version blobs in PostgreSQL); unset: embedded in storage.data_dir",
+    )
+    pool_size: int = Field(8, ge=1, le=256, description="database connections per replica")
+    connect_timeout: float = Field(10.0, gt=0, description="seconds to wait for the database")
+    recheck_seconds: float = Field(
+        5.0, gt=0, description="safety-net re-check of other replicas' commits (besides LISTEN/NOTIFY)"
+    )
+    lock_timeout: float | None = Field(
+        None, gt=0, description="how long a job waits for another replica training the same model"
+    )
+
+    @model_validator(mode="after")
+    def _check_url(self) -> RegistrySettings:
+        if self.url is not None and not self.url.startswith(("postgresql://", "postgres://")):
+            raise ValueError("registry.url must start with postgresql:// (or be unset for SQLite)")
+        return self
+
+
 class BackendSettings(_Section):
     name: str = Field("mediapipe", description="entry point in hagil.landmark_backends")
     params: dict[str, Any] = Field(default_factory=dict)
@@ -174,6 +198,7 @@ class HagilSettings(BaseSettings):
 
     server: ServerSettings = Field(default_factory=ServerSettings)
     storage: StorageSettings = Field(default_factory=StorageSettings)
+    registry: RegistrySettings = Field(default_factory=RegistrySettings)
     model_defaults: ModelSettings = Field(default_factory=ModelSettings)
     models: dict[str, dict[str, Any]] = Field(
         default_factory=dict, description="per model id, fields that override model_defaults"

@@ -13,6 +13,8 @@ if [ "${1:-}" = "--test-tools" ]; then
     apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus docker-compose >/dev/null
   fi
+  # PostgreSQL for the registry tests (they start a throw-away cluster; no service is enabled).
+  ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || { apt-get update -qq; DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null; }
 fi
 PY="${PYTHON:-python3}"
 if [ ! -x "$VENV/bin/python" ]; then

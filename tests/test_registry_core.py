@@ -1,4 +1,5 @@
-"""ModelRegistry on its embedded storage: numbering, immutability, rollback, gc, export/import."""
+"""ModelRegistry on both storages (embedded SQLite + files, and a real PostgreSQL): numbering,
+immutability, rollback, gc, export/import. Every test using ``reg`` runs on each."""
 
 from __future__ import annotations
 
@@ -7,7 +8,9 @@ import os
 import sqlite3
 import zipfile
 
+import psycopg
 import pytest
+from postgres_cluster import needs_postgres
 
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.registry import (
@@ -18,6 +21,8 @@ from hagil_service.registry import (
     VersionMeta,
     validate_model_id,
 )
+from hagil_service.registry.sqlite import SQLiteCatalogue
+from hagil_service.registry.storage import LocalBlobStore
 
 
 class Clock:
@@ -29,15 +34,18 @@ class Clock:
         return self.now
 
 
-@pytest.fixture
-def reg(tmp_path):
-    from hagil_service.registry.sqlite import SQLiteCatalogue
-    from hagil_service.registry.storage import LocalBlobStore
-
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=needs_postgres)])
+def reg(request, tmp_path):
     clock = Clock()
-    r = ModelRegistry(
-        SQLiteCatalogue(tmp_path / "registry.sqlite3"), LocalBlobStore(tmp_path / "blobs"), clock
-    )
+    if request.param == "sqlite":
+        r = ModelRegistry(
+            SQLiteCatalogue(tmp_path / "registry.sqlite3"), LocalBlobStore(tmp_path / "blobs"), clock
+        )
+    else:
+        from hagil_service.registry.postgres import PostgresBlobStore, PostgresCatalogue
+
+        catalogue = PostgresCatalogue(request.getfixturevalue("postgres_cluster").create_database())
+        r = ModelRegistry(catalogue, PostgresBlobStore(catalogue), clock)
     r.clock = clock  # type: ignore[attr-defined]
     yield r
     r.close()
@@ -99,21 +107,51 @@ def test_rollback_is_a_new_version_sharing_the_files(reg):
         reg.set_current("m", 9)
 
 
+def _sql(reg, sql: str, args: tuple = ()) -> None:
+    """Raw SQL behind the registry's back (what a buggy tool or a person with psql might do)."""
+    if isinstance(reg.catalogue, SQLiteCatalogue):
+        reg.catalogue._db.execute(sql.replace("%s", "?").replace("hagil_", ""), args)
+    else:
+        with reg.catalogue.pool.connection() as conn:
+            conn.execute(sql, args)
+
+
+def _tamper_blob(reg, digest: str, data: bytes | None) -> None:
+    """Overwrite (or, with None, remove) a stored blob's bytes."""
+    if isinstance(reg.blobs, LocalBlobStore):
+        path = reg.blobs._path(digest)
+        path.unlink() if data is None else path.write_bytes(data)
+    elif data is None:
+        _sql(reg, "DELETE FROM hagil_blobs WHERE digest = %s", (digest,))
+    else:
+        _sql(reg, "UPDATE hagil_blobs SET data = %s WHERE digest = %s", (data, digest))
+
+
+def _age_blob(reg, digest: str, seconds: float) -> None:
+    if isinstance(reg.blobs, LocalBlobStore):
+        path = reg.blobs._path(digest)
+        os.utime(path, (path.stat().st_mtime - seconds,) * 2)
+    else:
+        _sql(reg, "UPDATE hagil_blobs SET touched_at = touched_at - %s WHERE digest = %s", (seconds, digest))
+
+
 def test_versions_are_immutable_in_the_catalogue(reg):
     reg.commit("m", meta("a"), {"learner": b"w"})
-    with pytest.raises(sqlite3.IntegrityError):  # the primary key stops a second version 1
-        reg.catalogue._db.execute(  # type: ignore[attr-defined]
-            "INSERT INTO versions VALUES ('m', 1, 0, 'sha256:x', 0, '{}')"
-        )
+    integrity = (sqlite3.IntegrityError, psycopg.errors.IntegrityError)
+    with pytest.raises(integrity):  # the primary key stops a second version 1
+        _sql(reg, "INSERT INTO hagil_versions VALUES ('m', 1, 0, 'sha256:x', 0, '{}')")
+    if not isinstance(reg.catalogue, SQLiteCatalogue):  # PostgreSQL's CHECKs: no pointer moved back
+        with pytest.raises(psycopg.errors.CheckViolation):
+            _sql(reg, "UPDATE hagil_models SET next_version = 1 WHERE model_id = 'm'")
+    assert [v.version for v in reg.list_versions("m")] == [1] and reg.get("m").version == 1
 
 
 def test_corrupt_or_missing_file_is_reported_not_served(reg, tmp_path):
     v = reg.commit("m", meta("a"), {"learner": b"weights"})
-    path = reg.blobs._path(v.content_hash)  # type: ignore[attr-defined]
-    path.write_bytes(b"weightz")
+    _tamper_blob(reg, v.content_hash, b"weightz")
     with pytest.raises(IntegrityError, match="corrupt"):
         reg.read_artifact(v)
-    path.unlink()
+    _tamper_blob(reg, v.content_hash, None)
     with pytest.raises(IntegrityError, match="missing"):
         reg.read_artifact(v)
 
@@ -145,8 +183,7 @@ def test_gc_keeps_young_versions_and_young_orphans(reg):
     report = reg.gc(RetentionPolicy(keep_last=1, keep_within_days=1.0))
     assert report.deleted_versions == [] and report.deleted_blobs == 0
     reg.clock.now += 2 * 86400  # type: ignore[attr-defined]
-    path = reg.blobs._path(orphan)  # type: ignore[attr-defined]
-    os.utime(path, (path.stat().st_mtime - 7200,) * 2)  # the commit died two hours ago
+    _age_blob(reg, orphan, 7200)  # the commit died two hours ago
     report = reg.gc(RetentionPolicy(keep_last=1, keep_within_days=1.0, orphan_grace_seconds=3600))
     assert report.deleted_versions == [("m", 1), ("m", 2)]
     assert orphan not in {h for h, _, _ in reg.blobs.list_blobs()}  # old enough now

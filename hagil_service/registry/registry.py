@@ -64,6 +64,14 @@ class ModelRegistry:
         root.mkdir(parents=True, exist_ok=True)
         return cls(SQLiteCatalogue(root / CATALOGUE_FILE), LocalBlobStore(root / BLOB_DIR))
 
+    @classmethod
+    def connect(cls, url: str, *, pool_size: int = 8, connect_timeout: float = 10.0) -> ModelRegistry:
+        """The shared registry at a ``postgresql://`` URL: catalogue and blobs in the database."""
+        from hagil_service.registry.postgres import PostgresBlobStore, PostgresCatalogue
+
+        catalogue = PostgresCatalogue(url, pool_size=pool_size, connect_timeout=connect_timeout)
+        return cls(catalogue, PostgresBlobStore(catalogue))
+
     def close(self) -> None:
         self.catalogue.close()
 

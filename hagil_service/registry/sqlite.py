@@ -6,7 +6,7 @@ import json
 import sqlite3
 import threading
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +14,7 @@ from hagil_service.errors import FailedPreconditionError
 from hagil_service.registry.faults import fault_point
 from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
+from hagil_service.registry.watch import FileModelLock
 
 SCHEMA_VERSION = 1
 _SCHEMA = """
@@ -207,6 +208,10 @@ class SQLiteCatalogue(Catalogue):
 
     def referenced_blobs(self) -> set[str]:
         return {r["blob"] for r in self._query("SELECT DISTINCT blob FROM artifacts")}
+
+    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
+        """An flock beside the file, so processes sharing it (replicas on one machine) agree."""
+        return FileModelLock(self.path.parent / "locks").hold(model_id, timeout)
 
     def close(self) -> None:
         with self._lock:

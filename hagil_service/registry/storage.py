@@ -10,14 +10,17 @@ from __future__ import annotations
 
 import hashlib
 import os
+import threading
 import uuid
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
+from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 
 from hagil_service.errors import FailedPreconditionError, HagilError, NotFoundError
 from hagil_service.registry.faults import fault_point
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
+from hagil_service.registry.watch import CatalogueWatcher, LockTimeoutError, OnChange
 
 HASH_PREFIX = "sha256:"
 
@@ -78,6 +81,41 @@ class Catalogue(ABC):
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release connections."""
+
+    def current_versions(self) -> dict[str, int]:
+        """model id -> current version, of every model (what a watcher re-checks)."""
+        return {m.model_id: m.current_version for m in self.list_models()}
+
+    def watch(self, on_change: OnChange, interval: float = 5.0) -> CatalogueWatcher:
+        """Start calling ``on_change(model_id, version)`` when a model's current version moves.
+
+        This default re-checks every ``interval`` seconds (fine for one SQLite file shared by
+        processes on one machine); shared catalogues override it with something faster.
+        """
+        return CatalogueWatcher(self.current_versions, on_change, interval).start()
+
+    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
+        """Held while a version of ``model_id`` is trained and committed: one trainer per model.
+
+        This default is per process; catalogues shared by processes override it.
+        """
+        return _process_lock(self, model_id, timeout)
+
+
+_locks_guard = threading.Lock()
+
+
+@contextmanager
+def _process_lock(owner: object, model_id: str, timeout: float | None) -> Iterator[None]:
+    with _locks_guard:
+        table: dict[str, threading.Lock] = owner.__dict__.setdefault("_model_locks", {})
+        lock = table.setdefault(model_id, threading.Lock())
+    if not lock.acquire(timeout=-1 if timeout is None else timeout):
+        raise LockTimeoutError(f"model {model_id!r} is being trained; gave up after {timeout:.0f} s")
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 class BlobStore(ABC):
