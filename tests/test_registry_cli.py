@@ -1,22 +1,30 @@
-"""`hagil registry list|show|export|import|gc` on a data directory."""
+"""`hagil registry list|show|export|import|gc` on a data directory and on a PostgreSQL registry."""
 
 from __future__ import annotations
 
 import json
 
 import pytest
+from postgres_cluster import needs_postgres
 
 from hagil_service.cli.main import main
 from hagil_service.registry import ModelRegistry, VersionMeta
 
 
-@pytest.fixture
-def data(tmp_path):
-    reg = ModelRegistry.open(tmp_path / "data")
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=needs_postgres)])
+def base(request, tmp_path) -> tuple[str, ...]:
+    """`hagil registry` and the option that names a registry holding three versions of "arm"."""
+    if request.param == "sqlite":
+        reg = ModelRegistry.open(tmp_path / "data")
+        where = ("--data-dir", str(tmp_path / "data"))
+    else:
+        url = request.getfixturevalue("postgres_url")
+        reg = ModelRegistry.connect(url)
+        where = ("--url", url)
     for i, classes in enumerate((["a", "b"], ["a", "b", "c"], ["a", "b", "c", "d"])):
         reg.commit("arm", VersionMeta(class_names=classes, new_classes=classes[-1:]), {"learner": b"w%d" % i})
     reg.close()
-    return tmp_path / "data"
+    return ("registry", *where)
 
 
 def run(capsys, *argv: str) -> str:
@@ -24,8 +32,7 @@ def run(capsys, *argv: str) -> str:
     return capsys.readouterr().out
 
 
-def test_list_show_export_import_gc(data, tmp_path, capsys):
-    base = ("registry", "--data-dir", str(data))
+def test_list_show_export_import_gc(base, tmp_path, capsys):
     models = json.loads(run(capsys, *base, "list", "--json"))["models"]
     assert [(m["model_id"], m["current_version"], m["num_versions"]) for m in models] == [("arm", 3, 3)]
     versions = json.loads(run(capsys, *base, "list", "arm", "--json"))["versions"]
@@ -47,6 +54,6 @@ def test_list_show_export_import_gc(data, tmp_path, capsys):
     assert [v["version"] for v in json.loads(run(capsys, *base, "list", "arm", "--json"))["versions"]] == [3]
 
 
-def test_errors_are_reported_not_raised(data, capsys):
-    assert main(["registry", "--data-dir", str(data), "show", "ghost"]) == 2
+def test_errors_are_reported_not_raised(base, capsys):
+    assert main([*base, "show", "ghost"]) == 2
     assert "model 'ghost' does not exist" in capsys.readouterr().err

@@ -11,6 +11,7 @@ import sys
 import textwrap
 
 import pytest
+from postgres_cluster import needs_postgres
 
 from hagil_service.registry import ModelRegistry, RetentionPolicy, VersionMeta
 
@@ -68,3 +69,51 @@ def test_crash_during_commit_keeps_previous_version(tmp_path, point):
     # And the registry works on: the next commit gets the next number.
     assert reg.commit("m", VersionMeta(class_names=["a", "b", "c"]), {"learner": b"v2"}).version == 2
     reg.close()
+
+
+PG_CHILD = textwrap.dedent(
+    """
+    import os, sys
+    from hagil_service.registry import ModelRegistry, VersionMeta
+    from hagil_service.registry import postgres, registry
+
+    point = sys.argv[2]
+    def die_at(name):
+        if name == point:
+            os._exit(17)
+    registry.fault_point = die_at  # commit.after_blobs: blobs stored, catalogue not yet touched
+    postgres.fault_point = die_at  # catalogue.commit: rows written and NOTIFY sent, COMMIT not yet
+    reg = ModelRegistry.connect(sys.argv[1])
+    reg.commit("m", VersionMeta(class_names=["a", "b", "c"], new_classes=["c"]), {"learner": b"v2" * 1000})
+    os._exit(0)
+    """
+)
+
+
+@needs_postgres
+@pytest.mark.parametrize("point", ["blob.write", "commit.after_blobs", "catalogue.commit"])
+def test_crash_during_a_postgres_commit_keeps_previous_version(postgres_url, point):
+    """The process dies with its transaction open: PostgreSQL rolls it back when the session ends,
+    and a watcher never hears of the dead version (NOTIFY is delivered on COMMIT only)."""
+    import queue
+
+    reg = ModelRegistry.connect(postgres_url)
+    v1 = reg.commit("m", VersionMeta(class_names=["a", "b"], new_classes=["a", "b"]), {"learner": b"v1"})
+    heard: queue.Queue[tuple[str, int]] = queue.Queue()
+    watcher = reg.catalogue.watch(lambda m, v: heard.put((m, v)), interval=0.2)
+    try:
+        child = subprocess.run(
+            [sys.executable, "-c", PG_CHILD, postgres_url, point], capture_output=True, text=True
+        )
+        assert child.returncode == 17, child.stderr
+        current = reg.get("m")
+        assert current.version == 1 and reg.read_artifact(current) == b"v1"
+        assert [v.version for v in reg.list_versions("m")] == [v1.version]
+        with pytest.raises(queue.Empty):
+            heard.get(timeout=1.0)  # five re-checks and any notification: nothing changed
+        reg.gc(RetentionPolicy(orphan_grace_seconds=0))
+        assert {h for h, _, _ in reg.blobs.list_blobs()} == {v1.content_hash}
+        assert reg.commit("m", VersionMeta(class_names=["a", "b", "c"]), {"learner": b"v2"}).version == 2
+    finally:
+        watcher.close()
+        reg.close()

@@ -1,6 +1,6 @@
-"""`hagil registry list|show|export|import|gc`: the model registry on disk, without a server.
+"""`hagil registry list|show|export|import|gc|migrate`: the model registry, without a server.
 
-Reads the same config as `hagil serve` (for the data dir and the retention policy). A running
+Reads the same config as `hagil serve` (the data dir or ``registry.url``, the retention policy). A running
 server keeps its current versions in memory, so an `import` into its data dir takes effect when
 it restarts; roll back through the service (`hagil client rollback`) to switch a live server.
 """
@@ -19,6 +19,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("registry", help="list, show, export, import and gc model versions")
     p.add_argument("--config", type=Path, help="YAML or TOML config (default: $HAGIL_CONFIG)")
     p.add_argument("--data-dir", type=Path, help="registry directory (config: storage.data_dir)")
+    p.add_argument(
+        "--url", help="shared registry, postgresql://USER:PASSWORD@HOST/DB (config: registry.url)"
+    )
     sub = p.add_subparsers(dest="registry_command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("list", help="models, or one model's versions (newest last)")
@@ -54,11 +57,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _open(args: argparse.Namespace) -> Any:
     from hagil_service.config import load_settings
-    from hagil_service.registry import ModelRegistry
+    from hagil_service.registry.open import open_registry
 
-    settings = load_settings(args.config, storage={"data_dir": args.data_dir})
+    settings = load_settings(args.config, storage={"data_dir": args.data_dir}, registry={"url": args.url})
     args.settings = settings
-    return ModelRegistry.open(settings.storage.data_dir)
+    return open_registry(settings)
 
 
 def _when(ts: float) -> str:

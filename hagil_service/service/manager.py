@@ -37,6 +37,7 @@ from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionMeta, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
+from hagil_service.registry.open import open_registry
 from hagil_service.service.backends import BackendPool
 from hagil_service.service.errors import UnavailableError
 from hagil_service.service.evaluation import EvaluationResult, holdout_figures, score_predictions
@@ -85,7 +86,7 @@ class ModelManager:
         backends: BackendPool | None = None,
     ) -> None:
         self.settings = settings
-        self.registry = registry or ModelRegistry.open(settings.storage.data_dir)
+        self.registry = registry or open_registry(settings)  # SQLite, or PostgreSQL (registry.url)
         t = settings.training
         self.executor = executor or make_executor(
             t.isolation, t.workers, t.torch_threads, t.nice, t.idle_priority, t.cpus
