@@ -19,9 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("registry", help="list, show, export, import and gc model versions")
     p.add_argument("--config", type=Path, help="YAML or TOML config (default: $HAGIL_CONFIG)")
     p.add_argument("--data-dir", type=Path, help="registry directory (config: storage.data_dir)")
-    p.add_argument(
-        "--url", help="shared registry, postgresql://USER:PASSWORD@HOST/DB (config: registry.url)"
-    )
+    p.add_argument("--url", help="shared registry, postgresql://USER:PASSWORD@HOST/DB (config: registry.url)")
     sub = p.add_subparsers(dest="registry_command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("list", help="models, or one model's versions (newest last)")
@@ -53,6 +51,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("--dry-run", action="store_true")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_gc)
+
+    s = sub.add_parser(
+        "migrate",
+        help="copy every model and version into another registry, hashes verified (idempotent)",
+        description="Copy a registry (a data directory or a postgresql:// URL) into another, keeping "
+        "version numbers, times and hashes. Re-running copies only what is missing. Stop the servers "
+        "that write to either registry first.",
+    )
+    s.add_argument("--from", dest="source", required=True, help="data directory or postgresql:// URL")
+    s.add_argument("--to", dest="target", required=True, help="data directory or postgresql:// URL")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_migrate)
 
 
 def _open(args: argparse.Namespace) -> Any:
@@ -159,3 +169,52 @@ def cmd_gc(args: argparse.Namespace) -> int:
         return 0
     finally:
         reg.close()
+
+
+def _open_location(where: str) -> Any:
+    from hagil_service.registry import ModelRegistry
+    from hagil_service.registry.postgres import is_postgres_url
+
+    return ModelRegistry.connect(where) if is_postgres_url(where) else ModelRegistry.open(where)
+
+
+def cmd_migrate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hagil_service.registry.migrate import migrate_registry
+
+    src = _open_location(args.source)
+    try:
+        dst = _open_location(args.target)
+        try:
+            total = sum(m.num_versions for m in src.list_models())
+            with tqdm(total=total, unit="version", disable=args.json or None, file=sys.stderr) as bar:
+
+                def progress(model_id: str, done: int, of: int) -> None:
+                    bar.set_description(model_id)
+                    bar.update(1)
+
+                report = migrate_registry(src, dst, progress)
+        finally:
+            dst.close()
+    finally:
+        src.close()
+    data = {
+        "models": report.models,
+        "versions_copied": report.versions_copied,
+        "versions_present": report.versions_present,
+        "blobs_copied": report.blobs_copied,
+        "bytes_copied": report.bytes_copied,
+        "conflicts": report.conflicts,
+    }
+    if args.json:
+        print(json.dumps(data, indent=2))
+    else:
+        print(
+            f"{report.models} model(s): copied {report.versions_copied} version(s) "
+            f"({report.bytes_copied / 1e6:.2f} MB in {report.blobs_copied} blob(s)), "
+            f"{report.versions_present} already there; every hash verified"
+        )
+        for c in report.conflicts:
+            print(f"conflict: {c}", file=sys.stderr)
+    return 1 if report.conflicts else 0

@@ -253,6 +253,44 @@ class PostgresCatalogue(Catalogue):
                 (model_id, list(versions)),
             )
 
+    def copy_version(self, record: VersionRecord) -> None:
+        meta = VersionMeta(**record.model_dump(include=set(VersionMeta.model_fields)))
+        with db_errors(f"copying version {record.version} of {record.model_id!r}"), self._tx() as db:
+            db.execute(
+                "INSERT INTO hagil_models (model_id, created_at, updated_at) VALUES (%s, %s, %s)"
+                " ON CONFLICT (model_id) DO NOTHING",
+                (record.model_id, record.created_at, record.created_at),
+            )
+            db.execute(
+                "INSERT INTO hagil_versions (model_id, version, created_at, content_hash, size_bytes, meta)"
+                " VALUES (%s, %s, %s, %s, %s, %s)",
+                (record.model_id, record.version, record.created_at, record.content_hash,
+                 record.size_bytes, Jsonb(meta.model_dump(mode="json"))),
+            )  # fmt: skip
+            with db.cursor() as cur:
+                cur.executemany(
+                    "INSERT INTO hagil_artifacts (model_id, version, name, blob) VALUES (%s, %s, %s, %s)",
+                    [(record.model_id, record.version, n, b) for n, b in sorted(record.artifacts.items())],
+                )
+            db.execute(
+                "UPDATE hagil_models SET next_version = greatest(next_version, %s) WHERE model_id = %s",
+                (record.version + 1, record.model_id),
+            )
+
+    def set_current_pointer(self, model_id: str, version: int, created_at: float, updated_at: float) -> None:
+        with db_errors(f"moving the current version of {model_id!r}"), self._tx() as db:
+            found = db.execute(
+                "SELECT 1 FROM hagil_versions WHERE model_id = %s AND version = %s", (model_id, version)
+            ).fetchone()
+            if found is None:
+                raise FailedPreconditionError(f"model {model_id!r} has no version {version} to make current")
+            db.execute(
+                "UPDATE hagil_models SET current_version = %s, created_at = %s, updated_at = %s"
+                " WHERE model_id = %s",
+                (version, created_at, updated_at, model_id),
+            )
+            db.execute("SELECT pg_notify(%s, %s)", (CHANNEL, f"{model_id} {version}"))
+
     # ----- reads -----------------------------------------------------------------------------------
     @staticmethod
     def _record(row: dict[str, Any], artifacts: dict[str, str]) -> VersionRecord:

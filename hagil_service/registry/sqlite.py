@@ -152,6 +152,40 @@ class SQLiteCatalogue(Catalogue):
                 "DELETE FROM versions WHERE model_id = ? AND version = ?", [(model_id, v) for v in versions]
             )
 
+    def copy_version(self, record: VersionRecord) -> None:
+        meta = VersionMeta(**record.model_dump(include=set(VersionMeta.model_fields)))
+        with self._tx() as db:
+            db.execute(
+                "INSERT OR IGNORE INTO models (model_id, created_at, updated_at) VALUES (?, ?, ?)",
+                (record.model_id, record.created_at, record.created_at),
+            )
+            db.execute(
+                "INSERT INTO versions (model_id, version, created_at, content_hash, size_bytes, meta)"
+                " VALUES (?, ?, ?, ?, ?, ?)",
+                (record.model_id, record.version, record.created_at, record.content_hash,
+                 record.size_bytes, meta.model_dump_json()),
+            )  # fmt: skip
+            db.executemany(
+                "INSERT INTO artifacts (model_id, version, name, blob) VALUES (?, ?, ?, ?)",
+                [(record.model_id, record.version, n, b) for n, b in sorted(record.artifacts.items())],
+            )
+            db.execute(
+                "UPDATE models SET next_version = max(next_version, ?) WHERE model_id = ?",
+                (record.version + 1, record.model_id),
+            )
+
+    def set_current_pointer(self, model_id: str, version: int, created_at: float, updated_at: float) -> None:
+        with self._tx() as db:
+            found = db.execute(
+                "SELECT 1 FROM versions WHERE model_id = ? AND version = ?", (model_id, version)
+            ).fetchone()
+            if found is None:
+                raise FailedPreconditionError(f"model {model_id!r} has no version {version} to make current")
+            db.execute(
+                "UPDATE models SET current_version = ?, created_at = ?, updated_at = ? WHERE model_id = ?",
+                (version, created_at, updated_at, model_id),
+            )
+
     # ----- reads -----------------------------------------------------------------------------------
     def _record(self, row: sqlite3.Row, artifacts: dict[str, str]) -> VersionRecord:
         meta = json.loads(row["meta"])

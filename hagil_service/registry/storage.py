@@ -79,6 +79,18 @@ class Catalogue(ABC):
     def referenced_blobs(self) -> set[str]:
         """Hashes of every blob some version still uses."""
 
+    @abstractmethod
+    def copy_version(self, record: VersionRecord) -> None:
+        """Insert an existing version under its own number, time and hashes (a migration).
+
+        Creates the model (without a current version) when it does not exist; never moves the
+        current pointer. The version number must be free.
+        """
+
+    @abstractmethod
+    def set_current_pointer(self, model_id: str, version: int, created_at: float, updated_at: float) -> None:
+        """Point the model at one of its stored versions and date it (a migration's last step)."""
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release connections."""
 
