@@ -45,6 +45,12 @@ class ServerSettings(_Section):
     grace_seconds: float = Field(
         20.0, ge=0, description="on SIGTERM, how long in-flight calls and training get"
     )
+    drain_seconds: float = Field(
+        0.5,
+        ge=0,
+        description="on SIGTERM, how long health says NOT_SERVING while calls are still served, so "
+        "load balancers and readiness probes move traffic away first (counted within grace_seconds)",
+    )
     reflection: bool = Field(True, description="serve grpc.reflection.v1alpha")
 
 

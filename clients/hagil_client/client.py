@@ -8,6 +8,7 @@ StreamPredict is not retried: the frames already sent cannot be replayed.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import time
@@ -95,12 +96,43 @@ def _fill(msg: Any, samples: Samples) -> None:
         msg.landmarks.CopyFrom(_landmark_array(samples.landmarks))
 
 
+REPLICAS_SERVICE_CONFIG = json.dumps(
+    {"loadBalancingConfig": [{"round_robin": {}}], "healthCheckConfig": {"serviceName": SERVICE_NAME}}
+)
+"""For several replicas: spread calls round-robin, skipping any whose health is not SERVING (one
+that is draining on SIGTERM), so a rolling restart fails no call."""
+
+
+def _channel_target(target: str | Sequence[str]) -> str:
+    """A list of "host:port" (or "a:1,b:2") becomes gRPC's ``ipv4:``/``ipv6:`` list; names need dns:///."""
+    if isinstance(target, str):
+        if "," not in target or target.startswith(("ipv4:", "ipv6:", "dns:", "unix:")):
+            return target  # one address, or already a gRPC URI (dns:///, ipv4:, unix:)
+        target = target.split(",")
+    addresses = [a.strip() for a in target if a.strip()]
+    if len(addresses) == 1:
+        return addresses[0]
+    if all(a.startswith("[") for a in addresses):
+        return "ipv6:" + ",".join(addresses)
+    hosts = [a.rsplit(":", 1)[0] for a in addresses]
+    if not all(h.replace(".", "").isdigit() and h.count(".") == 3 for h in hosts):
+        raise ValueError(
+            f"several addresses must be IP literals ({', '.join(addresses)}); for host names use "
+            "dns:///NAME:PORT (a headless Service resolves to every replica)"
+        )
+    return "ipv4:" + ",".join(addresses)
+
+
+def _several_servers(target: str) -> bool:
+    return target.startswith("dns:") or (target.startswith(("ipv4:", "ipv6:")) and "," in target)
+
+
 class HagilClient:
     """One channel to a server; thread-safe (gRPC channels are). Use as a context manager or close()."""
 
     def __init__(
         self,
-        target: str | None = None,
+        target: str | Sequence[str] | None = None,
         *,
         timeout: float | None = 30.0,
         retry: RetryPolicy = RetryPolicy(),  # noqa: B008 - frozen, shared safely
@@ -108,15 +140,17 @@ class HagilClient:
         metadata: Sequence[tuple[str, str]] = (),
         max_message_bytes: int = 64 * 1024 * 1024,
     ) -> None:
-        self.target = target or os.environ.get("HAGIL_TARGET") or DEFAULT_TARGET
+        self.target = _channel_target(target or os.environ.get("HAGIL_TARGET") or DEFAULT_TARGET)
         self.timeout = timeout
         self.retry = retry
         self.metadata = tuple(metadata)
-        options = [
+        options: list[tuple[str, Any]] = [
             ("grpc.max_receive_message_length", max_message_bytes),
             ("grpc.max_send_message_length", max_message_bytes),
             ("grpc.enable_retries", 0),  # retries are ours, with the rules above
         ]
+        if _several_servers(self.target):
+            options.append(("grpc.service_config", REPLICAS_SERVICE_CONFIG))
         if credentials is not None:
             self.channel = grpc.secure_channel(self.target, credentials, options=options)
         else:

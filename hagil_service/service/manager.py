@@ -36,8 +36,8 @@ from hagil_service.features import validate_landmarks
 from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionMeta, VersionRecord, validate_model_id
-from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.open import open_registry
+from hagil_service.registry.registry import LEARNER
 from hagil_service.service.backends import BackendPool
 from hagil_service.service.errors import UnavailableError
 from hagil_service.service.evaluation import EvaluationResult, holdout_figures, score_predictions
@@ -95,6 +95,7 @@ class ModelManager:
         self._slots: dict[str, _ModelSlot] = {}
         self._slots_lock = threading.Lock()
         self._state = "new"  # new -> loading -> ready -> stopping -> stopped
+        self._accepting_jobs = True  # False from the start of a drain (SIGTERM)
         self._listeners: list[Callable[[str, VersionRecord], None]] = []
         self.observer = ServiceObserver()  # metrics / Rerun hooks (observability.hooks); no-op default
 
@@ -151,6 +152,11 @@ class ModelManager:
         self.backends.close()
         self.registry.close()
         self._state = "stopped"
+
+    def stop_accepting_jobs(self) -> None:
+        """Start of a drain: new AddClass get UNAVAILABLE (the client sends it to another replica);
+        Predict and the jobs already accepted go on."""
+        self._accepting_jobs = False
 
     def add_listener(self, fn: Callable[[str, VersionRecord], None]) -> None:
         """Call ``fn(model_id, record)`` whenever a model's current version changes (metrics, logs)."""
@@ -479,6 +485,8 @@ class ModelManager:
     def submit_add_class(self, spec: AddClassSpec) -> Job:
         """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED."""
         self._require("ready")
+        if not self._accepting_jobs:
+            raise UnavailableError("server is draining: send the job to another replica")
         self._validate_spec(spec)
         slot = self._slot(spec.model_id, create=True)
         with slot.lock:

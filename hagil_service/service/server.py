@@ -1,9 +1,11 @@
 """The gRPC server: GestureService, grpc.health.v1 and reflection around one ModelManager.
 
 Start-up order: bind and start serving health (NOT_SERVING), load the models, then SERVING, so
-orchestrators can probe the port while a large registry loads. Shutdown order: health goes
-NOT_SERVING, new calls are refused, in-flight calls get ``grace`` seconds, queued AddClass jobs are
-dropped (UNAVAILABLE) and a running one may finish and commit within the same grace.
+orchestrators can probe the port while a large registry loads. Shutdown order (a drain): health
+goes NOT_SERVING and new AddClass get UNAVAILABLE, calls are still served for ``drain_seconds`` so
+clients watching health (round_robin over replicas) and readiness probes move away, then new calls
+are refused, in-flight calls get the rest of ``grace`` seconds, queued AddClass jobs are dropped
+(UNAVAILABLE) and a running one may finish and commit within the same grace.
 """
 
 from __future__ import annotations
@@ -123,6 +125,10 @@ class HagilServer:
         grace = self.settings.server.grace_seconds if grace is None else grace
         log.info("shutting down (grace %.0f s)", grace)
         self.health.enter_graceful_shutdown()
+        self.manager.stop_accepting_jobs()
+        drain = min(self.settings.server.drain_seconds, grace)
+        time.sleep(drain)  # still serving: clients watching health (round_robin) leave first
+        grace -= drain
         done = self._server.stop(grace)
         self.manager.shutdown(grace)
         done.wait(grace + 1)
