@@ -90,7 +90,7 @@ def exported_names() -> set[str]:
 def test_compose_wires_service_prometheus_grafana_and_rerun() -> None:
     c = compose()
     services = c["services"]
-    assert set(services) == {"hagil", "prometheus", "grafana", "rerun"}
+    assert set(services) == {"hagil", "hagil-2", "postgres", "prometheus", "grafana", "rerun"}
     for name, svc in services.items():
         for volume in svc.get("volumes", []):
             source = volume.split(":")[0]
@@ -104,7 +104,7 @@ def test_compose_wires_service_prometheus_grafana_and_rerun() -> None:
     # a target label must not shadow a label of the metrics (it would be renamed exported_<name>)
     shadowed = {"service", "rpc", "code", "model_id", "strategy", "backend", "outcome", "source"}
     assert not {k for job in jobs for s in job["static_configs"] for k in s.get("labels", {})} & shadowed
-    assert f"hagil:{port}" in targets
+    assert f"hagil:{port}" in targets and f"hagil-2:{port}" in targets  # both replicas
     assert services["hagil"]["build"] == "."
     # Grafana's dashboard provider reads the folder the dashboards are mounted at
     provider = yaml.safe_load((GRAFANA / "provisioning" / "dashboards" / "hagil.yml").read_text())

@@ -9,7 +9,7 @@ rule_files:
 scrape_configs:
   - job_name: hagil
     static_configs:
-      - targets: ["hagil:9464"]
+      - targets: ["hagil:9464", "hagil-2:9464"]  # the two replicas
         labels:
           app: hagil-service  # not "service": the metrics have their own (the gRPC service name)
     # When hagil-service requires a token on /metrics (observability.metrics_token_file):

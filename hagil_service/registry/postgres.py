@@ -6,11 +6,12 @@ Several ``hagil serve`` replicas point at one database (``registry.url: postgres
   expected current version and moves the pointer in the same transaction; ``(model_id, version)`` is
   the primary key and ``next_version > current_version`` a CHECK, so two replicas can never commit
   the same number or move a model back.
-- **Blobs in the database** (``bytea`` in ``hagil_blobs``, TOASTed and compressed by PostgreSQL). A
-  version is one learner state: HagilNet weights plus the exemplar memory, a few hundred KB for tens
-  of classes (see docs/DEPLOY.md for measured sizes). ``bytea`` holds up to 1 GB per value and every
-  read goes through one connection, so an object store (``BlobStore``) is the better place once
-  versions pass ~100 MB or the registry holds tens of GB; the blob store stays pluggable.
+- **Blobs in the database** (``bytea`` in ``hagil_blobs``, TOASTed by PostgreSQL). A version is one
+  learner state (HagilNet weights plus the exemplar memory) and its held-out samples: measured
+  0.95 MB at 6 classes to 1.3 MB at 24 (docs/DEPLOY.md). ``bytea`` holds up to 1 GB per value but a
+  read moves the whole value through one connection, so an object store (another ``BlobStore``) is
+  the better place once versions pass ~100 MB or the registry tens of GB (thousands of models times
+  the retained versions); the blob store stays pluggable.
 - **Migrations** run on start-up, under an advisory lock so replicas starting together apply each
   one once; ``hagil_schema`` records which are applied. A newer schema than this code knows is refused.
 - **Watch**: every commit sends ``NOTIFY hagil_versions, '<model_id> <version>'`` inside its

@@ -1,0 +1,17 @@
+# hagil-service on Kubernetes: N replicas sharing one PostgreSQL registry.
+#   kubectl create secret generic hagil-secrets \
+#     --from-literal=registry-url='postgresql://hagil:PASSWORD@postgres.example:5432/hagil' \
+#     --from-literal=token="$(openssl rand -hex 16)"     # or edit secret.yaml
+#   kubectl apply -k deploy/kubernetes/
+# Not applied in this repository's CI (no cluster): tests/test_deploy_kubernetes.py checks the files.
+apiVersion: kustomize.config.k8s.io/v1beta1
+kind: Kustomization
+labels:
+  - pairs:
+      app.kubernetes.io/part-of: hagil-service
+resources:
+  - configmap.yaml
+  - secret.yaml
+  - deployment.yaml
+  - service.yaml
+  - pdb.yaml
