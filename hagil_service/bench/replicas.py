@@ -27,9 +27,12 @@ LAUNCHER = textwrap.dedent(
     for line in sys.stdin:
         cmd, arg = line.split(" ", 1)
         if cmd == "start":
-            argv, log = json.loads(arg)
+            argv, log, env = json.loads(arg)
             pid = os.fork()
             if pid == 0:
+                os.environ.update(env)
+                from hagil_service.registry import faults
+                faults.set_faults(os.environ.get("HAGIL_FAULTS", ""))
                 fd = os.open(log, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
                 os.dup2(fd, 1)
                 os.dup2(fd, 2)
@@ -52,8 +55,11 @@ def free_port() -> int:
 class Replica:
     """One `hagil serve` child on a fixed loopback port (so a restarted replica keeps its address)."""
 
-    def __init__(self, launcher: Launcher, name: str, config: Path, port: int) -> None:
+    def __init__(
+        self, launcher: Launcher, name: str, config: Path, port: int, env: dict[str, str] | None = None
+    ) -> None:
         self.launcher, self.name, self.config, self.port = launcher, name, config, port
+        self.env = dict(env or {})  # e.g. HAGIL_FAULTS for this replica only
         self.log = config.with_name(f"{name}.log")
         self.port_file = config.with_name(f"{name}.port")
         self.pid = 0
@@ -80,7 +86,7 @@ class Replica:
             "--port-file",
             str(self.port_file),
         ]
-        self.pid = int(self.launcher.ask("start " + json.dumps([argv, str(self.log)])))
+        self.pid = int(self.launcher.ask("start " + json.dumps([argv, str(self.log), self.env])))
         deadline = time.monotonic() + timeout
         while not self.port_file.exists():
             if not self.alive():
@@ -121,8 +127,10 @@ class Launcher:
         self.proc.stdin.flush()
         return self.proc.stdout.readline().strip()
 
-    def replica(self, name: str, config: Path, port: int | None = None) -> Replica:
-        r = Replica(self, name, config, port or free_port())
+    def replica(
+        self, name: str, config: Path, port: int | None = None, env: dict[str, str] | None = None
+    ) -> Replica:
+        r = Replica(self, name, config, port or free_port(), env)
         self.replicas.append(r)
         return r
 
