@@ -21,7 +21,7 @@ from pathlib import Path
 from hagil_service.errors import FailedPreconditionError
 
 log = logging.getLogger("hagil.registry.watch")
-OnChange = Callable[[str, int], None]
+OnChange = Callable[[str, int], object]
 
 
 class LockTimeoutError(FailedPreconditionError):
