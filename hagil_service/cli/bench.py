@@ -13,6 +13,7 @@ SUITES = {
     "backend": "hagil_service.cli.bench_backend",
     "service": "hagil_service.cli.bench_service",
     "load": "hagil_service.cli.bench_load",
+    "cluster": "hagil_service.cli.bench_cluster",
 }
 
 

@@ -1,0 +1,326 @@
+"""Cluster: N replicas on one PostgreSQL registry: propagation, job races, kills, throughput.
+
+    hagil bench cluster --replicas 3 --json cluster.json        # starts its own PostgreSQL
+    hagil bench cluster --replicas 2 --postgres postgresql://... --commits 20 --jobs 10 --kills 3
+
+Real `hagil serve` processes (forked from one warm launcher) share a registry in PostgreSQL (a
+throw-away cluster unless ``--postgres`` names one; it then writes models named ``bench-*``).
+
+- ``propagation_ms`` {p50, p99}: ``--commits`` Rollbacks on replica A (each one is a commit), from
+  the commit's timestamp (``created_at``, stamped inside the transaction; same machine, same clock)
+  to the first Predict on replica B answering from the new version. It includes B loading the
+  version completely before the swap. ``propagation_from_call_ms`` starts the clock before the
+  Rollback call instead (adds A's own work: loading the rolled-back learner, the commit).
+- ``--jobs`` AddClass jobs, one new class each, on one model, sent from as many threads to replicas
+  in turn: ``versions_lost`` (jobs reported committed whose version or class is missing),
+  ``versions_duplicated`` (a version number reported by two jobs), and the versions must be contiguous.
+- ``--kills`` trials: an AddClass on the training replica, which is SIGKILLed while it trains (the
+  job is slowed at the commit so some kills land inside it), then restarted. ``half_versions``:
+  versions whose artifacts are missing or fail their hash; ``jobs_committed`` / ``jobs_failed`` count
+  the trials whose version landed / whose client saw the failure; a trial neither is an error.
+- ``throughput`` {replicas_1, replicas_n}: Predict calls per second from ``--threads`` client threads,
+  one replica vs all of them (round_robin). On 2 cores this shows cost, not scale.
+- ``predict_p50_ms`` {sqlite, postgres}: sequential Predict on two fresh replicas (the cluster is
+  stopped first), one per registry, holding the same model, in alternating rounds (serving never
+  reads the database on the hot path).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import random
+import tempfile
+import threading
+import time
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+FAST = {"strategy_params": {"epochs_first": 3, "epochs_incremental": 2}}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--replicas", type=int, default=3, help="hagil serve processes (>= 2)")
+    p.add_argument("--postgres", help="postgresql:// URL of an existing database (default: start one)")
+    p.add_argument("--commits", type=int, default=50, help="commits timed for propagation")
+    p.add_argument("--jobs", type=int, default=50, help="racing AddClass jobs on one model")
+    p.add_argument("--kills", type=int, default=10, help="SIGKILLs of the training replica mid-job")
+    p.add_argument("--threads", type=int, default=4, help="client threads of the throughput runs")
+    p.add_argument("--duration", type=float, default=5.0, help="seconds of each throughput run")
+    p.add_argument(
+        "--latency-calls", type=int, default=200, help="Predict calls per latency round (6 rounds)"
+    )
+    p.add_argument("--json", type=Path, default=None, help="also write the figures here")
+
+
+def hands(cls: str, n: int = 10, seed: int = 0) -> np.ndarray:
+    """Synthetic hands: one random shape per class name plus noise (no dataset needed)."""
+    shape = np.random.default_rng(zlib.crc32(cls.encode())).uniform(0.1, 0.9, (21, 3))
+    return (shape[None] + np.random.default_rng(seed).normal(0, 0.01, (n, 21, 3))).astype(np.float32)
+
+
+def _config(root: Path, name: str, url: str | None) -> Path:
+    cfg: dict[str, Any] = {
+        "server": {"grace_seconds": 5, "drain_seconds": 0.2},
+        "registry": {"url": url, "recheck_seconds": 2.0},
+        "storage": {"data_dir": str(root / "sqlite-data")},  # only used when url is None
+        "training": {"isolation": "thread"},
+        "limits": {"max_queue_per_model": 64},
+        "model_defaults": FAST,
+    }
+    path = root / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+@contextlib.contextmanager
+def _database(url: str | None) -> Iterator[str]:
+    if url:
+        yield url
+        return
+    from hagil_service.bench.pgcluster import throwaway_postgres
+
+    with throwaway_postgres() as cluster:
+        yield cluster.create_database()
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def propagation(a: Any, b: Any, commits: int) -> tuple[list[float], list[float]]:
+    """(from the commit, from before the Rollback call) to B's first answer from the new version."""
+    from hagil_client import HagilClient
+
+    from_commit: list[float] = []
+    from_call: list[float] = []
+    probe = hands("p0", 1, 9)
+    with HagilClient(a.target, timeout=60) as ca, HagilClient(b.target, timeout=60) as cb:
+        ca.add_class({"p0": hands("p0"), "p1": hands("p1")}, model_id="bench-prop")
+        ca.add_class({"p2": hands("p2")}, model_id="bench-prop")
+        for i in range(commits):
+            t0 = time.perf_counter()
+            info = ca.rollback(1 + i % 2, model_id="bench-prop")
+            while cb.predict(landmarks=probe, model_id="bench-prop").model_version < info.version:
+                if time.perf_counter() - t0 > 30:
+                    raise RuntimeError(f"version {info.version} did not reach replica B within 30 s")
+            now = time.time()
+            from_call.append(1000 * (time.perf_counter() - t0))
+            assert info.created_at is not None  # stamped by A's registry inside the commit
+            from_commit.append(1000 * (now - info.created_at.timestamp()))
+    return from_commit, from_call
+
+
+def race(replicas: list[Any], jobs: int, url: str) -> dict[str, Any]:
+    from hagil_client import HagilClient, HagilRpcError
+
+    reported: dict[str, int] = {}
+    errors: list[str] = []
+    lock = threading.Lock()
+
+    def teach(i: int) -> None:
+        target = replicas[i % len(replicas)].target
+        with HagilClient(target, timeout=600) as c:
+            try:
+                v = c.add_class({f"r{i}": hands(f"r{i}", 8, i)}, model_id="bench-race").version
+            except HagilRpcError as exc:
+                with lock:
+                    errors.append(f"r{i}: {exc}")
+                return
+        with lock:
+            reported[f"r{i}"] = v
+
+    threads = [threading.Thread(target=teach, args=(i,)) for i in range(jobs)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    from hagil_service.registry import ModelRegistry
+
+    reg = ModelRegistry.connect(url)  # the registry itself: a replica may not have caught up yet
+    try:
+        versions = [v.version for v in reg.list_versions("bench-race")]
+        final = set(reg.get("bench-race").class_names)
+    finally:
+        reg.close()
+    numbers = list(reported.values())
+    lost = sorted(f"{cls}@v{v}" for cls, v in reported.items() if v not in versions or cls not in final)
+    return {
+        "lost": lost,
+        "committed": len(reported),
+        "errors": errors,
+        "contiguous": versions == list(range(1, len(versions) + 1)),
+        "versions_duplicated": len(numbers) - len(set(numbers)),
+        "versions_lost": len(lost),
+    }
+
+
+def kills(launcher_replica: Any, others: list[Any], trials: int, url: str) -> dict[str, int]:
+    from hagil_client import NO_RETRY, HagilClient, HagilRpcError
+    from hagil_service.registry import ModelRegistry
+
+    committed = failed = unclear = 0
+    rng = random.Random(0)
+    victim = launcher_replica
+    with HagilClient(others[0].target, timeout=60) as c:
+        c.add_class({"k0": hands("k0"), "k1": hands("k1")}, model_id="bench-kill")
+    for t in range(trials):
+        outcome: list[str] = []
+
+        def teach(t: int = t, outcome: list[str] = outcome) -> None:
+            with HagilClient(victim.target, timeout=120, retry=NO_RETRY) as c:
+                try:
+                    c.add_class({f"kx{t}": hands(f"kx{t}", 30, t)}, model_id="bench-kill")
+                    outcome.append("committed")
+                except HagilRpcError:
+                    outcome.append("failed")
+
+        reg = ModelRegistry.connect(url)
+        before = reg.get_model("bench-kill").current_version
+        th = threading.Thread(target=teach)
+        th.start()
+        time.sleep(rng.uniform(0.05, 0.6))
+        victim.kill()
+        th.join(60)
+        after = reg.get_model("bench-kill").current_version
+        landed = after == before + 1
+        if outcome == ["committed"] and landed:
+            committed += 1
+        elif outcome == ["failed"] and after == before:
+            failed += 1
+        elif outcome == ["failed"] and landed:  # committed just before the kill, the answer lost
+            committed += 1
+        else:
+            unclear += 1
+        reg.close()
+        victim.start()
+    reg = ModelRegistry.connect(url)
+    half = 0
+    versions = reg.list_versions("bench-kill")
+    for v in versions:
+        try:
+            for name in v.artifacts:
+                reg.read_artifact(v, name)
+        except Exception:
+            half += 1
+    contiguous = [v.version for v in versions] == list(range(1, len(versions) + 1))
+    reg.close()
+    return {"jobs_committed": committed, "jobs_failed": failed, "jobs_unclear": unclear,
+            "half_versions": half, "kill_versions_contiguous": int(contiguous)}  # fmt: skip
+
+
+def throughput(targets: list[str], threads: int, duration: float, model_id: str) -> float:
+    from hagil_client import HagilClient
+
+    count = [0]
+    lock = threading.Lock()
+    stop = time.perf_counter() + duration
+    client = HagilClient(targets if len(targets) > 1 else targets[0], timeout=30)
+    probe = hands("p0", 1, 3)
+
+    def loop() -> None:
+        n = 0
+        while time.perf_counter() < stop:
+            client.predict(landmarks=probe, model_id=model_id)
+            n += 1
+        with lock:
+            count[0] += n
+
+    ts = [threading.Thread(target=loop) for _ in range(threads)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    client.close()
+    return count[0] / duration
+
+
+def p50_pair(pg: Any, sq: Any, rounds: int = 6, calls: int = 200) -> tuple[float, float]:
+    """Sequential Predict p50 (ms) on a PostgreSQL replica and a SQLite one holding the same model,
+    in alternating rounds so the drift of a shared machine hits both alike."""
+    from hagil_client import HagilClient
+
+    probe = hands("p0", 1, 5)
+    times: dict[str, list[float]] = {"pg": [], "sq": []}
+    clients = {"pg": HagilClient(pg.target, timeout=30), "sq": HagilClient(sq.target, timeout=30)}
+    try:
+        for c in clients.values():
+            c.add_class({"p0": hands("p0"), "p1": hands("p1"), "p2": hands("p2")}, model_id="bench-p50")
+            for _ in range(50):
+                c.predict(landmarks=probe, model_id="bench-p50")  # warm-up
+        for r in range(rounds):
+            for name in ("pg", "sq") if r % 2 == 0 else ("sq", "pg"):
+                for _ in range(calls):
+                    t0 = time.perf_counter()
+                    clients[name].predict(landmarks=probe, model_id="bench-p50")
+                    times[name].append(1000 * (time.perf_counter() - t0))
+    finally:
+        for c in clients.values():
+            c.close()
+    return _pct(times["pg"], 50), _pct(times["sq"], 50)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hagil_service.bench.replicas import Launcher
+    from hagil_service.cli.bench import emit
+
+    if args.replicas < 2:
+        raise SystemExit("--replicas must be at least 2")
+    with tempfile.TemporaryDirectory(prefix="hagil-bench-cluster-") as tmp, _database(args.postgres) as url:
+        root = Path(tmp)
+        with Launcher() as launcher:
+            reps = [launcher.replica(f"r{i}", _config(root, f"r{i}", url)) for i in range(args.replicas - 1)]
+            slow = {"HAGIL_FAULTS": "commit.after_blobs=sleep:0.2,catalogue.commit=sleep:0.3"}
+            victim = launcher.replica(
+                "victim", _config(root, "victim", url), env=slow
+            )  # kills land mid-commit
+            reps.append(victim)
+            for r in reps:
+                r.start()
+            print(f"{args.replicas} replicas up on {url.rsplit('@', 1)[-1]}", flush=True)
+            prop, prop_call = propagation(reps[0], reps[1], args.commits)
+            print(f"propagation p50 {_pct(prop, 50):.1f} ms", flush=True)
+            raced = race(reps, args.jobs, url)
+            print(f"race: {raced['committed']} committed, errors {len(raced['errors'])}", flush=True)
+            killed = kills(reps[-1], reps[:-1], args.kills, url)
+            print(f"kills: {killed}", flush=True)
+            one = throughput([reps[0].target], args.threads, args.duration, "bench-prop")
+            many = throughput([r.target for r in reps], args.threads, args.duration, "bench-prop")
+            for r in reps:  # a quiet machine for the latency pair: only the two replicas it measures
+                r.terminate()
+            pg = launcher.replica("pg-solo", _config(root, "pg-solo", url)).start()
+            sq = launcher.replica("sqlite-solo", _config(root, "sqlite-solo", None)).start()
+            p50_pg, p50_sq = p50_pair(pg, sq, calls=args.latency_calls)
+    results = {
+        "replicas": args.replicas,
+        "propagation_ms": {"p50": _pct(prop, 50), "p99": _pct(prop, 99), "max": max(prop), "n": len(prop)},
+        "propagation_from_call_ms": {"p50": _pct(prop_call, 50), "p99": _pct(prop_call, 99)},
+        "versions_lost": raced["versions_lost"],
+        "versions_duplicated": raced["versions_duplicated"],
+        "race_versions_contiguous": raced["contiguous"],
+        "race_jobs_committed": raced["committed"],
+        "race_errors": raced["errors"][:5],
+        "race_lost": raced["lost"][:10],
+        "half_versions": killed["half_versions"],
+        "jobs_committed": killed["jobs_committed"],
+        "jobs_failed": killed["jobs_failed"],
+        "jobs_unclear": killed["jobs_unclear"],
+        "kill_versions_contiguous": bool(killed["kill_versions_contiguous"]),
+        "throughput": {"replicas_1": one, "replicas_n": many},
+        "predict_p50_ms": {"sqlite": p50_sq, "postgres": p50_pg, "postgres_over_sqlite": p50_pg / p50_sq},
+        "machine": "shared: figures are side by side in one run",
+    }
+    flat = {k: v for k, v in results.items() if not isinstance(v, dict | list)}
+    for key in ("propagation_ms", "propagation_from_call_ms", "throughput", "predict_p50_ms"):
+        flat.update({f"{key}.{k}": v for k, v in results[key].items()})  # type: ignore[attr-defined]
+    emit(flat, None)
+    if args.json:
+        import json
+
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0

@@ -1,0 +1,33 @@
+"""`hagil bench cluster` end to end on a tiny budget: the JSON has the issue's keys, and the race and
+kill trials (real replicas, a real PostgreSQL, real SIGKILLs) lost, duplicated and half-wrote nothing.
+The timings themselves are not asserted (they belong to the benchmark, not to a unit test)."""
+
+from __future__ import annotations
+
+import json
+
+from postgres_cluster import needs_postgres
+
+from hagil_service.cli.main import main
+
+pytestmark = needs_postgres
+
+
+def test_bench_cluster_reports_every_key_and_no_loss(tmp_path, postgres_url, capsys):
+    out = tmp_path / "cluster.json"
+    small = ["--commits", "3", "--jobs", "4", "--kills", "2", "--threads", "2", "--duration", "0.5"]
+    argv = ["bench", "cluster", "--replicas", "2", "--postgres", postgres_url, *small,
+            "--latency-calls", "20", "--json", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    r = json.loads(out.read_text())
+    for key in ("propagation_ms", "versions_lost", "versions_duplicated", "half_versions", "jobs_committed",
+                "jobs_failed", "throughput"):  # fmt: skip
+        assert key in r, key
+    assert set(r["propagation_ms"]) >= {"p50", "p99"} and r["propagation_ms"]["n"] == 3
+    assert set(r["throughput"]) == {"replicas_1", "replicas_n"}
+    assert r["throughput"]["replicas_1"] > 0 and r["throughput"]["replicas_n"] > 0
+    assert r["versions_lost"] == 0 and r["versions_duplicated"] == 0 and r["race_versions_contiguous"]
+    assert r["race_jobs_committed"] == 4 and r["race_errors"] == []
+    assert r["half_versions"] == 0 and r["kill_versions_contiguous"]
+    assert r["jobs_committed"] + r["jobs_failed"] == 2 and r["jobs_unclear"] == 0
+    assert "propagation_ms.p50" in capsys.readouterr().out
