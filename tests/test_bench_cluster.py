@@ -30,4 +30,5 @@ def test_bench_cluster_reports_every_key_and_no_loss(tmp_path, postgres_url, cap
     assert r["race_jobs_committed"] == 4 and r["race_errors"] == []
     assert r["half_versions"] == 0 and r["kill_versions_contiguous"]
     assert r["jobs_committed"] + r["jobs_failed"] == 2 and r["jobs_unclear"] == 0
+    assert set(r["predict_p50_ms"]) >= {"sqlite", "postgres", "sqlite_b", "postgres_over_sqlite"}
     assert "propagation_ms.p50" in capsys.readouterr().out

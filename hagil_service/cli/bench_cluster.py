@@ -20,9 +20,10 @@ throw-away cluster unless ``--postgres`` names one; it then writes models named 
   the trials whose version landed / whose client saw the failure; a trial neither is an error.
 - ``throughput`` {replicas_1, replicas_n}: Predict calls per second from ``--threads`` client threads,
   one replica vs all of them (round_robin). On 2 cores this shows cost, not scale.
-- ``predict_p50_ms`` {sqlite, postgres}: sequential Predict on two fresh replicas (the cluster is
-  stopped first), one per registry, holding the same model, in alternating rounds (serving never
-  reads the database on the hot path).
+- ``predict_p50_ms`` {sqlite, postgres, sqlite_b}: sequential Predict on fresh replicas (the cluster
+  is stopped first) holding the same model, in rotating rounds; ``sqlite_b`` is a second SQLite
+  replica, so ``sqlite_b_over_sqlite`` shows the noise between two identical replicas beside
+  ``postgres_over_sqlite`` (serving never reads the database on the hot path).
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ def _config(root: Path, name: str, url: str | None) -> Path:
         "limits": {"max_queue_per_model": 64},
         "model_defaults": FAST,
     }
+    root.mkdir(parents=True, exist_ok=True)
     path = root / f"{name}.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
@@ -240,21 +242,22 @@ def throughput(targets: list[str], threads: int, duration: float, model_id: str)
     return count[0] / duration
 
 
-def p50_pair(pg: Any, sq: Any, rounds: int = 6, calls: int = 200) -> tuple[float, float]:
-    """Sequential Predict p50 (ms) on a PostgreSQL replica and a SQLite one holding the same model,
-    in alternating rounds so the drift of a shared machine hits both alike."""
+def p50_rounds(replicas: dict[str, Any], rounds: int = 6, calls: int = 200) -> dict[str, float]:
+    """Sequential Predict p50 (ms) per replica, all holding the same model, in rotating rounds so
+    the drift of a shared machine hits each alike."""
     from hagil_client import HagilClient
 
     probe = hands("p0", 1, 5)
-    times: dict[str, list[float]] = {"pg": [], "sq": []}
-    clients = {"pg": HagilClient(pg.target, timeout=30), "sq": HagilClient(sq.target, timeout=30)}
+    names = list(replicas)
+    times: dict[str, list[float]] = {n: [] for n in names}
+    clients = {n: HagilClient(r.target, timeout=30) for n, r in replicas.items()}
     try:
         for c in clients.values():
             c.add_class({"p0": hands("p0"), "p1": hands("p1"), "p2": hands("p2")}, model_id="bench-p50")
             for _ in range(50):
                 c.predict(landmarks=probe, model_id="bench-p50")  # warm-up
         for r in range(rounds):
-            for name in ("pg", "sq") if r % 2 == 0 else ("sq", "pg"):
+            for name in names[r % len(names) :] + names[: r % len(names)]:
                 for _ in range(calls):
                     t0 = time.perf_counter()
                     clients[name].predict(landmarks=probe, model_id="bench-p50")
@@ -262,7 +265,7 @@ def p50_pair(pg: Any, sq: Any, rounds: int = 6, calls: int = 200) -> tuple[float
     finally:
         for c in clients.values():
             c.close()
-    return _pct(times["pg"], 50), _pct(times["sq"], 50)
+    return {n: _pct(t, 50) for n, t in times.items()}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -293,9 +296,14 @@ def run(args: argparse.Namespace) -> int:
             many = throughput([r.target for r in reps], args.threads, args.duration, "bench-prop")
             for r in reps:  # a quiet machine for the latency pair: only the two replicas it measures
                 r.terminate()
-            pg = launcher.replica("pg-solo", _config(root, "pg-solo", url)).start()
-            sq = launcher.replica("sqlite-solo", _config(root, "sqlite-solo", None)).start()
-            p50_pg, p50_sq = p50_pair(pg, sq, calls=args.latency_calls)
+            solo = {
+                "postgres": launcher.replica("pg-solo", _config(root, "pg-solo", url)),
+                "sqlite": launcher.replica("sqlite-solo", _config(root / "sq1", "sqlite-solo", None)),
+                "sqlite_b": launcher.replica("sqlite-b", _config(root / "sq2", "sqlite-b", None)),
+            }
+            for r in solo.values():
+                r.start()
+            p50 = p50_rounds(solo, rounds=6, calls=args.latency_calls)
     results = {
         "replicas": args.replicas,
         "propagation_ms": {"p50": _pct(prop, 50), "p99": _pct(prop, 99), "max": max(prop), "n": len(prop)},
@@ -312,7 +320,11 @@ def run(args: argparse.Namespace) -> int:
         "jobs_unclear": killed["jobs_unclear"],
         "kill_versions_contiguous": bool(killed["kill_versions_contiguous"]),
         "throughput": {"replicas_1": one, "replicas_n": many},
-        "predict_p50_ms": {"sqlite": p50_sq, "postgres": p50_pg, "postgres_over_sqlite": p50_pg / p50_sq},
+        "predict_p50_ms": {
+            **p50,
+            "postgres_over_sqlite": p50["postgres"] / p50["sqlite"],
+            "sqlite_b_over_sqlite": p50["sqlite_b"] / p50["sqlite"],  # two identical replicas: the noise
+        },
         "machine": "shared: figures are side by side in one run",
     }
     flat = {k: v for k, v in results.items() if not isinstance(v, dict | list)}

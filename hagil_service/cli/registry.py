@@ -1,8 +1,8 @@
 """`hagil registry list|show|export|import|gc|migrate`: the model registry, without a server.
 
-Reads the same config as `hagil serve` (the data dir or ``registry.url``, the retention policy). A running
-server keeps its current versions in memory, so an `import` into its data dir takes effect when
-it restarts; roll back through the service (`hagil client rollback`) to switch a live server.
+Reads the same config as `hagil serve` (the data dir or ``registry.url``, the retention policy). A
+running server follows its registry (LISTEN/NOTIFY on PostgreSQL, a re-check every
+``registry.recheck_seconds`` on SQLite), so an `import` reaches it within that time.
 """
 
 from __future__ import annotations
