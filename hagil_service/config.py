@@ -48,6 +48,12 @@ class ServerSettings(_Section):
     grace_seconds: float = Field(
         20.0, ge=0, description="on SIGTERM, how long in-flight calls and training get"
     )
+    drain_seconds: float = Field(
+        0.5,
+        ge=0,
+        description="on SIGTERM, how long health says NOT_SERVING while calls are still served, so "
+        "load balancers and readiness probes move traffic away first (counted within grace_seconds)",
+    )
     reflection: bool = Field(True, description="serve grpc.reflection.v1alpha")
 
 
@@ -56,6 +62,30 @@ class StorageSettings(_Section):
     data_dir: Path = Field(Path("data"), description="registry catalogue and version files")
     retention: RetentionPolicy = Field(default_factory=RetentionPolicy)
     gc_after_commit: bool = Field(False, description="apply the retention policy after every commit")
+
+
+class RegistrySettings(_Section):
+    """Where the registry lives. Unset ``url``: the embedded SQLite + files in ``storage.data_dir``."""
+
+    url: str | None = Field(
+        None,
+        description="postgresql://USER:PASSWORD@HOST:PORT/DB to share one registry between replicas "
+        "(catalogue and version blobs in PostgreSQL); unset: embedded in storage.data_dir",
+    )
+    pool_size: int = Field(8, ge=1, le=256, description="database connections per replica")
+    connect_timeout: float = Field(10.0, gt=0, description="seconds to wait for the database")
+    recheck_seconds: float = Field(
+        5.0, gt=0, description="safety-net re-check of other replicas' commits (besides LISTEN/NOTIFY)"
+    )
+    lock_timeout: float | None = Field(
+        None, gt=0, description="how long a job waits for another replica training the same model"
+    )
+
+    @model_validator(mode="after")
+    def _check_url(self) -> RegistrySettings:
+        if self.url is not None and not self.url.startswith(("postgresql://", "postgres://")):
+            raise ValueError("registry.url must start with postgresql:// (or be unset for SQLite)")
+        return self
 
 
 class BackendSettings(_Section):
@@ -249,6 +279,7 @@ class HagilSettings(BaseSettings):
 
     server: ServerSettings = Field(default_factory=ServerSettings)
     storage: StorageSettings = Field(default_factory=StorageSettings)
+    registry: RegistrySettings = Field(default_factory=RegistrySettings)
     model_defaults: ModelSettings = Field(default_factory=ModelSettings)
     models: dict[str, dict[str, Any]] = Field(
         default_factory=dict, description="per model id, fields that override model_defaults"

@@ -16,6 +16,7 @@ SUITES = {
     "openset": "hagil_service.cli.bench_openset",
     "export": "hagil_service.cli.bench_export",
     "abuse": "hagil_service.cli.bench_abuse",
+    "cluster": "hagil_service.cli.bench_cluster",
 }
 
 

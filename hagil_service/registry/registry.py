@@ -68,6 +68,14 @@ class ModelRegistry:
         catalogue = SQLiteCatalogue(root / CATALOGUE_FILE, read_only=read_only)
         return cls(catalogue, LocalBlobStore(root / BLOB_DIR, create=not read_only))
 
+    @classmethod
+    def connect(cls, url: str, *, pool_size: int = 8, connect_timeout: float = 10.0) -> ModelRegistry:
+        """The shared registry at a ``postgresql://`` URL: catalogue and blobs in the database."""
+        from hagil_service.registry.postgres import PostgresBlobStore, PostgresCatalogue
+
+        catalogue = PostgresCatalogue(url, pool_size=pool_size, connect_timeout=connect_timeout)
+        return cls(catalogue, PostgresBlobStore(catalogue))
+
     def close(self) -> None:
         self.catalogue.close()
 

@@ -6,7 +6,7 @@ import json
 import sqlite3
 import threading
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +14,7 @@ from hagil_service.errors import FailedPreconditionError
 from hagil_service.registry.faults import fault_point
 from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
+from hagil_service.registry.watch import FileModelLock
 
 SCHEMA_VERSION = 1
 _SCHEMA = """
@@ -175,6 +176,40 @@ class SQLiteCatalogue(Catalogue):
                 "DELETE FROM versions WHERE model_id = ? AND version = ?", [(model_id, v) for v in versions]
             )
 
+    def copy_version(self, record: VersionRecord) -> None:
+        meta = VersionMeta(**record.model_dump(include=set(VersionMeta.model_fields)))
+        with self._tx() as db:
+            db.execute(
+                "INSERT OR IGNORE INTO models (model_id, created_at, updated_at) VALUES (?, ?, ?)",
+                (record.model_id, record.created_at, record.created_at),
+            )
+            db.execute(
+                "INSERT INTO versions (model_id, version, created_at, content_hash, size_bytes, meta)"
+                " VALUES (?, ?, ?, ?, ?, ?)",
+                (record.model_id, record.version, record.created_at, record.content_hash,
+                 record.size_bytes, meta.model_dump_json()),
+            )  # fmt: skip
+            db.executemany(
+                "INSERT INTO artifacts (model_id, version, name, blob) VALUES (?, ?, ?, ?)",
+                [(record.model_id, record.version, n, b) for n, b in sorted(record.artifacts.items())],
+            )
+            db.execute(
+                "UPDATE models SET next_version = max(next_version, ?) WHERE model_id = ?",
+                (record.version + 1, record.model_id),
+            )
+
+    def set_current_pointer(self, model_id: str, version: int, created_at: float, updated_at: float) -> None:
+        with self._tx() as db:
+            found = db.execute(
+                "SELECT 1 FROM versions WHERE model_id = ? AND version = ?", (model_id, version)
+            ).fetchone()
+            if found is None:
+                raise FailedPreconditionError(f"model {model_id!r} has no version {version} to make current")
+            db.execute(
+                "UPDATE models SET current_version = ?, created_at = ?, updated_at = ? WHERE model_id = ?",
+                (version, created_at, updated_at, model_id),
+            )
+
     # ----- reads -----------------------------------------------------------------------------------
     def _record(self, row: sqlite3.Row, artifacts: dict[str, str]) -> VersionRecord:
         meta = json.loads(row["meta"])
@@ -231,6 +266,10 @@ class SQLiteCatalogue(Catalogue):
 
     def referenced_blobs(self) -> set[str]:
         return {r["blob"] for r in self._query("SELECT DISTINCT blob FROM artifacts")}
+
+    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
+        """An flock beside the file, so processes sharing it (replicas on one machine) agree."""
+        return FileModelLock(self.path.parent / "locks").hold(model_id, timeout)
 
     def close(self) -> None:
         with self._lock:

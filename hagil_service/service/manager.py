@@ -25,6 +25,7 @@ import numpy as np
 from hagil_service.config import BackendSettings, HagilSettings
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionRecord
+from hagil_service.registry.open import open_registry
 from hagil_service.service.add_class import AddClassWork, learner_config
 from hagil_service.service.backends import BackendPool
 from hagil_service.service.cache import DEFAULT_MODEL, VersionCache
@@ -34,6 +35,7 @@ from hagil_service.service.jobs import Job
 from hagil_service.service.limits import check_note
 from hagil_service.service.models import LoadedVersion
 from hagil_service.service.predictor import Predictor
+from hagil_service.service.replication import RegistryFollower
 from hagil_service.service.runner import JobRunner
 from hagil_service.service.state import LOADING, READY, STOPPED, STOPPING, ServiceState
 from hagil_service.service.streams import PredictStream
@@ -62,7 +64,7 @@ class ModelManager:
         backends: BackendPool | None = None,
     ) -> None:
         self.settings = settings
-        self.registry = registry or ModelRegistry.open(settings.storage.data_dir)
+        self.registry = registry or open_registry(settings)  # SQLite, or PostgreSQL (registry.url)
         t = settings.training
         self.executor = executor or make_executor(
             t.isolation, t.workers, t.torch_threads, t.nice, t.idle_priority, t.cpus
@@ -70,8 +72,16 @@ class ModelManager:
         self.backends = backends or BackendPool()
         self.state = ServiceState()
         self.cache = VersionCache(settings, self.registry)
+        # other replicas' commits, and one trainer per model across replicas (replication.py)
+        self.follower = RegistryFollower(self.cache, self.registry, settings.registry.recheck_seconds)
         self.predictor = Predictor(settings, self.cache, self.backends, self.state)
-        self.runner = JobRunner(settings, self.registry, self.cache, self.executor)
+        self.runner = JobRunner(
+            settings,
+            self.registry,
+            self.cache,
+            self.executor,
+            job_lock=lambda model_id: self.follower.cluster_lock(model_id, settings.registry.lock_timeout),
+        )
         self.teaching = TeachingFront(
             settings,
             self.cache,
@@ -109,6 +119,7 @@ class ModelManager:
         for model_id in {DEFAULT_MODEL, *self.settings.models}:
             learner_config(self.settings, model_id)  # a bad strategy fails here, not at the first AddClass
         self.runner.start()
+        self.follower.start()  # before loading: a commit made while loading is reported, not missed
         self.cache.load_all()
         self.state.value = READY
         log.info("serving %d model(s)", sum(1 for s in self.cache.slots().values() if s.current is not None))
@@ -118,11 +129,17 @@ class ModelManager:
         if self.state.value in (STOPPING, STOPPED):
             return
         self.state.value = STOPPING
+        self.follower.close()
         self.runner.shutdown(time.monotonic() + grace)
         self.backends.close()
         self.predictor.decoder.close()
         self.registry.close()
         self.state.value = STOPPED
+
+    def stop_accepting_jobs(self) -> None:
+        """Start of a drain: new AddClass get UNAVAILABLE (the client sends it to another replica);
+        Predict and the jobs already accepted go on."""
+        self.state.draining = True
 
     # ----- prediction (predictor) ------------------------------------------------------------------
     def serving(self, model_id: str, version: int = 0) -> LoadedVersion:

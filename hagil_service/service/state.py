@@ -17,6 +17,7 @@ class ServiceState:
 
     def __init__(self) -> None:
         self.value = NEW
+        self.draining = False  # SIGTERM received: still serving, but no new jobs
 
     @property
     def ready(self) -> bool:

@@ -18,6 +18,7 @@ from hagil_service.naming import MAX_CLASS_NAME, validate_class_name, validate_c
 from hagil_service.registry import validate_model_id
 from hagil_service.service.cache import ModelSlot, VersionCache
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
+from hagil_service.service.errors import UnavailableError
 from hagil_service.service.jobs import Job
 from hagil_service.service.limits import check_class_names, check_images, check_note, check_rows
 from hagil_service.service.runner import JobRunner, JobWork
@@ -47,6 +48,8 @@ class TeachingFront:
     def submit_add_class(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
         """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED."""
         self.state.require(READY)
+        if self.state.draining:
+            raise UnavailableError("server is draining: send the job to another replica")
         validate_spec(self.settings, spec)
         slot = self.cache.slot(spec.model_id, create=True)
         try:
