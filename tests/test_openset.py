@@ -79,6 +79,11 @@ def test_one_pass_scoring_keeps_the_class_scores(tmp_path):
     both = learner.scores_open(x)
     np.testing.assert_allclose(both[:, :-1], learner.scores(x), rtol=1e-6)
     np.testing.assert_allclose(both[:, -1], learner.knownness(x), rtol=1e-6)
+    mixed = {
+        "a": samples["a"][:6],
+        "b": np.concatenate([samples["b"][:6], np.zeros((6, 21, 1), np.float32)], 2),
+    }
+    assert learner.calibrate_open_set(mixed).samples == 12  # 2 and 3 coordinates together
     learner.calibrate_open_set({})  # too few held-out: the exemplars instead
     assert learner.open_set is not None and learner.open_set.source == "training"
     twin = IncrementalLearner.from_bytes(learner.to_bytes())

@@ -305,10 +305,9 @@ class IncrementalLearner:
         so their known-ness is optimistic for new people: ``spread`` (default ``DEFAULT_SPREAD``)
         widens the threshold around their median (see ``hagil_service.openset.calibration``).
         """
-        rows = [
-            validate_landmarks(a, self.feature_spec.dims)
-            for n, a in held_out.items()
-            if n in self.class_names
+        dims = self.feature_spec.dims
+        rows = [  # held-out sets of different classes may have 2 or 3 coordinates: use the model's
+            validate_landmarks(a, dims)[:, :, :dims] for n, a in held_out.items() if n in self.class_names
         ]
         rows = [r for r in rows if len(r)]
         source = "held-out"
