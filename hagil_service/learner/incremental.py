@@ -10,7 +10,7 @@ import copy
 import io
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -381,6 +381,7 @@ class IncrementalLearner:
             "net": self.net.state_dict(),
             "memory": _to_storable(self.memory.state_dict()),
             "strategy": _to_storable(self.strategy.state_dict()),
+            "reports": [asdict(r) for r in self.reports],  # what each task cost, for the history
             "solo": None if self.solo is None else torch.from_numpy(np.ascontiguousarray(self.solo)),
             "open_set": None if self.open_set is None else self.open_set.to_dict(),
         }
@@ -400,6 +401,7 @@ class IncrementalLearner:
         learner.net.eval()
         learner.memory = ExemplarMemory.from_state_dict(_to_numpy(state["memory"]))
         learner.strategy.load_state_dict(state["strategy"])
+        learner.reports = [TaskReport(**r) for r in state.get("reports", [])]  # absent in older states
         if state.get("open_set"):
             learner.open_set = OpenSetCalibration.from_dict(state["open_set"])
         return learner
