@@ -325,7 +325,10 @@ class IncrementalLearner:
         return self.open_set
 
     def memory_landmarks(self) -> np.ndarray:
-        parts = [self.memory.landmarks[c] for c in self.memory.classes if c in self.memory.landmarks]
+        d = self.feature_spec.dims  # exemplars of different tasks may have 2 or 3 coordinates
+        parts = [
+            self.memory.landmarks[c][:, :, :d] for c in self.memory.classes if c in self.memory.landmarks
+        ]
         return np.concatenate(parts) if parts else np.zeros((0, 21, self.feature_spec.dims), np.float32)
 
     def _torch_scorer(self, x: np.ndarray) -> np.ndarray:
