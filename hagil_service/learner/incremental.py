@@ -305,10 +305,9 @@ class IncrementalLearner:
         so their known-ness is optimistic for new people: ``spread`` (default ``DEFAULT_SPREAD``)
         widens the threshold around their median (see ``hagil_service.openset.calibration``).
         """
-        rows = [
-            validate_landmarks(a, self.feature_spec.dims)
-            for n, a in held_out.items()
-            if n in self.class_names
+        dims = self.feature_spec.dims
+        rows = [  # held-out sets of different classes may have 2 or 3 coordinates: use the model's
+            validate_landmarks(a, dims)[:, :, :dims] for n, a in held_out.items() if n in self.class_names
         ]
         rows = [r for r in rows if len(r)]
         source = "held-out"
@@ -326,7 +325,10 @@ class IncrementalLearner:
         return self.open_set
 
     def memory_landmarks(self) -> np.ndarray:
-        parts = [self.memory.landmarks[c] for c in self.memory.classes if c in self.memory.landmarks]
+        d = self.feature_spec.dims  # exemplars of different tasks may have 2 or 3 coordinates
+        parts = [
+            self.memory.landmarks[c][:, :, :d] for c in self.memory.classes if c in self.memory.landmarks
+        ]
         return np.concatenate(parts) if parts else np.zeros((0, 21, self.feature_spec.dims), np.float32)
 
     def _torch_scorer(self, x: np.ndarray) -> np.ndarray:
