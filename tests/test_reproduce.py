@@ -88,7 +88,9 @@ def test_ablation_has_every_row_with_joint_well_above_chance_and_icarl_near_it(q
         assert len(res["accuracy_per_task"]["mean"]) == 5 and len(res["per_run_final_accuracy"]) == 2
         # the headline is the mean of the runs it summarises
         # (the JSON keeps 3 decimals)
-        assert res["final_accuracy"]["mean"] == pytest.approx(np.mean(res["per_run_final_accuracy"]), abs=0.01)
+        assert res["final_accuracy"]["mean"] == pytest.approx(
+            np.mean(res["per_run_final_accuracy"]), abs=0.01
+        )
         assert res["accuracy_per_task"]["mean"][-1] == pytest.approx(res["final_accuracy"]["mean"], abs=0.01)
         assert "subjects" in res["split"]
     params = {k: r[k]["config"]["learner"]["strategy_params"] for k in r}

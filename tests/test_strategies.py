@@ -111,5 +111,3 @@ def test_icarl_ablation_switches_change_the_classifier():
     with torch.no_grad():
         head_scores = torch.softmax(nem.net(x_nem), 1).numpy()
     assert not np.allclose(nem.scores(data["g2"]), head_scores, atol=1e-3)
-
-
