@@ -98,6 +98,26 @@ def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, stra
     assert np.abs(onnx_scores - grpc_scores).max() <= PARITY
     assert [learner.class_names[i] for i in onnx_labels] == [h.label for h in reply.hands]
 
+    # The open-set known-ness is the second output; its threshold (the version's calibration) is in
+    # the metadata, and the hands it calls unknown are the server's except within rounding of the
+    # threshold (Mahalanobis sums squares in the thousands: float32 rounding is relative to those).
+    meta = read_metadata(blob)
+    calibration = record.extra["open_set"]
+    assert (
+        meta["knownness_kind"]
+        == calibration["kind"]
+        == ("energy" if strategy in ("lwf", "finetune", "joint") else "mahalanobis")
+    )
+    assert float(meta["unknown_threshold"]) == calibration["threshold"]
+    known = learner.knownness(hands)
+    tol = 1e-5 * max(1.0, float(np.abs(known).max()))  # float32 rounding of terms of that size
+    assert np.abs(onnx_out["knownness"] - known).max() <= tol
+    unknown = learner.predict(hands, open_set=True).unknown
+    differ = (onnx_out["knownness"] < float(meta["unknown_threshold"])) != unknown
+    assert np.all(np.abs(known[differ] - float(meta["unknown_threshold"])) <= tol)
+    if strategy in ("icarl", "il2m"):  # calibrated on exemplars: some untaught Massey signs are unknown
+        assert 0 < unknown.sum() < len(hands)
+
     # The strategy's own rule is what was exported, not a plain softmax of the head.
     with torch.no_grad():
         head = torch.softmax(learner.net(torch.from_numpy(learner.extractor(hands))), dim=1).numpy()
@@ -157,7 +177,7 @@ def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_p
     assert [i.name for i in model.graph.input] == ["landmarks"]
     dims = [d.dim_param or d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim]
     assert dims == ["N", 21, 3]
-    assert [o.name for o in model.graph.output] == ["scores", "labels"]
+    assert [o.name for o in model.graph.output] == ["scores", "labels", "knownness"]
     assert (
         main(["export", "--data-dir", str(data_dir), "--model", "nope", "--out", str(tmp_path / "x.onnx")])
         == 2
@@ -301,7 +321,7 @@ def test_an_extras_hook_adds_an_output_beside_the_scores_and_its_metadata():
     learner.learn({"x": hands[:20], "y": hands[20:] + 0.05})
 
     def max_logit(graph, learner):
-        return {"knownness": graph.op("ReduceMax", graph.logits(), axes=[1], keepdims=0)}, {
+        return {"max_logit": graph.op("ReduceMax", graph.logits(), axes=[1], keepdims=0)}, {
             "threshold": "1.5"
         }
 
@@ -310,7 +330,19 @@ def test_an_extras_hook_adds_an_output_beside_the_scores_and_its_metadata():
     out = OnnxScorer(blob).run(query)
     with torch.no_grad():
         expected = learner.net(torch.from_numpy(learner.extractor(query))).max(dim=1).values.numpy()
-    assert np.abs(out["knownness"] - expected).max() <= PARITY
+    assert np.abs(out["max_logit"] - expected).max() <= PARITY
     assert np.abs(out["scores"] - learner.scores(query)).max() <= PARITY
     meta = read_metadata(blob)
-    assert meta["threshold"] == "1.5" and meta["outputs"] == ["scores", "labels", "knownness"]
+    assert meta["threshold"] == "1.5" and meta["outputs"] == ["scores", "labels", "knownness", "max_logit"]
+
+
+def test_a_one_class_model_exports_as_a_detector():
+    learner = IncrementalLearner(strategy="icarl")
+    hands = synthetic(30)
+    learner.learn({"only": hands})
+    assert learner.is_one_class
+    query = np.concatenate([synthetic(20, seed=4), synthetic(20, seed=5) * 0.5])
+    out = OnnxScorer(export_learner(learner)).run(query)
+    assert out["scores"].shape == (40, 1) and np.all(out["scores"] == 1.0) and np.all(out["labels"] == 0)
+    assert np.abs(out["knownness"] - learner.knownness(query)).max() <= PARITY
+    assert read_metadata(export_learner(learner))["knownness_kind"] == "cosine-input"

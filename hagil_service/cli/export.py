@@ -57,4 +57,6 @@ def run(args: argparse.Namespace) -> int:
     print("  input  landmarks  N x 21 x 3 float32 (MediaPipe image-normalised x, y, z)")
     print(f"  output scores     N x {len(names)} float32 (rows sum to 1)")
     print("  output labels     N int64 (index into the metadata's hagil.class_names)")
+    threshold = meta.get("unknown_threshold", "none calibrated")
+    print(f"  output knownness  N float32 ({meta['knownness_kind']}; unknown below {threshold})")
     return 0

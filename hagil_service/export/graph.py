@@ -52,11 +52,21 @@ class ScoreGraph:
         return name
 
     def op(
-        self, op_type: str, *inputs: str, what: str | None = None, output: str | None = None, **attrs: Any
+        self,
+        op_type: str,
+        *inputs: str,
+        what: str | None = None,
+        output: str | None = None,
+        unused_outputs: int = 0,
+        **attrs: Any,
     ) -> str:
-        """Append one node with a single output (named ``output``, or numbered) and return its name."""
+        """Append one node and return the name of its first output (``output``, or numbered).
+
+        ``unused_outputs``: further outputs the op has but the graph ignores (TopK's indices).
+        """
         out = output or self._name(what or op_type.lower())
-        self.nodes.append(helper.make_node(op_type, list(inputs), [out], name=f"n_{out}", **attrs))
+        outs = [out, *(f"{out}_{i}" for i in range(1, 1 + unused_outputs))]
+        self.nodes.append(helper.make_node(op_type, list(inputs), outs, name=f"n_{out}", **attrs))
         return out
 
     def slice(self, x: str, axis: int, start: int, end: int) -> str:

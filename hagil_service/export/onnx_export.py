@@ -10,16 +10,19 @@ deterministically, so one version always gives the same bytes.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import onnx
-from onnx import TensorProto, helper
+from onnx import TensorProto, helper, numpy_helper
 
 from hagil_service import __version__
 from hagil_service.errors import FailedPreconditionError, InvalidInputError
 from hagil_service.export.graph import INPUT, ScoreGraph
+from hagil_service.export.openset import knownness_extras
 from hagil_service.export.targets import DEFAULT_TARGET, TARGETS, Target
 from hagil_service.features.spec import NUM_LANDMARKS
 from hagil_service.learner import IncrementalLearner
@@ -42,12 +45,15 @@ def export_learner(
     content_hash: str = "",
     target: str = DEFAULT_TARGET,
     extras: Sequence[ExtraOutputs] = (),
+    open_set: dict[str, Any] | None = None,
 ) -> bytes:
     """Serialised ONNX model of the learner's prediction path (deterministic bytes).
 
     ``extras`` add outputs beyond scores and labels: each hook gets the graph (whose
     ``penultimate()`` and ``logits()`` are shared with the scores) and returns N-long float outputs
-    by public name plus metadata entries (e.g. a known-ness score and its threshold).
+    by public name plus metadata entries. The open-set known-ness always comes first (output
+    ``knownness``; ``open_set``, the calibration stored with the version, sets its threshold; by
+    default the learner's own).
     """
     if learner.num_classes == 0:
         raise FailedPreconditionError("the model has not learned any class yet: nothing to export")
@@ -55,12 +61,16 @@ def export_learner(
     if tgt is None:
         raise InvalidInputError(f"unknown export target {target!r}; known: {', '.join(TARGETS)}")
     graph = ScoreGraph(learner.feature_spec, learner.net)
-    scores = learner.strategy.export_scores(graph)
+    if learner.is_one_class:  # a detector: its one class scores 1, the known-ness says how sure
+        shape = graph.op("Concat", graph.slice(graph.op("Shape", INPUT), 0, 0, 1), graph.const([1]), axis=0)
+        scores = graph.op("ConstantOfShape", shape, value=numpy_helper.from_array(np.ones(1, np.float32)))
+    else:
+        scores = learner.strategy.export_scores(graph)
     outputs = [(scores, SCORES, [None, learner.num_classes], TensorProto.FLOAT)]
     labels = graph.op("ArgMax", scores, axis=1, keepdims=0, what="argmax")
     outputs.append((labels, LABELS, [None], TensorProto.INT64))
     extra_meta: dict[str, str] = {}
-    for hook in extras:
+    for hook in [functools.partial(knownness_extras, calibration=open_set), *extras]:
         more, meta_more = hook(graph, learner)
         outputs.extend((tensor, name, [None], TensorProto.FLOAT) for name, tensor in more.items())
         extra_meta.update(meta_more)
@@ -124,6 +134,7 @@ def export_version(
         version=record.version,
         content_hash=record.content_hash,
         target=target,
+        open_set=record.extra.get("open_set") or None,
     )
     return data, record
 

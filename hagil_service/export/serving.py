@@ -64,6 +64,7 @@ def export_served_version(
         version=record.version,
         content_hash=record.content_hash,
         target=target,
+        open_set=record.extra.get("open_set") or None,  # as export_version: the same bytes
     )
     out = ExportedVersion(
         record.model_id,
