@@ -62,15 +62,16 @@ def export_learner(
         raise InvalidInputError(f"unknown export target {target!r}; known: {', '.join(TARGETS)}")
     graph = ScoreGraph(learner.feature_spec, learner.net)
     if learner.is_one_class:  # a detector: its one class scores 1, the known-ness says how sure
-        shape = graph.op("Concat", graph.slice(graph.op("Shape", INPUT), 0, 0, 1), graph.const([1]), axis=0)
-        scores = graph.op("ConstantOfShape", shape, value=numpy_helper.from_array(np.ones(1, np.float32)))
+        n_by_1 = graph.op("Concat", graph.slice(graph.op("Shape", INPUT), 0, 0, 1), graph.const([1]), axis=0)
+        scores = graph.op("ConstantOfShape", n_by_1, value=numpy_helper.from_array(np.ones(1, np.float32)))
     else:
         scores = learner.strategy.export_scores(graph)
     outputs = [(scores, SCORES, [None, learner.num_classes], TensorProto.FLOAT)]
     labels = graph.op("ArgMax", scores, axis=1, keepdims=0, what="argmax")
     outputs.append((labels, LABELS, [None], TensorProto.INT64))
     extra_meta: dict[str, str] = {}
-    for hook in [functools.partial(knownness_extras, calibration=open_set), *extras]:
+    hooks: list[ExtraOutputs] = [functools.partial(knownness_extras, calibration=open_set), *extras]
+    for hook in hooks:
         more, meta_more = hook(graph, learner)
         outputs.extend((tensor, name, [None], TensorProto.FLOAT) for name, tensor in more.items())
         extra_meta.update(meta_more)
