@@ -103,7 +103,7 @@ class TrainingSettings(_Section):
 class PredictionSettings(_Section):
     top_k: int = Field(3, ge=1, description="(class, score) pairs per hand when a request says 0")
     max_batch: int = Field(1024, ge=1, description="hands of concurrent calls scored in one forward pass")
-    torch_threads: int = Field(1, ge=1, description="torch intra-op threads of the serving process")
+    torch_threads: int = Field(1, ge=1, description="torch and BLAS threads of the serving process")
     version_cache: int = Field(4, ge=0, description="non-current versions kept loaded for pinned requests")
 
 

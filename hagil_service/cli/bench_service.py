@@ -5,10 +5,14 @@ Run from the repository root (the defaults point at ../shared/datasets):
     hagil bench service                   # starts its own server on a free port, temporary data dir
     hagil bench service --target H:P      # an already running server (teaches model "bench-*")
 
-Figures, all on this machine with the server and the clients sharing its cores:
-- Predict from landmarks, one hand per call, one client: p50 / p99 (target <= 1 ms / <= 5 ms);
+Figures, all on this machine with the server and the clients sharing its cores, each beside the
+same figure for a no-op server (``bench_noop``: the same proto, clients and run, answering every
+Predict with a fixed response; what Python gRPC itself costs), measured back to back, with the ratio:
+- Predict from landmarks, one hand per call, one client: p50 / p99 (target <= 1.3 x / <= 2 x the
+  no-op server: ``ratio_p50_vs_noop``, ``ratio_p99_vs_noop``), and the same for 8 hands per call;
 - throughput with 16 concurrent clients (in 4 processes), one hand per call and a batch of 8 hands
-  per call (target >= 2,000 predictions/s, batching allowed);
+  per call (target >= 0.8 x the no-op server's calls/s: ``ratio_throughput_vs_noop``,
+  ``ratio_throughput_batch8_vs_noop``; batched >= 10,000 predictions/s);
 - Predict from a 200 x 200 JPEG against the same backend in this process (decode + detect) on the
   same photos: ratio of the medians (target <= 1.2);
 - Predict p99 while an AddClass trains (landmarks, in the server's training worker) against its p99
@@ -102,6 +106,43 @@ class _Server:
         except subprocess.TimeoutExpired:
             self.proc.kill()
         self.log.close()
+        self.tmp.cleanup()
+
+
+class _NoopServer:
+    """The ceiling: ``bench_noop`` in its own process, answering with the real server's responses."""
+
+    def __init__(self, requests: list[Any], stub: Any) -> None:
+        self.tmp = tempfile.TemporaryDirectory(prefix="hagil-noop-")
+        root = Path(self.tmp.name)
+        responses = {
+            str(len(r.landmarks.values)): stub.Predict(r, timeout=10).SerializeToString().hex()
+            for r in requests
+        }
+        (root / "responses.json").write_text(json.dumps(responses))
+        port_file = root / "port.json"
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hagil_service.cli.bench_noop",
+                str(port_file),
+                str(root / "responses.json"),
+            ],
+        )
+        deadline = time.monotonic() + 60
+        while not port_file.exists():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("the no-op bench server did not start")
+            time.sleep(0.05)
+        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
+
+    def close(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
         self.tmp.cleanup()
 
 
@@ -221,20 +262,39 @@ def run(args: argparse.Namespace) -> int:
             stub = pb_grpc.GestureServiceStub(channel)
             probe = np.concatenate([rows(c, (3, 4, 5), 40) for c in CLASSES])
             single = _landmark_requests(pb, probe, model, 1)
+            batched = _landmark_requests(pb, probe, model, args.batch)
+            noop = _NoopServer([single[0], batched[0]], stub)  # answers with the real server's bytes
+            noop_channel = grpc.insecure_channel(noop.target)
+            noop_stub = pb_grpc.GestureServiceStub(noop_channel)
+            results["noop_target"] = noop.target
 
-            # 1. one client, one hand per call
-            _latencies(stub, single, 300)
-            lat = _percentiles(_latencies(stub, single, args.requests))
-            results.update({f"predict_landmarks_1client_{k}": v for k, v in lat.items()})
+            # 1. one client, one hand (and a batch) per call: hagil, then the no-op server, back to back
+            for batch, reqs, n in ((1, single, args.requests), (args.batch, batched, args.requests // 3)):
+                tag = "" if batch == 1 else f"_batch{batch}"
+                for prefix, s in (("", stub), ("noop_", noop_stub)):
+                    _latencies(s, reqs, 300)
+                    lat = _percentiles(_latencies(s, reqs, n))
+                    results.update({f"{prefix}predict_landmarks_1client{tag}_{k}": v for k, v in lat.items()})
+                for q in ("p50", "p99"):
+                    results[f"ratio_{q}{tag}_vs_noop"] = (
+                        results[f"predict_landmarks_1client{tag}_{q}_ms"]
+                        / results[f"noop_predict_landmarks_1client{tag}_{q}_ms"]
+                    )
 
-            # 2. many clients
+            # 2. many clients, against the no-op server in the same run
             for batch in (1, args.batch):
                 payloads = [r.SerializeToString() for r in _landmark_requests(pb, probe, model, batch)]
-                tp = _throughput(target, args.clients, args.processes, payloads, args.seconds)
-                results[f"throughput_{args.clients}clients_batch{batch}_predictions_per_s"] = tp[
-                    "predictions_per_s"
-                ]
-                results[f"throughput_{args.clients}clients_batch{batch}_calls_per_s"] = tp["calls_per_s"]
+                key = f"throughput_{args.clients}clients_batch{batch}"
+                for prefix, t in (("", target), ("noop_", noop.target)):
+                    tp = _throughput(t, args.clients, args.processes, payloads, args.seconds)
+                    results[f"{prefix}{key}_predictions_per_s"] = tp["predictions_per_s"]
+                    results[f"{prefix}{key}_calls_per_s"] = tp["calls_per_s"]
+                tag = "" if batch == 1 else f"_batch{batch}"
+                results[f"ratio_throughput{tag}_vs_noop"] = (
+                    results[f"{key}_calls_per_s"] / results[f"noop_{key}_calls_per_s"]
+                )
+            noop_channel.close()
+            noop.close()
 
             # 3. JPEG: the service against the same backend in this process, on the same photos
             if args.jpeg_images:

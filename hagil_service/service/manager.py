@@ -102,8 +102,13 @@ class ModelManager:
     def start(self) -> None:
         """Check the config, start training workers, load every model's current version."""
         import torch
+        from threadpoolctl import threadpool_limits
 
-        torch.set_num_threads(self.settings.prediction.torch_threads)
+        threads = self.settings.prediction.torch_threads
+        torch.set_num_threads(threads)
+        # NumPy's BLAS scores batches (models.LoadedVersion): left at one thread per core, its
+        # threads spin against the RPC threads, and a batch of 64 hands took 60 ms instead of 2.
+        self._blas_limit = threadpool_limits(limits=threads, user_api="blas")
         self.state.value = LOADING
         for model_id in {DEFAULT_MODEL, *self.settings.models}:
             learner_config(self.settings, model_id)  # a bad strategy fails here, not at the first AddClass
