@@ -10,12 +10,7 @@ from typing import Any
 
 import numpy as np
 
-
-def confusion_matrix(true: np.ndarray, pred: np.ndarray, num_classes: int) -> np.ndarray:
-    """C x C counts, rows = true class, columns = predicted class."""
-    cm = np.zeros((num_classes, num_classes), dtype=np.int64)
-    np.add.at(cm, (true, pred), 1)
-    return cm
+from hagil_service.confusion import confusion_matrix as confusion_matrix  # re-exported
 
 
 @dataclass

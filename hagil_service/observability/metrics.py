@@ -36,6 +36,7 @@ from prometheus_client.registry import Collector
 
 from hagil_service import __version__
 from hagil_service.observability.hooks import ServiceObserver
+from hagil_service.service.handlers import Behavior, WrappingInterceptor
 
 if TYPE_CHECKING:
     import numpy as np
@@ -226,60 +227,18 @@ class _RpcMetrics:
         pair[1].observe(seconds)
 
 
-class MetricsInterceptor(grpc.ServerInterceptor):
+class MetricsInterceptor(WrappingInterceptor):
     """Counts every RPC by final status code, times it, and tracks those in flight.
 
     Works for the four kinds of method: a streaming response is timed until its last message (or
     until the client goes away: CANCELLED), a streaming request counts the messages it reads.
     """
 
-    def __init__(self) -> None:
-        self._methods: dict[str, _RpcMetrics] = {}
-        self._wrapped: dict[str, tuple[grpc.RpcMethodHandler, grpc.RpcMethodHandler]] = {}
-        self._lock = threading.Lock()
-
-    def _metrics(self, method: str, handler: grpc.RpcMethodHandler) -> _RpcMetrics:
-        m = self._methods.get(method)
-        if m is None:
-            service, _, rpc = method.lstrip("/").rpartition("/")
-            new = _RpcMetrics(
-                service or "unknown", rpc or method, handler.request_streaming, handler.response_streaming
-            )
-            with self._lock:
-                m = self._methods.setdefault(method, new)
-        return m
-
-    def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler | None:
-        handler = continuation(handler_call_details)
-        if handler is None:  # unknown method: gRPC answers UNIMPLEMENTED itself
-            return None
-        method = handler_call_details.method
-        cached = self._wrapped.get(method)
-        if cached is not None and cached[0] is handler:  # the servicer's handlers do not change
-            return cached[1]
-        wrapped = self._wrap(handler, self._metrics(method, handler))
-        self._wrapped[method] = (handler, wrapped)
-        return wrapped
-
-    @staticmethod
-    def _wrap(handler: grpc.RpcMethodHandler, m: _RpcMetrics) -> grpc.RpcMethodHandler:
-        serde = {
-            "request_deserializer": handler.request_deserializer,
-            "response_serializer": handler.response_serializer,
-        }
-        if handler.unary_unary:
-            return grpc.unary_unary_rpc_method_handler(_unary(handler.unary_unary, m, False), **serde)
-        if handler.stream_unary:
-            return grpc.stream_unary_rpc_method_handler(_unary(handler.stream_unary, m, True), **serde)
-        if handler.unary_stream:
-            return grpc.unary_stream_rpc_method_handler(_streaming(handler.unary_stream, m, False), **serde)
-        if handler.stream_stream:
-            return grpc.stream_stream_rpc_method_handler(_streaming(handler.stream_stream, m, True), **serde)
-        return handler
+    def wrap(self, behavior: Behavior, kind: str, method: str) -> Behavior:
+        service, _, rpc = method.lstrip("/").rpartition("/")
+        stream_in, stream_out = kind.startswith("stream_"), kind.endswith("_stream")
+        m = _RpcMetrics(service or "unknown", rpc or method, stream_in, stream_out)
+        return _streaming(behavior, m, stream_in) if stream_out else _unary(behavior, m, stream_in)
 
 
 def _counted(requests: Iterator[Any], counter: Any) -> Iterator[Any]:

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from hagil_service.confusion import confusion_matrix
 from hagil_service.data import load_dataset
 from hagil_service.experiments import SplitConfig
 from hagil_service.experiments.protocol import make_split
@@ -59,8 +60,8 @@ def confusion_counts(
 ) -> tuple[np.ndarray, list[tuple[str, str, int]]]:
     """Confusion matrix (rows true) and the most frequent (true, predicted, count) errors."""
     index = {c: i for i, c in enumerate(classes)}
-    cm = np.zeros((len(classes), len(classes)), dtype=np.int64)
-    np.add.at(cm, ([index[c] for c in true], [index[c] for c in pred]), 1)
+    rows = np.array([index[c] for c in true], np.int64)
+    cm = confusion_matrix(rows, np.array([index[c] for c in pred], np.int64), len(classes))
     return cm, top_errors(cm, classes)
 
 

@@ -26,7 +26,7 @@ import grpc
 
 from hagil_service.errors import InvalidInputError
 from hagil_service.security.settings import Role, SecuritySettings, TokenSettings
-from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
+from hagil_service.service.handlers import Behavior, WrappingInterceptor, wrap_behavior
 from hagil_service.service.limits import clip_message
 
 if TYPE_CHECKING:
@@ -152,26 +152,21 @@ def _refusal(
     return wrap
 
 
-class AuthInterceptor(grpc.ServerInterceptor):
+class AuthInterceptor(WrappingInterceptor):
     """Authenticates every call but health checks, then applies ``RULES``."""
 
     def __init__(self, tokens: TokenTable, rules: dict[str, Rule] | None = None) -> None:
+        super().__init__()  # cache keys: methods, principals and fixed messages only
         self.tokens = tokens
         self.rules = RULES if rules is None else rules
-        self._cache = HandlerCache()  # keys: methods, principals and fixed messages only
 
-    def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler | None:
-        method = handler_call_details.method
+    def intercept(
+        self, handler: grpc.RpcMethodHandler, details: grpc.HandlerCallDetails
+    ) -> grpc.RpcMethodHandler:
+        method = details.method
         if method in OPEN_METHODS:
-            return continuation(handler_call_details)
-        handler = continuation(handler_call_details)
-        if handler is None:
-            return None  # gRPC answers UNIMPLEMENTED; nothing to protect
-        token, problem = bearer_token(handler_call_details.invocation_metadata)
+            return handler
+        token, problem = bearer_token(details.invocation_metadata)
         if token is None:
             return self._refuse(handler, method, grpc.StatusCode.UNAUTHENTICATED, problem, problem)
         principal = self.tokens.lookup(token)

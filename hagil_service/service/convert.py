@@ -45,7 +45,11 @@ def landmarks_from_proto(msg: pb.LandmarkArray, what: str = "landmarks") -> np.n
         raise InvalidInputError(
             f"{what}: {n_values} values is not a whole number of hands of 21 x {dims} = {per_hand} values"
         )
-    arr = np.fromiter(msg.values, dtype=np.float32, count=n_values)
+    # fromiter is quicker for one hand, np.array for more (504 values: 7 us against 35 us)
+    if n_values <= 2 * per_hand:
+        arr = np.fromiter(msg.values, dtype=np.float32, count=n_values)
+    else:
+        arr = np.array(msg.values, dtype=np.float32)
     return arr.reshape(-1, NUM_LANDMARKS, dims)
 
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hagil_service.confusion import confusion_matrix
 from hagil_service.registry.types import AccuracyFigures
 
 
@@ -57,9 +58,7 @@ def score_predictions(
 ) -> tuple[int, list[ClassMetrics], np.ndarray, list[TaskAccuracy]]:
     """Correct count, per-class metrics (for ``order`` or every class present), the confusion matrix
     over ``class_names``, and per-task accuracy when the true labels span two or more tasks."""
-    n = len(class_names)
-    cm = np.zeros((n, n), dtype=np.int64)
-    np.add.at(cm, (true, pred), 1)
+    cm = confusion_matrix(true, pred, len(class_names))
     index = {c: i for i, c in enumerate(class_names)}
     present = order if order is not None else [class_names[i] for i in sorted(set(true.tolist()))]
     per_class = []

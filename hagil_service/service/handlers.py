@@ -1,4 +1,11 @@
-"""Wrapping the behaviour of a grpc.RpcMethodHandler, whatever its kind (for interceptors)."""
+"""Wrapping the behaviour of a grpc.RpcMethodHandler, whatever its kind, and the interceptor base.
+
+``WrappingInterceptor`` is the one ``intercept_service`` skeleton of the project's interceptors
+(malformed requests, auth, deadlines, metrics): resolve the handler, pass unknown methods through,
+and reuse the wrapped handler of a method (built once, a dict look-up per call after that).
+Subclasses say how a behaviour is wrapped (``wrap``), or, when it depends on the call (auth: the
+caller's token), override ``intercept``.
+"""
 
 from __future__ import annotations
 
@@ -61,6 +68,36 @@ class HandlerCache:
         return wrapped
 
 
+Continuation = Callable[[grpc.HandlerCallDetails], "grpc.RpcMethodHandler | None"]
+
+
+class WrappingInterceptor(grpc.ServerInterceptor):
+    def __init__(self) -> None:
+        self._cache = HandlerCache()
+
+    def intercept_service(
+        self, continuation: Continuation, handler_call_details: grpc.HandlerCallDetails
+    ) -> grpc.RpcMethodHandler | None:
+        handler = continuation(handler_call_details)
+        if handler is None:  # unknown method: gRPC answers UNIMPLEMENTED itself
+            return None
+        return self.intercept(handler, handler_call_details)
+
+    def intercept(
+        self, handler: grpc.RpcMethodHandler, details: grpc.HandlerCallDetails
+    ) -> grpc.RpcMethodHandler:
+        """The handler this call runs; by default the method's wrapped handler, built once."""
+        method = details.method
+        return self._cache.get(method, handler, lambda: self.build(handler, method))
+
+    def build(self, handler: grpc.RpcMethodHandler, method: str) -> grpc.RpcMethodHandler:
+        return wrap_behavior(handler, lambda behavior, kind: self.wrap(behavior, kind, method))
+
+    def wrap(self, behavior: Behavior, kind: str, method: str) -> Behavior:
+        """``behavior`` of ``method`` (of ``kind``, see ``wrap_behavior``) with this interceptor's work."""
+        raise NotImplementedError
+
+
 class _Malformed:
     """What a request that failed to parse becomes, so the call can end INVALID_ARGUMENT."""
 
@@ -87,33 +124,26 @@ def _invalid(method: str, problem: str) -> str:
     return f"the request is not a valid {method.rpartition('/')[2]} request message ({problem})"
 
 
-class MalformedRequestInterceptor(grpc.ServerInterceptor):
+class MalformedRequestInterceptor(WrappingInterceptor):
     """Bytes that do not parse as the request message end INVALID_ARGUMENT, not INTERNAL.
 
     gRPC itself answers INTERNAL ("Exception deserializing request!") and logs a traceback; a
     malformed request is the caller's mistake, and fuzzed or hostile input must not fill the log.
     """
 
-    def __init__(self) -> None:
-        self._cache = HandlerCache()
-
-    def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler | None:
-        handler = continuation(handler_call_details)
-        if handler is None:
-            return None
-        method = handler_call_details.method
-        if handler.request_streaming and not method.startswith(HAGIL_SERVICES):
+    def intercept(
+        self, handler: grpc.RpcMethodHandler, details: grpc.HandlerCallDetails
+    ) -> grpc.RpcMethodHandler:
+        if handler.request_streaming and not details.method.startswith(HAGIL_SERVICES):
             return handler  # only our servicers turn the error raised mid-stream into a status
+        return super().intercept(handler, details)
 
-        def build() -> grpc.RpcMethodHandler:
-            wrapped = wrap_behavior(handler, lambda behavior, kind: _rejecting(behavior, kind, method))
-            return wrapped._replace(request_deserializer=_tolerant(handler.request_deserializer))
+    def build(self, handler: grpc.RpcMethodHandler, method: str) -> grpc.RpcMethodHandler:
+        wrapped = super().build(handler, method)
+        return wrapped._replace(request_deserializer=_tolerant(handler.request_deserializer))
 
-        return self._cache.get(method, handler, build)
+    def wrap(self, behavior: Behavior, kind: str, method: str) -> Behavior:
+        return _rejecting(behavior, kind, method)
 
 
 def _rejecting(behavior: Behavior, kind: str, method: str) -> Behavior:

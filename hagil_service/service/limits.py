@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import logging
 import unicodedata
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import grpc
 
 from hagil_service.errors import InvalidInputError, ResourceExhaustedError
-from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
+from hagil_service.service.handlers import Behavior, WrappingInterceptor
 
 if TYPE_CHECKING:
     from hagil_service.config import HagilSettings, LimitsSettings
@@ -62,28 +61,15 @@ def check_images(limits: LimitsSettings, count: int) -> None:
         )
 
 
-class DeadlineInterceptor(grpc.ServerInterceptor):
+class DeadlineInterceptor(WrappingInterceptor):
     """Ends a call DEADLINE_EXCEEDED, unworked, when its deadline passed before a thread took it.
 
     Under load, calls wait in gRPC's queue for a handler thread; answering those whose caller has
     already given up would only delay the ones still waiting.
     """
 
-    def __init__(self) -> None:
-        self._cache = HandlerCache()
-
-    def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler | None:
-        handler = continuation(handler_call_details)
-        if handler is None:
-            return None
-        method = handler_call_details.method
-        return self._cache.get(
-            method, handler, lambda: wrap_behavior(handler, lambda behavior, kind: _checked(behavior, method))
-        )
+    def wrap(self, behavior: Behavior, kind: str, method: str) -> Behavior:
+        return _checked(behavior, method)
 
 
 def _checked(behavior: Behavior, method: str) -> Behavior:
