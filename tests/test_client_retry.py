@@ -1,16 +1,24 @@
-"""HagilClient's retries: UNAVAILABLE is retried (within the deadline), other codes are not, and
-AddClass is never resent once the server has accepted the job."""
+"""HagilClient's retries (gRPC's retryPolicy): UNAVAILABLE is retried (within the deadline), other
+codes are not, and AddClass is never resent once the server has accepted the job."""
 
 from __future__ import annotations
 
-import time
+import json
 from concurrent import futures
 
 import grpc
 import numpy as np
 import pytest
 
-from hagil_client import HagilClient, InvalidArgumentError, RetryPolicy, UnavailableError
+from hagil_client import (
+    NO_RETRY,
+    DeadlineExceededError,
+    HagilClient,
+    HagilRpcError,
+    InvalidArgumentError,
+    RetryPolicy,
+    UnavailableError,
+)
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 
@@ -89,10 +97,29 @@ def test_add_class_is_not_resent_after_the_job_was_accepted(fake):
     assert servicer.calls["AddClass"] == 3
 
 
-def test_no_server_fails_within_the_deadline():
-    slow = RetryPolicy(max_attempts=50, initial_backoff=0.2, max_backoff=0.5)
-    with HagilClient("127.0.0.1:1", retry=slow, timeout=1.0) as client:
-        t0 = time.monotonic()
-        with pytest.raises(UnavailableError):
-            client.list_models()
-        assert time.monotonic() - t0 < 3.0
+def test_the_deadline_stops_retries_before_the_attempts_run_out(fake):
+    servicer, target = fake
+    servicer.fail = 100
+    slow = RetryPolicy(max_attempts=5, initial_backoff=1.0, max_backoff=3.0)
+    with HagilClient(target, retry=slow, timeout=0.5) as client, pytest.raises(HagilRpcError) as err:
+        client.predict(landmarks=np.zeros((21, 2)))
+    assert isinstance(err.value, UnavailableError | DeadlineExceededError)
+    assert 1 <= servicer.calls["Predict"] < slow.max_attempts
+
+
+def test_no_server_is_unavailable():
+    with HagilClient("127.0.0.1:1", retry=FAST, timeout=5.0) as client, pytest.raises(UnavailableError):
+        client.list_models()
+
+
+def test_the_policy_is_grpcs_service_config():
+    config = json.loads(FAST.service_config())["methodConfig"][0]
+    assert {"service": "hagil.v1.GestureService"} in config["name"]
+    assert config["retryPolicy"] == {
+        "maxAttempts": 4,
+        "initialBackoff": "0.010000s",
+        "maxBackoff": "0.020000s",
+        "backoffMultiplier": 2.0,
+        "retryableStatusCodes": ["UNAVAILABLE"],
+    }
+    assert "retryPolicy" not in json.loads(NO_RETRY.service_config())["methodConfig"][0]

@@ -1,15 +1,17 @@
 """HagilClient: a typed, synchronous client for GestureService, with retries on UNAVAILABLE.
 
-Unary calls are retried with exponential backoff and jitter while the server is UNAVAILABLE (not
-up yet, restarting, draining), within the call's deadline. AddClass is retried only until the
-server has accepted the job (its first progress message), so a job is never submitted twice.
-StreamPredict is not retried: the frames already sent cannot be replayed.
+Retries are gRPC's own (the channel's ``retryPolicy`` service config, from ``RetryPolicy``):
+calls are retried with exponential backoff and jitter while the server is UNAVAILABLE (not up
+yet, restarting, draining), within the call's deadline. gRPC commits a call once the server has
+sent anything back, so AddClass is retried only until the server has accepted the job (its first
+progress message) and a job is never submitted twice; StreamPredict's frames are not replayed
+once the server has answered one.
 """
 
 from __future__ import annotations
 
+import json
 import os
-import random
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -40,15 +42,32 @@ ImageLike = bytes | str | os.PathLike[str]
 T = TypeVar("T")
 
 
+RETRIED_SERVICES = (SERVICE_NAME, "grpc.health.v1.Health")
+
+
 @dataclass(frozen=True)
 class RetryPolicy:
-    """Retry while the server says UNAVAILABLE: up to ``max_attempts`` tries in all."""
+    """Retry while the server says UNAVAILABLE: up to ``max_attempts`` tries in all (gRPC caps
+    it at 5)."""
 
-    max_attempts: int = 6
+    max_attempts: int = 5
     initial_backoff: float = 0.2
     max_backoff: float = 3.0
     multiplier: float = 2.0
     retry_on: frozenset[grpc.StatusCode] = frozenset({grpc.StatusCode.UNAVAILABLE})
+
+    def service_config(self) -> str:
+        """The channel's ``grpc.service_config``: this policy for every method of the services."""
+        method: dict[str, Any] = {"name": [{"service": s} for s in RETRIED_SERVICES]}
+        if self.max_attempts > 1:
+            method["retryPolicy"] = {
+                "maxAttempts": self.max_attempts,
+                "initialBackoff": f"{self.initial_backoff:.6f}s",
+                "maxBackoff": f"{self.max_backoff:.6f}s",
+                "backoffMultiplier": self.multiplier,
+                "retryableStatusCodes": sorted(c.name for c in self.retry_on),
+            }
+        return json.dumps({"methodConfig": [method]})
 
 
 NO_RETRY = RetryPolicy(max_attempts=1)
@@ -115,7 +134,11 @@ class HagilClient:
         options = [
             ("grpc.max_receive_message_length", max_message_bytes),
             ("grpc.max_send_message_length", max_message_bytes),
-            ("grpc.enable_retries", 0),  # retries are ours, with the rules above
+            ("grpc.enable_retries", 1),
+            ("grpc.service_config", retry.service_config()),
+            # gRPC retries only what it has buffered: room for a whole request (AddClass with images)
+            ("grpc.per_rpc_retry_buffer_size", max_message_bytes),
+            ("grpc.retry_buffer_size", max(max_message_bytes, 256 * 1024 * 1024)),
         ]
         if credentials is not None:
             self.channel = grpc.secure_channel(self.target, credentials, options=options)
@@ -138,55 +161,21 @@ class HagilClient:
         t = self.timeout if timeout is None else timeout
         return None if t is None or t <= 0 else time.monotonic() + t
 
-    def _backoffs(self, deadline: float | None) -> Iterator[float]:
-        """Sleep before each retry, full jitter; stops when attempts or time run out."""
-        p, backoff = self.retry, self.retry.initial_backoff
-        for _ in range(p.max_attempts - 1):
-            sleep = random.uniform(0.5, 1.0) * backoff
-            if deadline is not None and time.monotonic() + sleep >= deadline:
-                return
-            yield sleep
-            backoff = min(backoff * p.multiplier, p.max_backoff)
-
     @staticmethod
     def _remaining(deadline: float | None) -> float | None:
         return None if deadline is None else max(0.001, deadline - time.monotonic())
 
     def _unary(self, method: Callable[..., T], request: Any, timeout: float | None) -> T:
-        deadline = self._deadline(timeout)
-        backoffs = self._backoffs(deadline)
-        while True:
-            try:
-                return method(request, timeout=self._remaining(deadline), metadata=self.metadata)
-            except grpc.RpcError as exc:
-                if exc.code() not in self.retry.retry_on:
-                    raise from_grpc(exc) from None
-                sleep = next(backoffs, None)
-                if sleep is None:
-                    raise from_grpc(exc) from None
-                time.sleep(sleep)
+        try:
+            return method(request, timeout=self._remaining(self._deadline(timeout)), metadata=self.metadata)
+        except grpc.RpcError as exc:
+            raise from_grpc(exc) from None
 
     def _server_stream(
         self, method: Callable[..., Any], request: Any, timeout: float | None
     ) -> Iterator[Any]:
-        deadline = self._deadline(timeout)
-        backoffs = self._backoffs(deadline)
-        while True:
-            call = method(request, timeout=self._remaining(deadline), metadata=self.metadata)
-            try:
-                first = next(call)
-                break
-            except StopIteration:
-                return
-            except grpc.RpcError as exc:
-                if exc.code() not in self.retry.retry_on:
-                    raise from_grpc(exc) from None
-                sleep = next(backoffs, None)
-                if sleep is None:
-                    raise from_grpc(exc) from None
-                time.sleep(sleep)
+        call = method(request, timeout=self._remaining(self._deadline(timeout)), metadata=self.metadata)
         try:
-            yield first
             yield from call
         except grpc.RpcError as exc:
             raise from_grpc(exc) from None

@@ -15,6 +15,8 @@ Predict with a fixed response; what Python gRPC itself costs), measured back to 
   ``ratio_throughput_batch8_vs_noop``; batched >= 10,000 predictions/s);
 - Predict from a 200 x 200 JPEG against the same backend in this process (decode + detect) on the
   same photos: ratio of the medians (target <= 1.2);
+- scoring alone (``LoadedVersion.scores``, in this process) at batch 1, 8, 64 and 1024 hands:
+  µs per call and per hand (concurrent calls are combined into such batches);
 - Predict p99 while an AddClass trains (landmarks, in the server's training worker) against its p99
   when idle, measured back to back (target <= 3x).
 """
@@ -296,11 +298,14 @@ def run(args: argparse.Namespace) -> int:
             noop_channel.close()
             noop.close()
 
-            # 3. JPEG: the service against the same backend in this process, on the same photos
+            # 3. batched scoring in this process: one matrix product per batch of hands
+            results.update(_batch_scoring(probe))
+
+            # 4. JPEG: the service against the same backend in this process, on the same photos
             if args.jpeg_images:
                 results.update(_jpeg(stub, pb, model, args.images, args.jpeg_images))
 
-            # 4. p99 while AddClass trains, against idle p99 measured right before
+            # 5. p99 while AddClass trains, against idle p99 measured right before
             if not args.skip_training:
                 idle = _percentiles(_latencies(stub, single, args.requests))
                 stop = threading.Event()
@@ -341,6 +346,43 @@ def run(args: argparse.Namespace) -> int:
             server.close()
     emit(results, args.json)
     return 0
+
+
+def _batch_scoring(probe: np.ndarray) -> dict[str, float]:
+    """µs per call and per hand of ``LoadedVersion.scores`` at batch 1, 8, 64 and 1024, for a
+    learner like the served one (same network, 10 classes; BLAS at one thread, as served)."""
+    from threadpoolctl import threadpool_limits
+
+    from hagil_service.learner import IncrementalLearner
+    from hagil_service.registry.types import VersionRecord
+    from hagil_service.service.models import LoadedVersion
+
+    learner = IncrementalLearner.from_bytes(_bench_learner_bytes(probe))
+    record = VersionRecord(model_id="bench", version=1, created_at=0.0, content_hash="", size_bytes=0)
+    loaded = LoadedVersion(record, learner)
+    out: dict[str, float] = {}
+    with threadpool_limits(limits=1, user_api="blas"):
+        for batch in (1, 8, 64, 1024):
+            x = np.ascontiguousarray(np.resize(probe, (batch, 21, 3)).astype(np.float32))
+            for _ in range(10):
+                loaded.scores(x)
+            n = max(20, 4000 // batch)
+            t0 = time.perf_counter()
+            for _ in range(n):
+                loaded.scores(x)
+            per_call = (time.perf_counter() - t0) / n
+            out[f"scoring_batch{batch}_us_per_call"] = per_call * 1e6
+            out[f"scoring_batch{batch}_us_per_hand"] = per_call * 1e6 / batch
+    return out
+
+
+def _bench_learner_bytes(probe: np.ndarray) -> bytes:
+    from hagil_service.learner import IncrementalLearner, LearnerConfig
+
+    learner = IncrementalLearner(LearnerConfig(strategy_params={"epochs_first": 3}))
+    per = len(probe) // len(CLASSES)
+    learner.learn({c: probe[i * per : (i + 1) * per].astype(np.float32) for i, c in enumerate(CLASSES)})
+    return learner.to_bytes()
 
 
 def _jpeg(stub: Any, pb: Any, model: str, images: Path, count: int) -> dict[str, float]:

@@ -183,15 +183,26 @@ class IncrementalLearner:
         return report
 
     # ----- prediction ----------------------------------------------------------------------------
-    def scores(self, landmarks: np.ndarray) -> np.ndarray:
-        """N x C class scores for a batch of hands (or one hand, 21 x D)."""
+    def scores(
+        self, landmarks: np.ndarray, on_stages: Callable[[float, float], None] | None = None
+    ) -> np.ndarray:
+        """N x C class scores for a batch of hands (or one hand, 21 x D).
+
+        ``on_stages(feature_seconds, inference_seconds)`` is told how long each stage took (the
+        serving metrics' hook); without it nothing is timed."""
         if self.num_classes == 0:
             raise FailedPreconditionError("the model has not learned any class yet")
-        x = self.extractor(landmarks)
         scorer = self._scorer
         if scorer is None:
             scorer = self._scorer = self.strategy.numpy_scorer(self.net) or self._torch_scorer
-        return scorer(x)
+        if on_stages is None:
+            return scorer(self.extractor(landmarks))
+        t0 = time.perf_counter()
+        x = self.extractor(landmarks)
+        t1 = time.perf_counter()
+        out = scorer(x)
+        on_stages(t1 - t0, time.perf_counter() - t1)
+        return out
 
     def _torch_scorer(self, x: np.ndarray) -> np.ndarray:
         with torch.inference_mode():

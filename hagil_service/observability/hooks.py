@@ -32,6 +32,10 @@ class ServiceObserver:
     ) -> None:
         """A Predict (or one StreamPredict frame) was answered; ``images`` or ``landmarks`` were its input."""
 
+    def scored(self, feature_seconds: float, inference_seconds: float) -> None:
+        """One batch of hands went through the learner (rows of concurrent calls together):
+        how long its feature computation and its inference took."""
+
     def evaluated(self, result: EvaluationResult, tasks: Sequence[Sequence[str]]) -> None:
         """An Evaluate finished; ``tasks`` are the class names of each task of the evaluated version."""
 
@@ -62,6 +66,13 @@ class ObserverGroup(ServiceObserver):
                 o.predicted(result, images, landmarks)
             except Exception:
                 log.exception("observer %s failed in predicted()", type(o).__name__)
+
+    def scored(self, feature_seconds: float, inference_seconds: float) -> None:
+        for o in self.observers:
+            try:
+                o.scored(feature_seconds, inference_seconds)
+            except Exception:
+                log.exception("observer %s failed in scored()", type(o).__name__)
 
     def evaluated(self, result: EvaluationResult, tasks: Sequence[Sequence[str]]) -> None:
         for o in self.observers:

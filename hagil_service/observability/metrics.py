@@ -19,7 +19,7 @@ import platform
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import grpc
 from prometheus_client import (
@@ -41,9 +41,10 @@ from hagil_service.service.handlers import Behavior, WrappingInterceptor
 if TYPE_CHECKING:
     import numpy as np
 
+    from hagil_service.config import HagilSettings
     from hagil_service.service.evaluation import EvaluationResult
-    from hagil_service.service.manager import ModelManager
-    from hagil_service.service.types import ImageData, PredictResult
+    from hagil_service.service.models import LoadedVersion
+    from hagil_service.service.types import ImageData, ModelSummary, PredictResult
 
 log = logging.getLogger("hagil.metrics")
 disable_created_metrics()  # no *_created series: half the output, and Prometheus does not need them
@@ -340,60 +341,41 @@ def instrument_backend(backend: Any) -> Any:
     return backend if isinstance(backend, InstrumentedBackend) else InstrumentedBackend(backend)
 
 
-class _TimedExtractor:
-    """A learner's feature extractor that, inside ``timed_scorer``'s calls, adds its time to a
-    thread-local total; elsewhere (training, warm-up) it is the plain extractor."""
-
-    def __init__(self, fn: Callable[[np.ndarray], np.ndarray]) -> None:
-        self.fn = fn
-
-    def __call__(self, landmarks: np.ndarray) -> np.ndarray:
-        if not getattr(_timing, "on", False):
-            return self.fn(landmarks)
-        t0 = time.perf_counter()
-        try:
-            return self.fn(landmarks)
-        finally:
-            _timing.features += time.perf_counter() - t0
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "fn":  # not set yet (copy / unpickle): no delegation loop
-            raise AttributeError(name)
-        return getattr(self.fn, name)
-
-
-_timing = threading.local()
+def observe_stages(feature_seconds: float, inference_seconds: float) -> None:
+    FEATURE_SECONDS.observe(feature_seconds)
+    INFERENCE_SECONDS.observe(inference_seconds)
 
 
 def timed_scorer(learner: Any) -> Callable[[np.ndarray], np.ndarray]:
-    """``learner.scores``, with each batch's feature computation and inference timed apart.
-
-    The learner still does all the work (whatever its scoring path is); only its extractor is
-    wrapped, so inference = the whole call minus the time spent in the extractor.
-    """
-    if not isinstance(learner.extractor, _TimedExtractor):
-        learner.extractor = _TimedExtractor(learner.extractor)
+    """``learner.scores``, with each batch's feature computation and inference timed apart
+    (through the learner's ``on_stages`` hook)."""
 
     def scores(landmarks: np.ndarray) -> np.ndarray:
-        _timing.on, _timing.features = True, 0.0
-        t0 = time.perf_counter()
-        try:
-            out: np.ndarray = learner.scores(landmarks)
-        finally:
-            _timing.on = False
-        total = time.perf_counter() - t0
-        FEATURE_SECONDS.observe(_timing.features)
-        INFERENCE_SECONDS.observe(max(0.0, total - _timing.features))
+        out: np.ndarray = learner.scores(landmarks, on_stages=observe_stages)
         return out
 
     return scores
+
+
+class ModelSource(Protocol):
+    """What the metrics read from the service (``ModelManager`` is one): not the manager itself,
+    so this module does not import it."""
+
+    settings: HagilSettings
+
+    @property
+    def ready(self) -> bool: ...
+
+    def list_models(self) -> list[ModelSummary]: ...
+
+    def serving(self, model_id: str, version: int = 0) -> LoadedVersion: ...
 
 
 # ----- the manager's side ------------------------------------------------------------------------------
 class MetricsObserver(ServiceObserver):
     """Counts predictions, evaluations and training jobs; remembers the last evaluated accuracy."""
 
-    def __init__(self, manager: ModelManager) -> None:
+    def __init__(self, manager: ModelSource) -> None:
         self.manager = manager
         self._evaluated: dict[str, tuple[int, float]] = {}  # model_id -> (version, accuracy)
         self._lock = threading.Lock()
@@ -412,6 +394,9 @@ class MetricsObserver(ServiceObserver):
     ) -> None:
         if result.hands:
             PREDICTED_HANDS.labels(result.model_id).inc(len(result.hands))
+
+    def scored(self, feature_seconds: float, inference_seconds: float) -> None:
+        observe_stages(feature_seconds, inference_seconds)
 
     def evaluated(self, result: EvaluationResult, tasks: Sequence[Sequence[str]]) -> None:
         EVALUATIONS.labels(result.model_id).inc()
@@ -436,7 +421,7 @@ class MetricsObserver(ServiceObserver):
 class ManagerCollector(Collector):
     """Per-model gauges read from the manager at scrape time."""
 
-    def __init__(self, manager: ModelManager, observer: MetricsObserver | None = None) -> None:
+    def __init__(self, manager: ModelSource, observer: MetricsObserver | None = None) -> None:
         self.manager = manager
         self.observer = observer
 

@@ -20,6 +20,7 @@ from collections.abc import Callable
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError, HagilError, NotFoundError
 from hagil_service.learner import IncrementalLearner
+from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
 from hagil_service.service.models import LoadedVersion
@@ -48,6 +49,7 @@ class VersionCache:
         self._slots: dict[str, ModelSlot] = {}
         self._lock = threading.Lock()
         self._listeners: list[VersionListener] = []
+        self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
 
     # ----- slots -----------------------------------------------------------------------------------
     def declared(self, model_id: str) -> bool:
@@ -80,7 +82,10 @@ class VersionCache:
         return self.wrap(record, learner)
 
     def wrap(self, record: VersionRecord, learner: IncrementalLearner) -> LoadedVersion:
-        return LoadedVersion(record, learner, self.settings.prediction.max_batch)
+        return LoadedVersion(record, learner, self.settings.prediction.max_batch, self._scored)
+
+    def _scored(self, feature_seconds: float, inference_seconds: float) -> None:
+        self.observer.scored(feature_seconds, inference_seconds)  # the observer of now, not of load
 
     def load_all(self) -> None:
         """Start-up: every model in the registry, its current version loaded (or marked broken)."""

@@ -88,7 +88,7 @@ class ModelManager:
 
     @observer.setter
     def observer(self, observer: ServiceObserver) -> None:
-        self._observer = self.predictor.observer = self.runner.observer = observer
+        self._observer = self.predictor.observer = self.runner.observer = self.cache.observer = observer
 
     def add_listener(self, fn: Callable[[str, VersionRecord], None]) -> None:
         """Call ``fn(model_id, record)`` whenever a model's current version changes (metrics, logs)."""

@@ -6,6 +6,7 @@ one up keeps using it to the end even if a newer version becomes current meanwhi
 
 from __future__ import annotations
 
+import functools
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -14,7 +15,6 @@ import numpy as np
 
 from hagil_service.features import validate_landmarks
 from hagil_service.learner import IncrementalLearner
-from hagil_service.observability.metrics import timed_scorer
 from hagil_service.registry.types import VersionRecord
 
 
@@ -123,12 +123,20 @@ class TopK:
 class LoadedVersion:
     """One version in memory: its record, its learner, and a combining predictor over the learner."""
 
-    def __init__(self, record: VersionRecord, learner: IncrementalLearner, max_batch: int = 1024) -> None:
+    def __init__(
+        self,
+        record: VersionRecord,
+        learner: IncrementalLearner,
+        max_batch: int = 1024,
+        on_stages: Callable[[float, float], None] | None = None,
+    ) -> None:
+        """``on_stages(feature_seconds, inference_seconds)`` hears how long each scored batch took."""
         self.record = record
         self.learner = learner
         self.class_names = list(learner.class_names)
         self.dims = learner.feature_spec.dims
-        self._predict = CombiningPredictor(timed_scorer(learner), max_batch)  # learner.scores, timed
+        fn = learner.scores if on_stages is None else functools.partial(learner.scores, on_stages=on_stages)
+        self._predict = CombiningPredictor(fn, max_batch)
         if self.class_names:  # warm caches (folded weights) before the first request
             learner.scores(np.zeros((1, 21, self.dims), np.float32))
 
