@@ -1,4 +1,6 @@
-"""Prometheus metrics of the service, the gRPC interceptor that feeds the RPC ones, and ``/metrics``.
+"""Prometheus metrics of the service: the stage, prediction and training metrics, their observer,
+and the per-model collector. The RPC metrics and their interceptor are in ``rpc_metrics``, the
+``/metrics`` HTTP endpoint in ``exposition`` (both re-exported here).
 
 Names follow the Prometheus conventions: ``hagil_`` prefix, base units (seconds, ratios in [0, 1]),
 ``_total`` on counters. Labels stay low-cardinality: ``service``/``rpc``/``code`` (fixed by the
@@ -12,19 +14,15 @@ scrape time by ``ManagerCollector``, so they can never drift from what is actual
 
 from __future__ import annotations
 
-import hashlib
 import importlib.metadata
 import logging
 import platform
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
-import grpc
 from prometheus_client import (
-    REGISTRY,
-    CollectorRegistry,
     Counter,
     Gauge,
     Histogram,
@@ -35,8 +33,12 @@ from prometheus_client.core import GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
 from hagil_service import __version__
+from hagil_service.observability.exposition import MetricsServer as MetricsServer
+from hagil_service.observability.exposition import bearer_guard as bearer_guard
 from hagil_service.observability.hooks import ServiceObserver
-from hagil_service.service.handlers import Behavior, WrappingInterceptor
+from hagil_service.observability.rpc_metrics import RPC_DURATION as RPC_DURATION
+from hagil_service.observability.rpc_metrics import RPC_REQUESTS as RPC_REQUESTS
+from hagil_service.observability.rpc_metrics import MetricsInterceptor as MetricsInterceptor
 
 if TYPE_CHECKING:
     import numpy as np
@@ -49,26 +51,9 @@ if TYPE_CHECKING:
 log = logging.getLogger("hagil.metrics")
 disable_created_metrics()  # no *_created series: half the output, and Prometheus does not need them
 
-RPC_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 300)
 STAGE_BUCKETS = (1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25)
 EXTRACTION_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5)
 JOB_BUCKETS = (0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600, 1800)
-
-# ----- RPCs (fed by MetricsInterceptor) ----------------------------------------------------------------
-RPC_REQUESTS = Counter("hagil_rpc_requests", "RPCs handled, by final status code", ["service", "rpc", "code"])
-RPC_DURATION = Histogram(
-    "hagil_rpc_duration_seconds",
-    "Time from the call reaching the handler to its last response (whole stream for streaming RPCs)",
-    ["service", "rpc", "code"],
-    buckets=RPC_BUCKETS,
-)
-RPC_IN_FLIGHT = Gauge("hagil_rpc_in_flight_requests", "RPCs being handled now", ["service", "rpc"])
-RPC_RECEIVED = Counter(
-    "hagil_rpc_stream_messages_received", "Messages received on client-streaming RPCs", ["service", "rpc"]
-)
-RPC_SENT = Counter(
-    "hagil_rpc_stream_messages_sent", "Messages sent on server-streaming RPCs", ["service", "rpc"]
-)
 
 # ----- stages of a prediction --------------------------------------------------------------------------
 EXTRACTION_SECONDS = Histogram(
@@ -125,176 +110,6 @@ BUILD_INFO.info(
         "torch": _dist_version("torch"),
     }
 )
-
-
-# ----- /metrics ----------------------------------------------------------------------------------------
-def bearer_guard(app: Any, token: str) -> Any:
-    """WSGI middleware: 401 unless the request carries ``Authorization: Bearer <token>``."""
-    import hmac
-
-    expected = hashlib.sha256(f"Bearer {token}".encode()).digest()
-
-    def guarded(environ: dict[str, Any], start_response: Any) -> Any:
-        got = hashlib.sha256(environ.get("HTTP_AUTHORIZATION", "").encode()).digest()
-        if not hmac.compare_digest(got, expected):
-            start_response(
-                "401 Unauthorized",
-                [("WWW-Authenticate", 'Bearer realm="hagil metrics"'), ("Content-Type", "text/plain")],
-            )
-            return [b"/metrics needs 'Authorization: Bearer <token>' (observability.metrics_token_*)\n"]
-        return app(environ, start_response)
-
-    return guarded
-
-
-def _serve_wsgi(host: str, port: int, app: Any) -> tuple[Any, threading.Thread]:
-    """prometheus_client's start_wsgi_server, but serving ``app`` (so it can be wrapped)."""
-    import socket
-    from wsgiref.simple_server import WSGIRequestHandler, make_server
-
-    from prometheus_client.exposition import ThreadingWSGIServer
-
-    class Server(ThreadingWSGIServer):
-        address_family = socket.AF_INET6 if ":" in host else socket.AF_INET
-
-    class QuietHandler(WSGIRequestHandler):
-        def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the stdlib's name
-            pass
-
-    httpd = make_server(host, port, app, Server, handler_class=QuietHandler)
-    thread = threading.Thread(target=httpd.serve_forever, name="hagil-metrics", daemon=True)
-    thread.start()
-    return httpd, thread
-
-
-class MetricsServer:
-    """The ``/metrics`` HTTP endpoint on its own port (0 picks a free one), in a daemon thread;
-    with ``token``, only for requests that bear it (Prometheus: ``authorization.credentials_file``)."""
-
-    def __init__(
-        self,
-        host: str = "127.0.0.1",
-        port: int = 9464,
-        registry: CollectorRegistry = REGISTRY,
-        token: str | None = None,
-    ):
-        from prometheus_client import make_wsgi_app
-
-        host = host.strip("[]")
-        app = make_wsgi_app(registry)
-        try:
-            self._httpd, self._thread = _serve_wsgi(host, port, bearer_guard(app, token) if token else app)
-        except OSError as exc:
-            from hagil_service.errors import FailedPreconditionError
-
-            raise FailedPreconditionError(f"cannot serve /metrics on {host}:{port}: {exc}") from None
-        self.host = host
-        self.port = int(self._httpd.server_port)
-        log.info("metrics on http://%s:%d/metrics", host, self.port)
-
-    def close(self) -> None:
-        self._httpd.shutdown()
-        self._httpd.server_close()
-
-
-# ----- gRPC interceptor --------------------------------------------------------------------------------
-def _code_name(context: grpc.ServicerContext, default: str) -> str:
-    code = context.code()  # set by abort() or set_code(); None when the handler set nothing
-    if isinstance(code, grpc.StatusCode):
-        return code.name
-    return default
-
-
-class _RpcMetrics:
-    """The metric children of one method, resolved once so a call costs dict look-ups only."""
-
-    __slots__ = ("_by_code", "in_flight", "labels", "received", "sent")
-
-    def __init__(self, service: str, rpc: str, stream_in: bool, stream_out: bool) -> None:
-        self.labels = (service, rpc)
-        self.in_flight = RPC_IN_FLIGHT.labels(service, rpc)
-        self.received = RPC_RECEIVED.labels(service, rpc) if stream_in else None
-        self.sent = RPC_SENT.labels(service, rpc) if stream_out else None
-        self._by_code: dict[str, tuple[Any, Any]] = {}
-
-    def done(self, code: str, seconds: float) -> None:
-        pair = self._by_code.get(code)
-        if pair is None:
-            pair = self._by_code[code] = (
-                RPC_REQUESTS.labels(*self.labels, code),
-                RPC_DURATION.labels(*self.labels, code),
-            )
-        pair[0].inc()
-        pair[1].observe(seconds)
-
-
-class MetricsInterceptor(WrappingInterceptor):
-    """Counts every RPC by final status code, times it, and tracks those in flight.
-
-    Works for the four kinds of method: a streaming response is timed until its last message (or
-    until the client goes away: CANCELLED), a streaming request counts the messages it reads.
-    """
-
-    def wrap(self, behavior: Behavior, kind: str, method: str) -> Behavior:
-        service, _, rpc = method.lstrip("/").rpartition("/")
-        stream_in, stream_out = kind.startswith("stream_"), kind.endswith("_stream")
-        m = _RpcMetrics(service or "unknown", rpc or method, stream_in, stream_out)
-        return _streaming(behavior, m, stream_in) if stream_out else _unary(behavior, m, stream_in)
-
-
-def _counted(requests: Iterator[Any], counter: Any) -> Iterator[Any]:
-    for r in requests:
-        counter.inc()
-        yield r
-
-
-def _unary(behavior: Callable[..., Any], m: _RpcMetrics, stream_in: bool) -> Callable[..., Any]:
-    def handle(request: Any, context: grpc.ServicerContext) -> Any:
-        if stream_in:
-            request = _counted(request, m.received)
-        m.in_flight.inc()
-        t0 = time.perf_counter()
-        code = "OK"
-        try:
-            return behavior(request, context)
-        except BaseException:
-            code = _code_name(context, "UNKNOWN")
-            raise
-        finally:
-            if code == "OK":
-                code = _code_name(context, "OK")
-            m.in_flight.dec()
-            m.done(code, time.perf_counter() - t0)
-
-    return handle
-
-
-def _streaming(behavior: Callable[..., Iterator[Any]], m: _RpcMetrics, stream_in: bool) -> Callable[..., Any]:
-    def handle(request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
-        if stream_in:
-            request = _counted(request, m.received)
-        m.in_flight.inc()
-        t0 = time.perf_counter()
-        code = ""
-        try:
-            sent = m.sent
-            assert sent is not None
-            for response in behavior(request, context):
-                sent.inc()
-                yield response
-        except GeneratorExit:  # the client went away, gRPC closed the stream
-            code = "CANCELLED"
-            raise
-        except BaseException:
-            code = _code_name(context, "UNKNOWN")
-            raise
-        finally:
-            if not code:
-                code = _code_name(context, "OK" if context.is_active() else "CANCELLED")
-            m.in_flight.dec()
-            m.done(code, time.perf_counter() - t0)
-
-    return handle
 
 
 # ----- stages ------------------------------------------------------------------------------------------

@@ -17,7 +17,8 @@ if TYPE_CHECKING:
     import grpc
 
     from hagil_service.config import HagilSettings
-    from hagil_service.observability.metrics import ManagerCollector, MetricsServer
+    from hagil_service.observability.exposition import MetricsServer
+    from hagil_service.observability.metrics import ManagerCollector
     from hagil_service.observability.rerun_log import RerunLogger
     from hagil_service.registry.types import VersionRecord
     from hagil_service.service.manager import ModelManager
@@ -29,7 +30,7 @@ def metrics_interceptor(settings: HagilSettings) -> grpc.ServerInterceptor | Non
     """Factory for ``service.interceptors``: RPC metrics when ``/metrics`` is served."""
     if settings.observability.metrics_port is None:
         return None
-    from hagil_service.observability.metrics import MetricsInterceptor
+    from hagil_service.observability.rpc_metrics import MetricsInterceptor
 
     return MetricsInterceptor()
 
@@ -54,7 +55,8 @@ class Observability:
         if obs.metrics_port is not None:
             from prometheus_client import REGISTRY
 
-            from hagil_service.observability.metrics import ManagerCollector, MetricsObserver, MetricsServer
+            from hagil_service.observability.exposition import MetricsServer
+            from hagil_service.observability.metrics import ManagerCollector, MetricsObserver
 
             observer = MetricsObserver(self.manager)
             self._collector = ManagerCollector(self.manager, observer)
