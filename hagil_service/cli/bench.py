@@ -13,6 +13,8 @@ SUITES = {
     "backend": "hagil_service.cli.bench_backend",
     "service": "hagil_service.cli.bench_service",
     "load": "hagil_service.cli.bench_load",
+    "openset": "hagil_service.cli.bench_openset",
+    "export": "hagil_service.cli.bench_export",
 }
 
 

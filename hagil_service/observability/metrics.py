@@ -161,12 +161,13 @@ def observe_stages(feature_seconds: float, inference_seconds: float) -> None:
     INFERENCE_SECONDS.observe(inference_seconds)
 
 
-def timed_scorer(learner: Any) -> Callable[[np.ndarray], np.ndarray]:
-    """``learner.scores``, with each batch's feature computation and inference timed apart
-    (through the learner's ``on_stages`` hook)."""
+def timed_scorer(learner: Any, method: str = "scores") -> Callable[[np.ndarray], np.ndarray]:
+    """``learner.scores`` (or ``method``), with each batch's feature computation and inference
+    timed apart (through the learner's ``on_stages`` hook)."""
+    fn = getattr(learner, method)
 
     def scores(landmarks: np.ndarray) -> np.ndarray:
-        out: np.ndarray = learner.scores(landmarks, on_stages=observe_stages)
+        out: np.ndarray = fn(landmarks, on_stages=observe_stages)
         return out
 
     return scores

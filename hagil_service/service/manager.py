@@ -139,9 +139,14 @@ class ModelManager:
         return self.predictor.backend_for(model_id)
 
     def predict_landmarks(
-        self, model_id: str, landmarks: np.ndarray, version: int = 0, top_k: int = 0
+        self,
+        model_id: str,
+        landmarks: np.ndarray,
+        version: int = 0,
+        top_k: int = 0,
+        unknown_threshold: float | None = None,
     ) -> PredictResult:
-        return self.predictor.predict_landmarks(model_id, landmarks, version, top_k)
+        return self.predictor.predict_landmarks(model_id, landmarks, version, top_k, unknown_threshold)
 
     def predict_images(
         self,
@@ -150,8 +155,9 @@ class ModelManager:
         version: int = 0,
         top_k: int = 0,
         video: tuple[Any, int, str] | None = None,
+        unknown_threshold: float | None = None,
     ) -> PredictResult:
-        return self.predictor.predict_images(model_id, images, version, top_k, video)
+        return self.predictor.predict_images(model_id, images, version, top_k, video, unknown_threshold)
 
     def open_stream(
         self,
@@ -160,8 +166,12 @@ class ModelManager:
         smoothing_window: int = 0,
         top_k: int = 0,
         skip_bad_frames: bool = False,
+        unknown_threshold: float | None = None,
+        hold_frames: int = 0,
     ) -> PredictStream:
-        return self.predictor.open_stream(model_id, version, smoothing_window, top_k, skip_bad_frames)
+        return self.predictor.open_stream(
+            model_id, version, smoothing_window, top_k, skip_bad_frames, unknown_threshold, hold_frames
+        )
 
     def evaluate(self, model_id: str, samples: Sequence[SampleSet], version: int = 0) -> EvaluationResult:
         return self.predictor.evaluate(model_id, samples, version)
