@@ -5,12 +5,18 @@ Run from the repository root (the defaults point at ../shared/datasets):
     hagil bench service                   # starts its own server on a free port, temporary data dir
     hagil bench service --target H:P      # an already running server (teaches model "bench-*")
 
-Figures, all on this machine with the server and the clients sharing its cores:
-- Predict from landmarks, one hand per call, one client: p50 / p99 (target <= 1 ms / <= 5 ms);
+Figures, all on this machine with the server and the clients sharing its cores, each beside the
+same figure for a no-op server (``bench_noop``: the same proto, clients and run, answering every
+Predict with a fixed response; what Python gRPC itself costs), measured back to back, with the ratio:
+- Predict from landmarks, one hand per call, one client: p50 / p99 (target <= 1.3 x / <= 2 x the
+  no-op server: ``ratio_p50_vs_noop``, ``ratio_p99_vs_noop``), and the same for 8 hands per call;
 - throughput with 16 concurrent clients (in 4 processes), one hand per call and a batch of 8 hands
-  per call (target >= 2,000 predictions/s, batching allowed);
+  per call (target >= 0.8 x the no-op server's calls/s: ``ratio_throughput_vs_noop``,
+  ``ratio_throughput_batch8_vs_noop``; batched >= 10,000 predictions/s);
 - Predict from a 200 x 200 JPEG against the same backend in this process (decode + detect) on the
   same photos: ratio of the medians (target <= 1.2);
+- scoring alone (``LoadedVersion.scores``, in this process) at batch 1, 8, 64 and 1024 hands:
+  µs per call and per hand (concurrent calls are combined into such batches);
 - Predict p99 while an AddClass trains (landmarks, in the server's training worker) against its p99
   when idle, measured back to back (target <= 3x).
 """
@@ -102,6 +108,43 @@ class _Server:
         except subprocess.TimeoutExpired:
             self.proc.kill()
         self.log.close()
+        self.tmp.cleanup()
+
+
+class _NoopServer:
+    """The ceiling: ``bench_noop`` in its own process, answering with the real server's responses."""
+
+    def __init__(self, requests: list[Any], stub: Any) -> None:
+        self.tmp = tempfile.TemporaryDirectory(prefix="hagil-noop-")
+        root = Path(self.tmp.name)
+        responses = {
+            str(len(r.landmarks.values)): stub.Predict(r, timeout=10).SerializeToString().hex()
+            for r in requests
+        }
+        (root / "responses.json").write_text(json.dumps(responses))
+        port_file = root / "port.json"
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hagil_service.cli.bench_noop",
+                str(port_file),
+                str(root / "responses.json"),
+            ],
+        )
+        deadline = time.monotonic() + 60
+        while not port_file.exists():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("the no-op bench server did not start")
+            time.sleep(0.05)
+        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
+
+    def close(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
         self.tmp.cleanup()
 
 
@@ -221,26 +264,48 @@ def run(args: argparse.Namespace) -> int:
             stub = pb_grpc.GestureServiceStub(channel)
             probe = np.concatenate([rows(c, (3, 4, 5), 40) for c in CLASSES])
             single = _landmark_requests(pb, probe, model, 1)
+            batched = _landmark_requests(pb, probe, model, args.batch)
+            noop = _NoopServer([single[0], batched[0]], stub)  # answers with the real server's bytes
+            noop_channel = grpc.insecure_channel(noop.target)
+            noop_stub = pb_grpc.GestureServiceStub(noop_channel)
+            results["noop_target"] = noop.target
 
-            # 1. one client, one hand per call
-            _latencies(stub, single, 300)
-            lat = _percentiles(_latencies(stub, single, args.requests))
-            results.update({f"predict_landmarks_1client_{k}": v for k, v in lat.items()})
+            # 1. one client, one hand (and a batch) per call: hagil, then the no-op server, back to back
+            for batch, reqs, n in ((1, single, args.requests), (args.batch, batched, args.requests // 3)):
+                tag = "" if batch == 1 else f"_batch{batch}"
+                for prefix, s in (("", stub), ("noop_", noop_stub)):
+                    _latencies(s, reqs, 300)
+                    lat = _percentiles(_latencies(s, reqs, n))
+                    results.update({f"{prefix}predict_landmarks_1client{tag}_{k}": v for k, v in lat.items()})
+                for q in ("p50", "p99"):
+                    results[f"ratio_{q}{tag}_vs_noop"] = (
+                        results[f"predict_landmarks_1client{tag}_{q}_ms"]
+                        / results[f"noop_predict_landmarks_1client{tag}_{q}_ms"]
+                    )
 
-            # 2. many clients
+            # 2. many clients, against the no-op server in the same run
             for batch in (1, args.batch):
                 payloads = [r.SerializeToString() for r in _landmark_requests(pb, probe, model, batch)]
-                tp = _throughput(target, args.clients, args.processes, payloads, args.seconds)
-                results[f"throughput_{args.clients}clients_batch{batch}_predictions_per_s"] = tp[
-                    "predictions_per_s"
-                ]
-                results[f"throughput_{args.clients}clients_batch{batch}_calls_per_s"] = tp["calls_per_s"]
+                key = f"throughput_{args.clients}clients_batch{batch}"
+                for prefix, t in (("", target), ("noop_", noop.target)):
+                    tp = _throughput(t, args.clients, args.processes, payloads, args.seconds)
+                    results[f"{prefix}{key}_predictions_per_s"] = tp["predictions_per_s"]
+                    results[f"{prefix}{key}_calls_per_s"] = tp["calls_per_s"]
+                tag = "" if batch == 1 else f"_batch{batch}"
+                results[f"ratio_throughput{tag}_vs_noop"] = (
+                    results[f"{key}_calls_per_s"] / results[f"noop_{key}_calls_per_s"]
+                )
+            noop_channel.close()
+            noop.close()
 
-            # 3. JPEG: the service against the same backend in this process, on the same photos
+            # 3. batched scoring in this process: one matrix product per batch of hands
+            results.update(_batch_scoring(probe))
+
+            # 4. JPEG: the service against the same backend in this process, on the same photos
             if args.jpeg_images:
                 results.update(_jpeg(stub, pb, model, args.images, args.jpeg_images))
 
-            # 4. p99 while AddClass trains, against idle p99 measured right before
+            # 5. p99 while AddClass trains, against idle p99 measured right before
             if not args.skip_training:
                 idle = _percentiles(_latencies(stub, single, args.requests))
                 stop = threading.Event()
@@ -281,6 +346,43 @@ def run(args: argparse.Namespace) -> int:
             server.close()
     emit(results, args.json)
     return 0
+
+
+def _batch_scoring(probe: np.ndarray) -> dict[str, float]:
+    """µs per call and per hand of ``LoadedVersion.scores`` at batch 1, 8, 64 and 1024, for a
+    learner like the served one (same network, 10 classes; BLAS at one thread, as served)."""
+    from threadpoolctl import threadpool_limits
+
+    from hagil_service.learner import IncrementalLearner
+    from hagil_service.registry.types import VersionRecord
+    from hagil_service.service.models import LoadedVersion
+
+    learner = IncrementalLearner.from_bytes(_bench_learner_bytes(probe))
+    record = VersionRecord(model_id="bench", version=1, created_at=0.0, content_hash="", size_bytes=0)
+    loaded = LoadedVersion(record, learner)
+    out: dict[str, float] = {}
+    with threadpool_limits(limits=1, user_api="blas"):
+        for batch in (1, 8, 64, 1024):
+            x = np.ascontiguousarray(np.resize(probe, (batch, 21, 3)).astype(np.float32))
+            for _ in range(10):
+                loaded.scores(x)
+            n = max(20, 4000 // batch)
+            t0 = time.perf_counter()
+            for _ in range(n):
+                loaded.scores(x)
+            per_call = (time.perf_counter() - t0) / n
+            out[f"scoring_batch{batch}_us_per_call"] = per_call * 1e6
+            out[f"scoring_batch{batch}_us_per_hand"] = per_call * 1e6 / batch
+    return out
+
+
+def _bench_learner_bytes(probe: np.ndarray) -> bytes:
+    from hagil_service.learner import IncrementalLearner, LearnerConfig
+
+    learner = IncrementalLearner(LearnerConfig(strategy_params={"epochs_first": 3}))
+    per = len(probe) // len(CLASSES)
+    learner.learn({c: probe[i * per : (i + 1) * per].astype(np.float32) for i, c in enumerate(CLASSES)})
+    return learner.to_bytes()
 
 
 def _jpeg(stub: Any, pb: Any, model: str, images: Path, count: int) -> dict[str, float]:

@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -30,8 +30,26 @@ from hagil_service.strategies.base import ProgressFn, mlp_np
 from hagil_service.strategies.registry import load_strategy
 
 STATE_FORMAT = 1
+T = TypeVar("T")
 OpenScorer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 """Input features (N x D) -> (class scores N x C, known-ness N)."""
+
+
+def _staged(
+    extractor: Callable[[np.ndarray], np.ndarray],
+    scorer: Callable[[np.ndarray], T],
+    landmarks: np.ndarray,
+    on_stages: Callable[[float, float], None] | None,
+) -> T:
+    """``scorer(extractor(landmarks))``, telling ``on_stages`` how long each of the two took."""
+    if on_stages is None:
+        return scorer(extractor(landmarks))
+    t0 = time.perf_counter()
+    x = extractor(landmarks)
+    t1 = time.perf_counter()
+    out = scorer(x)
+    on_stages(t1 - t0, time.perf_counter() - t1)
+    return out
 
 
 class LearnerConfig(BaseModel):
@@ -237,25 +255,31 @@ class IncrementalLearner:
         return report
 
     # ----- prediction ----------------------------------------------------------------------------
-    def scores(self, landmarks: np.ndarray) -> np.ndarray:
-        """N x C class scores for a batch of hands (or one hand, 21 x D)."""
+    def scores(
+        self, landmarks: np.ndarray, on_stages: Callable[[float, float], None] | None = None
+    ) -> np.ndarray:
+        """N x C class scores for a batch of hands (or one hand, 21 x D).
+
+        ``on_stages(feature_seconds, inference_seconds)`` is told how long each stage took (the
+        serving metrics' hook); without it nothing is timed."""
         if self.num_classes == 0:
             raise FailedPreconditionError("the model has not learned any class yet")
         if self.solo is not None:
-            return self._scores_and_knownness(landmarks)[0]
-        x = self.extractor(landmarks)
+            return self._scores_and_knownness(landmarks, on_stages)[0]
         scorer = self._scorer
         if scorer is None:
             scorer = self._scorer = self.strategy.numpy_scorer(self.net) or self._torch_scorer
-        return scorer(x)
+        return _staged(self.extractor, scorer, landmarks, on_stages)
 
-    def _scores_and_knownness(self, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _scores_and_knownness(
+        self, landmarks: np.ndarray, on_stages: Callable[[float, float], None] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         if self.num_classes == 0:
             raise FailedPreconditionError("the model has not learned any class yet")
         scorer = self._open_scorer
         if scorer is None:
             scorer = self._open_scorer = self._build_open_scorer()
-        return scorer(self.extractor(landmarks))
+        return _staged(self.extractor, scorer, landmarks, on_stages)
 
     def _build_open_scorer(self) -> OpenScorer:
         """Class scores and known-ness from ONE pass over the body where the strategy allows it."""
@@ -286,9 +310,12 @@ class IncrementalLearner:
 
         return two_pass
 
-    def scores_open(self, landmarks: np.ndarray) -> np.ndarray:
-        """N x (C + 1): the class scores, then the known-ness, from one scoring pass."""
-        s, known = self._scores_and_knownness(landmarks)
+    def scores_open(
+        self, landmarks: np.ndarray, on_stages: Callable[[float, float], None] | None = None
+    ) -> np.ndarray:
+        """N x (C + 1): the class scores, then the known-ness, from one scoring pass
+        (``on_stages`` as in ``scores``)."""
+        s, known = self._scores_and_knownness(landmarks, on_stages)
         return np.concatenate([s, known[:, None].astype(s.dtype)], axis=1)
 
     def knownness(self, landmarks: np.ndarray) -> np.ndarray:

@@ -1,4 +1,6 @@
-"""Prometheus metrics of the service, the gRPC interceptor that feeds the RPC ones, and ``/metrics``.
+"""Prometheus metrics of the service: the stage, prediction and training metrics, their observer,
+and the per-model collector. The RPC metrics and their interceptor are in ``rpc_metrics``, the
+``/metrics`` HTTP endpoint in ``exposition`` (both re-exported here).
 
 Names follow the Prometheus conventions: ``hagil_`` prefix, base units (seconds, ratios in [0, 1]),
 ``_total`` on counters. Labels stay low-cardinality: ``service``/``rpc``/``code`` (fixed by the
@@ -12,19 +14,15 @@ scrape time by ``ManagerCollector``, so they can never drift from what is actual
 
 from __future__ import annotations
 
-import hashlib
 import importlib.metadata
 import logging
 import platform
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
 
-import grpc
 from prometheus_client import (
-    REGISTRY,
-    CollectorRegistry,
     Counter,
     Gauge,
     Histogram,
@@ -35,38 +33,27 @@ from prometheus_client.core import GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
 from hagil_service import __version__
+from hagil_service.observability.exposition import MetricsServer as MetricsServer
+from hagil_service.observability.exposition import bearer_guard as bearer_guard
 from hagil_service.observability.hooks import ServiceObserver
+from hagil_service.observability.rpc_metrics import RPC_DURATION as RPC_DURATION
+from hagil_service.observability.rpc_metrics import RPC_REQUESTS as RPC_REQUESTS
+from hagil_service.observability.rpc_metrics import MetricsInterceptor as MetricsInterceptor
 
 if TYPE_CHECKING:
     import numpy as np
 
+    from hagil_service.config import HagilSettings
     from hagil_service.service.evaluation import EvaluationResult
-    from hagil_service.service.manager import ModelManager
-    from hagil_service.service.types import ImageData, PredictResult
+    from hagil_service.service.models import LoadedVersion
+    from hagil_service.service.types import ImageData, ModelSummary, PredictResult
 
 log = logging.getLogger("hagil.metrics")
 disable_created_metrics()  # no *_created series: half the output, and Prometheus does not need them
 
-RPC_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 300)
 STAGE_BUCKETS = (1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25)
 EXTRACTION_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5)
 JOB_BUCKETS = (0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600, 1800)
-
-# ----- RPCs (fed by MetricsInterceptor) ----------------------------------------------------------------
-RPC_REQUESTS = Counter("hagil_rpc_requests", "RPCs handled, by final status code", ["service", "rpc", "code"])
-RPC_DURATION = Histogram(
-    "hagil_rpc_duration_seconds",
-    "Time from the call reaching the handler to its last response (whole stream for streaming RPCs)",
-    ["service", "rpc", "code"],
-    buckets=RPC_BUCKETS,
-)
-RPC_IN_FLIGHT = Gauge("hagil_rpc_in_flight_requests", "RPCs being handled now", ["service", "rpc"])
-RPC_RECEIVED = Counter(
-    "hagil_rpc_stream_messages_received", "Messages received on client-streaming RPCs", ["service", "rpc"]
-)
-RPC_SENT = Counter(
-    "hagil_rpc_stream_messages_sent", "Messages sent on server-streaming RPCs", ["service", "rpc"]
-)
 
 # ----- stages of a prediction --------------------------------------------------------------------------
 EXTRACTION_SECONDS = Histogram(
@@ -125,218 +112,6 @@ BUILD_INFO.info(
 )
 
 
-# ----- /metrics ----------------------------------------------------------------------------------------
-def bearer_guard(app: Any, token: str) -> Any:
-    """WSGI middleware: 401 unless the request carries ``Authorization: Bearer <token>``."""
-    import hmac
-
-    expected = hashlib.sha256(f"Bearer {token}".encode()).digest()
-
-    def guarded(environ: dict[str, Any], start_response: Any) -> Any:
-        got = hashlib.sha256(environ.get("HTTP_AUTHORIZATION", "").encode()).digest()
-        if not hmac.compare_digest(got, expected):
-            start_response(
-                "401 Unauthorized",
-                [("WWW-Authenticate", 'Bearer realm="hagil metrics"'), ("Content-Type", "text/plain")],
-            )
-            return [b"/metrics needs 'Authorization: Bearer <token>' (observability.metrics_token_*)\n"]
-        return app(environ, start_response)
-
-    return guarded
-
-
-def _serve_wsgi(host: str, port: int, app: Any) -> tuple[Any, threading.Thread]:
-    """prometheus_client's start_wsgi_server, but serving ``app`` (so it can be wrapped)."""
-    import socket
-    from wsgiref.simple_server import WSGIRequestHandler, make_server
-
-    from prometheus_client.exposition import ThreadingWSGIServer
-
-    class Server(ThreadingWSGIServer):
-        address_family = socket.AF_INET6 if ":" in host else socket.AF_INET
-
-    class QuietHandler(WSGIRequestHandler):
-        def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the stdlib's name
-            pass
-
-    httpd = make_server(host, port, app, Server, handler_class=QuietHandler)
-    thread = threading.Thread(target=httpd.serve_forever, name="hagil-metrics", daemon=True)
-    thread.start()
-    return httpd, thread
-
-
-class MetricsServer:
-    """The ``/metrics`` HTTP endpoint on its own port (0 picks a free one), in a daemon thread;
-    with ``token``, only for requests that bear it (Prometheus: ``authorization.credentials_file``)."""
-
-    def __init__(
-        self,
-        host: str = "127.0.0.1",
-        port: int = 9464,
-        registry: CollectorRegistry = REGISTRY,
-        token: str | None = None,
-    ):
-        from prometheus_client import make_wsgi_app
-
-        host = host.strip("[]")
-        app = make_wsgi_app(registry)
-        try:
-            self._httpd, self._thread = _serve_wsgi(host, port, bearer_guard(app, token) if token else app)
-        except OSError as exc:
-            from hagil_service.errors import FailedPreconditionError
-
-            raise FailedPreconditionError(f"cannot serve /metrics on {host}:{port}: {exc}") from None
-        self.host = host
-        self.port = int(self._httpd.server_port)
-        log.info("metrics on http://%s:%d/metrics", host, self.port)
-
-    def close(self) -> None:
-        self._httpd.shutdown()
-        self._httpd.server_close()
-
-
-# ----- gRPC interceptor --------------------------------------------------------------------------------
-def _code_name(context: grpc.ServicerContext, default: str) -> str:
-    code = context.code()  # set by abort() or set_code(); None when the handler set nothing
-    if isinstance(code, grpc.StatusCode):
-        return code.name
-    return default
-
-
-class _RpcMetrics:
-    """The metric children of one method, resolved once so a call costs dict look-ups only."""
-
-    __slots__ = ("_by_code", "in_flight", "labels", "received", "sent")
-
-    def __init__(self, service: str, rpc: str, stream_in: bool, stream_out: bool) -> None:
-        self.labels = (service, rpc)
-        self.in_flight = RPC_IN_FLIGHT.labels(service, rpc)
-        self.received = RPC_RECEIVED.labels(service, rpc) if stream_in else None
-        self.sent = RPC_SENT.labels(service, rpc) if stream_out else None
-        self._by_code: dict[str, tuple[Any, Any]] = {}
-
-    def done(self, code: str, seconds: float) -> None:
-        pair = self._by_code.get(code)
-        if pair is None:
-            pair = self._by_code[code] = (
-                RPC_REQUESTS.labels(*self.labels, code),
-                RPC_DURATION.labels(*self.labels, code),
-            )
-        pair[0].inc()
-        pair[1].observe(seconds)
-
-
-class MetricsInterceptor(grpc.ServerInterceptor):
-    """Counts every RPC by final status code, times it, and tracks those in flight.
-
-    Works for the four kinds of method: a streaming response is timed until its last message (or
-    until the client goes away: CANCELLED), a streaming request counts the messages it reads.
-    """
-
-    def __init__(self) -> None:
-        self._methods: dict[str, _RpcMetrics] = {}
-        self._wrapped: dict[str, tuple[grpc.RpcMethodHandler, grpc.RpcMethodHandler]] = {}
-        self._lock = threading.Lock()
-
-    def _metrics(self, method: str, handler: grpc.RpcMethodHandler) -> _RpcMetrics:
-        m = self._methods.get(method)
-        if m is None:
-            service, _, rpc = method.lstrip("/").rpartition("/")
-            new = _RpcMetrics(
-                service or "unknown", rpc or method, handler.request_streaming, handler.response_streaming
-            )
-            with self._lock:
-                m = self._methods.setdefault(method, new)
-        return m
-
-    def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler | None:
-        handler = continuation(handler_call_details)
-        if handler is None:  # unknown method: gRPC answers UNIMPLEMENTED itself
-            return None
-        method = handler_call_details.method
-        cached = self._wrapped.get(method)
-        if cached is not None and cached[0] is handler:  # the servicer's handlers do not change
-            return cached[1]
-        wrapped = self._wrap(handler, self._metrics(method, handler))
-        self._wrapped[method] = (handler, wrapped)
-        return wrapped
-
-    @staticmethod
-    def _wrap(handler: grpc.RpcMethodHandler, m: _RpcMetrics) -> grpc.RpcMethodHandler:
-        serde = {
-            "request_deserializer": handler.request_deserializer,
-            "response_serializer": handler.response_serializer,
-        }
-        if handler.unary_unary:
-            return grpc.unary_unary_rpc_method_handler(_unary(handler.unary_unary, m, False), **serde)
-        if handler.stream_unary:
-            return grpc.stream_unary_rpc_method_handler(_unary(handler.stream_unary, m, True), **serde)
-        if handler.unary_stream:
-            return grpc.unary_stream_rpc_method_handler(_streaming(handler.unary_stream, m, False), **serde)
-        if handler.stream_stream:
-            return grpc.stream_stream_rpc_method_handler(_streaming(handler.stream_stream, m, True), **serde)
-        return handler
-
-
-def _counted(requests: Iterator[Any], counter: Any) -> Iterator[Any]:
-    for r in requests:
-        counter.inc()
-        yield r
-
-
-def _unary(behavior: Callable[..., Any], m: _RpcMetrics, stream_in: bool) -> Callable[..., Any]:
-    def handle(request: Any, context: grpc.ServicerContext) -> Any:
-        if stream_in:
-            request = _counted(request, m.received)
-        m.in_flight.inc()
-        t0 = time.perf_counter()
-        code = "OK"
-        try:
-            return behavior(request, context)
-        except BaseException:
-            code = _code_name(context, "UNKNOWN")
-            raise
-        finally:
-            if code == "OK":
-                code = _code_name(context, "OK")
-            m.in_flight.dec()
-            m.done(code, time.perf_counter() - t0)
-
-    return handle
-
-
-def _streaming(behavior: Callable[..., Iterator[Any]], m: _RpcMetrics, stream_in: bool) -> Callable[..., Any]:
-    def handle(request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
-        if stream_in:
-            request = _counted(request, m.received)
-        m.in_flight.inc()
-        t0 = time.perf_counter()
-        code = ""
-        try:
-            sent = m.sent
-            assert sent is not None
-            for response in behavior(request, context):
-                sent.inc()
-                yield response
-        except GeneratorExit:  # the client went away, gRPC closed the stream
-            code = "CANCELLED"
-            raise
-        except BaseException:
-            code = _code_name(context, "UNKNOWN")
-            raise
-        finally:
-            if not code:
-                code = _code_name(context, "OK" if context.is_active() else "CANCELLED")
-            m.in_flight.dec()
-            m.done(code, time.perf_counter() - t0)
-
-    return handle
-
-
 # ----- stages ------------------------------------------------------------------------------------------
 class InstrumentedBackend:
     """A landmark backend whose ``detect``/``detect_video`` calls are timed and counted.
@@ -381,60 +156,42 @@ def instrument_backend(backend: Any) -> Any:
     return backend if isinstance(backend, InstrumentedBackend) else InstrumentedBackend(backend)
 
 
-class _TimedExtractor:
-    """A learner's feature extractor that, inside ``timed_scorer``'s calls, adds its time to a
-    thread-local total; elsewhere (training, warm-up) it is the plain extractor."""
-
-    def __init__(self, fn: Callable[[np.ndarray], np.ndarray]) -> None:
-        self.fn = fn
-
-    def __call__(self, landmarks: np.ndarray) -> np.ndarray:
-        if not getattr(_timing, "on", False):
-            return self.fn(landmarks)
-        t0 = time.perf_counter()
-        try:
-            return self.fn(landmarks)
-        finally:
-            _timing.features += time.perf_counter() - t0
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "fn":  # not set yet (copy / unpickle): no delegation loop
-            raise AttributeError(name)
-        return getattr(self.fn, name)
-
-
-_timing = threading.local()
+def observe_stages(feature_seconds: float, inference_seconds: float) -> None:
+    FEATURE_SECONDS.observe(feature_seconds)
+    INFERENCE_SECONDS.observe(inference_seconds)
 
 
 def timed_scorer(learner: Any, method: str = "scores") -> Callable[[np.ndarray], np.ndarray]:
-    """``learner.scores``, with each batch's feature computation and inference timed apart.
-
-    The learner still does all the work (whatever its scoring path is); only its extractor is
-    wrapped, so inference = the whole call minus the time spent in the extractor.
-    """
-    if not isinstance(learner.extractor, _TimedExtractor):
-        learner.extractor = _TimedExtractor(learner.extractor)
+    """``learner.scores`` (or ``method``), with each batch's feature computation and inference
+    timed apart (through the learner's ``on_stages`` hook)."""
+    fn = getattr(learner, method)
 
     def scores(landmarks: np.ndarray) -> np.ndarray:
-        _timing.on, _timing.features = True, 0.0
-        t0 = time.perf_counter()
-        try:
-            out: np.ndarray = getattr(learner, method)(landmarks)
-        finally:
-            _timing.on = False
-        total = time.perf_counter() - t0
-        FEATURE_SECONDS.observe(_timing.features)
-        INFERENCE_SECONDS.observe(max(0.0, total - _timing.features))
+        out: np.ndarray = fn(landmarks, on_stages=observe_stages)
         return out
 
     return scores
+
+
+class ModelSource(Protocol):
+    """What the metrics read from the service (``ModelManager`` is one): not the manager itself,
+    so this module does not import it."""
+
+    settings: HagilSettings
+
+    @property
+    def ready(self) -> bool: ...
+
+    def list_models(self) -> list[ModelSummary]: ...
+
+    def serving(self, model_id: str, version: int = 0) -> LoadedVersion: ...
 
 
 # ----- the manager's side ------------------------------------------------------------------------------
 class MetricsObserver(ServiceObserver):
     """Counts predictions, evaluations and training jobs; remembers the last evaluated accuracy."""
 
-    def __init__(self, manager: ModelManager) -> None:
+    def __init__(self, manager: ModelSource) -> None:
         self.manager = manager
         self._evaluated: dict[str, tuple[int, float]] = {}  # model_id -> (version, accuracy)
         self._lock = threading.Lock()
@@ -453,6 +210,9 @@ class MetricsObserver(ServiceObserver):
     ) -> None:
         if result.hands:
             PREDICTED_HANDS.labels(result.model_id).inc(len(result.hands))
+
+    def scored(self, feature_seconds: float, inference_seconds: float) -> None:
+        observe_stages(feature_seconds, inference_seconds)
 
     def evaluated(self, result: EvaluationResult, tasks: Sequence[Sequence[str]]) -> None:
         EVALUATIONS.labels(result.model_id).inc()
@@ -477,7 +237,7 @@ class MetricsObserver(ServiceObserver):
 class ManagerCollector(Collector):
     """Per-model gauges read from the manager at scrape time."""
 
-    def __init__(self, manager: ModelManager, observer: MetricsObserver | None = None) -> None:
+    def __init__(self, manager: ModelSource, observer: MetricsObserver | None = None) -> None:
         self.manager = manager
         self.observer = observer
 
