@@ -4,7 +4,8 @@ Precedence, highest first: explicit overrides (command-line flags), environment 
 config file, the defaults below. Nested keys use ``__`` in variable names, e.g.
 ``HAGIL_SERVER__PORT=50052`` or ``HAGIL_MODEL_DEFAULTS__STRATEGY=lwf``. The file is named by
 ``--config`` or ``HAGIL_CONFIG``. The defaults alone give a working server: loopback port 50051,
-registry in ``./data``, iCaRL with the paper's parameters, the MediaPipe backend.
+registry in ``./data``, iCaRL with the paper's parameters, the MediaPipe backend, Prometheus
+``/metrics`` on port 9464 of the same (loopback) address; ``metrics_port: off`` turns it off.
 
 This module imports neither torch nor grpc, so tools that only read the config stay light.
 """
@@ -16,7 +17,7 @@ import os
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -32,6 +33,8 @@ from hagil_service.security.settings import SecuritySettings
 
 _CONFIG_FILE: contextvars.ContextVar[Path | None] = contextvars.ContextVar("hagil_config_file", default=None)
 MiB = 1024 * 1024
+DEFAULT_METRICS_PORT = 9464  # /metrics is on by default, on server.host (loopback unless changed)
+METRICS_OFF = ("off", "none", "no", "false", "")
 
 
 class _Section(BaseModel):
@@ -45,6 +48,12 @@ class ServerSettings(_Section):
     grace_seconds: float = Field(
         20.0, ge=0, description="on SIGTERM, how long in-flight calls and training get"
     )
+    drain_seconds: float = Field(
+        0.5,
+        ge=0,
+        description="on SIGTERM, how long health says NOT_SERVING while calls are still served, so "
+        "load balancers and readiness probes move traffic away first (counted within grace_seconds)",
+    )
     reflection: bool = Field(True, description="serve grpc.reflection.v1alpha")
 
 
@@ -55,9 +64,58 @@ class StorageSettings(_Section):
     gc_after_commit: bool = Field(False, description="apply the retention policy after every commit")
 
 
+class RegistrySettings(_Section):
+    """Where the registry lives. Unset ``url``: the embedded SQLite + files in ``storage.data_dir``."""
+
+    url: str | None = Field(
+        None,
+        description="postgresql://USER:PASSWORD@HOST:PORT/DB to share one registry between replicas "
+        "(catalogue and version blobs in PostgreSQL); unset: embedded in storage.data_dir",
+    )
+    pool_size: int = Field(8, ge=1, le=256, description="database connections per replica")
+    connect_timeout: float = Field(10.0, gt=0, description="seconds to wait for the database")
+    recheck_seconds: float = Field(
+        5.0, gt=0, description="safety-net re-check of other replicas' commits (besides LISTEN/NOTIFY)"
+    )
+    lock_timeout: float | None = Field(
+        None, gt=0, description="how long a job waits for another replica training the same model"
+    )
+
+    @model_validator(mode="after")
+    def _check_url(self) -> RegistrySettings:
+        if self.url is not None and not self.url.startswith(("postgresql://", "postgres://")):
+            raise ValueError("registry.url must start with postgresql:// (or be unset for SQLite)")
+        return self
+
+
 class BackendSettings(_Section):
     name: str = Field("mediapipe", description="entry point in hagil.landmark_backends")
     params: dict[str, Any] = Field(default_factory=dict)
+
+
+class OpenSetSettings(_Section):
+    """Open-set recognition: answer "unknown" for hands that look like no taught class."""
+
+    enabled: bool = Field(True, description="say 'unknown' below the calibrated known-ness threshold")
+    target_tpr: float = Field(
+        0.95, gt=0, lt=1, description="share of held-out hands of known classes the threshold accepts"
+    )
+    spread: float = Field(
+        2.0,
+        ge=1,
+        description="widen the threshold around the held-out median for new people (openset.calibration)",
+    )
+
+
+class TeachingSettings(_Section):
+    """Checks AddClass runs on the new samples against the current version before training."""
+
+    on_confusable: Literal["warn", "reject"] = Field(
+        "warn", description="new samples that look like an existing class: warn, or fail the job"
+    )
+    confusable_share: float = Field(
+        0.3, gt=0, le=1, description="share of a new class's samples taken for one existing class"
+    )
 
 
 class ModelSettings(_Section):
@@ -72,6 +130,8 @@ class ModelSettings(_Section):
     memory: dict[str, Any] = Field(default_factory=dict, description="exemplar memory fields")
     seed: int = 0
     backend: BackendSettings = Field(default_factory=BackendSettings)
+    open_set: OpenSetSettings = Field(default_factory=OpenSetSettings)
+    teaching: TeachingSettings = Field(default_factory=TeachingSettings)
     max_forgetting_points: float | None = Field(
         None,
         ge=0,
@@ -81,7 +141,7 @@ class ModelSettings(_Section):
 
     def learner_fields(self) -> dict[str, Any]:
         """The fields of ``LearnerConfig`` (validated there, where the strategy is known)."""
-        return self.model_dump(exclude={"backend", "max_forgetting_points"})
+        return self.model_dump(exclude={"backend", "open_set", "teaching", "max_forgetting_points"})
 
 
 class TrainingSettings(_Section):
@@ -109,7 +169,7 @@ class TrainingSettings(_Section):
 class PredictionSettings(_Section):
     top_k: int = Field(3, ge=1, description="(class, score) pairs per hand when a request says 0")
     max_batch: int = Field(1024, ge=1, description="hands of concurrent calls scored in one forward pass")
-    torch_threads: int = Field(1, ge=1, description="torch intra-op threads of the serving process")
+    torch_threads: int = Field(1, ge=1, description="torch and BLAS threads of the serving process")
     version_cache: int = Field(4, ge=0, description="non-current versions kept loaded for pinned requests")
 
 
@@ -128,6 +188,40 @@ class LimitsSettings(_Section):
         64, ge=1, description="AddClass jobs queued or running on the server (each holds its samples)"
     )
     max_note_chars: int = Field(4096, ge=0, description="length of an AddClass or Rollback note")
+    max_smoothing_window: int = Field(
+        300, ge=1, description="largest StreamConfig.smoothing_window (frames of history per hand)"
+    )
+    allow_casefold_duplicate_classes: bool = Field(
+        False, description="accept a class name equal to an existing one after case-folding ('A' beside 'a')"
+    )
+    max_decoded_bytes_per_request: int = Field(
+        2048 * MiB, ge=1, description="decoded RGB bytes of all images of one request, from their headers"
+    )
+    max_decoded_bytes_in_flight: int = Field(
+        384 * MiB, ge=1, description="decoded image memory held at once by the whole server (a semaphore)"
+    )
+    decode_workers: int = Field(
+        default_factory=lambda: max(1, (os.cpu_count() or 2) // 2),
+        ge=1,
+        description="threads that decode images and find hands (default: half the CPUs, so serving "
+        "keeps the rest)",
+    )
+    decode_parallel_per_request: int = Field(
+        2, ge=1, description="images of one request decoded at the same time"
+    )
+    max_streams: int = Field(
+        32,
+        ge=1,
+        description="StreamPredict calls open at once (at most a quarter of server.grpc_threads "
+        "is always kept free for health checks and unary calls)",
+    )
+    max_streams_per_token: int = Field(8, ge=1, description="StreamPredict calls open at once per token")
+    stream_first_message_seconds: float = Field(
+        10.0, gt=0, description="a stream that sends nothing this long after opening is cancelled"
+    )
+    stream_idle_seconds: float = Field(
+        60.0, gt=0, description="a stream whose next message takes longer than this is cancelled"
+    )
 
 
 class RerunSettings(_Section):
@@ -148,7 +242,10 @@ class RerunSettings(_Section):
 
 class ObservabilitySettings(_Section):
     metrics_port: int | None = Field(
-        None, ge=0, le=65535, description="serve Prometheus /metrics here (0: any free port); unset: off"
+        DEFAULT_METRICS_PORT,
+        ge=0,
+        le=65535,
+        description="Prometheus /metrics on this port, on by default (0: any free port; off: none)",
     )
     metrics_host: str | None = Field(None, description="address of /metrics (default: server.host)")
     metrics_token_env: str | None = Field(
@@ -157,6 +254,14 @@ class ObservabilitySettings(_Section):
     metrics_token_file: Path | None = Field(
         None, description="file holding a bearer token that /metrics then requires"
     )
+
+    @field_validator("metrics_port", mode="before")
+    @classmethod
+    def _metrics_off(cls, value: Any) -> Any:
+        """``off`` (``false`` / ``null`` in YAML, ``off`` in a variable or flag) turns /metrics off."""
+        if value is False or (isinstance(value, str) and value.strip().lower() in METRICS_OFF):
+            return None
+        return value
 
     def metrics_token(self) -> str | None:
         """The secret /metrics requires, read now (checked like the gRPC tokens); None: open."""
@@ -180,6 +285,7 @@ class HagilSettings(BaseSettings):
 
     server: ServerSettings = Field(default_factory=ServerSettings)
     storage: StorageSettings = Field(default_factory=StorageSettings)
+    registry: RegistrySettings = Field(default_factory=RegistrySettings)
     model_defaults: ModelSettings = Field(default_factory=ModelSettings)
     models: dict[str, dict[str, Any]] = Field(
         default_factory=dict, description="per model id, fields that override model_defaults"

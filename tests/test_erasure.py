@@ -1,10 +1,17 @@
-"""`hagil registry erase`: no byte of the erased person's landmarks remains under the data directory."""
+"""`hagil registry erase`: no byte of the erased person's landmarks remains in the registry.
+
+On SQLite every file under the data directory is searched; on PostgreSQL (catalogue and blobs in
+the database) every stored blob, read back through the registry (the database's own files, WAL
+and not-yet-vacuumed pages are outside what erasure can reach: docs/LIFECYCLE.md).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import pytest
+from postgres_cluster import needs_postgres
 
 from hagil_service.cli.main import main
 from hagil_service.learner import IncrementalLearner, LearnerConfig
@@ -34,8 +41,28 @@ def _tagged(data: dict[str, np.ndarray], names: list[str]) -> tuple[dict, dict, 
     return train, train_tags, held, held_tags
 
 
-def _all_bytes(root: Path) -> bytes:
-    return b"".join(p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file())
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=needs_postgres)])
+def where(request, tmp_path) -> list[str]:
+    """`hagil registry` flags naming the registry: a data directory, or a fresh PostgreSQL database."""
+    if request.param == "sqlite":
+        return ["--data-dir", str(tmp_path / "data")]
+    return ["--url", request.getfixturevalue("postgres_url")]
+
+
+def _open(where: list[str]) -> ModelRegistry:
+    return ModelRegistry.open(Path(where[1])) if where[0] == "--data-dir" else ModelRegistry.connect(where[1])
+
+
+def _all_bytes(where: list[str]) -> bytes:
+    """Every byte the registry stores: the data directory's files, or every blob in the database."""
+    if where[0] == "--data-dir":
+        root = Path(where[1])
+        return b"".join(p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file())
+    reg = _open(where)
+    try:
+        return b"".join(reg.blobs.get(digest) for digest, *_ in sorted(reg.blobs.list_blobs()))
+    finally:
+        reg.close()
 
 
 def _found(haystack: bytes, rows: np.ndarray) -> int:
@@ -50,12 +77,11 @@ def _commit(
     return reg.commit("m", meta, arts).version
 
 
-def test_erase_leaves_no_byte_of_their_landmarks_in_any_version(tmp_path, capsys):
-    data_dir = tmp_path / "data"
+def test_erase_leaves_no_byte_of_their_landmarks_in_any_version(where, capsys):
     data = synthetic_gestures(4, 12, seed=5)
     train, tags, held, held_tags = _tagged(data, ["g0", "g1", "g2", "g3"])
     learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
-    reg = ModelRegistry.open(data_dir)
+    reg = _open(where)
     learner.learn({"g0": train["g0"], "g1": train["g1"]}, subjects=tags)
     v1 = _commit(reg, learner, {k: held[k] for k in ("g0", "g1")}, held_tags, ["g0", "g1"])
     learner.learn({"g2": train["g2"]}, subjects=tags)
@@ -69,19 +95,19 @@ def test_erase_leaves_no_byte_of_their_landmarks_in_any_version(tmp_path, capsys
     alice = np.concatenate([data[n][:6] for n in ("g0", "g1", "g2", "g3")])
     bob = np.concatenate([data[n][6:12] for n in ("g0", "g1", "g2")])
     extractor = IncrementalLearner(LearnerConfig()).extractor
-    before = _all_bytes(data_dir)
+    before = _all_bytes(where)
     assert _found(before, alice) > 0 and _found(before, extractor(alice)) > 0  # the search can see them
 
-    assert main(["registry", "--data-dir", str(data_dir), "erase", "--model", "m", "--subject", "alice"]) == 0
+    assert main(["registry", *where, "erase", "--model", "m", "--subject", "alice"]) == 0
     out = capsys.readouterr().out
     assert "new version 5" in out and "rewrote versions [1, 2, 3, 4]" in out
 
-    after = _all_bytes(data_dir)
+    after = _all_bytes(where)
     assert _found(after, alice) == 0, "landmark rows of the erased subject remain on disk"
     assert _found(after, extractor(alice)) == 0, "input features of the erased subject remain on disk"
     assert _found(after, bob) > 0  # the others' data is still there
 
-    reg = ModelRegistry.open(data_dir)
+    reg = _open(where)
     try:
         versions = reg.list_versions("m")
         assert [v.version for v in versions] == [1, 2, 3, 4, 5]
@@ -98,18 +124,18 @@ def test_erase_leaves_no_byte_of_their_landmarks_in_any_version(tmp_path, capsys
                 t for ts in holdout_subjects_from_bytes(reg.read_artifact(v, HOLDOUT)).values() for t in ts
             } == {"bob"}
             assert len(lr.predict(bob).names) == len(bob)
+            # every version changed: its open-set threshold refitted on what is left, and recorded
+            assert lr.open_set is not None and v.extra["open_set"]["threshold"] == lr.open_set.threshold
         reg.rollback("m", 2)  # rollback still works across the rewritten history
         assert reg.get("m").parent_version == 2
     finally:
         reg.close()
     # erasing again finds nothing left
-    assert main(["registry", "--data-dir", str(data_dir), "erase", "--model", "m", "--subject", "alice"]) == 0
+    assert main(["registry", *where, "erase", "--model", "m", "--subject", "alice"]) == 0
     assert "no new version needed" in capsys.readouterr().out
 
 
 def test_erase_refuses_a_joint_model_and_changes_nothing(tmp_path):
-    import pytest
-
     from hagil_service.errors import FailedPreconditionError
     from hagil_service.lifecycle.erasure import erase_subject_everywhere
 

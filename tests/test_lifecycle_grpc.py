@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 from service_helpers import landmarks, requires_landmarks
 
-from hagil_client import FailedPreconditionError, HagilClient, InvalidArgumentError, NotFoundError
+from hagil_client import (
+    AlreadyExistsError,
+    FailedPreconditionError,
+    HagilClient,
+    InvalidArgumentError,
+    NotFoundError,
+)
 from hagil_client import lifecycle as lc
 from hagil_client.client import NO_RETRY
 from hagil_service.config import load_settings
@@ -69,6 +75,10 @@ def test_each_operation_is_a_version_with_its_lineage_and_rollback_crosses_them(
 
     versions = client.list_versions()
     assert [v.operation for v in versions] == ["add", "update", "remove", "rename", "merge"]
+    # each operation refits the open-set threshold on its version's held-out samples, as AddClass does
+    thresholds = [v.open_set["threshold"] for v in versions]
+    assert all(v.open_set["source"] == "held-out" and v.open_set["samples"] > 0 for v in versions)
+    assert len(set(thresholds)) > 1  # not the first version's threshold carried along
     assert recorder.calls == [(op, "committed") for op in ("update", "remove", "rename", "merge")]
     back = client.rollback(2)  # to before remove / rename / merge
     assert back.operation == "rollback" and "l" in back.class_names and "a" in back.class_names
@@ -88,6 +98,10 @@ def test_lifecycle_errors_have_the_right_status(served):
         lc.merge_classes(client, ["a", "a"], "x")
     with pytest.raises(InvalidArgumentError):
         lc.rename_class(client, "a", "bad\nname")
+    with pytest.raises(InvalidArgumentError, match="invisible"):  # hagil_service.naming, as AddClass
+        lc.rename_class(client, "a", "a\u200db")
+    with pytest.raises(AlreadyExistsError, match="looks the same"):
+        lc.rename_class(client, "a", "B")  # b stays: a look-alike of it
     assert len(client.list_versions()) == 1  # nothing committed by any of them
 
 

@@ -98,6 +98,7 @@ REQUESTS = {
     "RenameClass": pb.RenameClassRequest(class_name="a", new_name="aa"),
     "MergeClasses": pb.MergeClassesRequest(class_names=["a", "b"], into="ab"),
     "EraseSubject": pb.EraseSubjectRequest(subject="someone"),
+    "ExportVersion": pb.ExportVersionRequest(),
 }
 LIFECYCLE = ("UpdateClass", "RemoveClass", "RenameClass", "MergeClasses", "EraseSubject")
 
@@ -110,7 +111,8 @@ def test_every_rpc_has_a_rule_and_a_request_here():
     names = {m.name for m in pb.DESCRIPTOR.services_by_name["GestureService"].methods}
     assert {SERVICE + n for n in names} == set(RULES)
     assert names == set(REQUESTS)
-    assert {r.role for n, r in RULES.items() if n.endswith(("AddClass", "Rollback", *LIFECYCLE))} == {"teach"}
+    teach_only = ("AddClass", "Rollback", "ExportVersion", *LIFECYCLE)
+    assert {r.role for n, r in RULES.items() if n.endswith(teach_only)} == {"teach"}
 
 
 @pytest.mark.parametrize(

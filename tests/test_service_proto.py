@@ -57,4 +57,5 @@ def test_descriptor_matches_a_fresh_compile(tmp_path):
         "RenameClass",
         "MergeClasses",
         "EraseSubject",
+        "ExportVersion",
     ]

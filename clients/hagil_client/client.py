@@ -1,15 +1,17 @@
 """HagilClient: a typed, synchronous client for GestureService, with retries on UNAVAILABLE.
 
-Unary calls are retried with exponential backoff and jitter while the server is UNAVAILABLE (not
-up yet, restarting, draining), within the call's deadline. AddClass is retried only until the
-server has accepted the job (its first progress message), so a job is never submitted twice.
-StreamPredict is not retried: the frames already sent cannot be replayed.
+Retries are gRPC's own (the channel's ``retryPolicy`` service config, from ``RetryPolicy``):
+calls are retried with exponential backoff and jitter while the server is UNAVAILABLE (not up
+yet, restarting, draining), within the call's deadline. gRPC commits a call once the server has
+sent anything back, so AddClass is retried only until the server has accepted the job (its first
+progress message) and a job is never submitted twice; StreamPredict's frames are not replayed
+once the server has answered one.
 """
 
 from __future__ import annotations
 
+import json
 import os
-import random
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -21,6 +23,7 @@ import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from hagil_client.errors import HagilRpcError, UnavailableError, from_grpc
+from hagil_client.teaching import DEFAULT_MIN_CHANGE, FrameStats, local_detector, select_frames
 from hagil_client.types import (
     ClassInfo,
     Evaluation,
@@ -40,15 +43,32 @@ ImageLike = bytes | str | os.PathLike[str]
 T = TypeVar("T")
 
 
+RETRIED_SERVICES = (SERVICE_NAME, "grpc.health.v1.Health")
+
+
 @dataclass(frozen=True)
 class RetryPolicy:
-    """Retry while the server says UNAVAILABLE: up to ``max_attempts`` tries in all."""
+    """Retry while the server says UNAVAILABLE: up to ``max_attempts`` tries in all (gRPC caps
+    it at 5)."""
 
-    max_attempts: int = 6
+    max_attempts: int = 5
     initial_backoff: float = 0.2
     max_backoff: float = 3.0
     multiplier: float = 2.0
     retry_on: frozenset[grpc.StatusCode] = frozenset({grpc.StatusCode.UNAVAILABLE})
+
+    def service_config(self) -> str:
+        """The channel's ``grpc.service_config``: this policy for every method of the services."""
+        method: dict[str, Any] = {"name": [{"service": s} for s in RETRIED_SERVICES]}
+        if self.max_attempts > 1:
+            method["retryPolicy"] = {
+                "maxAttempts": self.max_attempts,
+                "initialBackoff": f"{self.initial_backoff:.6f}s",
+                "maxBackoff": f"{self.max_backoff:.6f}s",
+                "backoffMultiplier": self.multiplier,
+                "retryableStatusCodes": sorted(c.name for c in self.retry_on),
+            }
+        return json.dumps({"methodConfig": [method]})
 
 
 NO_RETRY = RetryPolicy(max_attempts=1)
@@ -95,12 +115,43 @@ def _fill(msg: Any, samples: Samples) -> None:
         msg.landmarks.CopyFrom(_landmark_array(samples.landmarks))
 
 
+REPLICAS_SERVICE_CONFIG = json.dumps(
+    {"loadBalancingConfig": [{"round_robin": {}}], "healthCheckConfig": {"serviceName": SERVICE_NAME}}
+)
+"""For several replicas: spread calls round-robin, skipping any whose health is not SERVING (one
+that is draining on SIGTERM), so a rolling restart fails no call."""
+
+
+def _channel_target(target: str | Sequence[str]) -> str:
+    """A list of "host:port" (or "a:1,b:2") becomes gRPC's ``ipv4:``/``ipv6:`` list; names need dns:///."""
+    if isinstance(target, str):
+        if "," not in target or target.startswith(("ipv4:", "ipv6:", "dns:", "unix:")):
+            return target  # one address, or already a gRPC URI (dns:///, ipv4:, unix:)
+        target = target.split(",")
+    addresses = [a.strip() for a in target if a.strip()]
+    if len(addresses) == 1:
+        return addresses[0]
+    if all(a.startswith("[") for a in addresses):
+        return "ipv6:" + ",".join(addresses)
+    hosts = [a.rsplit(":", 1)[0] for a in addresses]
+    if not all(h.replace(".", "").isdigit() and h.count(".") == 3 for h in hosts):
+        raise ValueError(
+            f"several addresses must be IP literals ({', '.join(addresses)}); for host names use "
+            "dns:///NAME:PORT (a headless Service resolves to every replica)"
+        )
+    return "ipv4:" + ",".join(addresses)
+
+
+def _several_servers(target: str) -> bool:
+    return target.startswith("dns:") or (target.startswith(("ipv4:", "ipv6:")) and "," in target)
+
+
 class HagilClient:
     """One channel to a server; thread-safe (gRPC channels are). Use as a context manager or close()."""
 
     def __init__(
         self,
-        target: str | None = None,
+        target: str | Sequence[str] | None = None,
         *,
         timeout: float | None = 30.0,
         retry: RetryPolicy = RetryPolicy(),  # noqa: B008 - frozen, shared safely
@@ -108,15 +159,21 @@ class HagilClient:
         metadata: Sequence[tuple[str, str]] = (),
         max_message_bytes: int = 64 * 1024 * 1024,
     ) -> None:
-        self.target = target or os.environ.get("HAGIL_TARGET") or DEFAULT_TARGET
+        self.target = _channel_target(target or os.environ.get("HAGIL_TARGET") or DEFAULT_TARGET)
         self.timeout = timeout
         self.retry = retry
         self.metadata = tuple(metadata)
-        options = [
+        options: list[tuple[str, Any]] = [
             ("grpc.max_receive_message_length", max_message_bytes),
             ("grpc.max_send_message_length", max_message_bytes),
-            ("grpc.enable_retries", 0),  # retries are ours, with the rules above
+            ("grpc.enable_retries", 1),
+            ("grpc.service_config", retry.service_config()),
+            # gRPC retries only what it has buffered: room for a whole request (AddClass with images)
+            ("grpc.per_rpc_retry_buffer_size", max_message_bytes),
+            ("grpc.retry_buffer_size", max(max_message_bytes, 256 * 1024 * 1024)),
         ]
+        if _several_servers(self.target):
+            options.append(("grpc.service_config", REPLICAS_SERVICE_CONFIG))
         if credentials is not None:
             self.channel = grpc.secure_channel(self.target, credentials, options=options)
         else:
@@ -138,55 +195,21 @@ class HagilClient:
         t = self.timeout if timeout is None else timeout
         return None if t is None or t <= 0 else time.monotonic() + t
 
-    def _backoffs(self, deadline: float | None) -> Iterator[float]:
-        """Sleep before each retry, full jitter; stops when attempts or time run out."""
-        p, backoff = self.retry, self.retry.initial_backoff
-        for _ in range(p.max_attempts - 1):
-            sleep = random.uniform(0.5, 1.0) * backoff
-            if deadline is not None and time.monotonic() + sleep >= deadline:
-                return
-            yield sleep
-            backoff = min(backoff * p.multiplier, p.max_backoff)
-
     @staticmethod
     def _remaining(deadline: float | None) -> float | None:
         return None if deadline is None else max(0.001, deadline - time.monotonic())
 
     def _unary(self, method: Callable[..., T], request: Any, timeout: float | None) -> T:
-        deadline = self._deadline(timeout)
-        backoffs = self._backoffs(deadline)
-        while True:
-            try:
-                return method(request, timeout=self._remaining(deadline), metadata=self.metadata)
-            except grpc.RpcError as exc:
-                if exc.code() not in self.retry.retry_on:
-                    raise from_grpc(exc) from None
-                sleep = next(backoffs, None)
-                if sleep is None:
-                    raise from_grpc(exc) from None
-                time.sleep(sleep)
+        try:
+            return method(request, timeout=self._remaining(self._deadline(timeout)), metadata=self.metadata)
+        except grpc.RpcError as exc:
+            raise from_grpc(exc) from None
 
     def _server_stream(
         self, method: Callable[..., Any], request: Any, timeout: float | None
     ) -> Iterator[Any]:
-        deadline = self._deadline(timeout)
-        backoffs = self._backoffs(deadline)
-        while True:
-            call = method(request, timeout=self._remaining(deadline), metadata=self.metadata)
-            try:
-                first = next(call)
-                break
-            except StopIteration:
-                return
-            except grpc.RpcError as exc:
-                if exc.code() not in self.retry.retry_on:
-                    raise from_grpc(exc) from None
-                sleep = next(backoffs, None)
-                if sleep is None:
-                    raise from_grpc(exc) from None
-                time.sleep(sleep)
+        call = method(request, timeout=self._remaining(self._deadline(timeout)), metadata=self.metadata)
         try:
-            yield first
             yield from call
         except grpc.RpcError as exc:
             raise from_grpc(exc) from None
@@ -221,10 +244,19 @@ class HagilClient:
         model_id: str = DEFAULT_MODEL,
         version: int = 0,
         top_k: int = 0,
+        strict: bool = False,
         timeout: float | None = None,
+        unknown_threshold: float | None = None,
     ) -> Prediction:
-        """Classify the hands in images (files or encoded bytes), or landmark rows, not both."""
-        req = pb.PredictRequest(model_id=model_id, version=version, top_k=top_k)
+        """Classify the hands in images (files or encoded bytes), or landmark rows, not both.
+
+        An image the server cannot decode is listed in ``images_unreadable`` with the reason, unless
+        ``strict``, where it fails the whole call (INVALID_ARGUMENT). ``unknown_threshold``: call a
+        hand unknown below this known-ness (default: the version's).
+        """
+        req = pb.PredictRequest(model_id=model_id, version=version, top_k=top_k, strict=strict)
+        if unknown_threshold is not None:
+            req.unknown_threshold = unknown_threshold
         if images is not None:
             if isinstance(images, bytes | str | os.PathLike):
                 images = [images]
@@ -247,21 +279,26 @@ class HagilClient:
         top_k: int = 0,
         skip_bad_frames: bool = False,
         timeout: float | None = None,
+        hold_frames: int = 0,
+        unknown_threshold: float | None = None,
     ) -> Iterator[FramePrediction]:
         """One FramePrediction per frame: encoded images or landmark arrays, optionally
         ``(frame, timestamp_ms)``; frames are sent as the iterator yields them. With
-        ``skip_bad_frames`` an unusable frame comes back with ``error`` set instead of ending the stream."""
+        ``skip_bad_frames`` an unusable frame comes back with ``error`` set instead of ending the stream.
+        ``hold_frames`` N: a new label (or unknown) shows only after N frames in a row."""
 
         def requests() -> Iterator[pb.StreamPredictRequest]:
-            yield pb.StreamPredictRequest(
-                config=pb.StreamConfig(
-                    model_id=model_id,
-                    version=version,
-                    smoothing_window=smoothing_window,
-                    top_k=top_k,
-                    skip_bad_frames=skip_bad_frames,
-                )
+            cfg = pb.StreamConfig(
+                model_id=model_id,
+                version=version,
+                smoothing_window=smoothing_window,
+                top_k=top_k,
+                skip_bad_frames=skip_bad_frames,
+                hold_frames=hold_frames,
             )
+            if unknown_threshold is not None:
+                cfg.unknown_threshold = unknown_threshold
+            yield pb.StreamPredictRequest(config=cfg)
             for item in frames:
                 frame, ts = item if isinstance(item, tuple) else (item, 0)
                 vf = pb.VideoFrame(timestamp_ms=ts)
@@ -335,6 +372,42 @@ class HagilClient:
         if version is None:
             raise HagilRpcError("AddClass ended without committing a version", grpc.StatusCode.INTERNAL)
         return version
+
+    def teach_from_frames(
+        self,
+        name: str,
+        frames: Iterable[np.ndarray],
+        *,
+        detector: Any = None,
+        min_change: float = DEFAULT_MIN_CHANGE,
+        max_frames: int | None = None,
+        min_frames: int = 1,
+        on_frame: Callable[[FrameStats], None] | None = None,
+        on_progress: Callable[[Progress], None] | None = None,
+        **add_class_kwargs: Any,
+    ) -> tuple[VersionInfo, FrameStats]:
+        """Teach class ``name`` from RGB frames (a camera, a video): landmarks are found here with
+        ``detector`` (default: the MediaPipe backend), frames with exactly one hand and a pose
+        different enough from the ones kept (``min_change``, see ``hagil_client.teaching``) are sent
+        with AddClass. Returns the new version and what became of the frames."""
+        own = detector is None
+        det = local_detector() if own else detector
+        try:
+            detect = det.detect if hasattr(det, "detect") else det
+            chosen = select_frames(
+                frames, detect, min_change=min_change, max_frames=max_frames, on_frame=on_frame
+            )
+        finally:
+            if own:
+                det.close()
+        if chosen.stats.kept < min_frames:
+            raise ValueError(
+                f"only {chosen.stats.kept} usable frame(s), {min_frames} needed: {chosen.stats.summary()}"
+            )
+        version = self.add_class(
+            {name: Samples(landmarks=chosen.landmarks())}, on_progress=on_progress, **add_class_kwargs
+        )
+        return version, chosen.stats
 
     def evaluate(
         self,

@@ -35,6 +35,16 @@ class Hand:
     world_landmarks: np.ndarray | None = None
     raw_label: str = ""
     smoothed_frames: int = 0
+    unknown: bool = False  # open set: looks like no taught class; label/top_k are the closest
+    knownness: float = 0.0
+    unknown_threshold: float = 0.0
+
+    @property
+    def shown(self) -> str:
+        """'a (0.97)', or 'unknown (closest: a, 0.41)'."""
+        if self.unknown:
+            return f"unknown (closest: {self.label}, {self.score:.2f})"
+        return f"{self.label} ({self.score:.2f})"
 
     @classmethod
     def from_proto(cls, m: pb.HandPrediction) -> Hand:
@@ -53,6 +63,9 @@ class Hand:
             world_landmarks=None if wl is None else wl[0],
             raw_label=m.raw_label,
             smoothed_frames=m.smoothed_frames,
+            unknown=m.unknown,
+            knownness=m.knownness,
+            unknown_threshold=m.unknown_threshold,
         )
 
 
@@ -63,6 +76,8 @@ class Prediction:
     hands: list[Hand]
     images_without_hand: list[int] = field(default_factory=list)
     backend: str = ""
+    # (input index, reason) of each image the server could not decode (not strict mode)
+    images_unreadable: list[tuple[int, str]] = field(default_factory=list)
 
     @classmethod
     def from_proto(cls, m: pb.PredictResponse) -> Prediction:
@@ -72,6 +87,7 @@ class Prediction:
             [Hand.from_proto(h) for h in m.hands],
             list(m.images_without_hand),
             m.backend,
+            [(u.input_index, u.reason) for u in m.images_unreadable],
         )
 
 
@@ -114,6 +130,11 @@ def _time(ts: Any) -> datetime | None:
     return datetime.fromtimestamp(ts.seconds + ts.nanos / 1e9, tz=UTC)
 
 
+def _whole_numbers(params: dict[str, Any]) -> dict[str, Any]:
+    """A protobuf Struct holds every number as a double: give whole ones back as ints (epochs: 50)."""
+    return {k: int(v) if isinstance(v, float) and v.is_integer() else v for k, v in params.items()}
+
+
 @dataclass
 class VersionInfo:
     model_id: str
@@ -143,6 +164,8 @@ class VersionInfo:
     note: str
     operation: str = ""  # lineage: add, update, remove, rename, merge, erase, rollback, import
     arguments: dict[str, Any] = field(default_factory=dict)
+    open_set: dict[str, Any] = field(default_factory=dict)  # OpenSetInfo fields; {} = none stored
+    confusable: list[dict[str, Any]] = field(default_factory=list)  # new_class, existing, share, when
 
     @classmethod
     def from_proto(cls, m: pb.VersionInfo) -> VersionInfo:
@@ -161,7 +184,7 @@ class VersionInfo:
             new_classes=list(m.new_classes),
             num_tasks=m.num_tasks,
             strategy=m.strategy,
-            strategy_params=MessageToDict(m.strategy_params),
+            strategy_params=_whole_numbers(MessageToDict(m.strategy_params)),
             features=m.features,
             feature_dims=m.feature_dims,
             feature_normalization=m.feature_normalization,
@@ -176,6 +199,10 @@ class VersionInfo:
             note=m.note,
             operation=m.operation,
             arguments=json.loads(m.arguments_json) if m.arguments_json else {},
+            open_set=MessageToDict(m.open_set, preserving_proto_field_name=True)
+            if m.HasField("open_set")
+            else {},
+            confusable=[MessageToDict(c, preserving_proto_field_name=True) for c in m.confusable],
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -225,6 +252,7 @@ class ClassMetrics:
     accuracy: float
     precision: float
     recall: float
+    unknown: int = 0  # open set: samples of this class answered "unknown"
 
 
 @dataclass
@@ -259,7 +287,7 @@ class Evaluation:
             correct=m.correct,
             accuracy=m.accuracy,
             per_class=[
-                ClassMetrics(c.label, c.samples, c.correct, c.accuracy, c.precision, c.recall)
+                ClassMetrics(c.label, c.samples, c.correct, c.accuracy, c.precision, c.recall, c.unknown)
                 for c in m.per_class
             ],
             labels=list(m.confusion_labels),

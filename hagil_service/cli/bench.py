@@ -14,6 +14,10 @@ SUITES = {
     "service": "hagil_service.cli.bench_service",
     "load": "hagil_service.cli.bench_load",
     "lifecycle": "hagil_service.bench.lifecycle",
+    "openset": "hagil_service.cli.bench_openset",
+    "export": "hagil_service.cli.bench_export",
+    "abuse": "hagil_service.cli.bench_abuse",
+    "cluster": "hagil_service.cli.bench_cluster",
 }
 
 

@@ -23,10 +23,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError, NotFoundError
+from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.features import validate_landmarks
 from hagil_service.learner.incremental import IncrementalLearner, TaskReport
 from hagil_service.memory import herding_select, random_select
+from hagil_service.naming import validate_class_name
 from hagil_service.strategies import TaskContext
 from hagil_service.strategies.base import ProgressFn
 from hagil_service.strategies.relabel import first_sources
@@ -54,25 +55,27 @@ def _index(learner: IncrementalLearner, name: str) -> int:
         raise NotFoundError(f"the model has no class {name!r}") from None
 
 
-def _check_new_name(learner: IncrementalLearner, name: str, allowed: Sequence[str] = ()) -> None:
-    if not isinstance(name, str) or not name.strip() or name != name.strip():
-        raise InvalidInputError(
-            f"class names must be non-empty strings without surrounding spaces, got {name!r}"
-        )
-    if name in learner.class_names and name not in allowed:
-        raise AlreadyExistsError(f"class {name!r} already exists")
+def _check_new_name(learner: IncrementalLearner, name: str, allowed: Sequence[str] = ()) -> str:
+    """``name`` in NFC if it is a valid new class name (hagil_service.naming); exact duplicates
+    refused here, look-alikes by the service front, which knows the config."""
+    others = [n for n in learner.class_names if n not in allowed]
+    return validate_class_name(name, others, allow_casefold_duplicates=True)
 
 
 def _transaction(learner: IncrementalLearner, fn: Any) -> Any:
+    if learner.is_one_class:  # a detector keeps its samples untagged and has no head to edit
+        raise FailedPreconditionError(
+            "a one-class model can only be renamed; teach it a second class first (AddClass)"
+        )
     snapshot = learner._snapshot()
-    learner._scorer = None
+    learner._reset_scorers()
     try:
         return fn()
     except BaseException:
         learner._restore(snapshot)
         raise
     finally:
-        learner._scorer = None
+        learner._reset_scorers()
 
 
 def _relabel(learner: IncrementalLearner, mapping: np.ndarray, names: list[str]) -> None:
@@ -258,10 +261,10 @@ def remove_class(learner: IncrementalLearner, name: str) -> OperationReport:
 def rename_class(learner: IncrementalLearner, name: str, new_name: str) -> OperationReport:
     start = time.perf_counter()
     c = _index(learner, name)
-    _check_new_name(learner, new_name)
+    new_name = _check_new_name(learner, new_name)
     learner.class_names[c] = new_name
     learner.tasks = [[new_name if n == name else n for n in t] for t in learner.tasks]
-    learner._scorer = None
+    learner._reset_scorers()
     count = learner.num_classes
     return OperationReport(
         "rename", {"class": name, "new_name": new_name}, count, count, time.perf_counter() - start
@@ -294,7 +297,7 @@ def merge_classes(learner: IncrementalLearner, names: Sequence[str], into: str) 
     if len(names) < 2 or len(set(names)) != len(names):
         raise InvalidInputError("a merge needs two or more different classes")
     idx = sorted(_index(learner, n) for n in names)
-    _check_new_name(learner, into, allowed=names)
+    into = _check_new_name(learner, into, allowed=names)
 
     def run() -> OperationReport:
         count = learner.num_classes

@@ -17,17 +17,21 @@ reach. Interrupted: run it again, it picks up the versions still holding the sub
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from hagil_service.config import OpenSetSettings
 from hagil_service.errors import FailedPreconditionError
 from hagil_service.learner import IncrementalLearner
 from hagil_service.learner.lifecycle import erase_subject
 from hagil_service.registry import ModelRegistry
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import VersionMeta, VersionRecord
+from hagil_service.service.calibration import calibrate_version
 from hagil_service.service.holdout import (
     HOLDOUT,
+    HoldoutSet,
     holdout_from_bytes,
     holdout_subjects_from_bytes,
     holdout_to_bytes,
@@ -50,9 +54,10 @@ class ErasureReport:
 
 
 def _erase_artifacts(
-    artifacts: dict[str, bytes], subject: str
-) -> tuple[dict[str, bytes], IncrementalLearner, int, int, list[str]] | None:
-    """The artifacts without ``subject`` (None when they hold nothing of theirs)."""
+    artifacts: dict[str, bytes], subject: str, open_set: OpenSetSettings
+) -> tuple[dict[str, bytes], IncrementalLearner, int, int, list[str], dict[str, Any]] | None:
+    """The artifacts without ``subject`` (None when they hold nothing of theirs), and the open-set
+    calibration refitted on the remaining held-out samples (the exemplars it may fall back on changed)."""
     learner = IncrementalLearner.from_bytes(artifacts[LEARNER])
     learner.strategy.forget_subject(subject)  # raises where samples are kept untagged (Joint)
     has_exemplars = any(subject in learner.memory.subjects_of(c) for c in learner.memory.classes)
@@ -65,10 +70,10 @@ def _erase_artifacts(
     if has_exemplars:
         report = erase_subject(learner, subject, remove_orphans=True)
         removed, orphans = report.exemplars_removed, report.removed_classes
-        out[LEARNER] = learner.to_bytes()
     held_removed = 0
+    held = holdout_from_bytes(artifacts[HOLDOUT]) if HOLDOUT in artifacts else {}
+    kept: HoldoutSet = {k: v for k, v in held.items() if k in learner.class_names}
     if has_holdout:
-        held = holdout_from_bytes(artifacts[HOLDOUT])
         kept, kept_tags = {}, {}
         for name, rows in held.items():
             t = np.asarray(tags.get(name) or [""] * len(rows), dtype=object)
@@ -77,7 +82,9 @@ def _erase_artifacts(
             if keep.any() and name in learner.class_names:
                 kept[name], kept_tags[name] = rows[keep], [str(x) for x in t[keep]]
         out[HOLDOUT] = holdout_to_bytes(kept, kept_tags)
-    return out, learner, removed, held_removed, orphans
+    calibration = calibrate_version(learner, kept, open_set)
+    out[LEARNER] = learner.to_bytes()  # with its new threshold
+    return out, learner, removed, held_removed, orphans, calibration
 
 
 def _meta(record: VersionRecord, learner: IncrementalLearner, **extra: object) -> VersionMeta:
@@ -89,17 +96,28 @@ def _meta(record: VersionRecord, learner: IncrementalLearner, **extra: object) -
     return VersionMeta(**fields)
 
 
-def erase_subject_everywhere(registry: ModelRegistry, model_id: str, subject: str) -> ErasureReport:
-    """Commit a version of ``model_id`` without ``subject`` and rewrite every older one holding them."""
+def erase_subject_everywhere(
+    registry: ModelRegistry, model_id: str, subject: str, open_set: OpenSetSettings | None = None
+) -> ErasureReport:
+    """Commit a version of ``model_id`` without ``subject`` and rewrite every older one holding them.
+
+    ``open_set``: the model's open-set settings, for the threshold each changed version is refitted
+    with (as at AddClass)."""
+    open_set = open_set or OpenSetSettings()
     current = registry.get(model_id)
     artifacts = {name: registry.read_artifact(current, name) for name in current.artifacts}
-    result = _erase_artifacts(artifacts, subject)
+    result = _erase_artifacts(artifacts, subject, open_set)
     report = ErasureReport(model_id, None)
     if result is not None:
-        new_artifacts, learner, report.exemplars_removed, report.holdout_removed, report.removed_classes = (
-            result
-        )
-        meta = _meta(current, learner, operation="erase", arguments={"subject": ERASED})
+        (
+            new_artifacts,
+            learner,
+            report.exemplars_removed,
+            report.holdout_removed,
+            report.removed_classes,
+            cal,
+        ) = result
+        meta = _meta(current, learner, operation="erase", arguments={"subject": ERASED}, open_set=cal)
         meta = meta.model_copy(update={"kind": "train", "parent_version": current.version, "note": "erasure"})
         record = registry.commit(model_id, meta, new_artifacts, expect_current=current.version)
         report.new_version = record.version
@@ -109,7 +127,7 @@ def erase_subject_everywhere(registry: ModelRegistry, model_id: str, subject: st
             continue
         arts = {name: registry.read_artifact(record, name) for name in record.artifacts}
         try:
-            result = _erase_artifacts(arts, subject)
+            result = _erase_artifacts(arts, subject, open_set)
         except FailedPreconditionError:  # Joint (cannot tell their samples apart), or no class left
             registry.catalogue.delete_versions(model_id, [record.version])
             report.deleted_versions.append(record.version)
@@ -117,9 +135,9 @@ def erase_subject_everywhere(registry: ModelRegistry, model_id: str, subject: st
             continue
         if result is None:
             continue
-        new_arts, learner, *_ = result
+        new_arts, learner, *_, cal = result
         hashes = {name: registry.blobs.put(data) for name, data in new_arts.items()}
-        erased = {"erased": [*record.extra.get("erased", []), ERASED]}
+        erased = {"erased": [*record.extra.get("erased", []), ERASED], "open_set": cal}
         registry.catalogue.replace_version(
             model_id,
             record.version,

@@ -19,10 +19,13 @@ from hagil_service.registry import VersionMeta, VersionRecord
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import AccuracyFigures
 from hagil_service.service.cache import VersionCache
+from hagil_service.service.calibration import calibrate_version
+from hagil_service.service.confusability import Confusable, check_confusable, confusable
 from hagil_service.service.decoding import extract_samples
 from hagil_service.service.evaluation import holdout_figures
 from hagil_service.service.gate import check_gate
 from hagil_service.service.holdout import (
+    HOLDOUT,
     HoldoutSet,
     holdout_from_bytes,
     holdout_subjects_from_bytes,
@@ -35,8 +38,6 @@ from hagil_service.service.runner import JobRunner
 from hagil_service.service.training import TrainRequest
 
 log = logging.getLogger("hagil.service")
-
-HOLDOUT = "holdout"
 
 
 def learner_config(settings: HagilSettings, model_id: str) -> dict[str, Any]:
@@ -107,8 +108,9 @@ class AddClassWork:
             job.emit("extracting", images_done=0, images_total=images_total)
         samples: dict[str, np.ndarray] = {}
         no_hand: dict[str, int] = {}
+        job.deadline.check("extracting landmarks")  # the caller may have left while it was queued
         for c in spec.classes:
-            arr, missing = extract_samples(backend, c, dims, self.settings.limits, extracted)
+            arr, missing = extract_samples(backend, c, dims, self.predictor.decoder, extracted, job.deadline)
             if missing:
                 no_hand[c.name] = missing
             if arr is None:
@@ -116,6 +118,16 @@ class AddClassWork:
                     f"class {c.name!r}: no hand found in any of its {len(c.images)} images"
                 )
             samples[c.name] = arr
+
+        # 1b. confusability: what the current version takes the new samples for (open set)
+        model_cfg = self.settings.model_settings(spec.model_id)
+        before: list[Confusable] = []
+        if current is not None and current.class_names:
+            before = confusable(current.learner, samples, "before")
+            teaching = model_cfg.teaching
+            warnings = check_confusable(before, teaching.confusable_share, teaching.on_confusable)
+            if warnings:
+                job.emit("extracting", message="; ".join(warnings))
 
         # 2. held-out split, then training (in a worker process by default)
         fraction = (
@@ -130,6 +142,7 @@ class AddClassWork:
             note = "no hand found in " + ", ".join(f"{n} image(s) of {k!r}" for k, n in no_hand.items())
         if not self.runner.training_worker_free():
             note = "; ".join(filter(None, [note, "waiting for a free training worker"]))
+        job.deadline.check("training")  # the last step a caller who left can still save
         job.emit("training", epoch=0, epochs=0, message=note)
         subject = {c.name: c.subject for c in spec.classes if c.subject}
         tags = {n: [subject[n]] * len(train[n]) for n in subject} or None
@@ -147,10 +160,21 @@ class AddClassWork:
         held_tags = {k: v for k, v in base_tags.items() if k in holdout}
         held_tags.update({n: [subject.get(n, "")] * len(v) for n, v in held.items()})
         check_gate(job, self.settings, base_bytes, learner, holdout, exclude=set(samples))
+        after = confusable(learner, held, "after", exclude=True)
         if spec.validate_only:
             overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
-            job.emit("validated", message=f"dry run: held-out accuracy {overall}; nothing committed")
+            looks = "; ".join(
+                f"{c.new_class!r} looks like {c.existing!r} ({c.share:.0%})" for c in before + after
+            )
+            job.emit(
+                "validated",
+                message=f"dry run: held-out accuracy {overall}; nothing committed"
+                + (f"; {looks}" if looks else ""),
+            )
             return None
+        # open set: the "unknown" threshold, fitted on the same held-out samples, stored in the learner
+        open_set = calibrate_version(learner, holdout, model_cfg.open_set)
+        learner_bytes = learner.to_bytes()
 
         # 4. commit and swap
         report = result.report
@@ -181,9 +205,11 @@ class AddClassWork:
                 "images_without_hand": no_hand,
                 "operation": "add",
                 "arguments": {"classes": list(samples)},
+                "open_set": open_set,
+                "confusable": [c.to_dict() for c in before + after],
             },
         )
-        artifacts = {LEARNER: result.learner, HOLDOUT: holdout_to_bytes(holdout, held_tags)}
+        artifacts = {LEARNER: learner_bytes, HOLDOUT: holdout_to_bytes(holdout, held_tags)}
         record = self.runner.commit(spec.model_id, meta, artifacts, expect, learner)
         log.info(
             "model %s: version %d committed (+%s) in %.1f s, held-out accuracy %s",
@@ -204,7 +230,7 @@ def heldout_accuracy(
     index = {n: i for i, n in enumerate(names)}
     dims = learner.feature_spec.dims
     parts = [(index[k], v) for k, v in holdout.items() if k in index and len(v) and v.shape[2] >= dims]
-    if not parts:
+    if not parts or learner.is_one_class:  # accuracy over one class means nothing: see open_set
         return holdout_figures(np.zeros(0, np.int64), np.zeros(0, np.int64), names, new_classes)
     x = np.concatenate([v[:, :, :dims] for _, v in parts])
     true = np.concatenate([np.full(len(v), i, np.int64) for i, v in parts])

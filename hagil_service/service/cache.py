@@ -20,6 +20,7 @@ from collections.abc import Callable
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError, HagilError, NotFoundError
 from hagil_service.learner import IncrementalLearner
+from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
 from hagil_service.service.models import LoadedVersion
@@ -48,6 +49,7 @@ class VersionCache:
         self._slots: dict[str, ModelSlot] = {}
         self._lock = threading.Lock()
         self._listeners: list[VersionListener] = []
+        self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
 
     # ----- slots -----------------------------------------------------------------------------------
     def declared(self, model_id: str) -> bool:
@@ -61,10 +63,20 @@ class VersionCache:
             slot = self._slots.get(model_id)
             if slot is None:
                 if not (create or self.declared(model_id)):
-                    known = ", ".join(sorted(self._slots)) or "none yet"
-                    raise NotFoundError(f"model {model_id!r} does not exist (models: {known})")
+                    # No list of ids: the caller's token may not see them (ListModels filters by scope).
+                    raise NotFoundError(
+                        f"model {model_id!r} does not exist (ListModels names the models you may use)"
+                    )
                 slot = self._slots[model_id] = ModelSlot(model_id)
             return slot
+
+    def forget_if_empty(self, slot: ModelSlot, has_jobs: Callable[[], bool]) -> None:
+        """Drop ``slot`` when a refused AddClass created it and nothing uses it, so no phantom
+        model stays listed (and slows every lookup) after a refusal."""
+        with slot.lock, self._lock:
+            empty = slot.current is None and not slot.broken and not has_jobs()
+            if empty and not self.declared(slot.model_id) and self._slots.get(slot.model_id) is slot:
+                del self._slots[slot.model_id]
 
     def slots(self) -> dict[str, ModelSlot]:
         """A snapshot of the slot table."""
@@ -80,7 +92,10 @@ class VersionCache:
         return self.wrap(record, learner)
 
     def wrap(self, record: VersionRecord, learner: IncrementalLearner) -> LoadedVersion:
-        return LoadedVersion(record, learner, self.settings.prediction.max_batch)
+        return LoadedVersion(record, learner, self.settings.prediction.max_batch, self._scored)
+
+    def _scored(self, feature_seconds: float, inference_seconds: float) -> None:
+        self.observer.scored(feature_seconds, inference_seconds)  # the observer of now, not of load
 
     def load_all(self) -> None:
         """Start-up: every model in the registry, its current version loaded (or marked broken)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -47,7 +48,11 @@ def landmarks_from_proto(msg: pb.LandmarkArray, what: str = "landmarks") -> np.n
         raise InvalidInputError(
             f"{what}: {n_values} values is not a whole number of hands of 21 x {dims} = {per_hand} values"
         )
-    arr = np.fromiter(msg.values, dtype=np.float32, count=n_values)
+    # fromiter is quicker for one hand, np.array for more (504 values: 7 us against 35 us)
+    if n_values <= 2 * per_hand:
+        arr = np.fromiter(msg.values, dtype=np.float32, count=n_values)
+    else:
+        arr = np.array(msg.values, dtype=np.float32)
     return arr.reshape(-1, NUM_LANDMARKS, dims)
 
 
@@ -113,6 +118,16 @@ def lifecycle_spec(req: Any) -> AddClassSpec:
     return AddClassSpec(model_id, [], operation="erase", arguments={"subject": req.subject})
 
 
+def unknown_threshold_of(msg: pb.PredictRequest | pb.StreamConfig) -> float | None:
+    """The caller's open-set threshold, or None (use the version's); must be a finite number."""
+    if not msg.HasField("unknown_threshold"):
+        return None
+    value = float(msg.unknown_threshold)
+    if not math.isfinite(value):
+        raise InvalidInputError(f"unknown_threshold must be a finite number, got {value}")
+    return value
+
+
 def hand_to_proto(hand: HandResult, out: pb.HandPrediction) -> None:
     out.input_index = hand.input_index
     out.label = hand.label
@@ -130,6 +145,9 @@ def hand_to_proto(hand: HandResult, out: pb.HandPrediction) -> None:
     out.detection_score = hand.detection_score
     out.raw_label = hand.raw_label
     out.smoothed_frames = hand.smoothed_frames
+    out.unknown = hand.unknown
+    out.knownness = hand.knownness
+    out.unknown_threshold = hand.unknown_threshold
 
 
 def predict_to_proto(result: PredictResult) -> pb.PredictResponse:
@@ -141,6 +159,8 @@ def predict_to_proto(result: PredictResult) -> pb.PredictResponse:
     )
     for hand in result.hands:
         hand_to_proto(hand, resp.hands.add())
+    for index, reason in result.images_unreadable:
+        resp.images_unreadable.add(input_index=index, reason=reason)
     return resp
 
 
@@ -205,6 +225,22 @@ def version_to_proto(record: VersionRecord, current: int = 0) -> pb.VersionInfo:
         arguments_json=json.dumps(record.extra.get("arguments", {}), sort_keys=True),
     )
     accuracy_to_proto(record.accuracy, info.accuracy)
+    open_set = record.extra.get("open_set")
+    if isinstance(open_set, dict):
+        info.open_set.enabled = bool(open_set.get("enabled", True))
+        info.open_set.score = str(open_set.get("kind", ""))
+        info.open_set.threshold = float(open_set.get("threshold", 0.0))
+        info.open_set.target_tpr = float(open_set.get("target_tpr", 0.0))
+        info.open_set.accepted = float(open_set.get("accepted", 0.0))
+        info.open_set.samples = int(open_set.get("samples", 0))
+        info.open_set.source = str(open_set.get("source", ""))
+    for c in record.extra.get("confusable", []):
+        info.confusable.add(
+            new_class=str(c["new_class"]),
+            existing=str(c["existing"]),
+            share=float(c["share"]),
+            when=str(c.get("when", "before")),
+        )
     return info
 
 
@@ -246,6 +282,7 @@ def evaluation_to_proto(result: EvaluationResult) -> pb.EvaluateResponse:
             accuracy=c.accuracy,
             precision=c.precision,
             recall=c.recall,
+            unknown=c.unknown,
         )
     for t in result.per_task:
         resp.per_task.add(task_index=t.task_index, classes=t.classes, samples=t.samples, accuracy=t.accuracy)

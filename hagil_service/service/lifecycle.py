@@ -20,12 +20,16 @@ from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.learner import IncrementalLearner
 from hagil_service.learner.lifecycle import merge_classes, remove_class, rename_class
+from hagil_service.naming import validate_class_name
 from hagil_service.registry import VersionMeta, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import AccuracyFigures
 from hagil_service.service.add_class import heldout_accuracy
 from hagil_service.service.cache import VersionCache
+from hagil_service.service.calibration import calibrate_version
+from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.decoding import extract_samples
+from hagil_service.service.errors import UnavailableError
 from hagil_service.service.gate import GateRefusedError, check_gate
 from hagil_service.service.holdout import (
     HOLDOUT,
@@ -40,6 +44,7 @@ from hagil_service.service.limits import check_class_names, check_note
 from hagil_service.service.predictor import Predictor
 from hagil_service.service.runner import JobRunner
 from hagil_service.service.state import READY, ServiceState
+from hagil_service.service.teaching import validate_spec
 from hagil_service.service.training import TrainRequest
 from hagil_service.service.types import AddClassSpec
 
@@ -66,9 +71,12 @@ def version_meta(
     )
 
 
-def refresh_calibration(learner: IncrementalLearner, holdout: HoldoutSet) -> None:
-    """Where the open-set calibration (issue 10) is refreshed after each operation, from the new
-    version's held-out samples. It is not on this branch yet; the open-set change fills this in."""
+def refresh_calibration(
+    settings: HagilSettings, model_id: str, learner: IncrementalLearner, holdout: HoldoutSet
+) -> dict[str, Any]:
+    """The open-set threshold of the new version, fitted on its held-out samples as AddClass does
+    (``calibration.calibrate_version``); returns what the version records as ``extra["open_set"]``."""
+    return calibrate_version(learner, holdout, settings.model_settings(model_id).open_set)
 
 
 def _edit_holdout(holdout: HoldoutSet, tags: Tags, op: str, args: dict[str, Any]) -> None:
@@ -124,6 +132,7 @@ class LifecycleWork:
             raw = registry.read_artifact(record, HOLDOUT)
             holdout, tags = holdout_from_bytes(raw), holdout_subjects_from_bytes(raw)
         args = dict(spec.arguments)
+        job.deadline.check(spec.operation)  # the caller may have left while it was queued
         stats = {"train_seconds": 0.0, "epochs": 0, "samples": 0}
         if spec.operation == "update":
             learner, stats, new = self._update(job, current.class_names, base_bytes, holdout, tags)
@@ -141,12 +150,12 @@ class LifecycleWork:
             new_classes = [args["into"]] if spec.operation == "merge" else []
         job.emit("evaluating")
         holdout = {k: v for k, v in holdout.items() if k in learner.class_names}
-        refresh_calibration(learner, holdout)
         figures = heldout_accuracy(learner, holdout, new_classes)
         if spec.validate_only:
             overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
             job.emit("validated", message=f"dry run: held-out accuracy {overall}; nothing committed")
             return None
+        open_set = refresh_calibration(self.settings, spec.model_id, learner, holdout)
         meta = version_meta(
             learner,
             record,
@@ -157,7 +166,7 @@ class LifecycleWork:
             epochs=int(stats["epochs"]),
             train_samples=int(stats["samples"]),
             note=spec.note,
-            extra={"job_id": job.id, "operation": spec.operation, "arguments": args},
+            extra={"job_id": job.id, "operation": spec.operation, "arguments": args, "open_set": open_set},
         )
         artifacts = {LEARNER: learner.to_bytes(), HOLDOUT: holdout_to_bytes(holdout, tags)}
         committed = self.runner.commit(spec.model_id, meta, artifacts, record.version, learner)
@@ -177,7 +186,13 @@ class LifecycleWork:
         backend = self.predictor.backend_for(spec.model_id) if c.images else None
         if c.images:
             job.emit("extracting", images_done=0, images_total=len(c.images))
-        arr, _missing = extract_samples(backend, c, dims, self.settings.limits, lambda n: None)
+        done = [0]
+
+        def extracted(n: int) -> None:
+            done[0] += n
+            job.emit("extracting", images_done=done[0], images_total=len(c.images))
+
+        arr, _missing = extract_samples(backend, c, dims, self.predictor.decoder, extracted, job.deadline)
         if arr is None:
             raise InvalidInputError(f"class {c.name!r}: no hand found in any of its {len(c.images)} images")
         fraction = (
@@ -188,6 +203,7 @@ class LifecycleWork:
         seed = len(known) * 7919 + len(arr)
         train, held = split_holdout({c.name: arr}, fraction, np.random.default_rng(seed))
         subjects = {c.name: [c.subject] * len(train[c.name])} if c.subject else None
+        job.deadline.check("training")  # the last step a caller who left can still save
         job.emit("training", epoch=0, epochs=0)
         result = self.runner.train(
             TrainRequest(base_bytes, {}, train, subjects=subjects, operation="update"),
@@ -208,7 +224,12 @@ class LifecycleWork:
         spec = job.spec
         slot = self.cache.slot(spec.model_id)
         with slot.lock:  # no commit, swap or rollback of this model meanwhile
-            report = erase_subject_everywhere(self.cache.registry, spec.model_id, spec.arguments["subject"])
+            report = erase_subject_everywhere(
+                self.cache.registry,
+                spec.model_id,
+                spec.arguments["subject"],
+                self.settings.model_settings(spec.model_id).open_set,
+            )
             slot.pinned.clear()  # loaded older versions may still hold their samples
             record = self.cache.registry.get(spec.model_id)
             if report.new_version is not None:
@@ -232,30 +253,51 @@ class LifecycleFront:
     ) -> None:
         self.settings, self.cache, self.runner, self.state, self.work = settings, cache, runner, state, work
 
-    def submit(self, spec: AddClassSpec) -> Job:
+    def submit(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
         self.state.require(READY)
+        if self.state.draining:
+            raise UnavailableError("server is draining: send the job to another replica")
         validate_model_id(spec.model_id)
         if spec.operation not in OPERATIONS:
             raise InvalidInputError(f"unknown operation {spec.operation!r}")
-        check_note(self.settings.limits, spec.note)
+        lim = self.settings.limits
+        check_note(lim, spec.note)
         args = spec.arguments
         names = [c.name for c in spec.classes] + [args[k] for k in ("class", "new_name", "into") if k in args]
         names += list(args.get("classes", []))
         if any(not isinstance(n, str) or not n for n in names):
             raise InvalidInputError(f"{spec.operation} needs class names, got {names}")
-        if spec.operation == "update" and len(spec.classes) != 1:
-            raise InvalidInputError("UpdateClass takes the samples of exactly one class")
+        check_class_names(names)
+        if spec.operation == "update":
+            if len(spec.classes) != 1:
+                raise InvalidInputError("UpdateClass takes the samples of exactly one class")
+            validate_spec(self.settings, spec)  # sample counts and sizes, images, held-out fraction
         if spec.operation == "merge" and len(set(args.get("classes", []))) < 2:
             raise InvalidInputError("MergeClasses needs two or more different classes")
         if spec.operation == "erase" and not args.get("subject"):
             raise InvalidInputError("EraseSubject needs a subject")
-        check_class_names([n for n in (args.get("new_name"), args.get("into")) if n])
         slot = self.cache.slot(spec.model_id)  # NOT_FOUND for an unknown model
         with slot.lock:
             self.state.require(READY)
             if slot.current is None:
                 raise FailedPreconditionError(f"model {spec.model_id!r} has no version yet")
+            self._check_new_name(spec, slot.current.class_names)
             job = Job(spec)
+            job.deadline = deadline
             self.runner.admit(job, self.work)
         log.info("model %s: job %s queued (%s)", spec.model_id, job.id, spec.operation)
         return job
+
+    def _check_new_name(self, spec: AddClassSpec, known: list[str]) -> None:
+        """A rename's or merge's target, as AddClass checks a new class (hagil_service.naming): NFC,
+        no invisible or bidi characters, no look-alike of another class of the model."""
+        args = spec.arguments
+        key = {"rename": "new_name", "merge": "into"}.get(spec.operation)
+        if key is None:
+            return
+        leaving = {args["class"]} if spec.operation == "rename" else set(args["classes"])
+        args[key] = validate_class_name(
+            args[key],
+            [n for n in known if n not in leaving],
+            allow_casefold_duplicates=self.settings.limits.allow_casefold_duplicate_classes,
+        )

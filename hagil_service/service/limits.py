@@ -11,14 +11,13 @@ refuses work whose deadline has already passed.
 from __future__ import annotations
 
 import logging
-import unicodedata
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import grpc
 
 from hagil_service.errors import InvalidInputError, ResourceExhaustedError
-from hagil_service.service.handlers import Behavior, HandlerCache, wrap_behavior
+from hagil_service.naming import validate_class_name
+from hagil_service.service.handlers import Behavior, WrappingInterceptor
 
 if TYPE_CHECKING:
     from hagil_service.config import HagilSettings, LimitsSettings
@@ -42,10 +41,9 @@ def check_note(limits: LimitsSettings, note: str, what: str = "note") -> None:
 
 
 def check_class_names(names: list[str]) -> None:
-    """No control characters (newlines, NUL...): names end up in logs, file names and tables."""
+    """No control, invisible or bidi characters (``hagil_service.naming``)."""
     for name in names:
-        if any(unicodedata.category(ch) == "Cc" for ch in name):
-            raise InvalidInputError(f"class name {name!r} contains control characters")
+        validate_class_name(name)
 
 
 def check_rows(limits: LimitsSettings, rows: int) -> None:
@@ -62,28 +60,15 @@ def check_images(limits: LimitsSettings, count: int) -> None:
         )
 
 
-class DeadlineInterceptor(grpc.ServerInterceptor):
+class DeadlineInterceptor(WrappingInterceptor):
     """Ends a call DEADLINE_EXCEEDED, unworked, when its deadline passed before a thread took it.
 
     Under load, calls wait in gRPC's queue for a handler thread; answering those whose caller has
     already given up would only delay the ones still waiting.
     """
 
-    def __init__(self) -> None:
-        self._cache = HandlerCache()
-
-    def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler | None:
-        handler = continuation(handler_call_details)
-        if handler is None:
-            return None
-        method = handler_call_details.method
-        return self._cache.get(
-            method, handler, lambda: wrap_behavior(handler, lambda behavior, kind: _checked(behavior, method))
-        )
+    def wrap(self, behavior: Behavior, kind: str, method: str) -> Behavior:
+        return _checked(behavior, method)
 
 
 def _checked(behavior: Behavior, method: str) -> Behavior:

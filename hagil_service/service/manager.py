@@ -25,15 +25,18 @@ import numpy as np
 from hagil_service.config import BackendSettings, HagilSettings
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionRecord
+from hagil_service.registry.open import open_registry
 from hagil_service.service.add_class import AddClassWork, learner_config
 from hagil_service.service.backends import BackendPool
 from hagil_service.service.cache import DEFAULT_MODEL, VersionCache
+from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.evaluation import EvaluationResult
 from hagil_service.service.jobs import Job
 from hagil_service.service.lifecycle import LifecycleFront, LifecycleWork
 from hagil_service.service.limits import check_note
 from hagil_service.service.models import LoadedVersion
 from hagil_service.service.predictor import Predictor
+from hagil_service.service.replication import RegistryFollower
 from hagil_service.service.runner import JobRunner
 from hagil_service.service.state import LOADING, READY, STOPPED, STOPPING, ServiceState
 from hagil_service.service.streams import PredictStream
@@ -62,7 +65,7 @@ class ModelManager:
         backends: BackendPool | None = None,
     ) -> None:
         self.settings = settings
-        self.registry = registry or ModelRegistry.open(settings.storage.data_dir)
+        self.registry = registry or open_registry(settings)  # SQLite, or PostgreSQL (registry.url)
         t = settings.training
         self.executor = executor or make_executor(
             t.isolation, t.workers, t.torch_threads, t.nice, t.idle_priority, t.cpus
@@ -70,8 +73,16 @@ class ModelManager:
         self.backends = backends or BackendPool()
         self.state = ServiceState()
         self.cache = VersionCache(settings, self.registry)
+        # other replicas' commits, and one trainer per model across replicas (replication.py)
+        self.follower = RegistryFollower(self.cache, self.registry, settings.registry.recheck_seconds)
         self.predictor = Predictor(settings, self.cache, self.backends, self.state)
-        self.runner = JobRunner(settings, self.registry, self.cache, self.executor)
+        self.runner = JobRunner(
+            settings,
+            self.registry,
+            self.cache,
+            self.executor,
+            job_lock=lambda model_id: self.follower.cluster_lock(model_id, settings.registry.lock_timeout),
+        )
         self.teaching = TeachingFront(
             settings,
             self.cache,
@@ -96,7 +107,7 @@ class ModelManager:
 
     @observer.setter
     def observer(self, observer: ServiceObserver) -> None:
-        self._observer = self.predictor.observer = self.runner.observer = observer
+        self._observer = self.predictor.observer = self.runner.observer = self.cache.observer = observer
 
     def add_listener(self, fn: Callable[[str, VersionRecord], None]) -> None:
         """Call ``fn(model_id, record)`` whenever a model's current version changes (metrics, logs)."""
@@ -110,12 +121,18 @@ class ModelManager:
     def start(self) -> None:
         """Check the config, start training workers, load every model's current version."""
         import torch
+        from threadpoolctl import threadpool_limits
 
-        torch.set_num_threads(self.settings.prediction.torch_threads)
+        threads = self.settings.prediction.torch_threads
+        torch.set_num_threads(threads)
+        # NumPy's BLAS scores batches (models.LoadedVersion): left at one thread per core, its
+        # threads spin against the RPC threads, and a batch of 64 hands took 60 ms instead of 2.
+        self._blas_limit = threadpool_limits(limits=threads, user_api="blas")
         self.state.value = LOADING
         for model_id in {DEFAULT_MODEL, *self.settings.models}:
             learner_config(self.settings, model_id)  # a bad strategy fails here, not at the first AddClass
         self.runner.start()
+        self.follower.start()  # before loading: a commit made while loading is reported, not missed
         self.cache.load_all()
         self.state.value = READY
         log.info("serving %d model(s)", sum(1 for s in self.cache.slots().values() if s.current is not None))
@@ -125,10 +142,17 @@ class ModelManager:
         if self.state.value in (STOPPING, STOPPED):
             return
         self.state.value = STOPPING
+        self.follower.close()
         self.runner.shutdown(time.monotonic() + grace)
         self.backends.close()
+        self.predictor.decoder.close()
         self.registry.close()
         self.state.value = STOPPED
+
+    def stop_accepting_jobs(self) -> None:
+        """Start of a drain: new AddClass get UNAVAILABLE (the client sends it to another replica);
+        Predict and the jobs already accepted go on."""
+        self.state.draining = True
 
     # ----- prediction (predictor) ------------------------------------------------------------------
     def serving(self, model_id: str, version: int = 0) -> LoadedVersion:
@@ -142,9 +166,14 @@ class ModelManager:
         return self.predictor.backend_for(model_id)
 
     def predict_landmarks(
-        self, model_id: str, landmarks: np.ndarray, version: int = 0, top_k: int = 0
+        self,
+        model_id: str,
+        landmarks: np.ndarray,
+        version: int = 0,
+        top_k: int = 0,
+        unknown_threshold: float | None = None,
     ) -> PredictResult:
-        return self.predictor.predict_landmarks(model_id, landmarks, version, top_k)
+        return self.predictor.predict_landmarks(model_id, landmarks, version, top_k, unknown_threshold)
 
     def predict_images(
         self,
@@ -153,8 +182,13 @@ class ModelManager:
         version: int = 0,
         top_k: int = 0,
         video: tuple[Any, int, str] | None = None,
+        unknown_threshold: float | None = None,
+        strict: bool = False,
+        deadline: CallDeadline = NO_DEADLINE,
     ) -> PredictResult:
-        return self.predictor.predict_images(model_id, images, version, top_k, video)
+        return self.predictor.predict_images(
+            model_id, images, version, top_k, video, unknown_threshold, strict, deadline
+        )
 
     def open_stream(
         self,
@@ -163,20 +197,32 @@ class ModelManager:
         smoothing_window: int = 0,
         top_k: int = 0,
         skip_bad_frames: bool = False,
+        unknown_threshold: float | None = None,
+        hold_frames: int = 0,
     ) -> PredictStream:
-        return self.predictor.open_stream(model_id, version, smoothing_window, top_k, skip_bad_frames)
+        return self.predictor.open_stream(
+            model_id, version, smoothing_window, top_k, skip_bad_frames, unknown_threshold, hold_frames
+        )
 
-    def evaluate(self, model_id: str, samples: Sequence[SampleSet], version: int = 0) -> EvaluationResult:
-        return self.predictor.evaluate(model_id, samples, version)
+    def evaluate(
+        self,
+        model_id: str,
+        samples: Sequence[SampleSet],
+        version: int = 0,
+        deadline: CallDeadline = NO_DEADLINE,
+    ) -> EvaluationResult:
+        return self.predictor.evaluate(model_id, samples, version, deadline)
 
     # ----- teaching and versions -------------------------------------------------------------------
-    def submit_add_class(self, spec: AddClassSpec) -> Job:
-        """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED."""
-        return self.teaching.submit_add_class(spec)
+    def submit_add_class(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
+        """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED.
 
-    def submit_lifecycle(self, spec: AddClassSpec) -> Job:
+        ``deadline``: the caller's, checked before the job extracts landmarks and trains."""
+        return self.teaching.submit_add_class(spec, deadline)
+
+    def submit_lifecycle(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
         """Queue an update / remove / rename / merge / erase (``spec.operation``) on its model."""
-        return self.lifecycle.submit(spec)
+        return self.lifecycle.submit(spec, deadline)
 
     def rollback(self, model_id: str, version: int, note: str = "") -> VersionRecord:
         """Make ``version`` current again (as a new version); loaded before anything is committed."""
@@ -231,9 +277,13 @@ class ModelManager:
     def list_classes(self, model_id: str, version: int = 0) -> tuple[int, list[ClassSummary]]:
         self.state.require(READY, STOPPING)
         loaded = self.cache.serving(model_id, version)
-        memory = loaded.learner.memory
-        task_of = {c: t for t, classes in enumerate(loaded.learner.tasks) for c in classes}
+        learner = loaded.learner
+        task_of = {c: t for t, classes in enumerate(learner.tasks) for c in classes}
+
+        def kept(i: int) -> int:  # a one-class detector keeps all its samples in place of exemplars
+            solo = learner.solo
+            return len(solo) if solo is not None else len(learner.memory.features.get(i, ()))
+
         return loaded.version, [
-            ClassSummary(name, task_of.get(name, 0), len(memory.features.get(i, ())))
-            for i, name in enumerate(loaded.class_names)
+            ClassSummary(name, task_of.get(name, 0), kept(i)) for i, name in enumerate(loaded.class_names)
         ]

@@ -6,6 +6,7 @@ one up keeps using it to the end even if a newer version becomes current meanwhi
 
 from __future__ import annotations
 
+import functools
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -14,7 +15,6 @@ import numpy as np
 
 from hagil_service.features import validate_landmarks
 from hagil_service.learner import IncrementalLearner
-from hagil_service.observability.metrics import timed_scorer
 from hagil_service.registry.types import VersionRecord
 
 
@@ -123,14 +123,25 @@ class TopK:
 class LoadedVersion:
     """One version in memory: its record, its learner, and a combining predictor over the learner."""
 
-    def __init__(self, record: VersionRecord, learner: IncrementalLearner, max_batch: int = 1024) -> None:
+    def __init__(
+        self,
+        record: VersionRecord,
+        learner: IncrementalLearner,
+        max_batch: int = 1024,
+        on_stages: Callable[[float, float], None] | None = None,
+    ) -> None:
+        """``on_stages(feature_seconds, inference_seconds)`` hears how long each scored batch took."""
         self.record = record
         self.learner = learner
         self.class_names = list(learner.class_names)
         self.dims = learner.feature_spec.dims
-        self._predict = CombiningPredictor(timed_scorer(learner), max_batch)  # learner.scores, timed
+        # learner.scores_open: class scores and known-ness (last column) from one pass.
+        fn = functools.partial(learner.scores_open, on_stages=on_stages)
+        self._predict = CombiningPredictor(fn, max_batch)
+        cal = learner.open_set
+        self.unknown_threshold: float | None = None if cal is None else cal.threshold
         if self.class_names:  # warm caches (folded weights) before the first request
-            learner.scores(np.zeros((1, 21, self.dims), np.float32))
+            learner.scores_open(np.zeros((1, 21, self.dims), np.float32))
 
     @property
     def model_id(self) -> str:
@@ -142,6 +153,14 @@ class LoadedVersion:
 
     def scores(self, landmarks: np.ndarray) -> np.ndarray:
         """N x C class scores; rows of concurrent calls go through one forward pass."""
+        return self.open_scores(landmarks)[0]
+
+    def open_scores(self, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N x C class scores, N known-ness) from the same pass."""
+        out = self._open(landmarks)
+        return out[:, :-1], out[:, -1]
+
+    def _open(self, landmarks: np.ndarray) -> np.ndarray:
         lm = np.asarray(landmarks, dtype=np.float32)
         if lm.ndim == 2:
             lm = lm[None]
@@ -155,6 +174,19 @@ class LoadedVersion:
             validate_landmarks(landmarks, self.dims)  # raises, naming the problem
         # Values (NaN, infinity) are checked by the learner's feature extractor.
         return self._predict(np.ascontiguousarray(lm[:, :, : self.dims]))
+
+    def open_set(
+        self, known: np.ndarray, threshold: float | None, enabled: bool = True
+    ) -> tuple[np.ndarray, float | None]:
+        """Which hands are unknown, and the threshold used: the caller's, else the calibrated one.
+
+        ``enabled`` False (open_set.enabled off for the model) calls nothing unknown unless the
+        caller set a threshold.
+        """
+        thr = threshold if threshold is not None else (self.unknown_threshold if enabled else None)
+        if thr is None:
+            return np.zeros(len(known), dtype=bool), None
+        return known < thr, float(thr)
 
     def top_k(self, scores: np.ndarray, k: int) -> list[TopK]:
         k = max(1, min(k, scores.shape[1]))

@@ -1,12 +1,15 @@
 """The predictor: answers Predict, StreamPredict frames and Evaluate from a loaded version.
 
-It reads versions from the version cache and never changes them. What plugs in here later:
-known-ness / "unknown" scores next to the class scores (``_hands``), and response-size bounds;
-image decoding and its budgets live in ``decoding`` (one place for a decode pool).
+It reads versions from the version cache and never changes them. Every hand gets its known-ness
+from the same scoring pass as its class scores, and "unknown" against the caller's threshold or the
+version's calibrated one (open_set.enabled per model). What plugs in here later: response-size
+bounds; image decoding and its budgets live in ``decoding`` (one place for a decode pool).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import unicodedata
 from collections.abc import Sequence
 from typing import Any
 
@@ -17,7 +20,9 @@ from hagil_service.errors import InvalidInputError
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.service.backends import BackendPool
 from hagil_service.service.cache import VersionCache
-from hagil_service.service.decoding import backend_name, decode, extract_samples
+from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
+from hagil_service.service.decode_pool import ImageDecoder
+from hagil_service.service.decoding import backend_name, extract_samples
 from hagil_service.service.evaluation import EvaluationResult, score_predictions
 from hagil_service.service.limits import check_images, check_rows
 from hagil_service.service.models import LoadedVersion
@@ -35,6 +40,8 @@ class Predictor:
         self.backends = backends
         self.state = state
         self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
+        self._open_set_enabled: dict[str, bool] = {}  # open_set.enabled per model, read once
+        self.decoder = ImageDecoder(settings.limits)  # decode pool and decoded-bytes budget
 
     def serving(self, model_id: str, version: int = 0) -> LoadedVersion:
         return self.cache.serving(model_id, version)
@@ -48,18 +55,43 @@ class Predictor:
     def _top_k(self, top_k: int) -> int:
         return top_k or self.settings.prediction.top_k
 
+    def _open_enabled(self, model_id: str) -> bool:
+        cached = self._open_set_enabled.get(model_id)
+        if cached is None:
+            cached = self.settings.model_settings(model_id).open_set.enabled
+            self._open_set_enabled[model_id] = cached
+        return cached
+
     def predict_landmarks(
-        self, model_id: str, landmarks: np.ndarray, version: int = 0, top_k: int = 0
+        self,
+        model_id: str,
+        landmarks: np.ndarray,
+        version: int = 0,
+        top_k: int = 0,
+        unknown_threshold: float | None = None,
     ) -> PredictResult:
+        """``unknown_threshold``: the caller's open-set threshold (None: the version's calibrated one)."""
         self.state.require(READY, STOPPING)
         check_rows(self.settings.limits, len(landmarks) if np.ndim(landmarks) == 3 else 1)
         loaded = self.cache.serving(model_id, version)
-        scores = loaded.scores(landmarks)
+        scores, known = loaded.open_scores(landmarks)  # one pass: class scores and known-ness
+        unknown, thr = loaded.open_set(known, unknown_threshold, self._open_enabled(model_id))
         hands = [
-            HandResult(i, t.labels[0], t.scores[0], t.labels, t.scores)
+            HandResult(
+                i,
+                t.labels[0],
+                t.scores[0],
+                t.labels,
+                t.scores,
+                unknown=bool(unknown[i]),
+                knownness=float(known[i]),
+                unknown_threshold=thr or 0.0,
+            )
             for i, t in enumerate(loaded.top_k(scores, self._top_k(top_k)))
         ]
-        result = PredictResult(model_id, loaded.version, hands, scores=scores)
+        result = PredictResult(
+            model_id, loaded.version, hands, scores=scores, knownness=known, unknown_threshold=thr
+        )
         self.observer.predicted(result, landmarks=landmarks)
         return result
 
@@ -70,8 +102,17 @@ class Predictor:
         version: int = 0,
         top_k: int = 0,
         video: tuple[Any, int, str] | None = None,
+        unknown_threshold: float | None = None,
+        strict: bool = False,
+        deadline: CallDeadline = NO_DEADLINE,
     ) -> PredictResult:
-        """Every hand in every image. ``video`` = (backend, timestamp_ms, stream_id) for tracking mode."""
+        """Every hand in every image. ``video`` = (backend, timestamp_ms, stream_id) for tracking mode.
+
+        Images are decoded and searched in the decode pool within the decoded-bytes budget, and
+        ``deadline`` is checked before each image's decode and detection (``decode_pool``). An image
+        that cannot be decoded is reported in ``images_unreadable`` and the others are answered,
+        unless ``strict`` (or a video frame, or no image at all is readable): then the call fails
+        with INVALID_ARGUMENT naming it."""
         self.state.require(READY, STOPPING)
         if not images:
             raise InvalidInputError("no images to predict")
@@ -80,18 +121,30 @@ class Predictor:
         backend = video[0] if video else self.backend_for(model_id)
         found: list[tuple[int, Any]] = []
         empty: list[int] = []
-        for i, image in enumerate(images):
-            rgb = decode(image, i, self.settings.limits)
-            hands = backend.detect_video(rgb, video[1], video[2]) if video else backend.detect(rgb)
+        unreadable: list[tuple[int, str]] | None = None if (strict or video) else []
+
+        def detect(i: int, rgb: np.ndarray) -> Any:
+            return backend.detect_video(rgb, video[1], video[2]) if video else backend.detect(rgb)
+
+        detected = self.decoder.map(images, detect, deadline, unreadable=unreadable)
+        if unreadable and len(unreadable) == len(images):
+            raise InvalidInputError(unreadable[0][1])
+        for i, hands in enumerate(detected):
+            if hands is None:
+                continue  # unreadable: listed in images_unreadable
             if not hands:
                 empty.append(i)
             found.extend((i, h) for h in hands)
+        deadline.check("scoring the hands")
         result = PredictResult(model_id, loaded.version, [], empty, backend_name(backend))
+        result.images_unreadable = unreadable or []
         if not found:
             self.observer.predicted(result, images)
             return result
-        scores = loaded.scores(np.stack([h.landmarks for _, h in found]))
-        for (i, det), top in zip(found, loaded.top_k(scores, self._top_k(top_k)), strict=True):
+        scores, known = loaded.open_scores(np.stack([h.landmarks for _, h in found]))
+        unknown, thr = loaded.open_set(known, unknown_threshold, self._open_enabled(model_id))
+        tops = loaded.top_k(scores, self._top_k(top_k))
+        for j, ((i, det), top) in enumerate(zip(found, tops, strict=True)):
             result.hands.append(
                 HandResult(
                     input_index=i,
@@ -105,9 +158,12 @@ class Predictor:
                     handedness_score=det.handedness_score,
                     bbox=det.bbox,
                     detection_score=det.score,
+                    unknown=bool(unknown[j]),
+                    knownness=float(known[j]),
+                    unknown_threshold=thr or 0.0,
                 )
             )
-        result.scores = scores
+        result.scores, result.knownness, result.unknown_threshold = scores, known, thr
         self.observer.predicted(result, images)
         return result
 
@@ -118,13 +174,25 @@ class Predictor:
         smoothing_window: int = 0,
         top_k: int = 0,
         skip_bad_frames: bool = False,
+        unknown_threshold: float | None = None,
+        hold_frames: int = 0,
     ) -> PredictStream:
         self.state.require(READY)
         self.cache.slot(model_id)
-        return PredictStream(self, model_id, version, smoothing_window, top_k, skip_bad_frames)
+        stream = PredictStream(self, model_id, version, smoothing_window, top_k, skip_bad_frames)
+        stream.unknown_threshold, stream.hold_frames = unknown_threshold, hold_frames
+        return stream
 
-    def evaluate(self, model_id: str, samples: Sequence[SampleSet], version: int = 0) -> EvaluationResult:
+    def evaluate(
+        self,
+        model_id: str,
+        samples: Sequence[SampleSet],
+        version: int = 0,
+        deadline: CallDeadline = NO_DEADLINE,
+    ) -> EvaluationResult:
         self.state.require(READY, STOPPING)
+        for s in samples:  # labels are looked up as class names are stored: NFC
+            s.name = unicodedata.normalize("NFC", s.name)
         lim = self.settings.limits
         if not samples or not any(s.count for s in samples):
             raise InvalidInputError("no labelled samples to evaluate")
@@ -143,7 +211,7 @@ class Predictor:
         xs, ys, no_hand = [], [], 0
         index = {n: i for i, n in enumerate(names)}
         for s in samples:
-            arr, missing = extract_samples(backend, s, loaded.dims, lim)
+            arr, missing = extract_samples(backend, s, loaded.dims, self.decoder, deadline=deadline)
             no_hand += missing
             if arr is not None:
                 xs.append(arr[:, :, : loaded.dims])
@@ -151,10 +219,15 @@ class Predictor:
         if not xs:
             raise InvalidInputError(f"no hand found in any of the {no_hand} images")
         true = np.concatenate(ys)
-        pred = loaded.scores(np.concatenate(xs)).argmax(axis=1)
+        scores, known = loaded.open_scores(np.concatenate(xs))
+        pred = scores.argmax(axis=1)
+        is_unknown, _ = loaded.open_set(known, None, self._open_enabled(model_id))
         order = list(dict.fromkeys(s.name for s in samples if s.name in index))
         order = [n for n in order if (true == index[n]).any()]
         correct, per_class, cm, per_task = score_predictions(true, pred, names, loaded.learner.tasks, order)
+        per_class = [
+            dataclasses.replace(c, unknown=int(is_unknown[true == index[c.label]].sum())) for c in per_class
+        ]
         result = EvaluationResult(
             model_id=model_id,
             model_version=loaded.version,

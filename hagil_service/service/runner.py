@@ -14,11 +14,13 @@ under one lock, so two requests creating two new models at once cannot both take
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
+from contextlib import AbstractContextManager
 
 from hagil_service.config import HagilSettings
 from hagil_service.errors import HagilError, ResourceExhaustedError
@@ -34,6 +36,9 @@ log = logging.getLogger("hagil.service")
 JobWork = Callable[[Job], VersionRecord | None]
 """What a job does, run on its model's queue thread; returns the version it committed (None: a
 dry run that committed nothing)."""
+JobLock = Callable[[str], AbstractContextManager[None]]
+"""Held around each job of a model (replication.RegistryFollower.cluster_lock: one trainer per model
+across replicas); the default holds nothing."""
 
 
 class ModelQueue:
@@ -57,11 +62,13 @@ class JobRunner:
         registry: ModelRegistry,
         cache: VersionCache,
         executor: TrainingExecutor,
+        job_lock: JobLock | None = None,
     ) -> None:
         self.settings = settings
         self.registry = registry
         self.cache = cache
         self.executor = executor
+        self.job_lock: JobLock = job_lock or (lambda model_id: contextlib.nullcontext())
         self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
         self._queues: dict[str, ModelQueue] = {}
         self._lock = threading.Lock()
@@ -124,7 +131,8 @@ class JobRunner:
                 self.observer.job_started(q.model_id)
                 t0 = time.perf_counter()
                 try:
-                    record = work(job)
+                    with self.job_lock(q.model_id):
+                        record = work(job)
                 except BaseException as exc:
                     self.observer.job_finished(q.model_id, "failed", time.perf_counter() - t0)
                     if not isinstance(exc, HagilError):

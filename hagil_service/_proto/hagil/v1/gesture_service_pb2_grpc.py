@@ -104,6 +104,11 @@ class GestureServiceStub:
                 request_serializer=hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectRequest.SerializeToString,
                 response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectResponse.FromString,
                 _registered_method=True)
+        self.ExportVersion = channel.unary_unary(
+                '/hagil.v1.GestureService/ExportVersion',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionResponse.FromString,
+                _registered_method=True)
 
 
 class GestureServiceServicer:
@@ -130,7 +135,8 @@ class GestureServiceServicer:
         queue), EXTRACTING (landmarks from images), TRAINING (epoch e of E), EVALUATING, and finally
         COMMITTED with the new version. Calls for one model run one after another; different models train
         independently. Cancelling the call while it is queued drops the job; once training has started the
-        job runs to its end and commits.
+        job runs to its end and commits. A model_id the server does not know is created by its first AddClass
+        (with model_defaults, or from base_model_id); the hagil CLI asks for --create before it sends one.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -213,6 +219,15 @@ class GestureServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ExportVersion(self, request, context):
+        """A version as one standalone ONNX model (landmarks -> class scores and labels), so a robot can keep
+        recognising gestures without the server. Needs the 'teach' role: the model holds the weights and
+        the class means of the exemplars. The bytes equal `hagil export` of the same version and target.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GestureServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -285,6 +300,11 @@ def add_GestureServiceServicer_to_server(servicer, server):
                     servicer.EraseSubject,
                     request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectRequest.FromString,
                     response_serializer=hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectResponse.SerializeToString,
+            ),
+            'ExportVersion': grpc.unary_unary_rpc_method_handler(
+                    servicer.ExportVersion,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -665,6 +685,33 @@ class GestureService:
             '/hagil.v1.GestureService/EraseSubject',
             hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectRequest.SerializeToString,
             hagil_dot_v1_dot_gesture__service__pb2.EraseSubjectResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ExportVersion(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/ExportVersion',
+            hagil_dot_v1_dot_gesture__service__pb2.ExportVersionRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.ExportVersionResponse.FromString,
             options,
             channel_credentials,
             insecure,

@@ -1,7 +1,7 @@
 """`hagil client update-class | remove-class | rename-class | merge-classes | erase-subject`.
 
-Registered from cli.py's ``add_arguments`` (``add_commands(command)``); the shared helpers (sample
-loading, progress bars, output) are cli.py's, imported when a command runs.
+Each commits a new version that records its operation (``hagil client versions`` shows it); see
+docs/LIFECYCLE.md. ``dry_run`` prints a ``--validate-only`` job's figures (add-class uses it too).
 """
 
 from __future__ import annotations
@@ -9,38 +9,74 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable, Iterator
 from dataclasses import asdict
-from pathlib import Path
 from typing import Any
 
 from hagil_client import lifecycle as lc
 from hagil_client.client import HagilClient, Samples
-from hagil_client.types import Progress
+from hagil_client.commands.inputs import (
+    UsageError,
+    existing_file,
+    existing_folder,
+    fraction,
+    image_files,
+    non_negative_float,
+    npz_classes,
+    positive_int,
+)
+from hagil_client.commands.output import emit, progress_printer, version_dict, version_line
+from hagil_client.types import Progress, VersionInfo
 
 
 def _samples(args: argparse.Namespace) -> Samples:
-    from hagil_client.cli import image_files, npz_classes
-
     if bool(args.images) == bool(args.landmarks):
-        raise SystemExit("update-class: give --images DIR or --landmarks F.npz")
+        raise UsageError("give --images DIR or --landmarks F.npz")
     if args.images:
         files = image_files(args.images, args.limit, args.glob)
         if not files:
-            raise SystemExit(f"update-class: no images in {args.images}")
+            what = f"matching --glob {args.glob!r} " if args.glob else ""
+            raise UsageError(f"no image files {what}in {args.images}")
         return Samples(images=files)
     source = args.source or args.name
     rows = npz_classes(args.landmarks, [source], args.limit).get(source)
     if rows is None or not len(rows):
-        raise SystemExit(f"update-class: {args.landmarks} has no rows of class {source!r}")
+        raise UsageError(f"{args.landmarks} has no rows of class {source!r}")
     return Samples(landmarks=rows)
 
 
+def _forgetting_rows(p: Progress | None) -> list[dict[str, Any]]:
+    return [{"class": c, "before": b, "after": a} for c, b, a in (p.forgetting if p else [])]
+
+
+def _validated(args: argparse.Namespace, last: Progress | None) -> int:
+    message = last.message if last and last.message else "dry run: nothing committed"
+    emit(args, {"validated": True, "forgetting": _forgetting_rows(last)}, message)
+    return 0
+
+
+def dry_run(
+    args: argparse.Namespace,
+    stream: Iterator[Progress],
+    show: Callable[[Progress], None] | None,
+    close: Callable[[], None],
+) -> int:
+    """Print a validate_only job's last figures (held-out accuracy, old classes before / after)."""
+    last = None
+    try:
+        for p in stream:
+            last = p
+            if show is not None:
+                show(p)
+    finally:
+        close()
+    return _validated(args, last)
+
+
 def cmd_update_class(client: HagilClient, args: argparse.Namespace) -> int:
-    from hagil_client.cli import _emit, _progress_printer, version_dict
+    samples = _samples(args)
+    show, close = progress_printer(args)
+    last: list[Progress] = []
 
-    show, close = _progress_printer(args)
-    last: list[Any] = []
-
-    def seen(p: Any) -> None:
+    def seen(p: Progress) -> None:
         last[:] = [p]
         if show is not None:
             show(p)
@@ -49,7 +85,7 @@ def cmd_update_class(client: HagilClient, args: argparse.Namespace) -> int:
         version = lc.update_class(
             client,
             args.name,
-            _samples(args),
+            samples,
             model_id=args.model,
             subject=args.subject,
             holdout_fraction=args.holdout,
@@ -62,43 +98,13 @@ def cmd_update_class(client: HagilClient, args: argparse.Namespace) -> int:
     finally:
         close()
     if version is None:
-        p = last[0] if last else None
-        rows = [{"class": c, "before": b, "after": a} for c, b, a in (p.forgetting if p else [])]
-        _emit(args, {"validated": True, "forgetting": rows}, p.message if p else "dry run: nothing committed")
-        return 0
-    acc = version.accuracy.overall
-    held = "" if acc is None else f", held-out accuracy {100 * acc:.1f}%"
-    _emit(
-        args,
-        version_dict(version),
-        f"model {version.model_id} version {version.version}: updated {args.name}{held}",
-    )
+        return _validated(args, last[0] if last else None)
+    emit(args, version_dict(version), version_line(version))
     return 0
 
 
-def dry_run(args: argparse.Namespace, stream: Iterator[Progress], show: Any, close: Any) -> int:
-    """Print a validate_only job's last figures (old classes before / after)."""
-    from hagil_client.cli import _emit
-
-    last = None
-    try:
-        for p in stream:
-            last = p
-            if show is not None:
-                show(p)
-    finally:
-        close()
-    rows = [{"class": c, "before": b, "after": a} for c, b, a in (last.forgetting if last else [])]
-    _emit(
-        args, {"validated": True, "forgetting": rows}, last.message if last else "dry run: nothing committed"
-    )
-    return 0
-
-
-def _edited(args: argparse.Namespace, version: Any, what: str) -> int:
-    from hagil_client.cli import _emit, version_dict
-
-    _emit(args, version_dict(version), f"model {version.model_id} version {version.version}: {what}")
+def _edited(args: argparse.Namespace, version: VersionInfo, what: str) -> int:
+    emit(args, version_dict(version), f"model {version.model_id} version {version.version}: {what}")
     return 0
 
 
@@ -115,18 +121,18 @@ def cmd_rename_class(client: HagilClient, args: argparse.Namespace) -> int:
 
 
 def cmd_merge_classes(client: HagilClient, args: argparse.Namespace) -> int:
+    if len(set(args.names)) < 2:
+        raise UsageError("name two or more different classes to merge")
     into = args.into or "/".join(args.names)
     v = lc.merge_classes(client, args.names, into, model_id=args.model, note=args.note, timeout=args.timeout)
     return _edited(args, v, f"merged {', '.join(args.names)} into {into}")
 
 
 def cmd_erase_subject(client: HagilClient, args: argparse.Namespace) -> int:
-    from hagil_client.cli import _emit
-
     out = lc.erase_subject(client, args.subject, model_id=args.model, timeout=args.timeout)
     data = asdict(out)
     data["version"] = out.version.version if out.version else None
-    _emit(
+    emit(
         args,
         data,
         f"removed {out.exemplars_removed} exemplar(s) and {out.holdout_removed} held-out sample(s); "
@@ -136,18 +142,27 @@ def cmd_erase_subject(client: HagilClient, args: argparse.Namespace) -> int:
     return 0
 
 
-def add_commands(command: Callable[[str, Any, str], argparse.ArgumentParser]) -> None:
+def gate_arguments(p: argparse.ArgumentParser) -> None:
+    """--subject, --max-forgetting, --validate-only (add-class and update-class)."""
+    p.add_argument("--subject", default="", help="the person the samples show (for erasure)")
+    p.add_argument(
+        "--max-forgetting",
+        type=non_negative_float,
+        help="refuse the version if the old classes lose more held-out accuracy points than this",
+    )
+    p.add_argument("--validate-only", action="store_true", help="train and measure, commit nothing")
+
+
+def register(command: Any) -> None:
     p = command("update-class", cmd_update_class, "teach an existing class more samples (e.g. a new person)")
     p.add_argument("name", help="the class to update")
-    p.add_argument("--images", type=Path, help="folder of images of the class")
-    p.add_argument("--landmarks", type=Path, help=".npz dataset (landmarks, labels, class_names)")
+    p.add_argument("--images", type=existing_folder, help="folder of images of the class")
+    p.add_argument("--landmarks", type=existing_file, help=".npz dataset (landmarks, labels, class_names)")
     p.add_argument("--source", help="with --landmarks: the npz class to take (default: NAME)")
-    p.add_argument("--limit", type=int, help="at most this many images / rows")
+    p.add_argument("--limit", type=positive_int, help="at most this many images / rows")
     p.add_argument("--glob", help="only image files whose name matches this pattern")
-    p.add_argument("--subject", default="", help="the person the samples show (for erasure)")
-    p.add_argument("--holdout", type=float, help="share of samples held out to measure accuracy")
-    p.add_argument("--max-forgetting", type=float, help="refuse if old classes lose more points than this")
-    p.add_argument("--validate-only", action="store_true", help="train and measure, commit nothing")
+    p.add_argument("--holdout", type=fraction, help="share of samples held out to measure accuracy")
+    gate_arguments(p)
     p.add_argument("--note", default="")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p = command("remove-class", cmd_remove_class, "remove a class (a new version without it)")
