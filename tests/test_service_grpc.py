@@ -168,12 +168,16 @@ def test_add_class_streams_progress_and_lists(served):
     assert stages[0] == "queued" and stages[-1] == "committed" and "training" in stages
     version = steps[-1].version
     assert version is not None and version.model_id == "side" and version.class_names == ["y"]
-    assert version.accuracy.samples == 4 and version.current and version.strategy == "icarl"
+    # a one-class model reports no accuracy over its one class (it means nothing): acceptance instead
+    assert version.accuracy.samples == 0 and version.accuracy.overall is None
+    assert version.open_set["score"] == "cosine-input" and version.open_set["samples"] > 0
+    assert version.current and version.strategy == "icarl"
     assert version.strategy_params["epochs_first"] == 8
     assert [m.model_id for m in client.list_models()] == ["default", "side"]
     assert client.get_version("side").version == 1
     number, classes = client.list_classes("side")
-    assert number == 1 and [(c.name, c.task_index, c.exemplars) for c in classes] == [("y", 0, 5)]
+    # a one-class model keeps all its samples (it trains on them with its second class), no exemplars yet
+    assert number == 1 and [(c.name, c.task_index, c.exemplars) for c in classes] == [("y", 0, 0)]
 
 
 def test_stream_predict_with_landmarks_and_smoothing(served):
