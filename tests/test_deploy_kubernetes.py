@@ -41,6 +41,8 @@ def served_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Any:
     """The ConfigMap's config.yaml plus the Secret's variables, as the service loads them."""
     from hagil_service.config import load_settings
 
+    # the suite turns metrics off for its own servers (conftest); here the ConfigMap must decide
+    monkeypatch.delenv("HAGIL_OBSERVABILITY__METRICS_PORT", raising=False)
     objs = manifests()
     path = tmp_path / "config.yaml"
     path.write_text(objs["ConfigMap"]["data"]["config.yaml"])

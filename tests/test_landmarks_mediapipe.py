@@ -79,7 +79,7 @@ def test_every_field_is_filled_in_and_plausible(found, backend):
 
 def test_padding_is_what_makes_tight_crops_work(photos):
     files, images = photos
-    bare = load_backend("mediapipe", {"padding": 0, "num_hands": 1})
+    bare = load_backend("mediapipe", {"padding": 0, "num_hands": 1, "retries": []})  # one bare attempt
     try:
         rate = np.mean([len(bare.detect(img)) > 0 for img in images[::2]])
     finally:
