@@ -52,7 +52,7 @@ from hagil_service.registry.watch import CatalogueWatcher, LockTimeoutError, OnC
 log = logging.getLogger("hagil.registry.postgres")
 CHANNEL = "hagil_versions"
 _MIGRATION_LOCK = 0x6861_6769_6C00  # "hagil\0": serialises schema migrations across replicas
-_KEEPALIVE = {"keepalives": 1, "keepalives_idle": 5, "keepalives_interval": 2, "keepalives_count": 3}
+_KEEPALIVE: dict[str, Any] = {"keepalives": 1, "keepalives_idle": 5, "keepalives_interval": 2, "keepalives_count": 3}
 
 MIGRATIONS: list[tuple[int, str, str]] = [
     (
