@@ -149,7 +149,8 @@ def test_timing_measures_every_step(quick):
 def test_resume_reuses_finished_configurations(quick):
     before = json.loads((quick / "features.json").read_text())
     res = run_suite(Settings.make(quick=True), only=["features"], out=quick, resume=True, show_progress=False)
-    assert res.summary["runs_made"] == 0  # nothing trained again
+    # a partial run keeps the full run's summary and logs its own figures in partial_runs
+    assert res.summary["partial_runs"][-1]["runs_made"] == 0  # nothing trained again
     after = json.loads((quick / "features.json").read_text())
     assert [r["result"]["final_accuracy"] for r in after["rows"]] == [
         r["result"]["final_accuracy"] for r in before["rows"]
