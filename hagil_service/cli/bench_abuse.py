@@ -18,10 +18,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import signal
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 from collections import Counter
@@ -30,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from hagil_service.bench.server import BenchServer
 from hagil_service.cli.bench_abuse_attacks import (
     ATTACK,
     HONEST,
@@ -50,61 +47,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=Path, default=None)
 
 
-class _Server:
+def _Server() -> BenchServer:  # noqa: N802
     """`hagil serve` with the bench's tokens on a free loopback port and a temporary data dir."""
-
-    def __init__(self) -> None:
-        self.tmp = tempfile.TemporaryDirectory(prefix="hagil-abuse-")
-        root = Path(self.tmp.name)
-        tokens = [
-            {"name": "teacher", "token": TEACH, "roles": ["teach"]},
-            {"name": "attacker", "token": ATTACK, "roles": ["predict"]},
-            {"name": "honest", "token": HONEST, "roles": ["predict"]},
-            {"name": "robot", "token": SCOPED, "roles": ["predict"], "models": ["robot-1", "robot-1-*"]},
-        ]
-        config = {
-            "server": {"grace_seconds": 2},
-            "storage": {"data_dir": str(root / "data")},
-            "training": {"isolation": "thread"},
-            "limits": {"stream_first_message_seconds": 2.0, "stream_idle_seconds": 5.0},
-            "model_defaults": {"strategy_params": {"epochs_first": 2, "epochs_incremental": 2}},
-            "security": {"tokens": tokens},
-        }
-        (root / "hagil.yaml").write_text(json.dumps(config))
-        port_file = root / "port.json"
-        self.log_path = root / "server.log"
-        self.log = self.log_path.open("wb")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hagil_service.cli.main", "serve", "--config", str(root / "hagil.yaml")]
-            + ["--port", "0", "--port-file", str(port_file), "--log-level", "WARNING"],
-            stdout=self.log,
-            stderr=subprocess.STDOUT,
-        )
-        end = time.monotonic() + 180
-        while not port_file.exists():
-            if self.proc.poll() is not None or time.monotonic() > end:
-                self.log.flush()
-                tail = self.log_path.read_text(errors="replace")[-2000:]
-                self.close()
-                raise RuntimeError(f"abuse-bench server did not start:\n{tail}")
-            time.sleep(0.1)
-        self.pid = self.proc.pid
-        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
-
-    def errors_logged(self) -> int:
-        self.log.flush()
-        return sum(" ERROR " in line for line in self.log_path.read_text(errors="replace").splitlines())
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        self.log.close()
-        self.tmp.cleanup()
+    tokens = [
+        {"name": "teacher", "token": TEACH, "roles": ["teach"]},
+        {"name": "attacker", "token": ATTACK, "roles": ["predict"]},
+        {"name": "honest", "token": HONEST, "roles": ["predict"]},
+        {"name": "robot", "token": SCOPED, "roles": ["predict"], "models": ["robot-1", "robot-1-*"]},
+    ]
+    config = {
+        "server": {"grace_seconds": 2},
+        "training": {"isolation": "thread"},
+        "limits": {"stream_first_message_seconds": 2.0, "stream_idle_seconds": 5.0},
+        "model_defaults": {"strategy_params": {"epochs_first": 2, "epochs_incremental": 2}},
+        "security": {"tokens": tokens},
+    }
+    return BenchServer(config, prefix="hagil-abuse-", stop_timeout=30)
 
 
 class _Watch(threading.Thread):

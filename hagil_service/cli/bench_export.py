@@ -15,17 +15,16 @@ Figures (medians in µs, measured back to back in one process on this machine):
 from __future__ import annotations
 
 import argparse
-import json
 import re
-import signal
 import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+
+from hagil_service.bench.server import BenchServer
 
 DEFAULT_LANDMARKS = Path("../shared/datasets/massey_asl_mediapipe/landmarks.npz")
 DEFAULT_CPP = Path("clients/cpp/build/hagil_example")
@@ -47,41 +46,10 @@ def _p50_us(fn: Callable[[], object], n: int) -> float:
     return median_us(fn, n)
 
 
-class _Server:
+def _Server(strategy: str) -> BenchServer:  # noqa: N802
     """`hagil serve` in a child process on a free loopback port, with a temporary registry."""
-
-    def __init__(self, strategy: str) -> None:
-        self.tmp = tempfile.TemporaryDirectory(prefix="hagil-bench-export-")
-        root = Path(self.tmp.name)
-        self.data_dir = root / "data"
-        config = root / "hagil.yaml"
-        defaults = {"strategy": strategy, "strategy_params": {"epochs_first": 30}}
-        config.write_text(
-            json.dumps({"storage": {"data_dir": str(self.data_dir)}, "model_defaults": defaults})
-        )
-        port_file = root / "port.json"
-        self.log = (root / "server.log").open("wb")
-        command = ["serve", "--config", str(config), "--port", "0", "--port-file", str(port_file)]
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hagil_service.cli.main", *command, "--log-level", "WARNING"],
-            stdout=self.log,
-            stderr=subprocess.STDOUT,
-        )
-        deadline = time.monotonic() + 180
-        while not port_file.exists():
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"bench server did not start; log: {root / 'server.log'}")
-            time.sleep(0.1)
-        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
-
-    def close(self) -> None:
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(60)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-        self.log.close()
-        self.tmp.cleanup()
+    defaults = {"strategy": strategy, "strategy_params": {"epochs_first": 30}}
+    return BenchServer({"model_defaults": defaults}, prefix="hagil-bench-export-")
 
 
 def _cpp_p50_us(example: Path, target: str, model: str, one: np.ndarray, n: int) -> float:

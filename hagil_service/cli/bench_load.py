@@ -20,12 +20,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import multiprocessing as mp
-import signal
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 import zlib
@@ -35,6 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from hagil_service.bench.server import BenchServer
 
 MODEL = "load"
 BASE_CLASSES = tuple("abcdefghij")
@@ -62,54 +60,21 @@ def hands(cls: str, n: int, seed: int) -> np.ndarray:
 
 
 # ----- server ---------------------------------------------------------------------------------------
-class _Server:
+def _Server(args: argparse.Namespace, threads: int) -> BenchServer:  # noqa: N802
     """`hagil serve` on a free loopback port with a temporary data dir."""
-
-    def __init__(self, args: argparse.Namespace, threads: int) -> None:
-        self.tmp = tempfile.TemporaryDirectory(prefix="hagil-load-")
-        root = Path(self.tmp.name)
-        config = {
-            "server": {"grpc_threads": threads, "grace_seconds": 5},
-            "storage": {"data_dir": str(root / "data")},
-            "training": {"isolation": args.isolation},
-            "limits": {  # every client may hold a stream open at once (one connection, no token)
-                "max_queue_per_model": args.queue,
-                "max_streams": args.clients + 8,
-                "max_streams_per_token": args.clients + 8,
-            },
-            "model_defaults": {
-                "strategy_params": {"epochs_first": args.epochs, "epochs_incremental": args.epochs}
-            },
-        }
-        (root / "hagil.yaml").write_text(json.dumps(config))  # JSON is YAML
-        port_file = root / "port.json"
-        self.log_path = root / "server.log"
-        self.log = self.log_path.open("wb")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hagil_service.cli.main", "serve", "--config", str(root / "hagil.yaml")]
-            + ["--port", "0", "--port-file", str(port_file), "--log-level", "WARNING"],
-            stdout=self.log,
-            stderr=subprocess.STDOUT,
-        )
-        deadline = time.monotonic() + 180
-        while not port_file.exists():
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.close()
-                raise RuntimeError("load-bench server did not start")
-            time.sleep(0.1)
-        self.pid = self.proc.pid
-        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        self.log.close()
-        self.tmp.cleanup()
+    config = {
+        "server": {"grpc_threads": threads, "grace_seconds": 5},
+        "training": {"isolation": args.isolation},
+        "limits": {  # every client may hold a stream open at once (one connection, no token)
+            "max_queue_per_model": args.queue,
+            "max_streams": args.clients + 8,
+            "max_streams_per_token": args.clients + 8,
+        },
+        "model_defaults": {
+            "strategy_params": {"epochs_first": args.epochs, "epochs_incremental": args.epochs}
+        },
+    }
+    return BenchServer(config, prefix="hagil-load-")
 
 
 def _server_pid(port: int) -> int | None:

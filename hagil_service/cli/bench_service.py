@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from hagil_service.bench.server import BenchServer
+
 DEFAULT_LANDMARKS = Path("../shared/datasets/massey_asl_mediapipe/landmarks.npz")
 DEFAULT_IMAGES = Path("../shared/datasets/massey_asl_photos")
 CLASSES = ("a", "b", "c", "d", "l", "o", "v", "w", "y", "5")
@@ -59,56 +61,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # ----- server ---------------------------------------------------------------------------------------
-class _Server:
-    """`hagil serve` on a free loopback port with a temporary data dir (or nothing, for --target)."""
-
-    def __init__(self, epochs: int) -> None:
-        self.tmp = tempfile.TemporaryDirectory(prefix="hagil-bench-")
-        root = Path(self.tmp.name)
-        config = root / "hagil.yaml"
-        config.write_text(
-            json.dumps(  # JSON is YAML
-                {
-                    "storage": {"data_dir": str(root / "data")},
-                    "model_defaults": {"strategy_params": {"epochs_first": 30, "epochs_incremental": epochs}},
-                }
-            )
-        )
-        port_file = root / "port.json"
-        self.log = (root / "server.log").open("wb")
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "hagil_service.cli.main",
-                "serve",
-                "--config",
-                str(config),
-                "--port",
-                "0",
-                "--port-file",
-                str(port_file),
-                "--log-level",
-                "WARNING",
-            ],
-            stdout=self.log,
-            stderr=subprocess.STDOUT,
-        )
-        deadline = time.monotonic() + 180
-        while not port_file.exists():
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"bench server did not start; log: {root / 'server.log'}")
-            time.sleep(0.1)
-        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
-
-    def close(self) -> None:
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(60)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-        self.log.close()
-        self.tmp.cleanup()
+def _Server(epochs: int) -> BenchServer:  # noqa: N802 (was a class; one shared launcher now)
+    """`hagil serve` on a free loopback port with a temporary data dir."""
+    defaults = {"strategy_params": {"epochs_first": 30, "epochs_incremental": epochs}}
+    return BenchServer({"model_defaults": defaults})
 
 
 class _NoopServer:

@@ -1,0 +1,73 @@
+"""`hagil serve` in a child process for the benchmarks: a free loopback port, a temporary registry.
+
+Every server-side benchmark (service, load, abuse, export) measures a real `hagil serve`, started the
+same way: its config written to a temporary directory, port 0 reported through a port file, its log
+kept beside it for the error message when it does not start.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+START_TIMEOUT_S = 180.0
+
+
+class BenchServer:
+    """One `hagil serve` process; ``config`` is the YAML config as a dict (``storage.data_dir`` is set
+    to a temporary folder unless given)."""
+
+    def __init__(
+        self, config: dict[str, Any], prefix: str = "hagil-bench-", stop_timeout: float = 60
+    ) -> None:
+        self.tmp = tempfile.TemporaryDirectory(prefix=prefix)
+        root = Path(self.tmp.name)
+        self.data_dir = root / "data"
+        storage = {"data_dir": str(self.data_dir), **config.get("storage", {})}
+        self.config_path = root / "hagil.yaml"
+        self.config_path.write_text(json.dumps({**config, "storage": storage}))  # JSON is YAML
+        port_file = root / "port.json"
+        self.log_path = root / "server.log"
+        self.log = self.log_path.open("wb")
+        self.stop_timeout = stop_timeout
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "hagil_service.cli.main", "serve", "--config", str(self.config_path)]
+            + ["--port", "0", "--port-file", str(port_file), "--log-level", "WARNING"],
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+        )
+        end = time.monotonic() + START_TIMEOUT_S
+        while not port_file.exists():
+            if self.proc.poll() is not None or time.monotonic() > end:
+                tail = self.log_tail()
+                self.close()
+                raise RuntimeError(f"bench server did not start; its log ends:\n{tail}")
+            time.sleep(0.1)
+        self.pid = self.proc.pid
+        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
+
+    def log_tail(self, chars: int = 2000) -> str:
+        self.log.flush()
+        return self.log_path.read_text(errors="replace")[-chars:]
+
+    def errors_logged(self) -> int:
+        """Lines the server logged at ERROR."""
+        self.log.flush()
+        return sum(" ERROR " in line for line in self.log_path.read_text(errors="replace").splitlines())
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(self.stop_timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+        self.log.close()
+        self.tmp.cleanup()
