@@ -177,7 +177,8 @@ def test_predict_is_answered_while_add_class_trains(server):
             t0 = time.perf_counter()
             versions.append(client.predict(landmarks=probe, model_id="busy").model_version)
             latencies.append(time.perf_counter() - t0)
-        thread.join(120)
+        thread.join(600)  # training runs at idle priority: on a busy machine it only gets spare CPU
+        assert not thread.is_alive(), "the AddClass job did not finish"
         assert len(latencies) >= 50, "training ended too soon to observe"
         assert set(versions) <= {1, 2} and versions[0] == 1
         assert sorted(versions) == versions  # never back to the old version after the swap
