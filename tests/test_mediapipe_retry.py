@@ -4,6 +4,7 @@ once costs no second detector run, and the attempts are bounded and parsed from 
 from __future__ import annotations
 
 import cv2
+import numpy as np
 import pytest
 from landmark_helpers import load_rgb, requires_massey
 
@@ -58,6 +59,14 @@ def test_a_photo_found_at_once_costs_one_detector_run_and_no_hand_costs_the_boun
     assert len(hands) >= 1 and runs == 1
     hands, runs = b.detect(load_rgb("a/hand1_a_bot_seg_1_cropped.jpeg") * 0)  # black: no hand anywhere
     assert hands == [] and runs == 4  # the first attempt and each of the three retries, no more
+
+
+def test_a_large_image_without_a_hand_is_not_retried():
+    b = CountingBackend({"retries": "1.5:192,1.0:192", "retry_max_side": 256})
+    hands, runs = b.detect(np.zeros((256, 256, 3), np.uint8))  # small enough: every retry runs
+    assert hands == [] and runs == 3
+    hands, runs = b.detect(np.zeros((257, 300, 3), np.uint8))  # larger: one attempt, answered at once
+    assert hands == [] and runs == 1
 
 
 def test_retries_parse_from_text_and_are_bounded():

@@ -132,6 +132,14 @@ class MediaPipeParams(BackendParams):
         "stopping at the first hit (e.g. '1.5:192,1.0:192'; '' = never); "
         "a photo found at the first attempt costs nothing more",
     )
+    retry_max_side: int = Field(
+        1024,
+        ge=0,
+        le=16384,
+        description="retry only images whose longer side is at most this (retries are for small "
+        "photos; a large image that misses is answered at once, so a flood of large no-hand images "
+        "costs one detector run each, also after the caller's deadline)",
+    )
     max_instances: int = Field(
         default_factory=lambda: max(1, min(8, os.cpu_count() or 1)),
         ge=1,
@@ -225,7 +233,8 @@ class MediaPipeBackend(LandmarkBackend):
         hands = self._detect_once(image, self.plan_input(image, first_pad))
         if not hands and self._p.pad_mode == "retry" and self._p.padding > 0:
             hands = self._detect_once(image, self.plan_input(image, self._p.padding))
-        for attempt in self._p.retries:  # only after a miss: a hit above returns at once
+        retries = self._p.retries if max(image.shape[:2]) <= self._p.retry_max_side else []
+        for attempt in retries:  # only after a miss: a hit above returns at once
             if hands:
                 break
             hands = self._detect_once(image, self.plan_retry(image, attempt))
