@@ -145,6 +145,10 @@ def test_watcher_recheck_catches_a_missed_notification(postgres_url: str) -> Non
             admin.execute("SELECT pg_terminate_backend(%s)", (pid,))
         a.commit("m", meta("a"), {"learner": b"w1"})
         assert seen.get(timeout=10) == ("m", 1)
+        # The re-check that follows the lost connection may report it before the LISTEN is back.
+        deadline = time.monotonic() + 10
+        while watcher._conn is None and time.monotonic() < deadline:  # type: ignore[attr-defined]
+            time.sleep(0.05)
         assert watcher._conn is not None and watcher._conn.info.backend_pid != pid  # type: ignore[attr-defined]
         a.commit("m", meta("b"), {"learner": b"w2"})  # and notifications flow again
         assert seen.get(timeout=10) == ("m", 2)
