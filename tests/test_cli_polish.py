@@ -166,3 +166,19 @@ def test_example_says_one_line_for_a_file_that_is_no_video(tmp_path):
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 1
     assert r.stderr.strip() == f"cannot open {fake} as a video"
+
+
+def test_version_line_names_what_new_samples_looked_like_before_and_after_training() -> None:
+    from hagil_client.commands.output import version_line
+    from hagil_client.types import VersionInfo
+    from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+
+    m = pb.VersionInfo(model_id="m", version=3, class_names=["2", "a", "v"], new_classes=["v"])
+    m.open_set.enabled, m.open_set.score, m.open_set.threshold = True, "mahalanobis", -12.5
+    m.open_set.accepted, m.open_set.samples, m.open_set.source = 0.9, 40, "held-out"
+    m.confusable.add(new_class="v", existing="2", share=0.64, when="before")
+    m.confusable.add(new_class="v", existing="2", share=0.25, when="after")
+    line = version_line(VersionInfo.from_proto(m))
+    assert "v looks like 2 (64% of its samples)" in line
+    assert "after training, held out: v taken for 2 (25%)" in line
+    assert "unknown below -12.5 (mahalanobis; accepts 90% of 40 held-out hands)" in line

@@ -60,6 +60,11 @@ def open_set_words(v: VersionInfo) -> str:
             f"{c['new_class']} looks like {c['existing']} ({100 * c['share']:.0f}% of its samples)"
             for c in looks
         )
+    after = [c for c in v.confusable if c.get("when") == "after"]
+    if after:  # what is still confused once the new class is learned, on its held-out samples
+        words += "; after training, held out: " + ", ".join(
+            f"{c['new_class']} taken for {c['existing']} ({100 * c['share']:.0f}%)" for c in after
+        )
     return words
 
 
