@@ -346,3 +346,18 @@ def test_a_one_class_model_exports_as_a_detector():
     assert out["scores"].shape == (40, 1) and np.all(out["scores"] == 1.0) and np.all(out["labels"] == 0)
     assert np.abs(out["knownness"] - learner.knownness(query)).max() <= PARITY
     assert read_metadata(export_learner(learner))["knownness_kind"] == "cosine-input"
+
+
+@requires_landmarks
+@pytest.mark.parametrize("scores", ["softmax", "logits"])
+def test_il2m_exports_its_rectification_in_either_score_space(scores):
+    """FACIL's logit-space IL2M scales logits then takes a softmax: the graph must do the same."""
+    learner = IncrementalLearner(
+        strategy="il2m", strategy_params={"epochs_first": 10, "epochs_incremental": 5, "scores": scores}
+    )
+    learner.learn(task(FIRST[:4]))
+    learner.learn(task(["e"]))
+    hands = real_hands()[0][:600]
+    assert learner.strategy.num_old == 4
+    got = OnnxScorer(export_learner(learner)).scores(hands)
+    assert np.abs(got - learner.scores(hands)).max() <= PARITY

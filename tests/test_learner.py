@@ -3,6 +3,7 @@ import pytest
 
 from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
 from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.strategies.base import mlp_np, softmax_np
 
 from helpers_core import synthetic_gestures
 
@@ -110,7 +111,16 @@ def test_progress_reports_every_epoch(trained):
     assert seen == [(e, 10) for e in range(1, 11)]
 
 
-@pytest.mark.parametrize("strategy, params", [("icarl", {}), ("icarl", {"nem": "false"}), ("joint", {})])
+@pytest.mark.parametrize(
+    "strategy, params",
+    [
+        ("icarl", {}),
+        ("icarl", {"nem": "false"}),
+        ("joint", {}),
+        ("il2m", {"scores": "softmax"}),
+        ("il2m", {"scores": "logits"}),
+    ],
+)
 def test_numpy_fast_path_matches_the_torch_scores(strategy, params):
     data = synthetic_gestures(3, 20, seed=12)
     learner = IncrementalLearner(LearnerConfig(strategy=strategy, strategy_params={**FAST, **params}))
@@ -122,11 +132,21 @@ def test_numpy_fast_path_matches_the_torch_scores(strategy, params):
     assert np.array_equal(learner.scores(x).argmax(1), learner._torch_scorer(learner.extractor(x)).argmax(1))
 
 
-def test_il2m_keeps_its_torch_scoring_rule():
+def test_il2m_numpy_path_rectifies_old_classes_when_a_new_class_wins():
+    """The NumPy twin applies the stored factors only to rows whose top class is new, as ``scores``."""
     data = synthetic_gestures(3, 20, seed=13)
     learner = IncrementalLearner(LearnerConfig(strategy="il2m", strategy_params=FAST))
     learner.learn({"g0": data["g0"], "g1": data["g1"]})
     learner.learn({"g2": data["g2"]})
-    assert learner.strategy.numpy_scorer(learner.net) is None
-    x = np.concatenate(list(data.values()))
-    assert learner.scores(x).shape == (60, 3)
+    s = learner.strategy
+    assert s.num_old == 2 and s.confidence
+    body, (w_t, b) = learner.net.numpy_layers()
+    f = mlp_np(learner.extractor(np.concatenate(list(data.values()))), body)
+    plain = softmax_np(f @ w_t + b)
+    out = s.numpy_feature_scorer(learner.net)(f)
+    new_wins = plain.argmax(1) == 2
+    assert new_wins.any() and (~new_wins).any()
+    np.testing.assert_allclose(out[~new_wins], plain[~new_wins], atol=1e-6)  # untouched
+    expect = plain[new_wins].copy()
+    expect[:, :2] *= s._factor().numpy()
+    np.testing.assert_allclose(out[new_wins], expect / expect.sum(1, keepdims=True), atol=1e-6)

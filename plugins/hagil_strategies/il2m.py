@@ -13,6 +13,7 @@ returned as probabilities (a softmax of rectified logits keeps FACIL's ranking).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
@@ -21,6 +22,7 @@ from pydantic import Field
 
 from hagil_service.nn import HagilNet
 from hagil_service.strategies import Strategy, StrategyParams, TaskContext
+from hagil_service.strategies.base import NumpyScorer, mlp_np, softmax_np
 from hagil_service.strategies.relabel import first_sources
 
 IL2M_SCORES_DEFAULT: Literal["logits", "softmax"] = "softmax"
@@ -81,6 +83,16 @@ class IL2M(Strategy):
         logits = net(x)
         return logits if self.params.scores == "logits" else torch.softmax(logits, dim=1)
 
+    def _factor(self) -> torch.Tensor:
+        """Per old class: (score when learned / score now) x (confidence now / then) (Eq. 1)."""
+        k = self.num_old
+        conf = torch.tensor(self.confidence)
+        if self.params.scores == "logits":  # FACIL divides as is
+            return (self.init_means[:k] / self.current_means[:k]) * (conf[-1] / conf[self.class_task[:k]])
+        return (self.init_means[:k] / self.current_means[:k].clamp_min(1e-8)) * (
+            conf[-1] / conf[self.class_task[:k]].clamp_min(1e-8)
+        )
+
     @torch.no_grad()
     def scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
         raw = self._raw_scores(net, x)
@@ -88,19 +100,41 @@ class IL2M(Strategy):
         k = self.num_old
         if k == 0 or not self.confidence:
             return torch.softmax(raw, dim=1) if logits_mode else raw
-        conf = torch.tensor(self.confidence)
-        if logits_mode:  # FACIL divides as is
-            factor = (self.init_means[:k] / self.current_means[:k]) * (conf[-1] / conf[self.class_task[:k]])
-        else:
-            factor = (self.init_means[:k] / self.current_means[:k].clamp_min(1e-8)) * (
-                conf[-1] / conf[self.class_task[:k]].clamp_min(1e-8)
-            )
+        factor = self._factor()
         rectify = raw.argmax(dim=1) >= k
         out = raw.clone()
         out[rectify, :k] = raw[rectify, :k] * factor
         if logits_mode:
             return torch.softmax(out, dim=1)
         return out / out.sum(dim=1, keepdim=True)
+
+    def numpy_feature_scorer(self, net: HagilNet) -> Callable[[np.ndarray], np.ndarray] | None:
+        """``scores`` from penultimate features in NumPy, so class scores and known-ness share one pass."""
+        _, head = net.numpy_layers()
+        assert head is not None
+        w_t, b = head
+        logits_mode = self.params.scores == "logits"
+        k = self.num_old
+        factor = self._factor().numpy().astype(np.float32) if k and self.confidence else None
+
+        def score(f: np.ndarray) -> np.ndarray:
+            z = f @ w_t + b
+            raw = z if logits_mode else softmax_np(z)
+            if factor is not None:
+                rectify = raw.argmax(axis=1) >= k
+                raw = raw.copy()
+                raw[rectify, :k] *= factor
+            if logits_mode:
+                return softmax_np(raw)
+            return raw / raw.sum(axis=1, keepdims=True) if factor is not None else raw
+
+        return score
+
+    def numpy_scorer(self, net: HagilNet) -> NumpyScorer | None:
+        body, _ = net.numpy_layers()
+        tail = self.numpy_feature_scorer(net)
+        assert tail is not None
+        return lambda x: tail(mlp_np(x, body))
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -121,19 +155,18 @@ class IL2M(Strategy):
     @torch.no_grad()
     def export_scores(self, graph: ScoreGraph) -> str:
         """``scores`` in the graph: old-class scores scaled by the stored factors when a new class wins."""
-        probs = graph.softmax(graph.logits())
+        logits_mode = self.params.scores == "logits"
+        raw = graph.logits() if logits_mode else graph.softmax(graph.logits())
         k = self.num_old
         if k == 0 or not self.confidence:
-            return probs
-        conf = torch.tensor(self.confidence)
-        factor = (self.init_means[:k] / self.current_means[:k].clamp_min(1e-8)) * (
-            conf[-1] / conf[self.class_task[:k]].clamp_min(1e-8)
-        )
+            return graph.softmax(raw) if logits_mode else raw
         full = np.ones(graph.net.num_classes, dtype=np.float32)
-        full[:k] = factor.numpy()
-        top = graph.op("ArgMax", probs, axis=1, keepdims=1)
+        full[:k] = self._factor().numpy()
+        top = graph.op("ArgMax", raw, axis=1, keepdims=1)
         rectify = graph.op("GreaterOrEqual", top, graph.const(np.array([k], dtype=np.int64)))
-        out = graph.op("Where", rectify, graph.op("Mul", probs, graph.const(full, "il2m_factor")), probs)
+        out = graph.op("Where", rectify, graph.op("Mul", raw, graph.const(full, "il2m_factor")), raw)
+        if logits_mode:
+            return graph.softmax(out)
         return graph.op("Div", out, graph.op("ReduceSum", out, graph.const([1]), keepdims=1))
 
     # ----- class lifecycle hooks ---------------------------------------------------------------
