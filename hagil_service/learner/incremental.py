@@ -20,19 +20,17 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
 from hagil_service.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec, validate_landmarks
+from hagil_service.learner.open_scoring import OpenScorer, build_open_scorer, solo_scorer
 from hagil_service.memory import ExemplarMemory, MemoryConfig
 from hagil_service.nn import HagilNet, NetConfig
-from hagil_service.openset import OpenSetCalibration, calibrate, knownness
+from hagil_service.openset import OpenSetCalibration, calibrate
 from hagil_service.openset.calibration import DEFAULT_SPREAD, MIN_HELD_OUT
-from hagil_service.openset.scores import l2_normalize
 from hagil_service.strategies import TaskContext
-from hagil_service.strategies.base import ProgressFn, mlp_np
+from hagil_service.strategies.base import ProgressFn
 from hagil_service.strategies.registry import load_strategy
 
 STATE_FORMAT = 1
 T = TypeVar("T")
-OpenScorer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-"""Input features (N x D) -> (class scores N x C, known-ness N)."""
 
 
 def _staged(
@@ -313,33 +311,9 @@ class IncrementalLearner:
         return _staged(self.extractor, scorer, landmarks, on_stages)
 
     def _build_open_scorer(self) -> OpenScorer:
-        """Class scores and known-ness from ONE pass over the body where the strategy allows it."""
         if self.solo is not None:
-            mean = l2_normalize(self.extractor(self.solo).mean(axis=0, keepdims=True))[0]
-
-            def solo(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                return np.ones((len(x), 1), np.float32), l2_normalize(x) @ mean
-
-            return solo
-        kind, state = self.strategy.open_set_fit(self.net, self.memory)
-        body, head = self.net.numpy_layers()
-        assert head is not None
-        tail = self.strategy.numpy_feature_scorer(self.net)
-        if tail is not None:
-
-            def fused(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                f = mlp_np(x, body)
-                z = f @ head[0] + head[1] if kind in ("msp", "energy") else None
-                return tail(f), knownness(kind, state, f, z)
-
-            return fused
-        class_scores = self.strategy.numpy_scorer(self.net) or self._torch_scorer
-
-        def two_pass(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            f = mlp_np(x, body)
-            return class_scores(x), knownness(kind, state, f, f @ head[0] + head[1])
-
-        return two_pass
+            return solo_scorer(self.extractor(self.solo))
+        return build_open_scorer(self.strategy, self.net, self.memory, self._torch_scorer)
 
     def scores_open(
         self, landmarks: np.ndarray, on_stages: Callable[[float, float], None] | None = None
