@@ -26,6 +26,25 @@ from hagil_service.strategies.base import mlp_np
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/massey_asl_mediapipe"
 HOLDOUT = 0.2  # the service's training.holdout_fraction default
+SAME_SHAPE = "0/o,2/v,6/w"
+"""Massey's identical pairs (docs/RESULTS.md, confusion): no score can tell such an unknown from its twin."""
+
+
+def _pairs(text: str) -> list[tuple[str, str]]:
+    pairs = [tuple(p.split("/")) for p in text.split(",") if p.strip()]
+    if any(len(p) != 2 for p in pairs):
+        raise argparse.ArgumentTypeError(f"expected pairs like 0/o,2/v, got {text!r}")
+    return [(a.strip(), b.strip()) for a, b in pairs]  # type: ignore[misc]
+
+
+def _twin_known(data: LandmarkDataset, labels: np.ndarray, known: list[int], pairs: Any) -> np.ndarray:
+    """Per hand: whether its class's same-shape twin is among the known classes."""
+    names = list(data.class_names)
+    twin = {}
+    for a, b in pairs:
+        if a in names and b in names:
+            twin[names.index(a)], twin[names.index(b)] = names.index(b), names.index(a)
+    return np.array([twin.get(int(c), -1) in known for c in labels], dtype=bool)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,6 +59,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target-tpr", type=float, default=0.95, help="calibration target (open_set.target_tpr)")
     p.add_argument("--spread", type=float, default=None, help="calibration spread (default: the learner's)")
     p.add_argument("--one-class", type=int, default=None, help="one-class models for this many classes (all)")
+    p.add_argument(
+        "--same-shape",
+        type=_pairs,
+        default=_pairs(SAME_SHAPE),
+        help="class pairs that are one hand shape under two names (ASL: 0/o, 2/v, 6/w); the AUROC is "
+        "also reported without the unknown hands whose twin is known",
+    )
     p.add_argument("--plot-dir", type=Path, default=None, help="write ROC and histogram PNGs here")
     p.add_argument("--json", type=Path, default=None)
 
@@ -77,6 +103,10 @@ def one_run(data: LandmarkDataset, split: Any, args: argparse.Namespace, run: in
         "score": cal.kind,
         "auroc": auroc(sk, su),
         "fpr_at_95_tpr": fpr_at_tpr(sk, su),
+        "auroc_without_same_shape": auroc(
+            sk,
+            pred.knownness[~is_known & ~_twin_known(data, test.labels, known, args.same_shape)],  # type: ignore[index]
+        ),
         "known_accepted": float((sk >= cal.threshold).mean()),
         "unknown_rejected": float((su < cal.threshold).mean()),
         "known_accuracy": float((np.array(pred.names)[is_known] == truth).mean() * 100),
@@ -211,6 +241,7 @@ def run(args: argparse.Namespace) -> int:
         "score": runs[0]["score"],
         "auroc": ms("auroc"),
         "fpr_at_95_tpr": ms("fpr_at_95_tpr"),
+        "auroc_without_same_shape": ms("auroc_without_same_shape"),
         "msp_auroc": ms("msp_auroc"),
         "msp_fpr_at_95_tpr": ms("msp_fpr_at_95_tpr"),
         "known_accepted": ms("known_accepted"),
