@@ -12,9 +12,9 @@ import torch
 
 from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learner.forgetting import forgetting
 from hagil_service.learner.lifecycle import (
     erase_subject,
-    forgetting,
     merge_classes,
     remove_class,
     rename_class,

@@ -11,7 +11,10 @@ shuffled order) and then measures, on that model:
 - merge: final accuracy before and after merging the identical ASL pairs 0/o, 2/v, 6/w;
 - gate: every ordinary increment of the run and three harmful ones (an old class's samples
   taught under a new name) scored by the forgetting gate at ``--gate`` points, on held-out
-  samples as the service keeps them (20% of each class's taught samples, not trained on).
+  samples as the service keeps them (20% of each class's taught samples, not trained on), with
+  both rules (``hagil_service.learner.forgetting``: ``mean`` and ``class``). Ordinary increments
+  that teach the identical twin of a class the model knows (0/o, 2/v, 6/w: the same hand shape)
+  are counted apart too: for the model they are the harmful case.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ import torch
 
 from hagil_service.data import LandmarkDataset, load_dataset
 from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learner.lifecycle import forgetting, merge_classes, remove_class, update_class
+from hagil_service.learner.forgetting import ForgettingReport, forgetting
+from hagil_service.learner.lifecycle import merge_classes, remove_class, update_class
 from hagil_service.service.holdout import split_holdout
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/massey_asl_mediapipe"
@@ -68,6 +72,33 @@ def _teach(
     return learner
 
 
+def _gate_record(rep: ForgettingReport) -> dict[str, Any]:
+    """An increment's gate figures: per old class [name, held-out samples, right before, right after,
+    taken by the new class], enough to apply either rule at any points later (``_report``)."""
+    rows = [
+        [c, n, round(rep.before[c] * n), round(rep.after[c] * n), rep.taken[c]]
+        for c, n in rep.samples.items()
+    ]
+    return {
+        "drop": rep.drop_points,
+        "worst": rep.worst_drop_points,
+        "increment": list(rep.increment),
+        "classes": rows,
+    }
+
+
+def _report(record: dict[str, Any]) -> ForgettingReport:
+    rows = record["classes"]
+    return ForgettingReport(
+        {c: kb / n for c, n, kb, _, _ in rows},
+        {c: ka / n for c, n, _, ka, _ in rows},
+        None,
+        {c: n for c, n, *_ in rows},
+        {c: k for c, *_, k in rows},
+        tuple(record["increment"]),
+    )
+
+
 def one_run(data: LandmarkDataset, cfg: LearnerConfig, run: int, updates: int, gate: float) -> dict[str, Any]:
     torch.set_num_threads(1)
     rng = np.random.default_rng(1000 + run)
@@ -89,17 +120,18 @@ def one_run(data: LandmarkDataset, cfg: LearnerConfig, run: int, updates: int, g
     learner.learn({c: train[c] for c in order[:2]})
     ordinary, harmful = [], []
     harm_at = set(rng.choice(np.arange(4, len(order)), 3, replace=False).tolist())
+    partner = {a: b for a, b in PAIRS} | {b: a for a, b in PAIRS}
     for t, c in enumerate(order[2:], start=2):
         if t in harm_at:
             victim = order[int(rng.integers(t))]
             bad = learner.clone()
             bad.learn({f"{victim}-again": train[victim]})
-            rep = forgetting(learner, bad, held_lm, held_y, gate)
-            harmful.append((rep.drop_points, rep.worst_drop_points))
+            harmful.append(_gate_record(forgetting(learner, bad, held_lm, held_y, gate)))
         before = learner.clone()
         learner.learn({c: train[c]})
-        rep = forgetting(before, learner, held_lm, held_y, gate)
-        ordinary.append((rep.drop_points, rep.worst_drop_points))
+        record = _gate_record(forgetting(before, learner, held_lm, held_y, gate))
+        record["pair"] = partner.get(c) in order[:t]  # the identical twin of a class it knows
+        ordinary.append(record)
     full_acc = _accuracy(learner, test_lm, test_y)
 
     # remove: timing of one class, then 5 random classes vs taught from scratch
@@ -175,21 +207,38 @@ def one_run(data: LandmarkDataset, cfg: LearnerConfig, run: int, updates: int, g
         "accuracy_before_merge": acc_before_merge,
         "accuracy_before_merge_pairs_counted_right": acc_joined_labels,
         "accuracy_after_merge": acc_merged,
-        "ordinary_drop_points": ordinary,
-        "harmful_drop_points": harmful,
+        "gate_ordinary": ordinary,
+        "gate_harmful": harmful,
     }
 
 
-def summarize(runs: list[dict[str, Any]], gate: float) -> dict[str, Any]:
+def summarize(runs: list[dict[str, Any]], points: float) -> dict[str, Any]:
     def mean(xs: list[float]) -> float:
         return float(np.mean(xs)) if xs else float("nan")
 
     upd = [u for r in runs for u in r["updates"]]
-    ordinary = [d for r in runs for d, _ in r["ordinary_drop_points"]]
-    harmful = [d for r in runs for d, _ in r["harmful_drop_points"]]
-    late = [d for r in runs for d, _ in r["ordinary_drop_points"][8:]]  # increments to 11+ classes
-    ordinary_worst = [w for r in runs for _, w in r["ordinary_drop_points"]]
-    harmful_worst = [w for r in runs for _, w in r["harmful_drop_points"]]
+    ordinary_rec = [g for r in runs for g in r["gate_ordinary"]]
+    harmful_rec = [g for r in runs for g in r["gate_harmful"]]
+    ordinary = [g["drop"] for g in ordinary_rec]
+    harmful = [g["drop"] for g in harmful_rec]
+    ordinary_worst = [g["worst"] for g in ordinary_rec]
+    harmful_worst = [g["worst"] for g in harmful_rec]
+    ordinary_rep = [(_report(g), g["pair"]) for g in ordinary_rec]
+    harmful_rep = [_report(g) for g in harmful_rec]
+
+    def gate(rule: str, points: float) -> dict[str, float]:
+        """Shares refused (harmful) and passed (ordinary; apart: the identical-pair increments)."""
+        return {
+            "harmful_refused_share": mean([float(not r.passes(rule, points)) for r in harmful_rep]),
+            "ordinary_passed_share": mean([float(r.passes(rule, points)) for r, _ in ordinary_rep]),
+            "ordinary_passed_share_without_pairs": mean(
+                [float(r.passes(rule, points)) for r, pair in ordinary_rep if not pair]
+            ),
+            "pair_increments_refused_share": mean(
+                [float(not r.passes(rule, points)) for r, pair in ordinary_rep if pair]
+            ),
+        }
+
     remove_ms = [1000 * s for r in runs for s in r["remove_seconds"]]
     return {
         "runs": len(runs),
@@ -216,16 +265,23 @@ def summarize(runs: list[dict[str, Any]], gate: float) -> dict[str, Any]:
         "accuracy_before_merge_pairs_counted_right": mean(
             [r["accuracy_before_merge_pairs_counted_right"] for r in runs]
         ),
-        "gate_points": gate,
+        "gate_points": points,
         "gate_harmful_increments": len(harmful),
-        "gate_harmful_refused_share": mean([float(d > gate) for d in harmful]),
-        "gate_harmful_drop_points_mean": mean(harmful),
         "gate_ordinary_increments": len(ordinary),
-        "gate_ordinary_passed_share": mean([float(d <= gate) for d in ordinary]),
-        "gate_ordinary_passed_share_from_11_classes": mean([float(d <= gate) for d in late]),
+        "gate_pair_increments": sum(pair for _, pair in ordinary_rep),
+        **{f"gate_class_rule_{k}": v for k, v in gate("class", points).items()},
+        **{f"gate_mean_rule_{k}": v for k, v in gate("mean", points).items()},
+        **{f"gate_class_rule_at_{p:g}_{k}": v for p in (3, 10) for k, v in gate("class", p).items()},
+        "gate_harmful_drop_points_mean": mean(harmful),
         "gate_ordinary_drop_points_mean": mean(ordinary),
-        "worst_class_gate_harmful_refused_share": mean([float(w > gate) for w in harmful_worst]),
-        "worst_class_gate_ordinary_passed_share": mean([float(w <= gate) for w in ordinary_worst]),
+        "gate_harmful_taken_share_of_victim_mean": mean(
+            [max(r.taken[c] / r.samples[c] for c in r.samples) for r in harmful_rep]
+        ),
+        "gate_ordinary_taken_share_worst_mean": mean(
+            [max((r.taken[c] / r.samples[c] for c in r.samples), default=0.0) for r, _ in ordinary_rep]
+        ),
+        "worst_class_gate_harmful_refused_share": mean([float(w > points) for w in harmful_worst]),
+        "worst_class_gate_ordinary_passed_share": mean([float(w <= points) for w in ordinary_worst]),
         "worst_class_drop_harmful_mean": mean(harmful_worst),
         "worst_class_drop_ordinary_mean": mean(ordinary_worst),
         **{
@@ -255,8 +311,8 @@ def _plot(runs: list[dict[str, Any]], path: Path) -> None:
     ax[1].bar(r + 0.2, [x["accuracy_after_merge"] for x in runs], 0.4, label="0/o, 2/v, 6/w merged")
     ax[1].set(title="merge: final accuracy (person 5)", xlabel="run", ylabel="%")
     ax[1].legend(fontsize=7)
-    ordinary = [d for x in runs for d, _ in x["ordinary_drop_points"]]
-    harmful = [d for x in runs for d, _ in x["harmful_drop_points"]]
+    ordinary = [g["drop"] for x in runs for g in x["gate_ordinary"]]
+    harmful = [g["drop"] for x in runs for g in x["gate_harmful"]]
     ax[2].hist([ordinary, harmful], bins=30, label=["ordinary", "harmful"], stacked=False)
     ax[2].set(title="gate: old classes' drop per increment", xlabel="points", ylabel="increments")
     ax[2].legend(fontsize=7)

@@ -13,7 +13,7 @@ import numpy as np
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError
 from hagil_service.learner import IncrementalLearner
-from hagil_service.learner.lifecycle import forgetting
+from hagil_service.learner.forgetting import forgetting
 from hagil_service.service.holdout import HoldoutSet
 from hagil_service.service.jobs import Job
 from hagil_service.service.types import AddClassSpec
