@@ -152,3 +152,57 @@ def test_erase_refuses_a_joint_model_and_changes_nothing(tmp_path):
         assert sorted(p.name for p in (tmp_path / "data" / "blobs").rglob("*") if p.is_file()) == blobs
     finally:
         reg.close()
+
+
+def test_erase_reaches_the_samples_of_a_one_class_first_task(where, capsys):
+    """A one-class model keeps its samples (a detector) with their tags, and its first trained task
+    carries them into the exemplars: erasing alice removes her rows from both versions."""
+    data = synthetic_gestures(2, 12, seed=9)
+    train, tags, held, held_tags = _tagged(data, ["g0", "g1"])
+    learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
+    learner.learn({"g0": train["g0"]}, subjects={"g0": tags["g0"]})
+    assert learner.is_one_class and learner.solo_subjects == tags["g0"]
+    reg = _open(where)
+    _commit(reg, learner, {"g0": held["g0"]}, held_tags, ["g0"])
+    learner.learn({"g1": train["g1"]}, subjects={"g1": tags["g1"]})  # the first trained task
+    first = learner.memory.subjects_of(learner.class_names.index("g0"))
+    assert set(first) == {"alice", "bob"}  # the detector's samples kept their tags as exemplars
+    _commit(reg, learner, held, held_tags, ["g1"])
+    reg.close()
+
+    alice = np.concatenate([data[n][:6] for n in ("g0", "g1")])
+    bob = np.concatenate([data[n][6:12] for n in ("g0", "g1")])
+    assert _found(_all_bytes(where), data["g0"][:6]) > 0
+    assert main(["registry", *where, "erase", "--model", "m", "--subject", "alice"]) == 0
+    assert "rewrote versions [1, 2]" in capsys.readouterr().out
+    after = _all_bytes(where)
+    assert _found(after, alice) == 0, "landmark rows of the erased subject remain on disk"
+    assert _found(after, bob) > 0
+
+    reg = _open(where)
+    try:
+        one_class = IncrementalLearner.from_bytes(reg.read_artifact(reg.get("m", 1), LEARNER))
+        assert one_class.is_one_class and one_class.solo_subjects == ["bob"] * 4
+        assert one_class.solo is not None and len(one_class.solo) == 4
+        newest = IncrementalLearner.from_bytes(reg.read_artifact(reg.get("m"), LEARNER))
+        assert {t for c in newest.memory.classes for t in newest.memory.subjects_of(c)} == {"bob"}
+    finally:
+        reg.close()
+
+
+def test_erase_refuses_a_one_class_model_of_that_subject_only(tmp_path):
+    from hagil_service.errors import FailedPreconditionError
+    from hagil_service.lifecycle.erasure import erase_subject_everywhere
+
+    data = synthetic_gestures(1, 8, seed=3)
+    learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
+    learner.learn(data, subjects={"g0": ["alice"] * 8})
+    reg = ModelRegistry.open(tmp_path / "data")
+    try:
+        _commit(reg, learner, {}, {}, ["g0"])
+        with pytest.raises(FailedPreconditionError, match="delete the model"):
+            erase_subject_everywhere(reg, "m", "alice")
+        kept = IncrementalLearner.from_bytes(reg.read_artifact(reg.get("m"), LEARNER))
+        assert kept.solo_subjects == ["alice"] * 8 and [v.version for v in reg.list_versions("m")] == [1]
+    finally:
+        reg.close()

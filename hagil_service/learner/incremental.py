@@ -149,6 +149,8 @@ class IncrementalLearner:
         self._open_scorer: OpenScorer | None = None
         self.solo: np.ndarray | None = None
         """Landmarks of the only class of a one-class model: a detector, trained on at the next task."""
+        self.solo_subjects: list[str] | None = None
+        """The subject tag of each row of ``solo`` (None: untagged), carried into the first trained task."""
         self.open_set: OpenSetCalibration | None = None
 
     # ----- learning ------------------------------------------------------------------------------
@@ -192,7 +194,7 @@ class IncrementalLearner:
         self._reset_scorers()
         try:
             if self.num_classes == 0 and len(names) == 1:
-                return self._learn_solo(names[0], arrays[names[0]], start)
+                return self._learn_solo(names[0], arrays[names[0]], start, tags)
             return self._learn(names, arrays, progress, start, tags)
         except BaseException:
             self._restore(snapshot)
@@ -205,7 +207,9 @@ class IncrementalLearner:
         self._open_scorer = None
         self.open_set = None  # a changed model needs a new threshold (``calibrate_open_set``)
 
-    def _learn_solo(self, name: str, landmarks: np.ndarray, start: float) -> TaskReport:
+    def _learn_solo(
+        self, name: str, landmarks: np.ndarray, start: float, tags: np.ndarray | None = None
+    ) -> TaskReport:
         """A one-class model: a detector from the class's own samples, no training.
 
         Cross-entropy over one logit is 0, so training would leave the body at its random start.
@@ -213,6 +217,7 @@ class IncrementalLearner:
         to their mean (see ``_solo_knownness``); the next task trains on them as its first task.
         """
         self.solo = landmarks.copy()
+        self.solo_subjects = None if tags is None else [str(t) for t in tags]
         self.class_names.append(name)
         self.tasks.append([name])
         report = TaskReport(
@@ -240,7 +245,12 @@ class IncrementalLearner:
             self.tasks.pop()
             names = [solo_name, *names]
             arrays = {solo_name: self.solo[:, :, : next(iter(arrays.values())).shape[2]], **arrays}
-            self.solo = None
+            if self.solo_subjects is not None or tags is not None:  # the solo samples keep their tags
+                solo_tags = self.solo_subjects or [""] * len(self.solo)
+                new_tags = [""] * (sum(len(a) for a in arrays.values()) - len(self.solo))
+                rest = list(tags) if tags is not None else new_tags
+                tags = np.asarray([*solo_tags, *rest], dtype=object)
+            self.solo, self.solo_subjects = None, None
         first = self.num_classes
         new_idx = list(range(first, first + len(names)))
         lms = np.concatenate([arrays[n] for n in names])
@@ -418,13 +428,14 @@ class IncrementalLearner:
             "tasks": copy.deepcopy(self.tasks),
             "reports": list(self.reports),
             "solo": self.solo,
+            "solo_subjects": self.solo_subjects,
             "open_set": self.open_set,
         }
 
     def _restore(self, snap: dict[str, Any]) -> None:
         self.net, self.memory, self.strategy = snap["net"], snap["memory"], snap["strategy"]
         self.class_names, self.tasks, self.reports = snap["class_names"], snap["tasks"], snap["reports"]
-        self.solo, self.open_set = snap["solo"], snap["open_set"]
+        self.solo, self.solo_subjects, self.open_set = snap["solo"], snap["solo_subjects"], snap["open_set"]
 
     def clone(self) -> IncrementalLearner:
         """An independent copy (the service trains a clone while the original keeps serving)."""
@@ -444,6 +455,7 @@ class IncrementalLearner:
             "strategy": _to_storable(self.strategy.state_dict()),
             "reports": [asdict(r) for r in self.reports],  # what each task cost, for the history
             "solo": None if self.solo is None else torch.from_numpy(np.ascontiguousarray(self.solo)),
+            "solo_subjects": None if self.solo_subjects is None else list(self.solo_subjects),
             "open_set": None if self.open_set is None else self.open_set.to_dict(),
         }
 
@@ -456,6 +468,8 @@ class IncrementalLearner:
         learner.tasks = [list(t) for t in state["tasks"]]
         solo = state.get("solo")
         learner.solo = None if solo is None else solo.numpy()
+        tags = state.get("solo_subjects")  # absent in versions saved before one-class models kept tags
+        learner.solo_subjects = None if tags is None else [str(t) for t in tags]
         if learner.class_names and learner.solo is None:
             learner.net.add_classes(len(learner.class_names))
         learner.net.load_state_dict(state["net"])

@@ -352,6 +352,8 @@ def erase_subject(learner: IncrementalLearner, subject: str, remove_orphans: boo
     start = time.perf_counter()
     if not isinstance(subject, str) or not subject:
         raise InvalidInputError("erase needs a non-empty subject tag")
+    if learner.is_one_class:
+        return _erase_solo(learner, subject, start)
 
     def run() -> OperationReport:
         count = learner.num_classes
@@ -391,3 +393,20 @@ def erase_subject(learner: IncrementalLearner, subject: str, remove_orphans: boo
 
     result: OperationReport = _transaction(learner, run)
     return result
+
+
+def _erase_solo(learner: IncrementalLearner, subject: str, start: float) -> OperationReport:
+    """A one-class model keeps its samples (``solo``) in place of exemplars: drop the subject's."""
+    assert learner.solo is not None
+    tags = np.asarray(learner.solo_subjects or [""] * len(learner.solo), dtype=object)
+    keep = tags != subject
+    if not keep.any():
+        raise FailedPreconditionError(
+            f"every class of the model has samples of subject {subject!r} only; delete the model"
+        )
+    learner._reset_scorers()  # the detector's mean is recomputed from the samples kept
+    learner.solo = learner.solo[keep]
+    learner.solo_subjects = [str(t) for t in tags[keep]]
+    return OperationReport(
+        "erase", {"subject": subject}, 1, 1, time.perf_counter() - start, exemplars_removed=int((~keep).sum())
+    )

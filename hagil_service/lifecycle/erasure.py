@@ -60,7 +60,9 @@ def _erase_artifacts(
     calibration refitted on the remaining held-out samples (the exemplars it may fall back on changed)."""
     learner = IncrementalLearner.from_bytes(artifacts[LEARNER])
     learner.strategy.forget_subject(subject)  # raises where samples are kept untagged (Joint)
-    has_exemplars = any(subject in learner.memory.subjects_of(c) for c in learner.memory.classes)
+    has_exemplars = subject in (learner.solo_subjects or ()) or any(
+        subject in learner.memory.subjects_of(c) for c in learner.memory.classes
+    )
     tags = holdout_subjects_from_bytes(artifacts[HOLDOUT]) if HOLDOUT in artifacts else {}
     has_holdout = any(subject in t for t in tags.values())
     if not has_exemplars and not has_holdout:
