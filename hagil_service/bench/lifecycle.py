@@ -43,6 +43,7 @@ HOLDOUT = 0.2  # the service's default holdout_fraction
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
     p.add_argument("--runs", type=int, default=10, help="runs, each with its own class order (issue: 10)")
+    p.add_argument("--first-run", type=int, default=0, help="seed of the first run (others: fresh runs)")
     p.add_argument("--workers", type=int, default=1, help="processes (the machine may be shared)")
     p.add_argument("--updates", type=int, default=4, help="classes updated per run")
     p.add_argument("--gate", type=float, default=5.0, help="max_forgetting_points of the gate")
@@ -332,13 +333,16 @@ def run(args: argparse.Namespace) -> None:
     start = time.perf_counter()
     if args.workers <= 1:
         runs = []
-        for r in range(args.runs):
+        for r in range(args.first_run, args.first_run + args.runs):
             runs.append(one_run(data, cfg, r, args.updates, args.gate))
-            print(f"run {r + 1}/{args.runs} done ({time.perf_counter() - start:.0f} s)", flush=True)
+            print(f"run {r + 1 - args.first_run}/{args.runs} done ({time.perf_counter() - start:.0f} s)", flush=True)
     else:
         ctx = mp.get_context("spawn")
         with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
-            futures = [pool.submit(one_run, data, cfg, r, args.updates, args.gate) for r in range(args.runs)]
+            futures = [
+                pool.submit(one_run, data, cfg, r, args.updates, args.gate)
+                for r in range(args.first_run, args.first_run + args.runs)
+            ]
             runs = [f.result() for f in futures]
     results = summarize(runs, args.gate)
     results["wall_seconds"] = time.perf_counter() - start

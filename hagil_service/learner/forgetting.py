@@ -9,9 +9,10 @@ Two rules, both at the user's ``max_points`` (``max_forgetting_points``):
   held-out samples, i.e. samples the old model called right and the new one calls by the new name.
   That is how a harmful increment (an old class's samples taught under a new name) shows. Each class
   has few held-out samples (about 10: one sample is 9 points), so the share taken is judged by its
-  Wilson score lower bound at 95 % one-sided confidence (z = 1.645, Wilson 1927): a class counts as
-  taken only when even the bound is above ``max_points``. At 5 points and 11 samples that needs 2
-  samples taken; with 40 samples, 5.
+  Wilson score lower bound (Wilson 1927): a class counts as taken only when even the bound is above
+  ``max_points``. The k old classes are k tests of one increment, so each is made at 5 % / k
+  one-sided (Bonferroni): a false refusal of the whole increment stays near 5 %. At 5 points and
+  11 held-out samples that needs 3 samples taken (k = 4 to 35 old classes); with 40, 6 to 7.
 
 Accuracy dropping elsewhere (samples moving between old classes) is retraining noise of a few
 samples per class and is left to the mean.
@@ -22,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from statistics import NormalDist
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -31,7 +33,15 @@ if TYPE_CHECKING:
 
 GATE_RULES = ("class", "mean")
 DEFAULT_RULE = "class"
+FAMILY_ALPHA = 0.05
+"""Chance of refusing an increment whose classes took no more than the gate allows, all classes
+together (each of the k old classes is tested at ``FAMILY_ALPHA / k``)."""
 Z_ONE_SIDED_95 = 1.6448536269514722
+
+
+def family_z(classes: int, alpha: float = FAMILY_ALPHA) -> float:
+    """The one-sided z of each of ``classes`` tests that together err with chance ``alpha``."""
+    return NormalDist().inv_cdf(1 - alpha / max(1, classes))
 
 
 def wilson_lower(k: int, n: int, z: float = Z_ONE_SIDED_95) -> float:
@@ -79,8 +89,9 @@ class ForgettingReport:
         return max(drops) if drops else 0.0
 
     def taken_bound(self, c: str) -> float:
-        """Lower 95 % bound of the share of c's held-out samples the change's classes took."""
-        return wilson_lower(self.taken.get(c, 0), self.samples.get(c, 0))
+        """Lower confidence bound (family-wise 95 % over the old classes) of the share of c's
+        held-out samples the change's classes took."""
+        return wilson_lower(self.taken.get(c, 0), self.samples.get(c, 0), family_z(len(self.before)))
 
     def taken_classes(self, points: float | None = None) -> list[str]:
         """Old classes the change's classes took more than ``points`` (default: the gate's) percent of."""
@@ -115,7 +126,7 @@ class ForgettingReport:
             names = "/".join(self.increment) or "the changed class"
             taken = "; ".join(
                 f"{self.taken.get(c, 0)} of {self.samples.get(c, 0)} held-out samples of {c} are now called "
-                f"{names} (at least {100 * self.taken_bound(c):.0f}% with 95% confidence)"
+                f"{names} (at least {100 * self.taken_bound(c):.0f}% with 95% confidence over the classes)"
                 for c in self.taken_classes()
             )
             why = (
@@ -172,6 +183,7 @@ __all__ = [
     "DEFAULT_RULE",
     "GATE_RULES",
     "ForgettingReport",
+    "family_z",
     "forgetting",
     "per_class_accuracy",
     "wilson_lower",
