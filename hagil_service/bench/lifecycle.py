@@ -335,7 +335,8 @@ def run(args: argparse.Namespace) -> None:
         runs = []
         for r in range(args.first_run, args.first_run + args.runs):
             runs.append(one_run(data, cfg, r, args.updates, args.gate))
-            print(f"run {r + 1 - args.first_run}/{args.runs} done ({time.perf_counter() - start:.0f} s)", flush=True)
+            done = f"run {r + 1 - args.first_run}/{args.runs} done"
+            print(f"{done} ({time.perf_counter() - start:.0f} s)", flush=True)
     else:
         ctx = mp.get_context("spawn")
         with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
