@@ -15,7 +15,7 @@ from __future__ import annotations
 import contextvars
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_settings import (
@@ -118,6 +118,11 @@ class TeachingSettings(_Section):
     )
 
 
+ForgettingRule = Literal["class", "mean"]
+FORGETTING_RULES: tuple[str, ...] = get_args(ForgettingRule)
+"""The forgetting gate's rules (hagil_service.learner.forgetting.GATE_RULES)."""
+
+
 class ModelSettings(_Section):
     """How a new model learns. Applied when a model is created; its versions then record it."""
 
@@ -135,13 +140,22 @@ class ModelSettings(_Section):
     max_forgetting_points: float | None = Field(
         None,
         ge=0,
-        description="gate of AddClass/UpdateClass: refuse a version whose old classes' mean "
-        "held-out accuracy falls by more than this many points (off when unset; a request may set it)",
+        description="gate of AddClass/UpdateClass: refuse a version whose old classes lose more than "
+        "this many points of held-out accuracy, as forgetting_rule says (off when unset; a request may "
+        "set it)",
+    )
+    forgetting_rule: ForgettingRule = Field(
+        "class",
+        description="the gate's rule: 'class' refuses when the mean drops by more than "
+        "max_forgetting_points or the new classes took more than that percent of one old class's "
+        "held-out samples (a confidence bound); 'mean' the mean only (docs/LIFECYCLE.md)",
     )
 
     def learner_fields(self) -> dict[str, Any]:
         """The fields of ``LearnerConfig`` (validated there, where the strategy is known)."""
-        return self.model_dump(exclude={"backend", "open_set", "teaching", "max_forgetting_points"})
+        return self.model_dump(
+            exclude={"backend", "open_set", "teaching", "max_forgetting_points", "forgetting_rule"}
+        )
 
 
 class TrainingSettings(_Section):

@@ -12,7 +12,13 @@ import torch
 
 from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learner.forgetting import forgetting
+from hagil_service.learner.forgetting import (
+    GATE_RULES,
+    ForgettingReport,
+    family_z,
+    forgetting,
+    wilson_lower,
+)
 from hagil_service.learner.lifecycle import (
     erase_subject,
     merge_classes,
@@ -252,5 +258,51 @@ def test_forgetting_report_flags_a_harmful_increment():
     report = forgetting(learner, after, x, labels, max_points=5)
     assert report.before["g1"] > 0.9 and report.after["g1"] < 0.6
     assert not report.passed and "g1" in report.message() and report.drop_points > 5
+    # what g1 lost went to the new name: counted per class, the others lost nothing to it
+    assert report.increment == ("impostor",) and report.samples["g1"] == int(
+        (np.asarray(labels) == "g1").sum()
+    )
+    lost = round((report.before["g1"] - report.after["g1"]) * report.samples["g1"])
+    assert report.taken["g1"] >= lost > 0 and report.taken["g0"] == report.taken["g2"] == 0
     ok = forgetting(learner, learner.clone(), x, labels, max_points=5)
-    assert ok.passed and ok.drop_points == 0
+    assert ok.passed and ok.drop_points == 0 and not any(ok.taken.values())
+
+
+def test_wilson_bound_and_family_z_against_hand_computed_values():
+    # p = 3/11, z = 1.645: (p + z^2/22 - z sqrt(p(1-p)/11 + z^2/484)) / (1 + z^2/11) = 0.11469
+    assert wilson_lower(3, 11, 1.6448536) == pytest.approx(0.114694, abs=1e-5)
+    assert wilson_lower(0, 11) == 0.0 and wilson_lower(0, 0) == 0.0
+    assert family_z(1) == pytest.approx(1.644854, abs=1e-5)  # one class: plain 95 % one-sided
+    assert family_z(10) == pytest.approx(2.575829, abs=1e-5)  # 0.5 % each (Bonferroni)
+
+
+def _counts(taken: dict[str, int], before: float = 1.0, n: int = 11, classes: int = 12) -> ForgettingReport:
+    """12 old classes of 11 held-out samples, right before; each loses what the new class took."""
+    names = [f"c{i}" for i in range(classes)]
+    after = {c: before - taken.get(c, 0) / n for c in names}
+    return ForgettingReport(
+        {c: before for c in names}, after, 5.0, {c: n for c in names}, dict(taken), ("new",)
+    )
+
+
+def test_class_rule_refuses_one_taken_class_the_mean_passes():
+    harmful = _counts({"c3": 4})  # 4 of 11 taken: mean drop 3.0 points
+    assert harmful.drop_points == pytest.approx(100 * 4 / 11 / 12)
+    assert harmful.passes("mean", 5) and not harmful.passes("class", 5) and not harmful.passed
+    assert harmful.taken_classes() == ["c3"]
+    assert "4 of 11 held-out samples of c3 are now called new" in harmful.message()
+    # noise: two samples of one class, one each of others: within the bound at 12 classes
+    ordinary = _counts({"c3": 2, "c5": 1, "c7": 1})
+    assert ordinary.passes("class", 5) and ordinary.taken_classes() == []
+    # 3 of 11 is the least refused at 12 classes; a larger gate needs more
+    assert not _counts({"c1": 3}).passes("class", 5) and _counts({"c1": 3}).passes("class", 15)
+    # a mean drop past the gate refuses under both rules
+    broad = _counts({c: 1 for c in [f"c{i}" for i in range(12)]})
+    assert broad.drop_points > 5 and not broad.passes("mean", 5) and not broad.passes("class", 5)
+    assert _counts({}).passes("class", None)  # no gate
+
+
+def test_gate_rules_are_the_ones_the_config_offers():
+    from hagil_service.config import FORGETTING_RULES
+
+    assert set(FORGETTING_RULES) == set(GATE_RULES)

@@ -161,3 +161,62 @@ def test_client_cli_commands_and_versions_show_lineage(served, tmp_path, capsys)
     out = capsys.readouterr().out.splitlines()
     assert out[1].startswith("  2: update") and '"class": "b"' in out[1]
     assert "rename" in out[2] and "merge" in out[3] and out[4].startswith("* 5: remove")
+
+
+OLD = ("a", "b", "c", "d", "f", "g", "h", "i", "k", "l", "w", "y")
+
+
+def test_gate_class_rule_refuses_one_ruined_class_the_mean_hides(served):
+    """12 old classes, 10 held-out samples each; an old class's samples taught under a new name.
+    The "class" rule (default) refuses: most of b's held-out samples now get the new name, in the
+    structured figures. The mean barely moves: the "mean" rule at a gate just above that drop
+    passes the same increment (dry run), and an ordinary new class passes the class rule."""
+    _, client, _ = served
+    client.add_class({c: landmarks(c, (1, 2), 20) for c in OLD}, holdout_fraction=0.5)
+    events = []
+    with pytest.raises(FailedPreconditionError, match=r"held-out samples of b are now called b-again"):
+        for p in client.add_class_stream({"b-again": landmarks("b", (1, 2), 20)}, max_forgetting_points=5):
+            events.append(p)
+    last = events[-1]
+    rows = {label: (before, after) for label, before, after in last.forgetting}
+    assert set(rows) == set(OLD) and set(last.taken) == set(OLD)
+    samples, taken = last.taken["b"]
+    assert samples == 10 and taken >= 3  # 3 of 10 is the least the bound refuses at 5 points, 12 classes
+    assert rows["b"][0] - rows["b"][1] >= taken / samples - 1e-6  # b lost at least what was taken
+    others = [c for c in OLD if c != "b"]
+    assert all(last.taken[c][1] <= 2 for c in others)  # nothing else went to the new name
+    mean_drop = 100 * float(np.mean([b - a for b, a in rows.values()]))
+    assert mean_drop < 100 * (rows["b"][0] - rows["b"][1]) / 4  # one class among 12: the mean hides it
+    assert len(client.list_versions()) == 1
+
+    gate = mean_drop + 2  # the mean rule at a gate the mean stays under passes the harmful increment
+    dry = list(
+        client.add_class_stream(
+            {"b-again": landmarks("b", (1, 2), 20)},
+            max_forgetting_points=gate,
+            forgetting_rule="mean",
+            validate_only=True,
+        )
+    )
+    assert dry[-1].stage == "validated" and dry[-1].taken["b"][1] >= 3  # the figures come with it
+    # an ordinary increment passes the default rule at 5 points and is committed
+    seen: list = []
+    version = client.add_class(
+        {"5": landmarks("5", (1, 2), 20)},
+        max_forgetting_points=5,
+        holdout_fraction=0.5,
+        on_progress=seen.append,
+    )
+    assert version.version == 2 and len(client.list_versions()) == 2
+    figures = [p for p in seen if p.taken][-1]
+    assert set(figures.taken) == set(OLD) and all(t <= 2 for _, t in figures.taken.values())
+
+
+def test_forgetting_rule_is_checked(served):
+    _, client, _ = served
+    client.add_class({c: landmarks(c) for c in ("a", "b")})
+    with pytest.raises(InvalidArgumentError, match="forgetting_rule must be one of class, mean"):
+        client.add_class({"c": landmarks("c")}, max_forgetting_points=5, forgetting_rule="worst")
+    with pytest.raises(InvalidArgumentError, match="forgetting_rule"):
+        lc.update_class(client, "a", landmarks("a", (3,), 4), forgetting_rule="median")
+    assert len(client.list_versions()) == 1

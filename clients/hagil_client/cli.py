@@ -47,6 +47,7 @@ FLAGS = {
     "classes": "--name",
     "images": "--image(s)",
     "max_forgetting_points": "--max-forgetting",
+    "forgetting_rule": "--forgetting-rule",
     "validate_only": "--validate-only",
 }
 

@@ -331,12 +331,14 @@ class HagilClient:
         subject: str = "",
         max_forgetting_points: float | None = None,
         validate_only: bool = False,
+        forgetting_rule: str = "",
     ) -> Iterator[Progress]:
         """Teach new classes; yields progress, the last item (stage "committed") has ``version``.
 
         ``timeout`` 0 (the default) waits as long as training takes. ``subject`` tags the samples
-        with the person they show (for erasure); ``max_forgetting_points`` gates the commit;
-        ``validate_only`` trains and measures without committing (last stage "validated").
+        with the person they show (for erasure); ``max_forgetting_points`` gates the commit, as
+        ``forgetting_rule`` says ("class" or "mean"; "" the model's config); ``validate_only``
+        trains and measures without committing (last stage "validated").
         """
         req = pb.AddClassRequest(
             model_id=model_id,
@@ -344,6 +346,7 @@ class HagilClient:
             base_version=base_version,
             note=note,
             validate_only=validate_only,
+            forgetting_rule=forgetting_rule,
         )
         if holdout_fraction is not None:
             req.holdout_fraction = holdout_fraction

@@ -26,9 +26,12 @@ def update_class_stream(
     validate_only: bool = False,
     note: str = "",
     timeout: float | None = 0,
+    forgetting_rule: str = "",
 ) -> Iterator[Progress]:
     """Teach an existing class more samples; progress as AddClass (last: committed or validated)."""
-    req = pb.UpdateClassRequest(model_id=model_id, note=note, validate_only=validate_only)
+    req = pb.UpdateClassRequest(
+        model_id=model_id, note=note, validate_only=validate_only, forgetting_rule=forgetting_rule
+    )
     req.samples.name, req.samples.subject = name, subject
     _fill(req.samples, _samples(samples))
     if holdout_fraction is not None:

@@ -226,6 +226,8 @@ class Progress:
     message: str = ""
     version: VersionInfo | None = None
     forgetting: list[tuple[str, float, float]] = field(default_factory=list)  # (class, before, after)
+    # class -> (held-out samples, how many the change's classes took): what the "class" rule judges
+    taken: dict[str, tuple[int, int]] = field(default_factory=dict)
 
     @classmethod
     def from_proto(cls, m: pb.AddClassProgress) -> Progress:
@@ -241,6 +243,7 @@ class Progress:
             message=m.message,
             version=VersionInfo.from_proto(m.version) if m.HasField("version") else None,
             forgetting=[(f.label, f.before, f.after) for f in m.forgetting],
+            taken={f.label: (f.samples, f.taken) for f in m.forgetting},
         )
 
 

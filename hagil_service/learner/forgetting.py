@@ -45,8 +45,8 @@ def family_z(classes: int, alpha: float = FAMILY_ALPHA) -> float:
 
 
 def wilson_lower(k: int, n: int, z: float = Z_ONE_SIDED_95) -> float:
-    """Wilson score interval's lower bound of a share k/n (0 for n = 0)."""
-    if n <= 0:
+    """Wilson score interval's lower bound of a share k/n (0 for k = 0 or n = 0)."""
+    if n <= 0 or k <= 0:
         return 0.0
     p = k / n
     z2 = z * z

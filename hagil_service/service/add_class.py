@@ -159,7 +159,7 @@ class AddClassWork:
         figures = heldout_accuracy(learner, holdout, list(samples))
         held_tags = {k: v for k, v in base_tags.items() if k in holdout}
         held_tags.update({n: [subject.get(n, "")] * len(v) for n, v in held.items()})
-        check_gate(job, self.settings, base_bytes, learner, holdout, exclude=set(samples))
+        rows = check_gate(job, self.settings, base_bytes, learner, holdout, exclude=set(samples))
         after = confusable(learner, held, "after", exclude=True)
         if spec.validate_only:
             overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
@@ -170,6 +170,7 @@ class AddClassWork:
                 "validated",
                 message=f"dry run: held-out accuracy {overall}; nothing committed"
                 + (f"; {looks}" if looks else ""),
+                forgetting=rows,
             )
             return None
         # open set: the "unknown" threshold, fitted on the same held-out samples, stored in the learner

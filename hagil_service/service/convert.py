@@ -11,6 +11,7 @@ import numpy as np
 from google.protobuf import struct_pb2, timestamp_pb2
 
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+from hagil_service.config import FORGETTING_RULES
 from hagil_service.errors import InvalidInputError
 from hagil_service.registry.types import AccuracyFigures, VersionRecord
 from hagil_service.service.evaluation import EvaluationResult
@@ -85,8 +86,17 @@ def add_class_spec(req: pb.AddClassRequest) -> AddClassSpec:
         holdout_fraction=req.holdout_fraction if req.HasField("holdout_fraction") else None,
         note=req.note,
         max_forgetting_points=req.max_forgetting_points if req.HasField("max_forgetting_points") else None,
+        forgetting_rule=forgetting_rule_of(req.forgetting_rule),
         validate_only=req.validate_only,
     )
+
+
+def forgetting_rule_of(rule: str) -> str:
+    if rule and rule not in FORGETTING_RULES:
+        raise InvalidInputError(
+            f"forgetting_rule must be one of {', '.join(FORGETTING_RULES)} (or empty), got {rule!r}"
+        )
+    return rule
 
 
 def lifecycle_spec(req: Any) -> AddClassSpec:
@@ -101,6 +111,7 @@ def lifecycle_spec(req: Any) -> AddClassSpec:
             max_forgetting_points=req.max_forgetting_points
             if req.HasField("max_forgetting_points")
             else None,
+            forgetting_rule=forgetting_rule_of(req.forgetting_rule),
             validate_only=req.validate_only,
             operation="update",
         )
@@ -256,8 +267,8 @@ def event_to_proto(event: JobEvent, current: int = 0) -> pb.AddClassProgress:
         loss=event.loss,
         message=event.message,
     )
-    for label, before, after in event.forgetting:
-        msg.forgetting.add(label=label, before=before, after=after)
+    for label, before, after, samples, taken in event.forgetting:
+        msg.forgetting.add(label=label, before=before, after=after, samples=samples, taken=taken)
     if event.version is not None:
         msg.version.CopyFrom(version_to_proto(event.version, event.version.version))
     return msg

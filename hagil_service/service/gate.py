@@ -1,9 +1,10 @@
 """The forgetting gate of AddClass and UpdateClass, and their dry run's figures.
 
 After training, the classes the model knew are scored on their held-out samples with the old and
-the new model; if the mean falls by more than ``max_forgetting_points`` (request, else the model's
-config; off when neither is set), nothing is committed and the job fails FAILED_PRECONDITION with
-the per-class figures in its message and, structured, in the last progress event.
+the new model; if they lost more than ``max_forgetting_points`` (request, else the model's config;
+off when neither is set) as the rule says (``forgetting_rule``: "class" by default, "mean"; see
+``hagil_service.learner.forgetting``), nothing is committed and the job fails FAILED_PRECONDITION
+with the per-class figures in its message and, structured, in the last progress event.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from hagil_service.service.types import AddClassSpec
 class GateRefusedError(FailedPreconditionError):
     """The forgetting gate refused a version (FAILED_PRECONDITION); ``rows`` has the figures."""
 
-    def __init__(self, message: str, rows: tuple[tuple[str, float, float], ...]) -> None:
+    def __init__(self, message: str, rows: tuple[tuple[str, float, float, int, int], ...]) -> None:
         super().__init__(message)
         self.rows = rows
 
@@ -33,6 +34,10 @@ def gate_points(settings: HagilSettings, spec: AddClassSpec) -> float | None:
     return settings.model_settings(spec.model_id).max_forgetting_points
 
 
+def gate_rule(settings: HagilSettings, spec: AddClassSpec) -> str:
+    return spec.forgetting_rule or settings.model_settings(spec.model_id).forgetting_rule
+
+
 def check_gate(
     job: Job,
     settings: HagilSettings,
@@ -40,8 +45,11 @@ def check_gate(
     learner: IncrementalLearner,
     holdout: HoldoutSet,
     exclude: set[str],
-) -> tuple[tuple[str, float, float], ...]:
-    """Old classes' held-out accuracy before and after (streamed); GateRefusedError past the gate."""
+) -> tuple[tuple[str, float, float, int, int], ...]:
+    """Old classes' held-out accuracy before and after (streamed); GateRefusedError past the gate.
+
+    ``exclude``: the classes the change trained (new, or updated): not scored, and what the "class"
+    rule looks for in the old classes' answers."""
     points = gate_points(settings, job.spec)
     if base_bytes is None or (points is None and not job.spec.validate_only):
         return ()
@@ -52,8 +60,11 @@ def check_gate(
         return ()
     lms = np.concatenate([holdout[c][:, :, :dims] for c in old])
     labels = [c for c in old for _ in range(len(holdout[c]))]
-    report = forgetting(base, learner, lms, labels, points)
-    rows = tuple((c, report.before[c], report.after.get(c, 0.0)) for c in sorted(report.before))
+    report = forgetting(base, learner, lms, labels, points, sorted(exclude), gate_rule(settings, job.spec))
+    rows = tuple(
+        (c, report.before[c], report.after.get(c, 0.0), report.samples[c], report.taken[c])
+        for c in sorted(report.before)
+    )
     summary = f"old classes' held-out accuracy {report.mean_before:.1%} -> {report.mean_after:.1%}"
     job.emit("evaluating", message=summary, forgetting=rows)
     if not report.passed:

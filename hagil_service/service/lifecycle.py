@@ -134,9 +134,10 @@ class LifecycleWork:
         args = dict(spec.arguments)
         job.deadline.check(spec.operation)  # the caller may have left while it was queued
         stats = {"train_seconds": 0.0, "epochs": 0, "samples": 0}
+        rows: Any = ()
         if spec.operation == "update":
             learner, stats, new = self._update(job, current.class_names, base_bytes, holdout, tags)
-            args = {"class": new, "samples": stats.pop("given")}
+            args, rows = {"class": new, "samples": stats.pop("given")}, stats.pop("forgetting")
             new_classes = [new]
         else:
             learner = IncrementalLearner.from_bytes(base_bytes)
@@ -153,7 +154,8 @@ class LifecycleWork:
         figures = heldout_accuracy(learner, holdout, new_classes)
         if spec.validate_only:
             overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
-            job.emit("validated", message=f"dry run: held-out accuracy {overall}; nothing committed")
+            message = f"dry run: held-out accuracy {overall}; nothing committed"
+            job.emit("validated", message=message, forgetting=rows)
             return None
         open_set = refresh_calibration(self.settings, spec.model_id, learner, holdout)
         meta = version_meta(
@@ -215,8 +217,8 @@ class LifecycleWork:
             old_tags = tags.get(c.name) or ([""] * len(old) if old is not None else [])
             holdout[c.name] = held[c.name] if old is None else np.concatenate([old, held[c.name]])
             tags[c.name] = old_tags + [c.subject] * len(held[c.name])
-        check_gate(job, self.settings, base_bytes, learner, holdout, exclude={c.name})
-        return learner, {**result.report, "given": int(len(arr))}, c.name
+        rows = check_gate(job, self.settings, base_bytes, learner, holdout, exclude={c.name})
+        return learner, {**result.report, "given": int(len(arr)), "forgetting": rows}, c.name
 
     def _erase(self, job: Job) -> VersionRecord | None:
         from hagil_service.lifecycle.erasure import erase_subject_everywhere

@@ -44,6 +44,7 @@ class AddClassSpec:
     holdout_fraction: float | None = None
     note: str = ""
     max_forgetting_points: float | None = None  # the gate (None: the model's config default)
+    forgetting_rule: str = ""  # the gate's rule: class | mean ("": the model's config)
     validate_only: bool = False
     operation: str = "add"  # lineage: add | update | remove | rename | merge
     arguments: dict[str, Any] = field(default_factory=dict)  # of remove / rename / merge
@@ -127,4 +128,5 @@ class JobEvent:
     loss: float = 0.0
     message: str = ""
     version: VersionRecord | None = None
-    forgetting: tuple[tuple[str, float, float], ...] = ()  # (class, before, after) held-out accuracy
+    # (class, before, after, samples, taken): held-out accuracy and counts (hagil_service.learner.forgetting)
+    forgetting: tuple[tuple[str, float, float, int, int], ...] = ()

@@ -44,7 +44,18 @@ def _samples(args: argparse.Namespace) -> Samples:
 
 
 def _forgetting_rows(p: Progress | None) -> list[dict[str, Any]]:
-    return [{"class": c, "before": b, "after": a} for c, b, a in (p.forgetting if p else [])]
+    if p is None:
+        return []
+    return [
+        {
+            "class": c,
+            "before": b,
+            "after": a,
+            "samples": p.taken.get(c, (0, 0))[0],
+            "taken": p.taken.get(c, (0, 0))[1],
+        }
+        for c, b, a in p.forgetting
+    ]
 
 
 def _validated(args: argparse.Namespace, last: Progress | None) -> int:
@@ -90,6 +101,7 @@ def cmd_update_class(client: HagilClient, args: argparse.Namespace) -> int:
             subject=args.subject,
             holdout_fraction=args.holdout,
             max_forgetting_points=args.max_forgetting,
+            forgetting_rule=args.forgetting_rule,
             validate_only=args.validate_only,
             note=args.note,
             on_progress=seen,
@@ -143,12 +155,19 @@ def cmd_erase_subject(client: HagilClient, args: argparse.Namespace) -> int:
 
 
 def gate_arguments(p: argparse.ArgumentParser) -> None:
-    """--subject, --max-forgetting, --validate-only (add-class and update-class)."""
+    """--subject, --max-forgetting, --forgetting-rule, --validate-only (add-class and update-class)."""
     p.add_argument("--subject", default="", help="the person the samples show (for erasure)")
     p.add_argument(
         "--max-forgetting",
         type=non_negative_float,
         help="refuse the version if the old classes lose more held-out accuracy points than this",
+    )
+    p.add_argument(
+        "--forgetting-rule",
+        choices=("class", "mean"),
+        default="",
+        help="how --max-forgetting judges: 'class' (default: the mean, and no old class mostly "
+        "taken by the new name) or 'mean' only; unset: the model's config",
     )
     p.add_argument("--validate-only", action="store_true", help="train and measure, commit nothing")
 

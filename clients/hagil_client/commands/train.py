@@ -81,6 +81,7 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
             timeout=args.timeout or 0,
             subject=args.subject,
             max_forgetting_points=args.max_forgetting,
+            forgetting_rule=args.forgetting_rule,
             validate_only=True,
         )
         return dry_run(args, stream, show, close)
@@ -96,6 +97,7 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
             timeout=args.timeout or 0,
             subject=args.subject,
             max_forgetting_points=args.max_forgetting,
+            forgetting_rule=args.forgetting_rule,
         )
     finally:
         close()

@@ -186,7 +186,7 @@ class ClassSamples(_message.Message):
     def __init__(self, name: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., subject: _Optional[str] = ...) -> None: ...
 
 class AddClassRequest(_message.Message):
-    __slots__ = ("model_id", "classes", "base_model_id", "base_version", "holdout_fraction", "note", "max_forgetting_points", "validate_only")
+    __slots__ = ("model_id", "classes", "base_model_id", "base_version", "holdout_fraction", "note", "max_forgetting_points", "validate_only", "forgetting_rule")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     CLASSES_FIELD_NUMBER: _ClassVar[int]
     BASE_MODEL_ID_FIELD_NUMBER: _ClassVar[int]
@@ -195,6 +195,7 @@ class AddClassRequest(_message.Message):
     NOTE_FIELD_NUMBER: _ClassVar[int]
     MAX_FORGETTING_POINTS_FIELD_NUMBER: _ClassVar[int]
     VALIDATE_ONLY_FIELD_NUMBER: _ClassVar[int]
+    FORGETTING_RULE_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     classes: _containers.RepeatedCompositeFieldContainer[ClassSamples]
     base_model_id: str
@@ -203,17 +204,22 @@ class AddClassRequest(_message.Message):
     note: str
     max_forgetting_points: float
     validate_only: bool
-    def __init__(self, model_id: _Optional[str] = ..., classes: _Optional[_Iterable[_Union[ClassSamples, _Mapping]]] = ..., base_model_id: _Optional[str] = ..., base_version: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ...) -> None: ...
+    forgetting_rule: str
+    def __init__(self, model_id: _Optional[str] = ..., classes: _Optional[_Iterable[_Union[ClassSamples, _Mapping]]] = ..., base_model_id: _Optional[str] = ..., base_version: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ..., forgetting_rule: _Optional[str] = ...) -> None: ...
 
 class ClassForgetting(_message.Message):
-    __slots__ = ("label", "before", "after")
+    __slots__ = ("label", "before", "after", "samples", "taken")
     LABEL_FIELD_NUMBER: _ClassVar[int]
     BEFORE_FIELD_NUMBER: _ClassVar[int]
     AFTER_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    TAKEN_FIELD_NUMBER: _ClassVar[int]
     label: str
     before: float
     after: float
-    def __init__(self, label: _Optional[str] = ..., before: _Optional[float] = ..., after: _Optional[float] = ...) -> None: ...
+    samples: int
+    taken: int
+    def __init__(self, label: _Optional[str] = ..., before: _Optional[float] = ..., after: _Optional[float] = ..., samples: _Optional[int] = ..., taken: _Optional[int] = ...) -> None: ...
 
 class AddClassProgress(_message.Message):
     __slots__ = ("stage", "job_id", "queue_position", "images_done", "images_total", "epoch", "epochs", "loss", "message", "version", "forgetting")
@@ -258,20 +264,22 @@ class AddClassProgress(_message.Message):
     def __init__(self, stage: _Optional[_Union[AddClassProgress.Stage, str]] = ..., job_id: _Optional[str] = ..., queue_position: _Optional[int] = ..., images_done: _Optional[int] = ..., images_total: _Optional[int] = ..., epoch: _Optional[int] = ..., epochs: _Optional[int] = ..., loss: _Optional[float] = ..., message: _Optional[str] = ..., version: _Optional[_Union[VersionInfo, _Mapping]] = ..., forgetting: _Optional[_Iterable[_Union[ClassForgetting, _Mapping]]] = ...) -> None: ...
 
 class UpdateClassRequest(_message.Message):
-    __slots__ = ("model_id", "samples", "holdout_fraction", "note", "max_forgetting_points", "validate_only")
+    __slots__ = ("model_id", "samples", "holdout_fraction", "note", "max_forgetting_points", "validate_only", "forgetting_rule")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     HOLDOUT_FRACTION_FIELD_NUMBER: _ClassVar[int]
     NOTE_FIELD_NUMBER: _ClassVar[int]
     MAX_FORGETTING_POINTS_FIELD_NUMBER: _ClassVar[int]
     VALIDATE_ONLY_FIELD_NUMBER: _ClassVar[int]
+    FORGETTING_RULE_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     samples: ClassSamples
     holdout_fraction: float
     note: str
     max_forgetting_points: float
     validate_only: bool
-    def __init__(self, model_id: _Optional[str] = ..., samples: _Optional[_Union[ClassSamples, _Mapping]] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ...) -> None: ...
+    forgetting_rule: str
+    def __init__(self, model_id: _Optional[str] = ..., samples: _Optional[_Union[ClassSamples, _Mapping]] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ..., forgetting_rule: _Optional[str] = ...) -> None: ...
 
 class RemoveClassRequest(_message.Message):
     __slots__ = ("model_id", "class_name", "note")
