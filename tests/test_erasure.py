@@ -7,6 +7,7 @@ and not-yet-vacuumed pages are outside what erasure can reach: docs/LIFECYCLE.md
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from postgres_cluster import needs_postgres
 
 from hagil_service.cli.main import main
 from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.lifecycle.erasure import erase_subject_everywhere
 from hagil_service.registry import ModelRegistry, VersionMeta
 from hagil_service.registry.registry import LEARNER
 from hagil_service.service.holdout import (
@@ -206,3 +208,47 @@ def test_erase_refuses_a_one_class_model_of_that_subject_only(tmp_path):
         assert kept.solo_subjects == ["alice"] * 8 and [v.version for v in reg.list_versions("m")] == [1]
     finally:
         reg.close()
+
+
+def test_a_replica_drops_the_older_versions_an_erase_rewrote(where):
+    """Replica A serves version 1 pinned (alice's exemplars in memory); replica B erases alice. The
+    catalogue's rewrite count reaches A (NOTIFY on PostgreSQL, re-check on SQLite), A drops what it
+    held, and version 1 served again is the rewritten one."""
+    from hagil_service.config import load_settings
+    from hagil_service.service.cache import VersionCache
+    from hagil_service.service.replication import RegistryFollower
+
+    data = synthetic_gestures(3, 12, seed=4)
+    train, tags, held, held_tags = _tagged(data, ["g0", "g1", "g2"])
+    learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
+    reg_a, reg_b = _open(where), _open(where)
+    learner.learn({"g0": train["g0"], "g1": train["g1"]}, subjects=tags)
+    _commit(reg_a, learner, {k: held[k] for k in ("g0", "g1")}, held_tags, ["g0", "g1"])
+    learner.learn({"g2": train["g2"]}, subjects=tags)
+    _commit(reg_a, learner, held, held_tags, ["g2"])
+
+    cache = VersionCache(load_settings(None), reg_a)
+    cache.load_all()
+    # PostgreSQL: the notification must do it (re-check every 30 s); SQLite: the re-check is the way
+    follower = RegistryFollower(cache, reg_a, 30.0 if where[0] == "--url" else 0.1)
+    follower.start()
+    try:
+        old = cache.serving("m", 1)
+        subjects = {t for c in old.learner.memory.classes for t in old.learner.memory.subjects_of(c)}
+        assert subjects == {"alice", "bob"} and 1 in cache.slot("m").pinned
+        report = erase_subject_everywhere(reg_b, "m", "alice")
+        assert report.rewritten_versions == [1, 2] and report.new_version == 3
+        deadline = time.monotonic() + 10
+        while (cache.slot("m").pinned or cache.current("m").version != 3) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not cache.slot("m").pinned, "the replica still holds a version the erase rewrote"
+        assert cache.current("m").version == 3  # and it follows the erase's new version
+        again = cache.serving("m", 1)
+        assert {t for c in again.learner.memory.classes for t in again.learner.memory.subjects_of(c)} == {
+            "bob"
+        }
+        assert again.record.extra["erased"] == ["<erased>"]
+    finally:
+        follower.close()
+        reg_a.close()
+        reg_b.close()

@@ -247,3 +247,55 @@ def test_unreachable_database_is_a_clear_error() -> None:
 
     with pytest.raises(StorageUnavailableError, match=r"opening the registry at postgresql://u:\*\*\*@"):
         ModelRegistry.connect("postgresql://u:secret@127.0.0.1:1/x", connect_timeout=1)
+
+
+def test_watcher_reports_rewritten_older_versions(open_replica: Opener) -> None:
+    """An erasure rewrites older versions in place and may delete some: another replica's watcher
+    reports the model's rewrite count (its current version did not move), once per change."""
+    a, b = open_replica(), open_replica()
+    for c in ("a", "b", "c"):
+        a.commit("m", meta(c), {"learner": c.encode()})
+    seen: queue.Queue[tuple[str, str, int]] = queue.Queue()
+    interval = 30.0 if open_replica.kind == "postgres" else 0.1  # type: ignore[attr-defined]
+    watcher = b.catalogue.watch(
+        lambda m, v: seen.put(("commit", m, v)), interval, on_rewrite=lambda m, n: seen.put(("rewrite", m, n))
+    )
+    try:
+        old = a.get("m", 1)
+        blob = a.blobs.put(b"a, rewritten")
+        a.catalogue.replace_version(
+            "m", 1, meta("a"), content_hash=blob, size_bytes=12, artifacts={"learner": blob}
+        )
+        assert seen.get(timeout=10) == ("rewrite", "m", 1)
+        a.catalogue.delete_versions("m", [2])
+        assert seen.get(timeout=10) == ("rewrite", "m", 2)
+        with pytest.raises(queue.Empty):  # no commit reported, and each rewrite once
+            seen.get(timeout=0.5)
+        assert b.catalogue.rewrites() == {"m": 2} and b.get("m", 1).content_hash != old.content_hash
+        assert b.get_model("m").current_version == 3
+    finally:
+        watcher.close()
+
+
+def test_a_schema_1_sqlite_catalogue_is_upgraded_in_place(tmp_path) -> None:
+    """Files written before the rewrite count (schema 1) gain the column and keep their versions."""
+    import sqlite3
+
+    reg = ModelRegistry.open(tmp_path / "data")
+    reg.commit("m", meta("a"), {"learner": b"w1"})
+    path = reg.catalogue.path  # type: ignore[attr-defined]
+    reg.close()
+    with sqlite3.connect(path) as db:  # as an older hagil-service left it
+        db.execute("ALTER TABLE models DROP COLUMN rewrites")
+        db.execute("PRAGMA user_version=1")
+    reg = ModelRegistry.open(tmp_path / "data")
+    try:
+        assert reg.get("m").class_names == ["a"] and reg.catalogue.rewrites() == {}
+        reg.catalogue.delete_versions("m", [])
+        reg.commit("m", meta("b"), {"learner": b"w2"})
+        reg.catalogue.delete_versions("m", [1])
+        assert reg.catalogue.rewrites() == {"m": 1}
+    finally:
+        reg.close()
+    with sqlite3.connect(path) as db:
+        assert db.execute("PRAGMA user_version").fetchone()[0] == 2

@@ -16,7 +16,9 @@ Several ``hagil serve`` replicas point at one database (``registry.url: postgres
   one once; ``hagil_schema`` records which are applied. A newer schema than this code knows is refused.
 - **Watch**: every commit sends ``NOTIFY hagil_versions, '<model_id> <version>'`` inside its
   transaction (delivered on COMMIT, never for a rolled-back one); ``PostgresWatcher`` LISTENs on its
-  own connection and re-checks every ``interval`` seconds as a safety net.
+  own connection and re-checks every ``interval`` seconds as a safety net. Rewriting or deleting
+  older versions (erasure, gc) counts up the model's ``rewrites`` and sends
+  ``NOTIFY hagil_rewrites, '<model_id> <rewrites>'``, so replicas drop the older versions they hold.
 - **One trainer per model**: a session advisory lock per model, held on a dedicated connection while
   a job trains and commits. PostgreSQL releases it when that connection ends, so a replica killed
   mid-job frees the model at once, and its uncommitted version never existed. Advisory locks need no
@@ -51,6 +53,7 @@ from hagil_service.registry.watch import CatalogueWatcher, LockTimeoutError, OnC
 
 log = logging.getLogger("hagil.registry.postgres")
 CHANNEL = "hagil_versions"
+REWRITES_CHANNEL = "hagil_rewrites"
 _MIGRATION_LOCK = 0x6861_6769_6C00  # "hagil\0": serialises schema migrations across replicas
 _KEEPALIVE: dict[str, Any] = {
     "keepalives": 1,
@@ -97,6 +100,11 @@ MIGRATIONS: list[tuple[int, str, str]] = [
             touched_at double precision NOT NULL
         );
         """,
+    ),
+    (
+        2,
+        "per-model count of rewritten or deleted older versions",
+        "ALTER TABLE hagil_models ADD COLUMN rewrites bigint NOT NULL DEFAULT 0",
     ),
 ]
 SCHEMA_VERSION = MIGRATIONS[-1][0]
@@ -263,6 +271,7 @@ class PostgresCatalogue(Catalogue):
             )
             if cur.rowcount != 1:
                 raise NotFoundError(f"model {model_id!r} has no version {version}")
+            _count_rewrite(db, model_id)
             db.execute(
                 "DELETE FROM hagil_artifacts WHERE model_id = %s AND version = %s", (model_id, version)
             )
@@ -285,6 +294,7 @@ class PostgresCatalogue(Catalogue):
                 "DELETE FROM hagil_versions WHERE model_id = %s AND version = ANY(%s)",
                 (model_id, list(versions)),
             )
+            _count_rewrite(db, model_id)
 
     def copy_version(self, record: VersionRecord) -> None:
         meta = VersionMeta(**record.model_dump(include=set(VersionMeta.model_fields)))
@@ -386,15 +396,30 @@ class PostgresCatalogue(Catalogue):
         rows = self._rows("SELECT model_id, current_version FROM hagil_models")
         return {r["model_id"]: int(r["current_version"]) for r in rows}
 
+    def rewrites(self) -> dict[str, int]:
+        rows = self._rows("SELECT model_id, rewrites FROM hagil_models WHERE rewrites > 0")
+        return {r["model_id"]: int(r["rewrites"]) for r in rows}
+
     # ----- replicas --------------------------------------------------------------------------------
-    def watch(self, on_change: OnChange, interval: float = 5.0) -> CatalogueWatcher:
-        return PostgresWatcher(self, on_change, interval).start()
+    def watch(
+        self, on_change: OnChange, interval: float = 5.0, on_rewrite: OnChange | None = None
+    ) -> CatalogueWatcher:
+        return PostgresWatcher(self, on_change, interval, on_rewrite).start()
 
     def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
         return _advisory_lock(self, model_id, timeout)
 
     def close(self) -> None:
         self.pool.close()
+
+
+def _count_rewrite(db: psycopg.Connection[Any], model_id: str) -> None:
+    """Older versions of the model changed (same transaction): count it, tell the replicas on COMMIT."""
+    row = db.execute(
+        "UPDATE hagil_models SET rewrites = rewrites + 1 WHERE model_id = %s RETURNING rewrites", (model_id,)
+    ).fetchone()
+    if row is not None:
+        db.execute("SELECT pg_notify(%s, %s)", (REWRITES_CHANNEL, f"{model_id} {int(row[0])}"))
 
 
 @contextmanager
@@ -422,16 +447,31 @@ def _advisory_lock(catalogue: PostgresCatalogue, model_id: str, timeout: float |
 class PostgresWatcher(CatalogueWatcher):
     """LISTEN hagil_versions on a dedicated connection, reconnecting (and re-checking) when it drops."""
 
-    def __init__(self, catalogue: PostgresCatalogue, on_change: OnChange, interval: float) -> None:
+    def __init__(
+        self,
+        catalogue: PostgresCatalogue,
+        on_change: OnChange,
+        interval: float,
+        on_rewrite: OnChange | None = None,
+    ) -> None:
         self._catalogue = catalogue
         self._conn: psycopg.Connection[Any] | None = None
+        self._rewrites = on_rewrite is not None
         self._listen()
-        super().__init__(catalogue.current_versions, on_change, interval)
+        super().__init__(
+            catalogue.current_versions,
+            on_change,
+            interval,
+            rewrites=catalogue.rewrites,
+            on_rewrite=on_rewrite,
+        )
 
     def _listen(self) -> bool:
         try:
             conn = self._catalogue.connect()
             conn.execute(f"LISTEN {CHANNEL}")
+            if self._rewrites:
+                conn.execute(f"LISTEN {REWRITES_CHANNEL}")
         except psycopg.OperationalError as exc:
             log.warning("registry LISTEN failed (will retry): %s", exc)
             self._conn = None
@@ -459,8 +499,11 @@ class PostgresWatcher(CatalogueWatcher):
                 if not ready:
                     continue
                 for n in conn.notifies(timeout=0, stop_after=1000):
-                    model_id, _, version = n.payload.rpartition(" ")
-                    changes.append((model_id, int(version)))
+                    model_id, _, number = n.payload.rpartition(" ")
+                    if n.channel == REWRITES_CHANNEL:
+                        self._report_rewrite(model_id, int(number))
+                    else:
+                        changes.append((model_id, int(number)))
             except (psycopg.OperationalError, OSError, ValueError) as exc:
                 log.warning("registry notifications lost (reconnecting): %s", exc)
                 conn.close()

@@ -16,14 +16,15 @@ from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
 from hagil_service.registry.watch import FileModelLock
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS models (
     model_id        TEXT PRIMARY KEY,
     current_version INTEGER NOT NULL DEFAULT 0,
     next_version    INTEGER NOT NULL DEFAULT 1,
     created_at      REAL NOT NULL,
-    updated_at      REAL NOT NULL
+    updated_at      REAL NOT NULL,
+    rewrites        INTEGER NOT NULL DEFAULT 0
 );
 CREATE TABLE IF NOT EXISTS versions (
     model_id     TEXT NOT NULL REFERENCES models(model_id),
@@ -44,6 +45,8 @@ CREATE TABLE IF NOT EXISTS artifacts (
 );
 CREATE INDEX IF NOT EXISTS artifacts_blob ON artifacts(blob);
 """
+_UPGRADES = {2: "ALTER TABLE models ADD COLUMN rewrites INTEGER NOT NULL DEFAULT 0"}
+"""Schema version -> the statement that brings a file of the version before up to it."""
 
 
 class SQLiteCatalogue(Catalogue):
@@ -90,8 +93,11 @@ class SQLiteCatalogue(Catalogue):
         self._db.execute("PRAGMA foreign_keys=ON")
         if found < SCHEMA_VERSION:
             with self._tx():
-                for stmt in filter(str.strip, _SCHEMA.split(";")):
-                    self._db.execute(stmt)
+                if found == 0:  # a new file: the whole schema
+                    for stmt in filter(str.strip, _SCHEMA.split(";")):
+                        self._db.execute(stmt)
+                for version in range(found + 1, SCHEMA_VERSION + 1) if found else ():
+                    self._db.execute(_UPGRADES[version])
                 self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
 
     @contextmanager
@@ -183,6 +189,7 @@ class SQLiteCatalogue(Catalogue):
             )
             if cur.rowcount != 1:
                 raise NotFoundError(f"model {model_id!r} has no version {version}")
+            db.execute("UPDATE models SET rewrites = rewrites + 1 WHERE model_id = ?", (model_id,))
             db.execute("DELETE FROM artifacts WHERE model_id = ? AND version = ?", (model_id, version))
             db.executemany(
                 "INSERT INTO artifacts (model_id, version, name, blob) VALUES (?, ?, ?, ?)",
@@ -199,6 +206,7 @@ class SQLiteCatalogue(Catalogue):
             db.executemany(
                 "DELETE FROM versions WHERE model_id = ? AND version = ?", [(model_id, v) for v in versions]
             )
+            db.execute("UPDATE models SET rewrites = rewrites + 1 WHERE model_id = ?", (model_id,))
 
     def copy_version(self, record: VersionRecord) -> None:
         meta = VersionMeta(**record.model_dump(include=set(VersionMeta.model_fields)))
@@ -290,6 +298,10 @@ class SQLiteCatalogue(Catalogue):
 
     def referenced_blobs(self) -> set[str]:
         return {r["blob"] for r in self._query("SELECT DISTINCT blob FROM artifacts")}
+
+    def rewrites(self) -> dict[str, int]:
+        rows = self._query("SELECT model_id, rewrites FROM models WHERE rewrites > 0")
+        return {r["model_id"]: int(r["rewrites"]) for r in rows}
 
     def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
         """An flock beside the file, so processes sharing it (replicas on one machine) agree."""

@@ -114,13 +114,23 @@ class Catalogue(ABC):
         """model id -> current version, of every model (what a watcher re-checks)."""
         return {m.model_id: m.current_version for m in self.list_models()}
 
-    def watch(self, on_change: OnChange, interval: float = 5.0) -> CatalogueWatcher:
-        """Start calling ``on_change(model_id, version)`` when a model's current version moves.
+    def rewrites(self) -> dict[str, int]:
+        """model id -> how many times older versions of it were rewritten or deleted (erasure, gc):
+        a replica holding an older version in memory drops it when this moves. {}: never."""
+        return {}
+
+    def watch(
+        self, on_change: OnChange, interval: float = 5.0, on_rewrite: OnChange | None = None
+    ) -> CatalogueWatcher:
+        """Start calling ``on_change(model_id, version)`` when a model's current version moves, and
+        ``on_rewrite(model_id, rewrites)`` when older versions of it were rewritten or deleted.
 
         This default re-checks every ``interval`` seconds (fine for one SQLite file shared by
         processes on one machine); shared catalogues override it with something faster.
         """
-        return CatalogueWatcher(self.current_versions, on_change, interval).start()
+        return CatalogueWatcher(
+            self.current_versions, on_change, interval, rewrites=self.rewrites, on_rewrite=on_rewrite
+        ).start()
 
     def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
         """Held while a version of ``model_id`` is trained and committed: one trainer per model.

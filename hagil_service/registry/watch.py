@@ -2,10 +2,12 @@
 
 Several ``hagil serve`` replicas share one catalogue. Each one must learn when another commits
 (``CatalogueWatcher``: calls ``on_change(model_id, current_version)`` whenever a model's current
-version differs from what it last reported) and only one of them may train a given model at a time
-(``Catalogue.model_lock``). The polling watcher here works on any catalogue (a re-check every
-``interval`` seconds); the PostgreSQL catalogue adds LISTEN/NOTIFY on top so a commit is seen in
-milliseconds, and keeps the re-check as a safety net for a notification missed while reconnecting.
+version differs from what it last reported, and ``on_rewrite(model_id, rewrites)`` when the model's
+count of rewritten or deleted older versions moved: an erasure rewrote versions a replica may hold)
+and only one of them may train a given model at a time (``Catalogue.model_lock``). The polling
+watcher here works on any catalogue (a re-check every ``interval`` seconds); the PostgreSQL
+catalogue adds LISTEN/NOTIFY on top so a commit is seen in milliseconds, and keeps the re-check as
+a safety net for a notification missed while reconnecting.
 """
 
 from __future__ import annotations
@@ -36,7 +38,15 @@ class CatalogueWatcher:
     exception in one is logged and does not stop the watcher.
     """
 
-    def __init__(self, current: Callable[[], dict[str, int]], on_change: OnChange, interval: float) -> None:
+    def __init__(
+        self,
+        current: Callable[[], dict[str, int]],
+        on_change: OnChange,
+        interval: float,
+        *,
+        rewrites: Callable[[], dict[str, int]] | None = None,
+        on_rewrite: OnChange | None = None,
+    ) -> None:
         self._read_current = current
         self._on_change = on_change
         self.interval = interval
@@ -44,6 +54,9 @@ class CatalogueWatcher:
         self._stop = threading.Event()
         self.rechecks = 0
         self._seen.update(self._safe_current())
+        self._read_rewrites = rewrites if on_rewrite is not None else None
+        self._on_rewrite = on_rewrite
+        self._seen_rewrites: dict[str, int] = self._safe_rewrites()
         self._thread = threading.Thread(target=self._loop, name="hagil-registry-watch", daemon=True)
 
     def start(self) -> CatalogueWatcher:
@@ -56,6 +69,24 @@ class CatalogueWatcher:
         except Exception as exc:  # the database may be restarting: report nothing, try again later
             log.warning("registry re-check failed: %s", exc)
             return {}
+
+    def _safe_rewrites(self) -> dict[str, int]:
+        if self._read_rewrites is None:
+            return {}
+        try:
+            return self._read_rewrites()
+        except Exception as exc:
+            log.warning("registry re-check of rewrites failed: %s", exc)
+            return {}
+
+    def _report_rewrite(self, model_id: str, count: int) -> None:
+        if self._on_rewrite is None or self._seen_rewrites.get(model_id, 0) >= count:
+            return
+        self._seen_rewrites[model_id] = count
+        try:
+            self._on_rewrite(model_id, count)
+        except Exception:
+            log.exception("registry watcher rewrite callback failed for %s", model_id)
 
     def _wait(self, timeout: float) -> list[tuple[str, int]] | None:
         """Changes that arrived within ``timeout`` (None: nothing arrived, time for a re-check)."""
@@ -75,6 +106,8 @@ class CatalogueWatcher:
         self.rechecks += 1
         for model_id, version in sorted(self._safe_current().items()):
             self._report(model_id, version)
+        for model_id, count in sorted(self._safe_rewrites().items()):
+            self._report_rewrite(model_id, count)
 
     def _loop(self) -> None:
         while not self._stop.is_set():

@@ -40,6 +40,7 @@ class ModelSlot:
         self.current: LoadedVersion | None = None
         self.broken: str = ""  # why the current version could not be loaded at start-up
         self.pinned: OrderedDict[int, LoadedVersion] = OrderedDict()
+        self.rewrites = 0  # older versions dropped (``drop_older``): a load begun before is not pinned
 
 
 class VersionCache:
@@ -130,12 +131,26 @@ class VersionCache:
             if loaded is not None:
                 slot.pinned.move_to_end(version)
                 return loaded
+            rewrites = slot.rewrites
         loaded = self.load(self.registry.get(model_id, version))
         with slot.lock:
-            slot.pinned[version] = loaded
+            if slot.rewrites == rewrites:  # else it may have been read before a rewrite: answer, not keep
+                slot.pinned[version] = loaded
             while len(slot.pinned) > self.settings.prediction.version_cache:
                 slot.pinned.popitem(last=False)
         return loaded
+
+    def drop_older(self, model_id: str) -> int:
+        """Forget the older versions of ``model_id`` held in memory (they were rewritten or deleted in
+        the registry: an erasure, gc); the next call of one loads it again. How many were dropped."""
+        slot = self.slots().get(model_id)
+        if slot is None:
+            return 0
+        with slot.lock:
+            slot.rewrites += 1
+            dropped = len(slot.pinned)
+            slot.pinned.clear()
+        return dropped
 
     # ----- swapping --------------------------------------------------------------------------------
     def swap_in(self, record: VersionRecord, learner: IncrementalLearner | None = None) -> LoadedVersion:

@@ -232,7 +232,7 @@ class LifecycleWork:
                 spec.arguments["subject"],
                 self.settings.model_settings(spec.model_id).open_set,
             )
-            slot.pinned.clear()  # loaded older versions may still hold their samples
+            self.cache.drop_older(spec.model_id)  # loaded older versions may still hold their samples
             record = self.cache.registry.get(spec.model_id)
             if report.new_version is not None:
                 self.cache.swap_in(record)

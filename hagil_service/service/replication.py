@@ -5,7 +5,10 @@ a re-check alone on SQLite) and installs each version another replica committed 
 version cache. The learner is read and deserialised completely before the swap, and the swap
 replaces ``slot.current`` in one assignment, so a Predict answers from the old version or the new
 one, never from a half-loaded one. A notification older than what is loaded is ignored (this
-replica's own commits arrive as notifications too).
+replica's own commits arrive as notifications too). When older versions of a model were rewritten
+or deleted (an erasure rewrites every version that held the person; gc deletes), the watcher
+reports the model's new rewrite count and the replica drops the older versions it holds in memory
+(``rewritten``), so none keeps serving what was erased.
 
 ``cluster_lock`` is held by a job from before it reads the model's current version until after its
 commit: the registry's per-model lock (an advisory lock on PostgreSQL), so the jobs of one model run
@@ -38,7 +41,7 @@ class RegistryFollower:
         self._watcher: CatalogueWatcher | None = None
 
     def start(self) -> None:
-        self._watcher = self.registry.catalogue.watch(self.follow, self.interval)
+        self._watcher = self.registry.catalogue.watch(self.follow, self.interval, on_rewrite=self.rewritten)
 
     def close(self) -> None:
         if self._watcher is not None:
@@ -68,6 +71,16 @@ class RegistryFollower:
         log.info("model %s: now serving version %d (committed by another replica)", model_id, record.version)
         self.cache.notify(model_id, record)
         return True
+
+    def rewritten(self, model_id: str, rewrites: int) -> None:
+        """Older versions of ``model_id`` changed in the registry: drop the ones loaded here."""
+        dropped = self.cache.drop_older(model_id)
+        log.info(
+            "model %s: older versions rewritten in the registry (%d); dropped %d loaded",
+            model_id,
+            rewrites,
+            dropped,
+        )
 
     def catch_up(self, model_id: str) -> None:
         """Load the registry's current version of ``model_id`` if it is newer than the loaded one."""
