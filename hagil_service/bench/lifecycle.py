@@ -296,7 +296,7 @@ def summarize(runs: list[dict[str, Any]], points: float) -> dict[str, Any]:
     }
 
 
-def _plot(runs: list[dict[str, Any]], path: Path) -> None:
+def _plot(runs: list[dict[str, Any]], path: Path, points: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -312,10 +312,25 @@ def _plot(runs: list[dict[str, Any]], path: Path) -> None:
     ax[1].bar(r + 0.2, [x["accuracy_after_merge"] for x in runs], 0.4, label="0/o, 2/v, 6/w merged")
     ax[1].set(title="merge: final accuracy (person 5)", xlabel="run", ylabel="%")
     ax[1].legend(fontsize=7)
-    ordinary = [g["drop"] for x in runs for g in x["gate_ordinary"]]
-    harmful = [g["drop"] for x in runs for g in x["gate_harmful"]]
-    ax[2].hist([ordinary, harmful], bins=30, label=["ordinary", "harmful"], stacked=False)
-    ax[2].set(title="gate: old classes' drop per increment", xlabel="points", ylabel="increments")
+
+    def bound(g: dict[str, Any]) -> float:  # what the class rule compares with the gate
+        rep = _report(g)
+        return 100 * max((rep.taken_bound(c) for c in rep.samples), default=0.0)
+
+    groups = {
+        "ordinary": [bound(g) for x in runs for g in x["gate_ordinary"] if not g["pair"]],
+        "twin of a known class (0/o, 2/v, 6/w)": [
+            bound(g) for x in runs for g in x["gate_ordinary"] if g["pair"]
+        ],
+        "harmful": [bound(g) for x in runs for g in x["gate_harmful"]],
+    }
+    ax[2].hist(list(groups.values()), bins=np.linspace(0, 60, 31), label=list(groups), log=True)
+    ax[2].axvline(points, color="k", linestyle="--", linewidth=1, label=f"gate {points:g} points")
+    ax[2].set(
+        title="gate (class rule): most-taken old class",
+        xlabel="share taken by the new class, lower bound (%)",
+        ylabel="increments",
+    )
     ax[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -354,7 +369,7 @@ def run(args: argparse.Namespace) -> None:
         args.json.write_text(json.dumps({"summary": results, "runs": runs}, indent=2))
     emit(results, None)
     if args.plot:
-        _plot(runs, args.plot)
+        _plot(runs, args.plot, args.gate)
         print(f"plot: {args.plot}")
 
 
