@@ -288,6 +288,11 @@ def test_a_schema_1_sqlite_catalogue_is_upgraded_in_place(tmp_path) -> None:
     with sqlite3.connect(path) as db:  # as an older hagil-service left it
         db.execute("ALTER TABLE models DROP COLUMN rewrites")
         db.execute("PRAGMA user_version=1")
+    ro = ModelRegistry.open(tmp_path / "data", read_only=True)  # `hagil registry list` before an upgrade
+    try:
+        assert ro.get("m").class_names == ["a"] and ro.catalogue.rewrites() == {}
+    finally:
+        ro.close()
     reg = ModelRegistry.open(tmp_path / "data")
     try:
         assert reg.get("m").class_names == ["a"] and reg.catalogue.rewrites() == {}

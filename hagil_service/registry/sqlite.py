@@ -81,8 +81,9 @@ class SQLiteCatalogue(Catalogue):
             raise FailedPreconditionError(
                 f"{self.path} has registry schema {found}; this hagil-service reads up to {SCHEMA_VERSION}"
             )
+        self._counts_rewrites = found >= 2  # schema 1 (read-only, not upgraded): no rewrite count
         if read_only:
-            if found < SCHEMA_VERSION:
+            if found < 1:
                 raise FailedPreconditionError(
                     f"{self.path} has registry schema {found}; open it once read-write to upgrade it"
                 )
@@ -99,6 +100,7 @@ class SQLiteCatalogue(Catalogue):
                 for version in range(found + 1, SCHEMA_VERSION + 1) if found else ():
                     self._db.execute(_UPGRADES[version])
                 self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            self._counts_rewrites = True
 
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
@@ -300,6 +302,8 @@ class SQLiteCatalogue(Catalogue):
         return {r["blob"] for r in self._query("SELECT DISTINCT blob FROM artifacts")}
 
     def rewrites(self) -> dict[str, int]:
+        if not self._counts_rewrites:
+            return {}
         rows = self._query("SELECT model_id, rewrites FROM models WHERE rewrites > 0")
         return {r["model_id"]: int(r["rewrites"]) for r in rows}
 
