@@ -366,7 +366,11 @@ def run(args: argparse.Namespace) -> None:
     if args.json:
         import json
 
-        args.json.write_text(json.dumps({"summary": results, "runs": runs}, indent=2))
+        # the summary readable, the per-run records (every increment's per-class counts) compact
+        summary = json.dumps(results, indent=2)
+        args.json.write_text(
+            f'{{\n"summary": {summary},\n"runs": {json.dumps(runs, separators=(",", ":"))}\n}}\n'
+        )
     emit(results, None)
     if args.plot:
         _plot(runs, args.plot, args.gate)
