@@ -141,6 +141,26 @@ def test_erase_subject_over_grpc_leaves_no_row_of_theirs_on_disk(served):
     assert {h.label for h in client.predict(landmarks=landmarks("a", (3,), 5)).hands} <= {"a", "b", "c"}
 
 
+def test_erase_reaches_a_one_class_first_task_over_grpc(served):
+    """alice teaches a one-class model, bob the second class: the first version keeps her samples
+    (a detector), the second their exemplars; the erase removes both from disk."""
+    _, client, data_dir = served
+    alice = landmarks("a", (1,), 10)
+    client.add_class({"a": alice}, subject="alice")
+    client.add_class({"b": landmarks("b", (2,), 10)}, subject="bob")
+    client.add_class({"c": landmarks("c", (2,), 10)}, subject="bob")
+    lc.update_class(client, "a", landmarks("a", (2,), 10), subject="bob")
+    rows = alice.astype(np.float32)
+    blob = b"".join(p.read_bytes() for p in data_dir.rglob("*") if p.is_file())
+    assert any(r.tobytes() in blob for r in rows)
+    out = lc.erase_subject(client, "alice")
+    assert out.version is not None and out.deleted_versions == [1]  # the detector held alice only
+    blob = b"".join(p.read_bytes() for p in data_dir.rglob("*") if p.is_file())
+    assert not any(r.tobytes() in blob for r in rows), "alice's rows remain on disk"
+    assert any(r.astype(np.float32).tobytes() in blob for r in landmarks("b", (2,), 10))
+    assert {c.name for c in client.list_classes()[1]} == {"a", "b", "c"}  # a kept: bob's exemplars
+
+
 def test_client_cli_commands_and_versions_show_lineage(served, tmp_path, capsys):
     from hagil_client.cli import main as client_main
 
