@@ -7,6 +7,7 @@ and not-yet-vacuumed pages are outside what erasure can reach: docs/LIFECYCLE.md
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from postgres_cluster import needs_postgres
 
 from hagil_service.cli.main import main
 from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.lifecycle.erasure import erase_subject_everywhere
 from hagil_service.registry import ModelRegistry, VersionMeta
 from hagil_service.registry.registry import LEARNER
 from hagil_service.service.holdout import (
@@ -152,3 +154,101 @@ def test_erase_refuses_a_joint_model_and_changes_nothing(tmp_path):
         assert sorted(p.name for p in (tmp_path / "data" / "blobs").rglob("*") if p.is_file()) == blobs
     finally:
         reg.close()
+
+
+def test_erase_reaches_the_samples_of_a_one_class_first_task(where, capsys):
+    """A one-class model keeps its samples (a detector) with their tags, and its first trained task
+    carries them into the exemplars: erasing alice removes her rows from both versions."""
+    data = synthetic_gestures(2, 12, seed=9)
+    train, tags, held, held_tags = _tagged(data, ["g0", "g1"])
+    learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
+    learner.learn({"g0": train["g0"]}, subjects={"g0": tags["g0"]})
+    assert learner.is_one_class and learner.solo_subjects == tags["g0"]
+    reg = _open(where)
+    _commit(reg, learner, {"g0": held["g0"]}, held_tags, ["g0"])
+    learner.learn({"g1": train["g1"]}, subjects={"g1": tags["g1"]})  # the first trained task
+    first = learner.memory.subjects_of(learner.class_names.index("g0"))
+    assert set(first) == {"alice", "bob"}  # the detector's samples kept their tags as exemplars
+    _commit(reg, learner, held, held_tags, ["g1"])
+    reg.close()
+
+    alice = np.concatenate([data[n][:6] for n in ("g0", "g1")])
+    bob = np.concatenate([data[n][6:12] for n in ("g0", "g1")])
+    assert _found(_all_bytes(where), data["g0"][:6]) > 0
+    assert main(["registry", *where, "erase", "--model", "m", "--subject", "alice"]) == 0
+    assert "rewrote versions [1, 2]" in capsys.readouterr().out
+    after = _all_bytes(where)
+    assert _found(after, alice) == 0, "landmark rows of the erased subject remain on disk"
+    assert _found(after, bob) > 0
+
+    reg = _open(where)
+    try:
+        one_class = IncrementalLearner.from_bytes(reg.read_artifact(reg.get("m", 1), LEARNER))
+        assert one_class.is_one_class and one_class.solo_subjects == ["bob"] * 4
+        assert one_class.solo is not None and len(one_class.solo) == 4
+        newest = IncrementalLearner.from_bytes(reg.read_artifact(reg.get("m"), LEARNER))
+        assert {t for c in newest.memory.classes for t in newest.memory.subjects_of(c)} == {"bob"}
+    finally:
+        reg.close()
+
+
+def test_erase_refuses_a_one_class_model_of_that_subject_only(tmp_path):
+    from hagil_service.errors import FailedPreconditionError
+    from hagil_service.lifecycle.erasure import erase_subject_everywhere
+
+    data = synthetic_gestures(1, 8, seed=3)
+    learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
+    learner.learn(data, subjects={"g0": ["alice"] * 8})
+    reg = ModelRegistry.open(tmp_path / "data")
+    try:
+        _commit(reg, learner, {}, {}, ["g0"])
+        with pytest.raises(FailedPreconditionError, match="delete the model"):
+            erase_subject_everywhere(reg, "m", "alice")
+        kept = IncrementalLearner.from_bytes(reg.read_artifact(reg.get("m"), LEARNER))
+        assert kept.solo_subjects == ["alice"] * 8 and [v.version for v in reg.list_versions("m")] == [1]
+    finally:
+        reg.close()
+
+
+def test_a_replica_drops_the_older_versions_an_erase_rewrote(where):
+    """Replica A serves version 1 pinned (alice's exemplars in memory); replica B erases alice. The
+    catalogue's rewrite count reaches A (NOTIFY on PostgreSQL, re-check on SQLite), A drops what it
+    held, and version 1 served again is the rewritten one."""
+    from hagil_service.config import load_settings
+    from hagil_service.service.cache import VersionCache
+    from hagil_service.service.replication import RegistryFollower
+
+    data = synthetic_gestures(3, 12, seed=4)
+    train, tags, held, held_tags = _tagged(data, ["g0", "g1", "g2"])
+    learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
+    reg_a, reg_b = _open(where), _open(where)
+    learner.learn({"g0": train["g0"], "g1": train["g1"]}, subjects=tags)
+    _commit(reg_a, learner, {k: held[k] for k in ("g0", "g1")}, held_tags, ["g0", "g1"])
+    learner.learn({"g2": train["g2"]}, subjects=tags)
+    _commit(reg_a, learner, held, held_tags, ["g2"])
+
+    cache = VersionCache(load_settings(None), reg_a)
+    cache.load_all()
+    # PostgreSQL: the notification must do it (re-check every 30 s); SQLite: the re-check is the way
+    follower = RegistryFollower(cache, reg_a, 30.0 if where[0] == "--url" else 0.1)
+    follower.start()
+    try:
+        old = cache.serving("m", 1)
+        subjects = {t for c in old.learner.memory.classes for t in old.learner.memory.subjects_of(c)}
+        assert subjects == {"alice", "bob"} and 1 in cache.slot("m").pinned
+        report = erase_subject_everywhere(reg_b, "m", "alice")
+        assert report.rewritten_versions == [1, 2] and report.new_version == 3
+        deadline = time.monotonic() + 10
+        while (cache.slot("m").pinned or cache.current("m").version != 3) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not cache.slot("m").pinned, "the replica still holds a version the erase rewrote"
+        assert cache.current("m").version == 3  # and it follows the erase's new version
+        again = cache.serving("m", 1)
+        assert {t for c in again.learner.memory.classes for t in again.learner.memory.subjects_of(c)} == {
+            "bob"
+        }
+        assert again.record.extra["erased"] == ["<erased>"]
+    finally:
+        follower.close()
+        reg_a.close()
+        reg_b.close()

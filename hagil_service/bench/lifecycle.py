@@ -11,7 +11,10 @@ shuffled order) and then measures, on that model:
 - merge: final accuracy before and after merging the identical ASL pairs 0/o, 2/v, 6/w;
 - gate: every ordinary increment of the run and three harmful ones (an old class's samples
   taught under a new name) scored by the forgetting gate at ``--gate`` points, on held-out
-  samples as the service keeps them (20% of each class's taught samples, not trained on).
+  samples as the service keeps them (20% of each class's taught samples, not trained on), with
+  both rules (``hagil_service.learner.forgetting``: ``mean`` and ``class``). Ordinary increments
+  that teach the identical twin of a class the model knows (0/o, 2/v, 6/w: the same hand shape)
+  are counted apart too: for the model they are the harmful case.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ import torch
 
 from hagil_service.data import LandmarkDataset, load_dataset
 from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learner.lifecycle import forgetting, merge_classes, remove_class, update_class
+from hagil_service.learner.forgetting import ForgettingReport, forgetting
+from hagil_service.learner.lifecycle import merge_classes, remove_class, update_class
 from hagil_service.service.holdout import split_holdout
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/massey_asl_mediapipe"
@@ -39,6 +43,7 @@ HOLDOUT = 0.2  # the service's default holdout_fraction
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
     p.add_argument("--runs", type=int, default=10, help="runs, each with its own class order (issue: 10)")
+    p.add_argument("--first-run", type=int, default=0, help="seed of the first run (others: fresh runs)")
     p.add_argument("--workers", type=int, default=1, help="processes (the machine may be shared)")
     p.add_argument("--updates", type=int, default=4, help="classes updated per run")
     p.add_argument("--gate", type=float, default=5.0, help="max_forgetting_points of the gate")
@@ -68,6 +73,33 @@ def _teach(
     return learner
 
 
+def _gate_record(rep: ForgettingReport) -> dict[str, Any]:
+    """An increment's gate figures: per old class [name, held-out samples, right before, right after,
+    taken by the new class], enough to apply either rule at any points later (``_report``)."""
+    rows = [
+        [c, n, round(rep.before[c] * n), round(rep.after[c] * n), rep.taken[c]]
+        for c, n in rep.samples.items()
+    ]
+    return {
+        "drop": rep.drop_points,
+        "worst": rep.worst_drop_points,
+        "increment": list(rep.increment),
+        "classes": rows,
+    }
+
+
+def _report(record: dict[str, Any]) -> ForgettingReport:
+    rows = record["classes"]
+    return ForgettingReport(
+        {c: kb / n for c, n, kb, _, _ in rows},
+        {c: ka / n for c, n, _, ka, _ in rows},
+        None,
+        {c: n for c, n, *_ in rows},
+        {c: k for c, *_, k in rows},
+        tuple(record["increment"]),
+    )
+
+
 def one_run(data: LandmarkDataset, cfg: LearnerConfig, run: int, updates: int, gate: float) -> dict[str, Any]:
     torch.set_num_threads(1)
     rng = np.random.default_rng(1000 + run)
@@ -89,17 +121,18 @@ def one_run(data: LandmarkDataset, cfg: LearnerConfig, run: int, updates: int, g
     learner.learn({c: train[c] for c in order[:2]})
     ordinary, harmful = [], []
     harm_at = set(rng.choice(np.arange(4, len(order)), 3, replace=False).tolist())
+    partner = {a: b for a, b in PAIRS} | {b: a for a, b in PAIRS}
     for t, c in enumerate(order[2:], start=2):
         if t in harm_at:
             victim = order[int(rng.integers(t))]
             bad = learner.clone()
             bad.learn({f"{victim}-again": train[victim]})
-            rep = forgetting(learner, bad, held_lm, held_y, gate)
-            harmful.append((rep.drop_points, rep.worst_drop_points))
+            harmful.append(_gate_record(forgetting(learner, bad, held_lm, held_y, gate)))
         before = learner.clone()
         learner.learn({c: train[c]})
-        rep = forgetting(before, learner, held_lm, held_y, gate)
-        ordinary.append((rep.drop_points, rep.worst_drop_points))
+        record = _gate_record(forgetting(before, learner, held_lm, held_y, gate))
+        record["pair"] = partner.get(c) in order[:t]  # the identical twin of a class it knows
+        ordinary.append(record)
     full_acc = _accuracy(learner, test_lm, test_y)
 
     # remove: timing of one class, then 5 random classes vs taught from scratch
@@ -175,21 +208,38 @@ def one_run(data: LandmarkDataset, cfg: LearnerConfig, run: int, updates: int, g
         "accuracy_before_merge": acc_before_merge,
         "accuracy_before_merge_pairs_counted_right": acc_joined_labels,
         "accuracy_after_merge": acc_merged,
-        "ordinary_drop_points": ordinary,
-        "harmful_drop_points": harmful,
+        "gate_ordinary": ordinary,
+        "gate_harmful": harmful,
     }
 
 
-def summarize(runs: list[dict[str, Any]], gate: float) -> dict[str, Any]:
+def summarize(runs: list[dict[str, Any]], points: float) -> dict[str, Any]:
     def mean(xs: list[float]) -> float:
         return float(np.mean(xs)) if xs else float("nan")
 
     upd = [u for r in runs for u in r["updates"]]
-    ordinary = [d for r in runs for d, _ in r["ordinary_drop_points"]]
-    harmful = [d for r in runs for d, _ in r["harmful_drop_points"]]
-    late = [d for r in runs for d, _ in r["ordinary_drop_points"][8:]]  # increments to 11+ classes
-    ordinary_worst = [w for r in runs for _, w in r["ordinary_drop_points"]]
-    harmful_worst = [w for r in runs for _, w in r["harmful_drop_points"]]
+    ordinary_rec = [g for r in runs for g in r["gate_ordinary"]]
+    harmful_rec = [g for r in runs for g in r["gate_harmful"]]
+    ordinary = [g["drop"] for g in ordinary_rec]
+    harmful = [g["drop"] for g in harmful_rec]
+    ordinary_worst = [g["worst"] for g in ordinary_rec]
+    harmful_worst = [g["worst"] for g in harmful_rec]
+    ordinary_rep = [(_report(g), g["pair"]) for g in ordinary_rec]
+    harmful_rep = [_report(g) for g in harmful_rec]
+
+    def gate(rule: str, points: float) -> dict[str, float]:
+        """Shares refused (harmful) and passed (ordinary; apart: the identical-pair increments)."""
+        return {
+            "harmful_refused_share": mean([float(not r.passes(rule, points)) for r in harmful_rep]),
+            "ordinary_passed_share": mean([float(r.passes(rule, points)) for r, _ in ordinary_rep]),
+            "ordinary_passed_share_without_pairs": mean(
+                [float(r.passes(rule, points)) for r, pair in ordinary_rep if not pair]
+            ),
+            "pair_increments_refused_share": mean(
+                [float(not r.passes(rule, points)) for r, pair in ordinary_rep if pair]
+            ),
+        }
+
     remove_ms = [1000 * s for r in runs for s in r["remove_seconds"]]
     return {
         "runs": len(runs),
@@ -216,16 +266,23 @@ def summarize(runs: list[dict[str, Any]], gate: float) -> dict[str, Any]:
         "accuracy_before_merge_pairs_counted_right": mean(
             [r["accuracy_before_merge_pairs_counted_right"] for r in runs]
         ),
-        "gate_points": gate,
+        "gate_points": points,
         "gate_harmful_increments": len(harmful),
-        "gate_harmful_refused_share": mean([float(d > gate) for d in harmful]),
-        "gate_harmful_drop_points_mean": mean(harmful),
         "gate_ordinary_increments": len(ordinary),
-        "gate_ordinary_passed_share": mean([float(d <= gate) for d in ordinary]),
-        "gate_ordinary_passed_share_from_11_classes": mean([float(d <= gate) for d in late]),
+        "gate_pair_increments": sum(pair for _, pair in ordinary_rep),
+        **{f"gate_class_rule_{k}": v for k, v in gate("class", points).items()},
+        **{f"gate_mean_rule_{k}": v for k, v in gate("mean", points).items()},
+        **{f"gate_class_rule_at_{p:g}_{k}": v for p in (3, 10) for k, v in gate("class", p).items()},
+        "gate_harmful_drop_points_mean": mean(harmful),
         "gate_ordinary_drop_points_mean": mean(ordinary),
-        "worst_class_gate_harmful_refused_share": mean([float(w > gate) for w in harmful_worst]),
-        "worst_class_gate_ordinary_passed_share": mean([float(w <= gate) for w in ordinary_worst]),
+        "gate_harmful_taken_share_of_victim_mean": mean(
+            [max(r.taken[c] / r.samples[c] for c in r.samples) for r in harmful_rep]
+        ),
+        "gate_ordinary_taken_share_worst_mean": mean(
+            [max((r.taken[c] / r.samples[c] for c in r.samples), default=0.0) for r, _ in ordinary_rep]
+        ),
+        "worst_class_gate_harmful_refused_share": mean([float(w > points) for w in harmful_worst]),
+        "worst_class_gate_ordinary_passed_share": mean([float(w <= points) for w in ordinary_worst]),
         "worst_class_drop_harmful_mean": mean(harmful_worst),
         "worst_class_drop_ordinary_mean": mean(ordinary_worst),
         **{
@@ -239,7 +296,7 @@ def summarize(runs: list[dict[str, Any]], gate: float) -> dict[str, Any]:
     }
 
 
-def _plot(runs: list[dict[str, Any]], path: Path) -> None:
+def _plot(runs: list[dict[str, Any]], path: Path, points: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -255,10 +312,25 @@ def _plot(runs: list[dict[str, Any]], path: Path) -> None:
     ax[1].bar(r + 0.2, [x["accuracy_after_merge"] for x in runs], 0.4, label="0/o, 2/v, 6/w merged")
     ax[1].set(title="merge: final accuracy (person 5)", xlabel="run", ylabel="%")
     ax[1].legend(fontsize=7)
-    ordinary = [d for x in runs for d, _ in x["ordinary_drop_points"]]
-    harmful = [d for x in runs for d, _ in x["harmful_drop_points"]]
-    ax[2].hist([ordinary, harmful], bins=30, label=["ordinary", "harmful"], stacked=False)
-    ax[2].set(title="gate: old classes' drop per increment", xlabel="points", ylabel="increments")
+
+    def bound(g: dict[str, Any]) -> float:  # what the class rule compares with the gate
+        rep = _report(g)
+        return 100 * max((rep.taken_bound(c) for c in rep.samples), default=0.0)
+
+    groups = {
+        "ordinary": [bound(g) for x in runs for g in x["gate_ordinary"] if not g["pair"]],
+        "twin of a known class (0/o, 2/v, 6/w)": [
+            bound(g) for x in runs for g in x["gate_ordinary"] if g["pair"]
+        ],
+        "harmful": [bound(g) for x in runs for g in x["gate_harmful"]],
+    }
+    ax[2].hist(list(groups.values()), bins=np.linspace(0, 60, 31), label=list(groups), log=True)
+    ax[2].axvline(points, color="k", linestyle="--", linewidth=1, label=f"gate {points:g} points")
+    ax[2].set(
+        title="gate (class rule): most-taken old class",
+        xlabel="share taken by the new class, lower bound (%)",
+        ylabel="increments",
+    )
     ax[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -276,13 +348,17 @@ def run(args: argparse.Namespace) -> None:
     start = time.perf_counter()
     if args.workers <= 1:
         runs = []
-        for r in range(args.runs):
+        for r in range(args.first_run, args.first_run + args.runs):
             runs.append(one_run(data, cfg, r, args.updates, args.gate))
-            print(f"run {r + 1}/{args.runs} done ({time.perf_counter() - start:.0f} s)", flush=True)
+            done = f"run {r + 1 - args.first_run}/{args.runs} done"
+            print(f"{done} ({time.perf_counter() - start:.0f} s)", flush=True)
     else:
         ctx = mp.get_context("spawn")
         with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
-            futures = [pool.submit(one_run, data, cfg, r, args.updates, args.gate) for r in range(args.runs)]
+            futures = [
+                pool.submit(one_run, data, cfg, r, args.updates, args.gate)
+                for r in range(args.first_run, args.first_run + args.runs)
+            ]
             runs = [f.result() for f in futures]
     results = summarize(runs, args.gate)
     results["wall_seconds"] = time.perf_counter() - start
@@ -290,10 +366,14 @@ def run(args: argparse.Namespace) -> None:
     if args.json:
         import json
 
-        args.json.write_text(json.dumps({"summary": results, "runs": runs}, indent=2))
+        # the summary readable, the per-run records (every increment's per-class counts) compact
+        summary = json.dumps(results, indent=2)
+        args.json.write_text(
+            f'{{\n"summary": {summary},\n"runs": {json.dumps(runs, separators=(",", ":"))}\n}}\n'
+        )
     emit(results, None)
     if args.plot:
-        _plot(runs, args.plot)
+        _plot(runs, args.plot, args.gate)
         print(f"plot: {args.plot}")
 
 

@@ -352,6 +352,8 @@ def erase_subject(learner: IncrementalLearner, subject: str, remove_orphans: boo
     start = time.perf_counter()
     if not isinstance(subject, str) or not subject:
         raise InvalidInputError("erase needs a non-empty subject tag")
+    if learner.is_one_class:
+        return _erase_solo(learner, subject, start)
 
     def run() -> OperationReport:
         count = learner.num_classes
@@ -393,77 +395,18 @@ def erase_subject(learner: IncrementalLearner, subject: str, remove_orphans: boo
     return result
 
 
-# ----- the forgetting gate -----------------------------------------------------------------------
-@dataclass
-class ForgettingReport:
-    """Held-out accuracy per old class before and after a change, and whether the gate passed."""
-
-    before: dict[str, float]
-    after: dict[str, float]
-    max_points: float | None
-
-    @property
-    def mean_before(self) -> float:
-        return float(np.mean(list(self.before.values()))) if self.before else float("nan")
-
-    @property
-    def mean_after(self) -> float:
-        return float(np.mean([self.after.get(c, 0.0) for c in self.before])) if self.before else float("nan")
-
-    @property
-    def drop_points(self) -> float:
-        return 100.0 * (self.mean_before - self.mean_after) if self.before else 0.0
-
-    @property
-    def worst_drop_points(self) -> float:
-        """The largest drop of any one old class (the mean can hide one class ruined among many)."""
-        drops = [100.0 * (b - self.after.get(c, 0.0)) for c, b in self.before.items()]
-        return max(drops) if drops else 0.0
-
-    @property
-    def passed(self) -> bool:
-        return self.max_points is None or not self.before or self.drop_points <= self.max_points
-
-    def message(self) -> str:
-        rows = ", ".join(
-            f"{c} {100 * b:.0f}->{100 * self.after.get(c, 0.0):.0f}" for c, b in sorted(self.before.items())
+def _erase_solo(learner: IncrementalLearner, subject: str, start: float) -> OperationReport:
+    """A one-class model keeps its samples (``solo``) in place of exemplars: drop the subject's."""
+    assert learner.solo is not None
+    tags = np.asarray(learner.solo_subjects or [""] * len(learner.solo), dtype=object)
+    keep = tags != subject
+    if not keep.any():
+        raise FailedPreconditionError(
+            f"every class of the model has samples of subject {subject!r} only; delete the model"
         )
-        return (
-            f"old classes' held-out accuracy fell {self.drop_points:.1f} points "
-            f"({100 * self.mean_before:.1f}% -> {100 * self.mean_after:.1f}%), more than the gate's "
-            f"{self.max_points} points; per class: {rows}"
-        )
-
-
-def per_class_accuracy(
-    learner: IncrementalLearner, landmarks: np.ndarray, labels: Sequence[str], classes: Sequence[str]
-) -> dict[str, float]:
-    """Accuracy of ``learner`` on the held-out samples of each of ``classes`` (by name)."""
-    lab = np.asarray(labels)
-    out: dict[str, float] = {}
-    if len(lab) == 0:
-        return out
-    pred = np.asarray(learner.predict(landmarks).names)
-    for c in classes:
-        mask = lab == c
-        if mask.any():
-            out[c] = float((pred[mask] == c).mean())
-    return out
-
-
-def forgetting(
-    before: IncrementalLearner,
-    after: IncrementalLearner,
-    landmarks: np.ndarray,
-    labels: Sequence[str],
-    max_points: float | None,
-) -> ForgettingReport:
-    """Score the classes ``before`` knew on their held-out samples with both models."""
-    old = [c for c in before.class_names if c in after.class_names]
-    if before.num_classes == 0:
-        return ForgettingReport({}, {}, max_points)
-    return ForgettingReport(
-        per_class_accuracy(before, landmarks, labels, old),
-        per_class_accuracy(after, landmarks, labels, old),
-        max_points,
+    learner._reset_scorers()  # the detector's mean is recomputed from the samples kept
+    learner.solo = learner.solo[keep]
+    learner.solo_subjects = [str(t) for t in tags[keep]]
+    return OperationReport(
+        "erase", {"subject": subject}, 1, 1, time.perf_counter() - start, exemplars_removed=int((~keep).sum())
     )
