@@ -27,3 +27,7 @@ class ResourceExhaustedError(HagilError):
 
 class ExportNotSupportedError(FailedPreconditionError):
     """The model's strategy does not declare how its scores are exported (e.g. to ONNX)."""
+
+
+class PermissionDeniedError(HagilError):
+    """The caller's token may not do this (raised where an interceptor cannot abort first)."""

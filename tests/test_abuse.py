@@ -28,6 +28,7 @@ from hagil_client import (
 )
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
+from hagil_service.api.types import ImageData
 from hagil_service.cli.main import main
 from hagil_service.config import LimitsSettings
 from hagil_service.errors import AlreadyExistsError as CoreAlreadyExists
@@ -39,7 +40,6 @@ from hagil_service.registry.storage import LocalBlobStore
 from hagil_service.service.deadline import CallDeadline
 from hagil_service.service.decode_pool import ImageDecoder, MiB, decoded_bytes
 from hagil_service.service.errors import CancelledError, DeadlineExceededError
-from hagil_service.service.types import ImageData
 
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 

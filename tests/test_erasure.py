@@ -15,16 +15,16 @@ import pytest
 from postgres_cluster import needs_postgres
 
 from hagil_service.cli.main import main
-from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.lifecycle.erasure import erase_subject_everywhere
-from hagil_service.registry import ModelRegistry, VersionMeta
-from hagil_service.registry.registry import LEARNER
-from hagil_service.service.holdout import (
+from hagil_service.heldout.samples import (
     HOLDOUT,
     holdout_from_bytes,
     holdout_subjects_from_bytes,
     holdout_to_bytes,
 )
+from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.lifecycle.erasure import erase_subject_everywhere
+from hagil_service.registry import ModelRegistry, VersionMeta
+from hagil_service.registry.registry import LEARNER
 
 from helpers_core import synthetic_gestures
 

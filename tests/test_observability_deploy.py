@@ -27,9 +27,9 @@ from prometheus_client import REGISTRY, generate_latest
 from prometheus_client.core import CollectorRegistry
 from service_helpers import ServerProcess, landmarks, requires_landmarks, write_config
 
+from hagil_service.api.types import ModelSummary
 from hagil_service.observability import metrics
 from hagil_service.observability.metrics import ManagerCollector
-from hagil_service.service.types import ModelSummary
 
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE = REPO / "docker-compose.yml"

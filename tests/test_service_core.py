@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from service_helpers import landmarks, requires_landmarks
 
+from hagil_service.api.types import AddClassSpec, SampleSet
 from hagil_service.config import load_settings
 from hagil_service.errors import (
     AlreadyExistsError,
@@ -27,7 +28,6 @@ from hagil_service.service.limits import check_rows
 from hagil_service.service.manager import ModelManager
 from hagil_service.service.models import CombiningPredictor
 from hagil_service.service.training import InlineExecutor
-from hagil_service.service.types import AddClassSpec, SampleSet
 
 pytestmark = requires_landmarks
 

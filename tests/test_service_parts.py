@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from service_helpers import landmarks, requires_landmarks
 
+from hagil_service.api.types import AddClassSpec, ImageData, SampleSet
 from hagil_service.config import load_settings
 from hagil_service.errors import InvalidInputError, ResourceExhaustedError
 from hagil_service.registry import ModelRegistry, VersionRecord
@@ -22,7 +23,6 @@ from hagil_service.service.manager import ModelManager
 from hagil_service.service.runner import JobRunner
 from hagil_service.service.state import LOADING, READY, STOPPING, ServiceState
 from hagil_service.service.training import InlineExecutor
-from hagil_service.service.types import AddClassSpec, ImageData, SampleSet
 
 
 def settings(tmp_path, **limits):

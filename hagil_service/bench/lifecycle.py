@@ -30,10 +30,10 @@ import numpy as np
 import torch
 
 from hagil_service.data import LandmarkDataset, load_dataset
+from hagil_service.heldout.samples import split_holdout
 from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.learner.forgetting import ForgettingReport, forgetting
 from hagil_service.learner.lifecycle import merge_classes, remove_class, update_class
-from hagil_service.service.holdout import split_holdout
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/massey_asl_mediapipe"
 PAIRS = (("0", "o"), ("2", "v"), ("6", "w"))

@@ -23,19 +23,19 @@ import numpy as np
 
 from hagil_service.config import OpenSetSettings
 from hagil_service.errors import FailedPreconditionError
-from hagil_service.learner import IncrementalLearner
-from hagil_service.learner.lifecycle import erase_subject
-from hagil_service.registry import ModelRegistry
-from hagil_service.registry.registry import LEARNER
-from hagil_service.registry.types import VersionMeta, VersionRecord
-from hagil_service.service.calibration import calibrate_version
-from hagil_service.service.holdout import (
+from hagil_service.heldout.calibration import calibrate_version
+from hagil_service.heldout.samples import (
     HOLDOUT,
     HoldoutSet,
     holdout_from_bytes,
     holdout_subjects_from_bytes,
     holdout_to_bytes,
 )
+from hagil_service.learner import IncrementalLearner
+from hagil_service.learner.lifecycle import erase_subject
+from hagil_service.registry import ModelRegistry
+from hagil_service.registry.registry import LEARNER
+from hagil_service.registry.types import VersionMeta, VersionRecord
 
 ERASED = "<erased>"
 """What lineage records instead of the subject's tag (the tag itself may identify them)."""

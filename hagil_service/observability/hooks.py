@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import numpy as np
 
-    from hagil_service.service.evaluation import EvaluationResult
-    from hagil_service.service.types import ImageData, PredictResult
+    from hagil_service.api.evaluation import EvaluationResult
+    from hagil_service.api.types import ImageData, PredictResult
 
 log = logging.getLogger("hagil.observability")
 

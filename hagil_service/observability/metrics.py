@@ -20,7 +20,7 @@ import platform
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 from prometheus_client import (
     Counter,
@@ -43,10 +43,9 @@ from hagil_service.observability.rpc_metrics import MetricsInterceptor as Metric
 if TYPE_CHECKING:
     import numpy as np
 
-    from hagil_service.config import HagilSettings
-    from hagil_service.service.evaluation import EvaluationResult
-    from hagil_service.service.models import LoadedVersion
-    from hagil_service.service.types import ImageData, ModelSummary, PredictResult
+    from hagil_service.api.evaluation import EvaluationResult
+    from hagil_service.api.types import ImageData, PredictResult
+    from hagil_service.observability.source import ModelSource
 
 log = logging.getLogger("hagil.metrics")
 disable_created_metrics()  # no *_created series: half the output, and Prometheus does not need them
@@ -177,20 +176,6 @@ def timed_scorer(learner: Any, method: str = "scores") -> Callable[[np.ndarray],
         return out
 
     return scores
-
-
-class ModelSource(Protocol):
-    """What the metrics read from the service (``ModelManager`` is one): not the manager itself,
-    so this module does not import it."""
-
-    settings: HagilSettings
-
-    @property
-    def ready(self) -> bool: ...
-
-    def list_models(self) -> list[ModelSummary]: ...
-
-    def serving(self, model_id: str, version: int = 0) -> LoadedVersion: ...
 
 
 # ----- the manager's side ------------------------------------------------------------------------------

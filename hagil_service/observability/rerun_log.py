@@ -38,10 +38,10 @@ from hagil_service.observability.hooks import ServiceObserver
 if TYPE_CHECKING:
     import rerun as rr
 
+    from hagil_service.api.evaluation import EvaluationResult
+    from hagil_service.api.types import ImageData, PredictResult
+    from hagil_service.observability.source import ModelSource
     from hagil_service.registry.types import VersionRecord
-    from hagil_service.service.evaluation import EvaluationResult
-    from hagil_service.service.manager import ModelManager
-    from hagil_service.service.types import ImageData, PredictResult
 
 log = logging.getLogger("hagil.rerun")
 
@@ -430,7 +430,7 @@ class RerunLogger(ServiceObserver):
     def __init__(
         self,
         rec: rr.RecordingStream,
-        manager: ModelManager | None = None,
+        manager: ModelSource | None = None,
         sample_every: int = 10,
         queue_size: int = 64,
     ) -> None:

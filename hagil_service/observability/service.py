@@ -20,8 +20,8 @@ if TYPE_CHECKING:
     from hagil_service.observability.exposition import MetricsServer
     from hagil_service.observability.metrics import ManagerCollector
     from hagil_service.observability.rerun_log import RerunLogger
+    from hagil_service.observability.source import ModelSource
     from hagil_service.registry.types import VersionRecord
-    from hagil_service.service.manager import ModelManager
 
 log = logging.getLogger("hagil.observability")
 
@@ -36,7 +36,7 @@ def metrics_interceptor(settings: HagilSettings) -> grpc.ServerInterceptor | Non
 
 
 class Observability:
-    def __init__(self, settings: HagilSettings, manager: ModelManager) -> None:
+    def __init__(self, settings: HagilSettings, manager: ModelSource) -> None:
         self.settings = settings
         self.manager = manager
         self.group = ObserverGroup()

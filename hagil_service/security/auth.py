@@ -24,11 +24,10 @@ from typing import TYPE_CHECKING, Any
 
 import grpc
 
-from hagil_service.errors import InvalidInputError
+from hagil_service.errors import InvalidInputError, PermissionDeniedError
+from hagil_service.rpc.status import clip_message
+from hagil_service.rpc.wrapping import Behavior, WrappingInterceptor, wrap_behavior
 from hagil_service.security.settings import Role, SecuritySettings, TokenSettings
-from hagil_service.service.errors import PermissionDeniedError
-from hagil_service.service.handlers import Behavior, WrappingInterceptor, wrap_behavior
-from hagil_service.service.limits import clip_message
 
 if TYPE_CHECKING:
     from hagil_service.config import HagilSettings

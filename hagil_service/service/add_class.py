@@ -14,17 +14,8 @@ import numpy as np
 
 from hagil_service.config import HagilSettings
 from hagil_service.errors import AlreadyExistsError, InvalidInputError
-from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.registry import VersionMeta, VersionRecord
-from hagil_service.registry.registry import LEARNER
-from hagil_service.registry.types import AccuracyFigures
-from hagil_service.service.cache import VersionCache
-from hagil_service.service.calibration import calibrate_version
-from hagil_service.service.confusability import Confusable, check_confusable, confusable
-from hagil_service.service.decoding import extract_samples
-from hagil_service.service.evaluation import holdout_figures
-from hagil_service.service.gate import check_gate
-from hagil_service.service.holdout import (
+from hagil_service.heldout.calibration import calibrate_version
+from hagil_service.heldout.samples import (
     HOLDOUT,
     HoldoutSet,
     holdout_from_bytes,
@@ -32,6 +23,15 @@ from hagil_service.service.holdout import (
     holdout_to_bytes,
     split_holdout,
 )
+from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.registry import VersionMeta, VersionRecord
+from hagil_service.registry.registry import LEARNER
+from hagil_service.registry.types import AccuracyFigures
+from hagil_service.service.cache import VersionCache
+from hagil_service.service.confusability import Confusable, check_confusable, confusable
+from hagil_service.service.decoding import extract_samples
+from hagil_service.service.evaluation import holdout_figures
+from hagil_service.service.gate import check_gate
 from hagil_service.service.jobs import Job
 from hagil_service.service.predictor import Predictor
 from hagil_service.service.runner import JobRunner

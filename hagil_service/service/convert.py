@@ -11,11 +11,8 @@ import numpy as np
 from google.protobuf import struct_pb2, timestamp_pb2
 
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
-from hagil_service.config import FORGETTING_RULES
-from hagil_service.errors import InvalidInputError
-from hagil_service.registry.types import AccuracyFigures, VersionRecord
-from hagil_service.service.evaluation import EvaluationResult
-from hagil_service.service.types import (
+from hagil_service.api.evaluation import EvaluationResult
+from hagil_service.api.types import (
     STAGES,
     AddClassSpec,
     ClassSummary,
@@ -27,6 +24,9 @@ from hagil_service.service.types import (
     PredictResult,
     SampleSet,
 )
+from hagil_service.config import FORGETTING_RULES
+from hagil_service.errors import InvalidInputError
+from hagil_service.registry.types import AccuracyFigures, VersionRecord
 
 NUM_LANDMARKS = 21
 _STAGE = {name: pb.AddClassProgress.Stage.Value(name.upper()) for name in STAGES}

@@ -22,9 +22,9 @@ from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
+from hagil_service.api.types import ImageData
 from hagil_service.errors import InvalidInputError, ResourceExhaustedError
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
-from hagil_service.service.types import ImageData
 
 if TYPE_CHECKING:
     from collections.abc import Iterator

@@ -12,12 +12,12 @@ from typing import Any
 
 import numpy as np
 
+from hagil_service.api.types import ImageData, SampleSet
 from hagil_service.config import LimitsSettings
 from hagil_service.errors import InvalidInputError
 from hagil_service.features import validate_landmarks
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.decode_pool import ImageDecoder
-from hagil_service.service.types import ImageData, SampleSet
 
 
 def decode(image: ImageData, index: int, limits: LimitsSettings) -> np.ndarray:

@@ -13,6 +13,7 @@ from hagil_service.errors import (
     HagilError,
     InvalidInputError,
     NotFoundError,
+    PermissionDeniedError,
     ResourceExhaustedError,
 )
 from hagil_service.registry.storage import IntegrityError, VersionConflictError
@@ -29,10 +30,6 @@ class AbortedError(HagilError):
 
 class DeadlineExceededError(HagilError, TimeoutError):
     """The call's deadline passed before the work was done."""
-
-
-class PermissionDeniedError(HagilError):
-    """The caller's token may not do this (raised where an interceptor cannot abort first)."""
 
 
 class CancelledError(HagilError):

@@ -6,48 +6,12 @@ Pure numpy, shared by Evaluate and by the held-out check at the end of AddClass.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 
+from hagil_service.api.evaluation import ClassMetrics, TaskAccuracy
 from hagil_service.confusion import confusion_matrix
 from hagil_service.registry.types import AccuracyFigures
-
-
-@dataclass
-class ClassMetrics:
-    label: str
-    samples: int
-    correct: int
-    precision: float
-    recall: float
-    unknown: int = 0  # open set: samples of this class answered "unknown"
-
-    @property
-    def accuracy(self) -> float:
-        return self.recall
-
-
-@dataclass
-class TaskAccuracy:
-    task_index: int
-    classes: list[str]
-    samples: int
-    accuracy: float
-
-
-@dataclass
-class EvaluationResult:
-    model_id: str
-    model_version: int
-    samples: int
-    correct: int
-    accuracy: float  # fraction
-    per_class: list[ClassMetrics]
-    labels: list[str]  # confusion matrix row / column order
-    confusion: np.ndarray  # L x L, rows = true, cols = predicted
-    per_task: list[TaskAccuracy] = field(default_factory=list)
-    images_without_hand: int = 0
 
 
 def score_predictions(

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from hagil_service.api.types import AddClassSpec
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError
+from hagil_service.heldout.samples import HoldoutSet
 from hagil_service.learner import IncrementalLearner
 from hagil_service.learner.forgetting import forgetting
-from hagil_service.service.holdout import HoldoutSet
 from hagil_service.service.jobs import Job
-from hagil_service.service.types import AddClassSpec
 
 
 class GateRefusedError(FailedPreconditionError):

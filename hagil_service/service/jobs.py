@@ -8,10 +8,10 @@ import uuid
 from collections.abc import Iterator
 from dataclasses import replace
 
+from hagil_service.api.types import AddClassSpec, JobEvent
 from hagil_service.registry.types import VersionRecord
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.errors import UnavailableError
-from hagil_service.service.types import AddClassSpec, JobEvent
 
 _END = object()
 

@@ -16,8 +16,18 @@ from typing import Any
 
 import numpy as np
 
+from hagil_service.api.types import AddClassSpec
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
+from hagil_service.heldout.calibration import calibrate_version
+from hagil_service.heldout.samples import (
+    HOLDOUT,
+    HoldoutSet,
+    holdout_from_bytes,
+    holdout_subjects_from_bytes,
+    holdout_to_bytes,
+    split_holdout,
+)
 from hagil_service.learner import IncrementalLearner
 from hagil_service.learner.lifecycle import merge_classes, remove_class, rename_class
 from hagil_service.naming import validate_class_name
@@ -26,19 +36,10 @@ from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import AccuracyFigures
 from hagil_service.service.add_class import heldout_accuracy
 from hagil_service.service.cache import VersionCache
-from hagil_service.service.calibration import calibrate_version
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.decoding import extract_samples
 from hagil_service.service.errors import UnavailableError
 from hagil_service.service.gate import GateRefusedError, check_gate
-from hagil_service.service.holdout import (
-    HOLDOUT,
-    HoldoutSet,
-    holdout_from_bytes,
-    holdout_subjects_from_bytes,
-    holdout_to_bytes,
-    split_holdout,
-)
 from hagil_service.service.jobs import Job
 from hagil_service.service.limits import check_class_names, check_note
 from hagil_service.service.predictor import Predictor
@@ -46,7 +47,6 @@ from hagil_service.service.runner import JobRunner
 from hagil_service.service.state import READY, ServiceState
 from hagil_service.service.teaching import validate_spec
 from hagil_service.service.training import TrainRequest
-from hagil_service.service.types import AddClassSpec
 
 log = logging.getLogger("hagil.service")
 OPERATIONS = ("update", "remove", "rename", "merge", "erase")

@@ -17,22 +17,12 @@ import grpc
 
 from hagil_service.errors import InvalidInputError, ResourceExhaustedError
 from hagil_service.naming import validate_class_name
-from hagil_service.service.handlers import Behavior, WrappingInterceptor
+from hagil_service.rpc.wrapping import Behavior, WrappingInterceptor
 
 if TYPE_CHECKING:
     from hagil_service.config import HagilSettings, LimitsSettings
 
 log = logging.getLogger("hagil.limits")
-MAX_MESSAGE_CHARS = 1000
-
-
-def clip_message(text: str, limit: int = MAX_MESSAGE_CHARS) -> str:
-    """A status message cut to ``limit`` characters: messages quote what the caller sent, and gRPC
-    refuses metadata (where the message travels) beyond a few kilobytes, which would replace the
-    real status with RESOURCE_EXHAUSTED."""
-    if len(text) <= limit:
-        return text
-    return f"{text[: limit - 40]}... [{len(text) - limit + 40} more characters]"
 
 
 def check_note(limits: LimitsSettings, note: str, what: str = "note") -> None:

@@ -22,6 +22,15 @@ from typing import Any
 
 import numpy as np
 
+from hagil_service.api.evaluation import EvaluationResult
+from hagil_service.api.types import (
+    AddClassSpec,
+    ClassSummary,
+    ImageData,
+    ModelSummary,
+    PredictResult,
+    SampleSet,
+)
 from hagil_service.config import BackendSettings, HagilSettings
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionRecord
@@ -30,7 +39,6 @@ from hagil_service.service.add_class import AddClassWork, learner_config
 from hagil_service.service.backends import BackendPool
 from hagil_service.service.cache import DEFAULT_MODEL, VersionCache
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
-from hagil_service.service.evaluation import EvaluationResult
 from hagil_service.service.jobs import Job
 from hagil_service.service.lifecycle import LifecycleFront, LifecycleWork
 from hagil_service.service.limits import check_note
@@ -42,14 +50,6 @@ from hagil_service.service.state import LOADING, READY, STOPPED, STOPPING, Servi
 from hagil_service.service.streams import PredictStream
 from hagil_service.service.teaching import TeachingFront
 from hagil_service.service.training import TrainingExecutor, make_executor
-from hagil_service.service.types import (
-    AddClassSpec,
-    ClassSummary,
-    ImageData,
-    ModelSummary,
-    PredictResult,
-    SampleSet,
-)
 
 __all__ = ["DEFAULT_MODEL", "ModelManager"]
 

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from hagil_service.api.evaluation import EvaluationResult
+from hagil_service.api.types import HandResult, ImageData, PredictResult, SampleSet
 from hagil_service.config import BackendSettings, HagilSettings
 from hagil_service.errors import InvalidInputError
 from hagil_service.observability.hooks import ServiceObserver
@@ -23,12 +25,11 @@ from hagil_service.service.cache import VersionCache
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.decode_pool import ImageDecoder
 from hagil_service.service.decoding import backend_name, extract_samples
-from hagil_service.service.evaluation import EvaluationResult, score_predictions
+from hagil_service.service.evaluation import score_predictions
 from hagil_service.service.limits import check_images, check_rows
 from hagil_service.service.models import LoadedVersion
 from hagil_service.service.state import READY, STOPPING, ServiceState
 from hagil_service.service.streams import PredictStream
-from hagil_service.service.types import HandResult, ImageData, PredictResult, SampleSet
 
 
 class Predictor:

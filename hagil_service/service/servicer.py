@@ -20,11 +20,11 @@ import grpc
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.errors import InvalidInputError
+from hagil_service.rpc.status import clip_message
 from hagil_service.service import convert
 from hagil_service.service.admission import StreamAdmission
 from hagil_service.service.deadline import CallDeadline
 from hagil_service.service.errors import status_name
-from hagil_service.service.limits import clip_message
 from hagil_service.service.response_size import check_predict_response
 
 if TYPE_CHECKING:
@@ -300,7 +300,7 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
     def ExportVersion(
         self, request: pb.ExportVersionRequest, context: grpc.ServicerContext
     ) -> pb.ExportVersionResponse:
-        from hagil_service.export.serving import export_served_version  # onnx only when asked
+        from hagil_service.service.export import export_served_version  # onnx only when asked
 
         model_id = convert.model_id_of(request.model_id)
         out = export_served_version(self.manager, model_id, request.version, request.format, request.target)

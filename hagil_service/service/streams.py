@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hagil_service.api.types import FrameResult, HandResult, ImageData
 from hagil_service.errors import InvalidInputError
-from hagil_service.service.types import FrameResult, HandResult, ImageData
 
 if TYPE_CHECKING:
     from hagil_service.service.predictor import Predictor

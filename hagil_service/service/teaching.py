@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 
+from hagil_service.api.types import AddClassSpec
 from hagil_service.config import HagilSettings
 from hagil_service.errors import AlreadyExistsError, InvalidInputError, ResourceExhaustedError
 from hagil_service.features import validate_landmarks
@@ -23,7 +24,6 @@ from hagil_service.service.jobs import Job
 from hagil_service.service.limits import check_class_names, check_images, check_note, check_rows
 from hagil_service.service.runner import JobRunner, JobWork
 from hagil_service.service.state import READY, ServiceState
-from hagil_service.service.types import AddClassSpec
 
 log = logging.getLogger("hagil.service")
 
