@@ -80,11 +80,22 @@ class RegistrySettings(_Section):
     lock_timeout: float | None = Field(
         None, gt=0, description="how long a job waits for another replica training the same model"
     )
+    replica_name: str | None = Field(
+        None, max_length=200, description="this replica's name in the job table (default: host/pid)"
+    )
+    job_heartbeat_seconds: float = Field(
+        2.0, gt=0, description="how often a replica heartbeats its open jobs in the job table"
+    )
+    job_stale_seconds: float = Field(
+        30.0, gt=0, description="an open job not heartbeated this long is marked failed (its replica died)"
+    )
 
     @model_validator(mode="after")
     def _check_url(self) -> RegistrySettings:
         if self.url is not None and not self.url.startswith(("postgresql://", "postgres://")):
             raise ValueError("registry.url must start with postgresql:// (or be unset for SQLite)")
+        if self.job_stale_seconds < 3 * self.job_heartbeat_seconds:
+            raise ValueError("registry.job_stale_seconds must be at least 3 x job_heartbeat_seconds")
         return self
 
 

@@ -73,6 +73,7 @@ def _config(root: Path, name: str, url: str | None) -> Path:
         "training": {"isolation": "thread"},
         "limits": {"max_queue_per_model": 64},
         "model_defaults": FAST,
+        "observability": {"metrics_port": None},  # replicas share one machine: no fixed /metrics port
     }
     root.mkdir(parents=True, exist_ok=True)
     path = root / f"{name}.yaml"

@@ -39,6 +39,7 @@ from psycopg_pool import ConnectionPool, PoolTimeout
 
 from hagil_service.errors import FailedPreconditionError, NotFoundError
 from hagil_service.registry.faults import StorageUnavailableError, fault_point
+from hagil_service.registry.jobs import SESSION_GONE, JobRecord, SQLJobTable, _died_suffix, job_lost
 from hagil_service.registry.storage import (
     BlobStore,
     Catalogue,
@@ -98,6 +99,29 @@ MIGRATIONS: list[tuple[int, str, str]] = [
         );
         """,
     ),
+    (
+        2,
+        "job table",
+        """
+        CREATE TABLE hagil_jobs (
+            seq          bigint GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
+            job_id       text NOT NULL UNIQUE,
+            model_id     text NOT NULL,
+            operation    text NOT NULL,
+            replica      text NOT NULL,
+            state        text NOT NULL CHECK (state IN ('queued', 'running', 'committed', 'validated',
+                                                        'failed', 'cancelled')),
+            reason       text NOT NULL DEFAULT '',
+            version      bigint NOT NULL DEFAULT 0,
+            created_at   double precision NOT NULL,
+            started_at   double precision,
+            finished_at  double precision,
+            heartbeat_at double precision NOT NULL,
+            lock_session integer
+        );
+        CREATE INDEX hagil_jobs_open ON hagil_jobs(model_id, state, seq);
+        """,
+    ),
 ]
 SCHEMA_VERSION = MIGRATIONS[-1][0]
 
@@ -148,7 +172,7 @@ def migrate(conn: psycopg.Connection[Any]) -> int:
     return SCHEMA_VERSION
 
 
-class PostgresCatalogue(Catalogue):
+class PostgresCatalogue(SQLJobTable, Catalogue):
     """Catalogue in PostgreSQL; thread-safe through its connection pool."""
 
     def __init__(self, url: str, *, pool_size: int = 8, connect_timeout: float = 10.0) -> None:
@@ -188,6 +212,56 @@ class PostgresCatalogue(Catalogue):
             cur.execute(sql, args)  # type: ignore[arg-type]
             return cur.fetchall()
 
+    # ----- jobs (registry/jobs.py) -----------------------------------------------------------------
+    _JOBS_TABLE = "hagil_jobs"
+    _NOW = "extract(epoch from clock_timestamp())::double precision"
+
+    def _job_rows(self, sql: str, args: tuple[Any, ...] = (), *, write: bool = False) -> list[dict[str, Any]]:
+        sql = sql.replace("?", "%s")
+        if not write:
+            return self._rows(sql, args)
+        with db_errors("writing the job table"), self._tx() as db, db.cursor(row_factory=dict_row) as cur:
+            cur.execute(sql, args)  # type: ignore[arg-type]
+            return cur.fetchall() if cur.description else []
+
+    def add_job(self, job_id: str, model_id: str, operation: str, replica: str) -> JobRecord:
+        """As ``SQLJobTable.add_job``, with a per-model transaction lock around the insert, so the
+        jobs of one model become visible in the order of their ``seq``."""
+        with db_errors("recording a job"), self._tx() as db, db.cursor(row_factory=dict_row) as cur:
+            cur.execute("SELECT pg_advisory_xact_lock(hashtextextended(%s, 0))", ("hagil-jobs:" + model_id,))
+            cur.execute(
+                self._sql(
+                    "INSERT INTO {t} (job_id, model_id, operation, replica, state, created_at, heartbeat_at)"
+                    " VALUES (%s, %s, %s, %s, 'queued', {now}, {now}) RETURNING *"
+                ),
+                (job_id, model_id, operation, replica),
+            )
+            row = cur.fetchone()
+        assert row is not None
+        return self.job_of(row)
+
+    def sweep_jobs(self, stale_seconds: float) -> list[JobRecord]:
+        """Also: running jobs whose database session (the one holding the model's lock) is gone."""
+        gone = self._jobs(
+            "UPDATE {t} SET state = 'failed', finished_at = {now}, reason = 'replica ' || replica || ?"
+            " WHERE state = 'running' AND lock_session IS NOT NULL"
+            " AND lock_session NOT IN (SELECT pid FROM pg_stat_activity WHERE pid IS NOT NULL) RETURNING *",
+            (_died_suffix(SESSION_GONE),),
+            write=True,
+        )
+        return gone + super().sweep_jobs(stale_seconds)
+
+    def _commit_job(self, db: psycopg.Connection[Any], job_id: str, version: int) -> None:
+        cur = db.execute(
+            self._sql("UPDATE hagil_jobs SET state = 'committed', version = %s, finished_at = {now}"
+                      " WHERE job_id = %s AND state = 'running'"),
+            (version, job_id),
+        )  # fmt: skip
+        if cur.rowcount != 1:
+            with db.cursor(row_factory=dict_row) as c:
+                row = c.execute("SELECT * FROM hagil_jobs WHERE job_id = %s", (job_id,)).fetchone()
+            raise job_lost(job_id, self.job_of(row) if row else None)
+
     # ----- writes ----------------------------------------------------------------------------------
     def insert_version(
         self,
@@ -199,6 +273,7 @@ class PostgresCatalogue(Catalogue):
         artifacts: dict[str, str],
         created_at: float,
         expect_current: int | None,
+        job_id: str | None = None,
     ) -> VersionRecord:
         with db_errors(f"committing a version of {model_id!r}"), self._tx() as db:
             db.execute(
@@ -241,6 +316,8 @@ class PostgresCatalogue(Catalogue):
                 " WHERE model_id = %s",
                 (number, number + 1, created_at, model_id),
             )
+            if job_id:
+                self._commit_job(db, job_id, number)
             db.execute("SELECT pg_notify(%s, %s)", (CHANNEL, f"{model_id} {number}"))
             fault_point("catalogue.commit")
             return record
@@ -390,7 +467,8 @@ class PostgresCatalogue(Catalogue):
     def watch(self, on_change: OnChange, interval: float = 5.0) -> CatalogueWatcher:
         return PostgresWatcher(self, on_change, interval).start()
 
-    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
+    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:
+        """Yields the lock's database session (its backend pid), which the job table records."""
         return _advisory_lock(self, model_id, timeout)
 
     def close(self) -> None:
@@ -398,7 +476,9 @@ class PostgresCatalogue(Catalogue):
 
 
 @contextmanager
-def _advisory_lock(catalogue: PostgresCatalogue, model_id: str, timeout: float | None) -> Iterator[None]:
+def _advisory_lock(
+    catalogue: PostgresCatalogue, model_id: str, timeout: float | None
+) -> Iterator[int | None]:
     """``pg_advisory_lock`` on a connection of its own, held for the block; waiters queue in order."""
     key = "hagil-model:" + model_id
     with db_errors(f"locking model {model_id!r} for training"):
@@ -414,7 +494,7 @@ def _advisory_lock(catalogue: PostgresCatalogue, model_id: str, timeout: float |
             ) from None
         except psycopg.OperationalError as exc:
             raise StorageUnavailableError(f"cannot lock model {model_id!r}: database: {exc}") from exc
-        yield
+        yield conn.info.backend_pid
     finally:
         conn.close()  # ends the session: PostgreSQL releases the lock with it
 

@@ -87,11 +87,13 @@ class ModelRegistry:
         artifacts: Mapping[str, bytes],
         *,
         expect_current: int | None = None,
+        job_id: str | None = None,
     ) -> VersionRecord:
         """Store a new version and make it current (atomically; see the module docstring).
 
         ``expect_current`` guards against lost updates: when given, the commit fails with
-        FailedPreconditionError if the model's current version is no longer that one.
+        FailedPreconditionError if the model's current version is no longer that one. ``job_id``:
+        the job table's row, marked committed in the same transaction (registry/jobs.py).
         """
         validate_model_id(model_id)
         if LEARNER not in artifacts:
@@ -108,6 +110,7 @@ class ModelRegistry:
                 artifacts=hashes,
                 created_at=self._clock(),
                 expect_current=expect_current,
+                job_id=job_id,
             )
 
     def set_current(self, model_id: str, version: int, note: str = "") -> VersionRecord:

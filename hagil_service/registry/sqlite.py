@@ -12,11 +12,13 @@ from typing import Any
 
 from hagil_service.errors import FailedPreconditionError, NotFoundError
 from hagil_service.registry.faults import fault_point
+from hagil_service.registry.jobs import SQLJobTable, job_lost
 from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
 from hagil_service.registry.watch import FileModelLock
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: the job table (registry/jobs.py)
+MIN_READ_SCHEMA = 1  # read-only commands read the versions, which schema 2 left as they were
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS models (
     model_id        TEXT PRIMARY KEY,
@@ -43,10 +45,27 @@ CREATE TABLE IF NOT EXISTS artifacts (
     FOREIGN KEY (model_id, version) REFERENCES versions(model_id, version) ON DELETE CASCADE
 );
 CREATE INDEX IF NOT EXISTS artifacts_blob ON artifacts(blob);
+CREATE TABLE IF NOT EXISTS jobs (
+    seq          INTEGER PRIMARY KEY AUTOINCREMENT,
+    job_id       TEXT NOT NULL UNIQUE,
+    model_id     TEXT NOT NULL,
+    operation    TEXT NOT NULL,
+    replica      TEXT NOT NULL,
+    state        TEXT NOT NULL CHECK (state IN ('queued', 'running', 'committed', 'validated', 'failed',
+                                                'cancelled')),
+    reason       TEXT NOT NULL DEFAULT '',
+    version      INTEGER NOT NULL DEFAULT 0,
+    created_at   REAL NOT NULL,
+    started_at   REAL,
+    finished_at  REAL,
+    heartbeat_at REAL NOT NULL,
+    lock_session INTEGER
+);
+CREATE INDEX IF NOT EXISTS jobs_open ON jobs(model_id, state, seq);
 """
 
 
-class SQLiteCatalogue(Catalogue):
+class SQLiteCatalogue(SQLJobTable, Catalogue):
     """Catalogue in ``path``. One connection guarded by a lock; other processes (the CLI) may open the
     same file, SQLite's own locking keeps them consistent."""
 
@@ -79,7 +98,7 @@ class SQLiteCatalogue(Catalogue):
                 f"{self.path} has registry schema {found}; this hagil-service reads up to {SCHEMA_VERSION}"
             )
         if read_only:
-            if found < SCHEMA_VERSION:
+            if found < MIN_READ_SCHEMA:
                 raise FailedPreconditionError(
                     f"{self.path} has registry schema {found}; open it once read-write to upgrade it"
                 )
@@ -110,6 +129,26 @@ class SQLiteCatalogue(Catalogue):
         with self._lock:
             return self._db.execute(sql, args).fetchall()
 
+    # ----- jobs (registry/jobs.py) -----------------------------------------------------------------
+    _JOBS_TABLE = "jobs"
+    _NOW = "((julianday('now') - 2440587.5) * 86400.0)"
+
+    def _job_rows(self, sql: str, args: tuple[Any, ...] = (), *, write: bool = False) -> list[dict[str, Any]]:
+        if not write:
+            return [dict(r) for r in self._query(sql, args)]
+        with self._tx() as db:
+            return [dict(r) for r in db.execute(sql, args).fetchall()]
+
+    def _commit_job(self, db: sqlite3.Connection, job_id: str, version: int) -> None:
+        cur = db.execute(
+            self._sql("UPDATE jobs SET state = 'committed', version = ?, finished_at = {now}"
+                      " WHERE job_id = ? AND state = 'running'"),
+            (version, job_id),
+        )  # fmt: skip
+        if cur.rowcount != 1:
+            rows = db.execute("SELECT * FROM jobs WHERE job_id = ?", (job_id,)).fetchall()
+            raise job_lost(job_id, self.job_of(dict(rows[0])) if rows else None)
+
     # ----- writes ----------------------------------------------------------------------------------
     def insert_version(
         self,
@@ -121,6 +160,7 @@ class SQLiteCatalogue(Catalogue):
         artifacts: dict[str, str],
         created_at: float,
         expect_current: int | None,
+        job_id: str | None = None,
     ) -> VersionRecord:
         with self._tx() as db:
             row = db.execute(
@@ -162,6 +202,8 @@ class SQLiteCatalogue(Catalogue):
                 "UPDATE models SET current_version = ?, next_version = ?, updated_at = ? WHERE model_id = ?",
                 (number, number + 1, created_at, model_id),
             )
+            if job_id:
+                self._commit_job(db, job_id, number)
             fault_point("catalogue.commit")
             return record
 
@@ -291,7 +333,7 @@ class SQLiteCatalogue(Catalogue):
     def referenced_blobs(self) -> set[str]:
         return {r["blob"] for r in self._query("SELECT DISTINCT blob FROM artifacts")}
 
-    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
+    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:
         """An flock beside the file, so processes sharing it (replicas on one machine) agree."""
         return FileModelLock(self.path.parent / "locks").hold(model_id, timeout)
 

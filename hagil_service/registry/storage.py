@@ -16,11 +16,15 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hagil_service.errors import FailedPreconditionError, HagilError, NotFoundError
 from hagil_service.registry.faults import fault_point
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
 from hagil_service.registry.watch import CatalogueWatcher, LockTimeoutError, OnChange
+
+if TYPE_CHECKING:
+    from hagil_service.registry.jobs import JobRecord, JobState
 
 HASH_PREFIX = "sha256:"
 
@@ -51,11 +55,14 @@ class Catalogue(ABC):
         artifacts: dict[str, str],
         created_at: float,
         expect_current: int | None,
+        job_id: str | None = None,
     ) -> VersionRecord:
         """Give the version the model's next number, store it and make it current, in one transaction.
 
         Creates the model when it does not exist. ``expect_current`` (when not None) must equal the
         current version (0: the model has none), else FailedPreconditionError and nothing changes.
+        ``job_id``: the job table's row of the job committing it, marked ``committed`` with the version
+        in the same transaction (VersionConflictError, nothing changed, if it is no longer running).
         """
 
     @abstractmethod
@@ -110,6 +117,34 @@ class Catalogue(ABC):
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release connections."""
 
+    # ----- the job table (registry/jobs.py: SQLJobTable implements these for both catalogues) ------
+    def add_job(self, job_id: str, model_id: str, operation: str, replica: str) -> JobRecord:
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
+    def start_job(self, job_id: str, lock_session: int | None = None) -> JobRecord | None:
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
+    def end_job(self, job_id: str, state: JobState, reason: str = "", version: int = 0) -> bool:
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
+    def heartbeat_jobs(self, job_ids: list[str]) -> None:
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
+    def get_job(self, job_id: str) -> JobRecord | None:
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
+    def list_jobs(self, model_id: str, limit: int = 50) -> list[JobRecord]:
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
+    def first_open_job(self, model_id: str) -> JobRecord | None:
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
+    def fail_orphans(self, model_id: str, keep: str) -> list[JobRecord]:
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
+    def sweep_jobs(self, stale_seconds: float) -> list[JobRecord]:
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
     def current_versions(self) -> dict[str, int]:
         """model id -> current version, of every model (what a watcher re-checks)."""
         return {m.model_id: m.current_version for m in self.list_models()}
@@ -122,10 +157,11 @@ class Catalogue(ABC):
         """
         return CatalogueWatcher(self.current_versions, on_change, interval).start()
 
-    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
+    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:
         """Held while a version of ``model_id`` is trained and committed: one trainer per model.
 
-        This default is per process; catalogues shared by processes override it.
+        Yields the database session holding it when there is one (PostgreSQL), else None. This
+        default is per process; catalogues shared by processes override it.
         """
         return _process_lock(self, model_id, timeout)
 
@@ -134,14 +170,14 @@ _locks_guard = threading.Lock()
 
 
 @contextmanager
-def _process_lock(owner: object, model_id: str, timeout: float | None) -> Iterator[None]:
+def _process_lock(owner: object, model_id: str, timeout: float | None) -> Iterator[int | None]:
     with _locks_guard:
         table: dict[str, threading.Lock] = owner.__dict__.setdefault("_model_locks", {})
         lock = table.setdefault(model_id, threading.Lock())
     if not lock.acquire(timeout=-1 if timeout is None else timeout):
         raise LockTimeoutError(f"model {model_id!r} is being trained; gave up after {timeout:.0f} s")
     try:
-        yield
+        yield None
     finally:
         lock.release()
 

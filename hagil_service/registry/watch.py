@@ -103,7 +103,7 @@ class FileModelLock:
         self.directory = Path(directory)
 
     @contextmanager
-    def hold(self, model_id: str, timeout: float | None = None) -> Iterator[None]:
+    def hold(self, model_id: str, timeout: float | None = None) -> Iterator[int | None]:
         self.directory.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.directory / f"{model_id}.lock", os.O_RDWR | os.O_CREAT, 0o644)
         try:
@@ -120,7 +120,7 @@ class FileModelLock:
                     threading.Event().wait(0.05)
                     waited += 0.05
             try:
-                yield
+                yield None
             finally:
                 fcntl.flock(fd, fcntl.LOCK_UN)
         finally:

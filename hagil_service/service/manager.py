@@ -32,6 +32,7 @@ from hagil_service.service.cache import DEFAULT_MODEL, VersionCache
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.evaluation import EvaluationResult
 from hagil_service.service.jobs import Job
+from hagil_service.service.journal import JobJournal
 from hagil_service.service.lifecycle import LifecycleFront, LifecycleWork
 from hagil_service.service.limits import check_note
 from hagil_service.service.models import LoadedVersion
@@ -76,13 +77,9 @@ class ModelManager:
         # other replicas' commits, and one trainer per model across replicas (replication.py)
         self.follower = RegistryFollower(self.cache, self.registry, settings.registry.recheck_seconds)
         self.predictor = Predictor(settings, self.cache, self.backends, self.state)
-        self.runner = JobRunner(
-            settings,
-            self.registry,
-            self.cache,
-            self.executor,
-            job_lock=lambda model_id: self.follower.cluster_lock(model_id, settings.registry.lock_timeout),
-        )
+        # the job table; each job's turn holds the cluster lock and catches up with other replicas
+        self.journal = JobJournal(self.registry.catalogue, settings.registry, lock=self.follower.cluster_lock)
+        self.runner = JobRunner(settings, self.registry, self.cache, self.executor, journal=self.journal)
         self.teaching = TeachingFront(
             settings,
             self.cache,

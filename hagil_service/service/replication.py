@@ -76,8 +76,9 @@ class RegistryFollower:
             self.follow(model_id, model.current_version)
 
     @contextlib.contextmanager
-    def cluster_lock(self, model_id: str, timeout: float | None = None) -> Iterator[None]:
-        """The model's cluster-wide training lock, then a catch-up with the registry."""
-        with self.registry.catalogue.model_lock(model_id, timeout):
+    def cluster_lock(self, model_id: str, timeout: float | None = None) -> Iterator[int | None]:
+        """The model's cluster-wide training lock, then a catch-up with the registry; yields the
+        lock's database session (journal.JobJournal records it with the job)."""
+        with self.registry.catalogue.model_lock(model_id, timeout) as session:
             self.catch_up(model_id)
-            yield
+            yield session

@@ -14,13 +14,11 @@ under one lock, so two requests creating two new models at once cannot both take
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
-from contextlib import AbstractContextManager
 
 from hagil_service.config import HagilSettings
 from hagil_service.errors import HagilError, ResourceExhaustedError
@@ -29,6 +27,7 @@ from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionMeta, VersionRecord
 from hagil_service.service.cache import VersionCache
 from hagil_service.service.jobs import Job
+from hagil_service.service.journal import JobJournal, reason_of
 from hagil_service.service.training import TrainingExecutor, TrainRequest, TrainResult
 
 log = logging.getLogger("hagil.service")
@@ -36,9 +35,6 @@ log = logging.getLogger("hagil.service")
 JobWork = Callable[[Job], VersionRecord | None]
 """What a job does, run on its model's queue thread; returns the version it committed (None: a
 dry run that committed nothing)."""
-JobLock = Callable[[str], AbstractContextManager[None]]
-"""Held around each job of a model (replication.RegistryFollower.cluster_lock: one trainer per model
-across replicas); the default holds nothing."""
 
 
 class ModelQueue:
@@ -62,19 +58,21 @@ class JobRunner:
         registry: ModelRegistry,
         cache: VersionCache,
         executor: TrainingExecutor,
-        job_lock: JobLock | None = None,
+        journal: JobJournal | None = None,
     ) -> None:
         self.settings = settings
         self.registry = registry
         self.cache = cache
         self.executor = executor
-        self.job_lock: JobLock = job_lock or (lambda model_id: contextlib.nullcontext())
+        # the job table: rows, the cluster-wide turn (one trainer per model, in order), heartbeats
+        self.journal = journal or JobJournal(registry.catalogue, settings.registry)
         self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
         self._queues: dict[str, ModelQueue] = {}
         self._lock = threading.Lock()
 
     def start(self) -> None:
         self.executor.start()
+        self.journal.start()
 
     # ----- queues ----------------------------------------------------------------------------------
     def queued(self, model_id: str) -> list[Job]:
@@ -111,6 +109,7 @@ class JobRunner:
                     f"{jobs} AddClass jobs are queued or running on this server (limit "
                     f"{lim.max_jobs_per_server}); try again later"
                 )
+            self.journal.queued(job)  # in the registry's job table, in admission order
             q.entries.append((job, work))
             job.emit("queued", queue_position=len(q.entries) - 1)
             if q.worker is None:
@@ -131,8 +130,9 @@ class JobRunner:
                 self.observer.job_started(q.model_id)
                 t0 = time.perf_counter()
                 try:
-                    with self.job_lock(q.model_id):
+                    with self.journal.turn(job):  # writes a failure to the job table before unlocking
                         record = work(job)
+                        self.journal.done(job, record)
                 except BaseException as exc:
                     self.observer.job_finished(q.model_id, "failed", time.perf_counter() - t0)
                     if not isinstance(exc, HagilError):
@@ -146,6 +146,8 @@ class JobRunner:
                         job.finish_uncommitted()
                     else:
                         job.finish(record)
+            else:
+                self.journal.end(job, "cancelled", reason_of(job.error) if job.error else "cancelled")
             with q.lock:
                 q.entries.popleft()
                 for position, (waiting, _) in enumerate(q.entries):
@@ -170,8 +172,11 @@ class JobRunner:
         """Commit a new version (ABORTED if the model is no longer at ``expect_current``), swap it in,
         tell the listeners, and collect garbage if configured."""
         slot = self.cache.slot(model_id, create=True)
+        job_id = meta.extra.get("job_id")  # its row is marked committed in the commit's transaction
         with slot.lock:
-            record = self.registry.commit(model_id, meta, artifacts, expect_current=expect_current)
+            record = self.registry.commit(
+                model_id, meta, artifacts, expect_current=expect_current, job_id=job_id or None
+            )
             self.cache.swap_in(record, learner)
         self.cache.notify(model_id, record)
         if self.settings.storage.gc_after_commit:
@@ -196,3 +201,4 @@ class JobRunner:
             worker = q.worker
             if worker is not None:
                 worker.join(10)
+        self.journal.close()

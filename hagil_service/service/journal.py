@@ -1,0 +1,146 @@
+"""This replica's side of the registry's job table (registry/jobs.py).
+
+``JobJournal`` records each job the replica admits, gives it its turn (the model's training lock,
+and no older open job of the model anywhere in the cluster), writes how it ended, and runs one
+thread that heartbeats the replica's open jobs and marks failed those of replicas that died.
+
+Order: the model's lock alone (a PostgreSQL advisory lock) queues waiters in the order they reach
+the lock, which is not the order the jobs were sent in: a job's thread reaches it a few ms after
+admission, and a replica's later jobs wait in its own queue. The job table's ``seq`` is the
+cluster-wide submission order, so a job that holds the lock while an older job of the model is
+still queued elsewhere lets go and retries (with a short backoff); the older one, which is at the
+head of its own replica's queue, takes the lock meanwhile. Jobs of one model therefore start in
+``seq`` order across the cluster, and one at a time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
+
+from hagil_service.config import RegistrySettings
+from hagil_service.registry import VersionRecord
+from hagil_service.registry.jobs import JobState, job_lost
+from hagil_service.registry.storage import Catalogue
+from hagil_service.registry.watch import LockTimeoutError
+from hagil_service.service.errors import status_name
+from hagil_service.service.jobs import Job
+
+log = logging.getLogger("hagil.service.jobs")
+ModelLock = Callable[[str, "float | None"], AbstractContextManager["int | None"]]
+_BACKOFF = (0.02, 0.5)  # first and longest wait before asking for the turn again
+
+
+def default_replica_name() -> str:
+    return f"{socket.gethostname()}/{os.getpid()}"
+
+
+def reason_of(exc: BaseException) -> str:
+    return f"{status_name(exc) or 'INTERNAL'}: {exc or type(exc).__name__}"
+
+
+class JobJournal:
+    def __init__(
+        self, catalogue: Catalogue, settings: RegistrySettings, lock: ModelLock | None = None
+    ) -> None:
+        self.catalogue = catalogue
+        self.replica = settings.replica_name or default_replica_name()
+        self.heartbeat = settings.job_heartbeat_seconds
+        self.stale = settings.job_stale_seconds
+        self.timeout = settings.lock_timeout
+        self._lock_model: ModelLock = lock or catalogue.model_lock
+        self._open: dict[str, Job] = {}
+        self._guard = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # ----- a job's life ----------------------------------------------------------------------------
+    def queued(self, job: Job) -> None:
+        """Record an admitted job (StorageUnavailableError: the registry is unreachable, not admitted)."""
+        self.catalogue.add_job(job.id, job.model_id, job.spec.operation, self.replica)
+        with self._guard:
+            self._open[job.id] = job
+
+    @contextlib.contextmanager
+    def turn(self, job: Job) -> Iterator[None]:
+        """Held while the job runs: the model's lock, its turn, and its row ``running``. A failure
+        inside is written to the row before the lock is released (so no one takes it for a death)."""
+        deadline = None if self.timeout is None else time.monotonic() + self.timeout
+        wait, told = _BACKOFF[0], ""
+        while True:
+            left = None if deadline is None else max(0.001, deadline - time.monotonic())
+            with self._lock_model(job.model_id, left) as session:
+                for orphan in self.catalogue.fail_orphans(job.model_id, keep=job.id):
+                    log.warning("model %s: job %s failed: %s", orphan.model_id, orphan.job_id, orphan.reason)
+                first = self.catalogue.first_open_job(job.model_id)
+                if first is None or first.job_id == job.id:
+                    if self.catalogue.start_job(job.id, session) is None:
+                        raise job_lost(job.id, self.catalogue.get_job(job.id))
+                    try:
+                        yield
+                    except BaseException as exc:
+                        self.end(job, "failed", reason_of(exc))
+                        raise
+                    return
+            if first.job_id != told:  # an older job of the model is queued on another replica
+                told = first.job_id
+                job.emit("queued", queue_position=0, message=f"after job {first.job_id} on {first.replica}")
+            if deadline is not None and time.monotonic() >= deadline:
+                raise LockTimeoutError(
+                    f"model {job.model_id!r}: job {first.job_id} (on {first.replica}) is ahead of this one; "
+                    f"gave up after {self.timeout:.0f} s"
+                )
+            self._stop.wait(wait)
+            wait = min(_BACKOFF[1], wait * 2)
+
+    def end(self, job: Job, state: JobState, reason: str = "", version: int = 0) -> None:
+        """Write the job's end (best effort: if the registry is unreachable the row goes stale and
+        the sweep fails it)."""
+        with self._guard:
+            self._open.pop(job.id, None)
+        try:
+            self.catalogue.end_job(job.id, state, reason, version)
+        except Exception as exc:
+            log.warning("job %s: cannot record that it %s: %s", job.id, state, exc)
+
+    def done(self, job: Job, record: VersionRecord | None) -> None:
+        """Its work returned: a dry run (None) or a version (already marked by its commit, except
+        for work that commits outside ``JobRunner.commit``, such as an erasure)."""
+        if record is None:
+            self.end(job, "validated")
+        else:
+            self.end(job, "committed", version=record.version)
+
+    # ----- heartbeats and the sweep ----------------------------------------------------------------
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._loop, name="hagil-job-journal", daemon=True)
+            self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+            self._thread = None
+
+    def tick(self) -> None:
+        """Heartbeat this replica's open jobs, then fail other replicas' dead ones."""
+        with self._guard:
+            ids = list(self._open)
+        if ids:
+            self.catalogue.heartbeat_jobs(ids)
+        for dead in self.catalogue.sweep_jobs(self.stale):
+            log.warning("model %s: job %s failed: %s", dead.model_id, dead.job_id, dead.reason)
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.heartbeat):
+            try:
+                self.tick()
+            except Exception as exc:  # the database may be restarting: try again next time
+                log.warning("job table heartbeat failed: %s", exc)
