@@ -47,7 +47,8 @@ def test_the_commit_of_a_job_another_replica_failed_is_refused_and_commits_nothi
     reg.catalogue.add_job("j1", "m", "add", "replica-a")
     reg.catalogue.start_job("j1")
     open_replica().catalogue.fail_orphans("m", keep="j2")  # replica b holds the lock: j1 lost it
-    with pytest.raises(VersionConflictError, match=r"job j1 is failed in the registry \(replica replica-a stopped"):
+    refused = r"job j1 is failed in the registry \(replica replica-a stopped"
+    with pytest.raises(VersionConflictError, match=refused):
         reg.commit("m", meta("a", "b"), {"learner": b"w2"}, job_id="j1")
     assert [v.version for v in reg.list_versions("m")] == [1]
     with pytest.raises(VersionConflictError, match="not in the registry's job table"):

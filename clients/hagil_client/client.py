@@ -28,6 +28,7 @@ from hagil_client.types import (
     ClassInfo,
     Evaluation,
     FramePrediction,
+    JobInfo,
     ModelInfo,
     Prediction,
     Progress,
@@ -448,6 +449,18 @@ class HagilClient:
         """Make ``version`` current again (committed as a new version)."""
         req = pb.RollbackRequest(model_id=model_id, version=version, note=note)
         return VersionInfo.from_proto(self._unary(self.stub.Rollback, req, timeout))
+
+    def get_job(self, job_id: str, model_id: str = DEFAULT_MODEL, timeout: float | None = None) -> JobInfo:
+        """A job by its id (``Progress.job_id``): committed (which version) or failed (and why)."""
+        req = pb.GetJobRequest(model_id=model_id, job_id=job_id)
+        return JobInfo.from_proto(self._unary(self.stub.GetJob, req, timeout))
+
+    def list_jobs(
+        self, model_id: str = DEFAULT_MODEL, limit: int = 0, timeout: float | None = None
+    ) -> list[JobInfo]:
+        """The model's newest jobs (0: 50), newest first."""
+        resp = self._unary(self.stub.ListJobs, pb.ListJobsRequest(model_id=model_id, limit=limit), timeout)
+        return [JobInfo.from_proto(j) for j in resp.jobs]
 
     def list_classes(
         self, model_id: str = DEFAULT_MODEL, version: int = 0, timeout: float | None = None

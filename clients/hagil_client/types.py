@@ -332,3 +332,41 @@ class ClassInfo:
     name: str
     task_index: int
     exemplars: int
+
+
+JOB_STATES = {v: k.lower() for k, v in pb.JobInfo.State.items()}
+
+
+@dataclass
+class JobInfo:
+    """A job as the registry's job table has it (any replica answers for every replica's jobs)."""
+
+    job_id: str
+    model_id: str
+    operation: str
+    replica: str
+    state: str  # queued, running, committed, validated, failed, cancelled
+    reason: str
+    version: int
+    seq: int
+    created_at: datetime | None
+    started_at: datetime | None
+    finished_at: datetime | None
+    heartbeat_at: datetime | None
+
+    @classmethod
+    def from_proto(cls, m: pb.JobInfo) -> JobInfo:
+        return cls(
+            m.job_id,
+            m.model_id,
+            m.operation,
+            m.replica,
+            JOB_STATES.get(m.state, "state_unspecified"),
+            m.reason,
+            m.version,
+            m.seq,
+            _time(m.created_at),
+            _time(m.started_at),
+            _time(m.finished_at),
+            _time(m.heartbeat_at),
+        )

@@ -81,6 +81,8 @@ RULES: dict[str, Rule] = {
     },
     SERVICE + "UpdateClass": Rule("teach", _model),
     SERVICE + "ExportVersion": Rule("teach", _model),
+    SERVICE + "GetJob": Rule("teach", _model),
+    SERVICE + "ListJobs": Rule("teach", _model),
 }
 """Role per GestureService method; 'teach' includes everything 'predict' allows."""
 

@@ -12,6 +12,7 @@ from google.protobuf import struct_pb2, timestamp_pb2
 
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.errors import InvalidInputError
+from hagil_service.registry.jobs import JobRecord
 from hagil_service.registry.types import AccuracyFigures, VersionRecord
 from hagil_service.service.evaluation import EvaluationResult
 from hagil_service.service.types import (
@@ -181,6 +182,23 @@ def _timestamp(seconds: float) -> timestamp_pb2.Timestamp:
     if seconds:
         ts.FromNanoseconds(int(seconds * 1e9))
     return ts
+
+
+def job_to_proto(job: JobRecord) -> pb.JobInfo:
+    return pb.JobInfo(
+        job_id=job.job_id,
+        model_id=job.model_id,
+        operation=job.operation,
+        replica=job.replica,
+        state=pb.JobInfo.State.Value(job.state.upper()),
+        reason=job.reason,
+        version=job.version,
+        seq=job.seq,
+        created_at=_timestamp(job.created_at),
+        started_at=_timestamp(job.started_at or 0.0),
+        finished_at=_timestamp(job.finished_at or 0.0),
+        heartbeat_at=_timestamp(job.heartbeat_at),
+    )
 
 
 def accuracy_to_proto(acc: AccuracyFigures, out: pb.AccuracyFigures) -> None:

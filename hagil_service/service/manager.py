@@ -23,8 +23,10 @@ from typing import Any
 import numpy as np
 
 from hagil_service.config import BackendSettings, HagilSettings
+from hagil_service.errors import NotFoundError
 from hagil_service.observability.hooks import ServiceObserver
-from hagil_service.registry import ModelRegistry, VersionRecord
+from hagil_service.registry import ModelRegistry, VersionRecord, validate_model_id
+from hagil_service.registry.jobs import JobRecord
 from hagil_service.registry.open import open_registry
 from hagil_service.service.add_class import AddClassWork, learner_config
 from hagil_service.service.backends import BackendPool
@@ -270,6 +272,21 @@ class ModelManager:
         if not version and current is not None:
             return current.record
         return self.registry.get(model_id, version)
+
+    def get_job(self, model_id: str, job_id: str) -> JobRecord:
+        """A job of ``model_id`` from the registry's job table, whichever replica ran it."""
+        self.state.require(READY, STOPPING)
+        validate_model_id(model_id)
+        job = self.registry.catalogue.get_job(job_id) if job_id else None
+        if job is None or job.model_id != model_id:
+            raise NotFoundError(f"model {model_id!r} has no job {job_id!r}")
+        return job
+
+    def list_jobs(self, model_id: str, limit: int = 0) -> list[JobRecord]:
+        """The model's newest ``limit`` jobs (0: 50; at most 1000), newest first."""
+        self.state.require(READY, STOPPING)
+        validate_model_id(model_id)
+        return self.registry.catalogue.list_jobs(model_id, min(limit or 50, 1000))
 
     def list_classes(self, model_id: str, version: int = 0) -> tuple[int, list[ClassSummary]]:
         self.state.require(READY, STOPPING)

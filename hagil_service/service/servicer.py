@@ -296,6 +296,17 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
             resp.version.CopyFrom(convert.version_to_proto(record, record.version))
         return resp
 
+    # ----- jobs ------------------------------------------------------------------------------------
+    @_guarded
+    def GetJob(self, request: pb.GetJobRequest, context: grpc.ServicerContext) -> pb.JobInfo:
+        job = self.manager.get_job(convert.model_id_of(request.model_id), request.job_id)
+        return convert.job_to_proto(job)
+
+    @_guarded
+    def ListJobs(self, request: pb.ListJobsRequest, context: grpc.ServicerContext) -> pb.ListJobsResponse:
+        jobs = self.manager.list_jobs(convert.model_id_of(request.model_id), request.limit)
+        return pb.ListJobsResponse(jobs=[convert.job_to_proto(j) for j in jobs])
+
     @_guarded
     def ExportVersion(
         self, request: pb.ExportVersionRequest, context: grpc.ServicerContext

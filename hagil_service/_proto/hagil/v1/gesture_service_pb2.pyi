@@ -614,6 +614,72 @@ class ListClassesResponse(_message.Message):
     classes: _containers.RepeatedCompositeFieldContainer[ClassInfo]
     def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., classes: _Optional[_Iterable[_Union[ClassInfo, _Mapping]]] = ...) -> None: ...
 
+class GetJobRequest(_message.Message):
+    __slots__ = ("model_id", "job_id")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    JOB_ID_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    job_id: str
+    def __init__(self, model_id: _Optional[str] = ..., job_id: _Optional[str] = ...) -> None: ...
+
+class ListJobsRequest(_message.Message):
+    __slots__ = ("model_id", "limit")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    LIMIT_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    limit: int
+    def __init__(self, model_id: _Optional[str] = ..., limit: _Optional[int] = ...) -> None: ...
+
+class JobInfo(_message.Message):
+    __slots__ = ("job_id", "model_id", "operation", "replica", "state", "reason", "version", "seq", "created_at", "started_at", "finished_at", "heartbeat_at")
+    class State(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        STATE_UNSPECIFIED: _ClassVar[JobInfo.State]
+        QUEUED: _ClassVar[JobInfo.State]
+        RUNNING: _ClassVar[JobInfo.State]
+        COMMITTED: _ClassVar[JobInfo.State]
+        VALIDATED: _ClassVar[JobInfo.State]
+        FAILED: _ClassVar[JobInfo.State]
+        CANCELLED: _ClassVar[JobInfo.State]
+    STATE_UNSPECIFIED: JobInfo.State
+    QUEUED: JobInfo.State
+    RUNNING: JobInfo.State
+    COMMITTED: JobInfo.State
+    VALIDATED: JobInfo.State
+    FAILED: JobInfo.State
+    CANCELLED: JobInfo.State
+    JOB_ID_FIELD_NUMBER: _ClassVar[int]
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    OPERATION_FIELD_NUMBER: _ClassVar[int]
+    REPLICA_FIELD_NUMBER: _ClassVar[int]
+    STATE_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    CREATED_AT_FIELD_NUMBER: _ClassVar[int]
+    STARTED_AT_FIELD_NUMBER: _ClassVar[int]
+    FINISHED_AT_FIELD_NUMBER: _ClassVar[int]
+    HEARTBEAT_AT_FIELD_NUMBER: _ClassVar[int]
+    job_id: str
+    model_id: str
+    operation: str
+    replica: str
+    state: JobInfo.State
+    reason: str
+    version: int
+    seq: int
+    created_at: _timestamp_pb2.Timestamp
+    started_at: _timestamp_pb2.Timestamp
+    finished_at: _timestamp_pb2.Timestamp
+    heartbeat_at: _timestamp_pb2.Timestamp
+    def __init__(self, job_id: _Optional[str] = ..., model_id: _Optional[str] = ..., operation: _Optional[str] = ..., replica: _Optional[str] = ..., state: _Optional[_Union[JobInfo.State, str]] = ..., reason: _Optional[str] = ..., version: _Optional[int] = ..., seq: _Optional[int] = ..., created_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., started_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., finished_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., heartbeat_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ...) -> None: ...
+
+class ListJobsResponse(_message.Message):
+    __slots__ = ("jobs",)
+    JOBS_FIELD_NUMBER: _ClassVar[int]
+    jobs: _containers.RepeatedCompositeFieldContainer[JobInfo]
+    def __init__(self, jobs: _Optional[_Iterable[_Union[JobInfo, _Mapping]]] = ...) -> None: ...
+
 class ExportVersionRequest(_message.Message):
     __slots__ = ("model_id", "version", "format", "target")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]

@@ -109,6 +109,16 @@ class GestureServiceStub:
                 request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionRequest.SerializeToString,
                 response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionResponse.FromString,
                 _registered_method=True)
+        self.GetJob = channel.unary_unary(
+                '/hagil.v1.GestureService/GetJob',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.GetJobRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.JobInfo.FromString,
+                _registered_method=True)
+        self.ListJobs = channel.unary_unary(
+                '/hagil.v1.GestureService/ListJobs',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsResponse.FromString,
+                _registered_method=True)
 
 
 class GestureServiceServicer:
@@ -228,6 +238,23 @@ class GestureServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetJob(self, request, context):
+        """----- jobs (role "teach"): the registry's job table, so any replica answers for every replica's jobs
+        One AddClass / UpdateClass / class-edit job by its id (AddClassProgress.job_id): a client whose
+        stream broke (its replica stopped) learns here whether the job committed, and which version, or
+        failed and why (e.g. "replica X stopped while training; nothing was committed": send it again).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ListJobs(self, request, context):
+        """The model's recent jobs, newest first.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GestureServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -305,6 +332,16 @@ def add_GestureServiceServicer_to_server(servicer, server):
                     servicer.ExportVersion,
                     request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionRequest.FromString,
                     response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ExportVersionResponse.SerializeToString,
+            ),
+            'GetJob': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetJob,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.GetJobRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.JobInfo.SerializeToString,
+            ),
+            'ListJobs': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListJobs,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -712,6 +749,60 @@ class GestureService:
             '/hagil.v1.GestureService/ExportVersion',
             hagil_dot_v1_dot_gesture__service__pb2.ExportVersionRequest.SerializeToString,
             hagil_dot_v1_dot_gesture__service__pb2.ExportVersionResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetJob(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/GetJob',
+            hagil_dot_v1_dot_gesture__service__pb2.GetJobRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.JobInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListJobs(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/ListJobs',
+            hagil_dot_v1_dot_gesture__service__pb2.ListJobsRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.ListJobsResponse.FromString,
             options,
             channel_credentials,
             insecure,
