@@ -15,7 +15,8 @@ pytestmark = needs_postgres
 
 def test_bench_cluster_reports_every_key_and_no_loss(tmp_path, postgres_url, capsys):
     out = tmp_path / "cluster.json"
-    small = ["--commits", "3", "--jobs", "4", "--kills", "2", "--threads", "2", "--duration", "0.5"]
+    small = ["--commits", "3", "--train-commits", "2", "--jobs", "4", "--kills", "2", "--threads", "2",
+             "--duration", "0.5"]  # fmt: skip
     argv = ["bench", "cluster", "--replicas", "2", "--postgres", postgres_url, *small,
             "--latency-calls", "20", "--json", str(out)]  # fmt: skip
     assert main(argv) == 0
@@ -30,5 +31,9 @@ def test_bench_cluster_reports_every_key_and_no_loss(tmp_path, postgres_url, cap
     assert r["race_jobs_committed"] == 4 and r["race_errors"] == []
     assert r["half_versions"] == 0 and r["kill_versions_contiguous"]
     assert r["jobs_committed"] + r["jobs_failed"] == 2 and r["jobs_unclear"] == 0
+    rows = r["kill_job_rows"]  # the job table agrees: each killed job failed with the reason, none open
+    assert rows["open"] == 0 and rows["failed"] == r["jobs_failed"]
+    assert rows["committed"] == r["jobs_committed"]
+    assert r["propagation_train_ms"]["n"] == 2
     assert set(r["predict_p50_ms"]) >= {"sqlite", "postgres", "sqlite_b", "postgres_over_sqlite"}
     assert "propagation_ms.p50" in capsys.readouterr().out

@@ -114,3 +114,24 @@ def test_a_running_job_whose_lock_session_ended_is_failed_at_once_by_the_sweep(p
     finally:
         a.close()
         b.close()
+
+
+@needs_postgres
+def test_a_queued_job_whose_replica_ended_its_presence_session_is_failed_at_once(postgres_url: str) -> None:
+    from hagil_service.registry import ModelRegistry
+
+    a, b = ModelRegistry.connect(postgres_url), ModelRegistry.connect(postgres_url)
+    try:
+        session = a.catalogue.presence()
+        assert isinstance(session, int) and a.catalogue.presence() == session  # one, kept open
+        a.catalogue.add_job("waiting", "m", "add", "r1", session)
+        b.catalogue.add_job("other", "m", "add", "r2", b.catalogue.presence())
+        assert b.catalogue.sweep_jobs(3600) == []
+        a.close()  # the process ends: its sessions with it
+        [dead] = b.catalogue.sweep_jobs(3600)
+        assert dead.job_id == "waiting" and dead.state == "failed"
+        assert dead.reason.startswith("replica r1 stopped before the job started")
+        assert "nothing was committed" in dead.reason
+        assert b.catalogue.get_job("other").state == "queued"
+    finally:
+        b.close()

@@ -8,9 +8,12 @@ throw-away cluster unless ``--postgres`` names one; it then writes models named 
 
 - ``propagation_ms`` {p50, p99}: ``--commits`` Rollbacks on replica A (each one is a commit), from
   the commit's timestamp (``created_at``, stamped inside the transaction; same machine, same clock)
-  to the first Predict on replica B answering from the new version. It includes B loading the
-  version completely before the swap. ``propagation_from_call_ms`` starts the clock before the
-  Rollback call instead (adds A's own work: loading the rolled-back learner, the commit).
+  to the first Predict on replica B answering from the new version (B is asked back to back, no
+  sleep between calls). It includes B loading the version completely before the swap; a rollback's
+  learner is one B served lately, so B swaps it in without reading it again.
+  ``propagation_from_call_ms`` starts the clock before the Rollback call instead (adds A's own work:
+  loading the rolled-back learner, the commit). ``propagation_train_ms``: the same for
+  ``--train-commits`` AddClass commits on A, whose learners B must read and deserialise.
 - ``--jobs`` AddClass jobs, one new class each, on one model, sent from as many threads to replicas
   in turn: ``versions_lost`` (jobs reported committed whose version or class is missing),
   ``versions_duplicated`` (a version number reported by two jobs), and the versions must be contiguous.
@@ -18,6 +21,8 @@ throw-away cluster unless ``--postgres`` names one; it then writes models named 
   job is slowed at the commit so some kills land inside it), then restarted. ``half_versions``:
   versions whose artifacts are missing or fail their hash; ``jobs_committed`` / ``jobs_failed`` count
   the trials whose version landed / whose client saw the failure; a trial neither is an error.
+  ``kill_job_rows`` {failed, committed, open}: the killed replica's jobs in the registry's job table
+  afterwards (failed: with the reason "replica victim stopped while training ..."; open must be 0).
 - ``throughput`` {replicas_1, replicas_n}: Predict calls per second from ``--threads`` client threads,
   one replica vs all of them (round_robin). On 2 cores this shows cost, not scale.
 - ``predict_p50_ms`` {sqlite, postgres, sqlite_b}: sequential Predict on fresh replicas (the cluster
@@ -48,7 +53,10 @@ FAST = {"strategy_params": {"epochs_first": 3, "epochs_incremental": 2}}
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--replicas", type=int, default=3, help="hagil serve processes (>= 2)")
     p.add_argument("--postgres", help="postgresql:// URL of an existing database (default: start one)")
-    p.add_argument("--commits", type=int, default=50, help="commits timed for propagation")
+    p.add_argument("--commits", type=int, default=50, help="commits (rollbacks) timed for propagation")
+    p.add_argument(
+        "--train-commits", type=int, default=10, help="AddClass commits timed for propagation (new learners)"
+    )
     p.add_argument("--jobs", type=int, default=50, help="racing AddClass jobs on one model")
     p.add_argument("--kills", type=int, default=10, help="SIGKILLs of the training replica mid-job")
     p.add_argument("--threads", type=int, default=4, help="client threads of the throughput runs")
@@ -68,7 +76,7 @@ def hands(cls: str, n: int = 10, seed: int = 0) -> np.ndarray:
 def _config(root: Path, name: str, url: str | None) -> Path:
     cfg: dict[str, Any] = {
         "server": {"grace_seconds": 5, "drain_seconds": 0.2},
-        "registry": {"url": url, "recheck_seconds": 2.0},
+        "registry": {"url": url, "recheck_seconds": 2.0, "replica_name": name},
         "storage": {"data_dir": str(root / "sqlite-data")},  # only used when url is None
         "training": {"isolation": "thread"},
         "limits": {"max_queue_per_model": 64},
@@ -96,12 +104,21 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def propagation(a: Any, b: Any, commits: int) -> tuple[list[float], list[float]]:
-    """(from the commit, from before the Rollback call) to B's first answer from the new version."""
+def _until_served(cb: Any, version: int, probe: np.ndarray, model_id: str) -> float:
+    """Predict on B back to back until one answers from ``version``; the wall time then."""
+    t0 = time.perf_counter()
+    while cb.predict(landmarks=probe, model_id=model_id).model_version < version:
+        if time.perf_counter() - t0 > 30:
+            raise RuntimeError(f"version {version} did not reach replica B within 30 s")
+    return time.time()
+
+
+def propagation(a: Any, b: Any, commits: int, train_commits: int) -> dict[str, list[float]]:
+    """Rollbacks on A (the commit's time to B's first answer from it, and from before the call),
+    then AddClass commits on A (B reads and deserialises a learner it has never seen)."""
     from hagil_client import HagilClient
 
-    from_commit: list[float] = []
-    from_call: list[float] = []
+    out: dict[str, list[float]] = {"commit": [], "call": [], "train": []}
     probe = hands("p0", 1, 9)
     with HagilClient(a.target, timeout=60) as ca, HagilClient(b.target, timeout=60) as cb:
         ca.add_class({"p0": hands("p0"), "p1": hands("p1")}, model_id="bench-prop")
@@ -109,14 +126,16 @@ def propagation(a: Any, b: Any, commits: int) -> tuple[list[float], list[float]]
         for i in range(commits):
             t0 = time.perf_counter()
             info = ca.rollback(1 + i % 2, model_id="bench-prop")
-            while cb.predict(landmarks=probe, model_id="bench-prop").model_version < info.version:
-                if time.perf_counter() - t0 > 30:
-                    raise RuntimeError(f"version {info.version} did not reach replica B within 30 s")
-            now = time.time()
-            from_call.append(1000 * (time.perf_counter() - t0))
+            now = _until_served(cb, info.version, probe, "bench-prop")
+            out["call"].append(1000 * (time.perf_counter() - t0))
             assert info.created_at is not None  # stamped by A's registry inside the commit
-            from_commit.append(1000 * (now - info.created_at.timestamp()))
-    return from_commit, from_call
+            out["commit"].append(1000 * (now - info.created_at.timestamp()))
+        for i in range(train_commits):
+            info = ca.add_class({f"pt{i}": hands(f"pt{i}")}, model_id="bench-prop")
+            now = _until_served(cb, info.version, probe, "bench-prop")
+            assert info.created_at is not None
+            out["train"].append(1000 * (now - info.created_at.timestamp()))
+    return out
 
 
 def race(replicas: list[Any], jobs: int, url: str) -> dict[str, Any]:
@@ -212,9 +231,17 @@ def kills(launcher_replica: Any, others: list[Any], trials: int, url: str) -> di
         except Exception:
             half += 1
     contiguous = [v.version for v in versions] == list(range(1, len(versions) + 1))
+    deadline = time.monotonic() + 60  # the job table: every killed job ends failed, with the reason
+    while any(j.open for j in reg.catalogue.list_jobs("bench-kill", 1000)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    rows = [j for j in reg.catalogue.list_jobs("bench-kill", 1000) if j.replica == "victim"]
+    died = [j for j in rows if j.state == "failed" and "stopped while training" in j.reason]
     reg.close()
     return {"jobs_committed": committed, "jobs_failed": failed, "jobs_unclear": unclear,
-            "half_versions": half, "kill_versions_contiguous": int(contiguous)}  # fmt: skip
+            "half_versions": half, "kill_versions_contiguous": int(contiguous),
+            "job_rows_failed": len(died),
+            "job_rows_committed": sum(j.state == "committed" for j in rows),
+            "job_rows_open": sum(j.open for j in rows)}  # fmt: skip
 
 
 def throughput(targets: list[str], threads: int, duration: float, model_id: str) -> float:
@@ -287,8 +314,9 @@ def run(args: argparse.Namespace) -> int:
             for r in reps:
                 r.start()
             print(f"{args.replicas} replicas up on {url.rsplit('@', 1)[-1]}", flush=True)
-            prop, prop_call = propagation(reps[0], reps[1], args.commits)
-            print(f"propagation p50 {_pct(prop, 50):.1f} ms", flush=True)
+            timed = propagation(reps[0], reps[1], args.commits, args.train_commits)
+            prop, prop_call, prop_train = timed["commit"], timed["call"], timed["train"]
+            print(f"propagation p50 {_pct(prop, 50):.1f} ms, p99 {_pct(prop, 99):.1f} ms", flush=True)
             raced = race(reps, args.jobs, url)
             print(f"race: {raced['committed']} committed, errors {len(raced['errors'])}", flush=True)
             killed = kills(reps[-1], reps[:-1], args.kills, url)
@@ -309,6 +337,12 @@ def run(args: argparse.Namespace) -> int:
         "replicas": args.replicas,
         "propagation_ms": {"p50": _pct(prop, 50), "p99": _pct(prop, 99), "max": max(prop), "n": len(prop)},
         "propagation_from_call_ms": {"p50": _pct(prop_call, 50), "p99": _pct(prop_call, 99)},
+        "propagation_train_ms": {
+            "p50": _pct(prop_train, 50),
+            "p99": _pct(prop_train, 99),
+            "max": max(prop_train, default=float("nan")),
+            "n": len(prop_train),
+        },
         "versions_lost": raced["versions_lost"],
         "versions_duplicated": raced["versions_duplicated"],
         "race_versions_contiguous": raced["contiguous"],
@@ -320,6 +354,7 @@ def run(args: argparse.Namespace) -> int:
         "jobs_failed": killed["jobs_failed"],
         "jobs_unclear": killed["jobs_unclear"],
         "kill_versions_contiguous": bool(killed["kill_versions_contiguous"]),
+        "kill_job_rows": {k: killed[f"job_rows_{k}"] for k in ("failed", "committed", "open")},
         "throughput": {"replicas_1": one, "replicas_n": many},
         "predict_p50_ms": {
             **p50,
@@ -329,7 +364,14 @@ def run(args: argparse.Namespace) -> int:
         "machine": "shared: figures are side by side in one run",
     }
     flat = {k: v for k, v in results.items() if not isinstance(v, dict | list)}
-    for key in ("propagation_ms", "propagation_from_call_ms", "throughput", "predict_p50_ms"):
+    nested = (
+        "propagation_ms",
+        "propagation_from_call_ms",
+        "propagation_train_ms",
+        "throughput",
+        "predict_p50_ms",
+    )
+    for key in (*nested, "kill_job_rows"):
         flat.update({f"{key}.{k}": v for k, v in results[key].items()})  # type: ignore[attr-defined]
     emit(flat, None)
     if args.json:

@@ -73,6 +73,9 @@ def stopped_heartbeating(replica: str, seconds: float) -> str:
 
 LOST_LOCK = "its training lock was released: the process or its database session ended"
 SESSION_GONE = "its database session holding the model's lock is gone"
+GONE_BEFORE_START = (
+    "replica {} stopped before the job started (its database session ended); nothing was committed"
+)
 
 
 def job_lost(job_id: str, found: JobRecord | None) -> VersionConflictError:
@@ -117,15 +120,23 @@ class SQLJobTable:
     def _jobs(self, sql: str, args: tuple[object, ...] = (), *, write: bool = False) -> list[JobRecord]:
         return [self.job_of(r) for r in self._job_rows(self._sql(sql), args, write=write)]
 
-    def add_job(self, job_id: str, model_id: str, operation: str, replica: str) -> JobRecord:
-        """Record a job as ``queued``; its ``seq`` orders it after every job of the model recorded before."""
+    def add_job(
+        self, job_id: str, model_id: str, operation: str, replica: str, session: int | None = None
+    ) -> JobRecord:
+        """Record a job as ``queued``; its ``seq`` orders it after every job of the model recorded
+        before. ``session``: the replica's presence session (``presence``), None without one."""
         [job] = self._jobs(
-            "INSERT INTO {t} (job_id, model_id, operation, replica, state, created_at, heartbeat_at)"
-            " VALUES (?, ?, ?, ?, 'queued', {now}, {now}) RETURNING *",
-            (job_id, model_id, operation, replica),
+            "INSERT INTO {t} (job_id, model_id, operation, replica, state, created_at, heartbeat_at,"
+            " replica_session) VALUES (?, ?, ?, ?, 'queued', {now}, {now}, ?) RETURNING *",
+            (job_id, model_id, operation, replica, session),
             write=True,
         )
         return job
+
+    def presence(self) -> int | None:
+        """A database session that lives as long as this process (PostgreSQL), recorded with the
+        jobs it queues so their replica's death is seen at once; None where there is none."""
+        return None
 
     def start_job(self, job_id: str, lock_session: int | None = None) -> JobRecord | None:
         """``queued`` -> ``running`` (``lock_session``: the database session holding the model's lock);

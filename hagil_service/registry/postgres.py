@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import select
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import AbstractContextManager, contextmanager
@@ -39,7 +40,14 @@ from psycopg_pool import ConnectionPool, PoolTimeout
 
 from hagil_service.errors import FailedPreconditionError, NotFoundError
 from hagil_service.registry.faults import StorageUnavailableError, fault_point
-from hagil_service.registry.jobs import SESSION_GONE, JobRecord, SQLJobTable, _died_suffix, job_lost
+from hagil_service.registry.jobs import (
+    GONE_BEFORE_START,
+    SESSION_GONE,
+    JobRecord,
+    SQLJobTable,
+    _died_suffix,
+    job_lost,
+)
 from hagil_service.registry.storage import (
     BlobStore,
     Catalogue,
@@ -117,7 +125,8 @@ MIGRATIONS: list[tuple[int, str, str]] = [
             started_at   double precision,
             finished_at  double precision,
             heartbeat_at double precision NOT NULL,
-            lock_session integer
+            lock_session integer,
+            replica_session integer
         );
         CREATE INDEX hagil_jobs_open ON hagil_jobs(model_id, state, seq);
         """,
@@ -187,6 +196,8 @@ class PostgresCatalogue(SQLJobTable, Catalogue):
             name="hagil-registry",
             open=False,
         )
+        self._presence: psycopg.Connection[Any] | None = None
+        self._presence_lock = threading.Lock()
         with db_errors(f"opening the registry at {_redact(url)}"):
             self.pool.open(wait=True, timeout=connect_timeout)
             with self.pool.connection() as conn:
@@ -224,29 +235,50 @@ class PostgresCatalogue(SQLJobTable, Catalogue):
             cur.execute(sql, args)  # type: ignore[arg-type]
             return cur.fetchall() if cur.description else []
 
-    def add_job(self, job_id: str, model_id: str, operation: str, replica: str) -> JobRecord:
+    def presence(self) -> int | None:
+        """The backend pid of a connection this catalogue keeps open (reopened when it dropped)."""
+        with self._presence_lock:
+            conn = self._presence
+            if conn is None or conn.closed or conn.broken:
+                with db_errors("opening the replica's presence session"):
+                    conn = self._presence = self.connect()
+            return int(conn.info.backend_pid)
+
+    def add_job(
+        self, job_id: str, model_id: str, operation: str, replica: str, session: int | None = None
+    ) -> JobRecord:
         """As ``SQLJobTable.add_job``, with a per-model transaction lock around the insert, so the
         jobs of one model become visible in the order of their ``seq``."""
         with db_errors("recording a job"), self._tx() as db, db.cursor(row_factory=dict_row) as cur:
             cur.execute("SELECT pg_advisory_xact_lock(hashtextextended(%s, 0))", ("hagil-jobs:" + model_id,))
             cur.execute(
                 self._sql(
-                    "INSERT INTO {t} (job_id, model_id, operation, replica, state, created_at, heartbeat_at)"
-                    " VALUES (%s, %s, %s, %s, 'queued', {now}, {now}) RETURNING *"
+                    "INSERT INTO {t} (job_id, model_id, operation, replica, state, created_at, heartbeat_at,"
+                    " replica_session) VALUES (%s, %s, %s, %s, 'queued', {now}, {now}, %s) RETURNING *"
                 ),
-                (job_id, model_id, operation, replica),
+                (job_id, model_id, operation, replica, session),
             )
             row = cur.fetchone()
         assert row is not None
         return self.job_of(row)
 
     def sweep_jobs(self, stale_seconds: float) -> list[JobRecord]:
-        """Also: running jobs whose database session (the one holding the model's lock) is gone."""
+        """Also, at once: running jobs whose database session holding the model's lock is gone, and
+        queued jobs whose replica's presence session is gone."""
+        live = "(SELECT pid FROM pg_stat_activity WHERE pid IS NOT NULL)"
         gone = self._jobs(
             "UPDATE {t} SET state = 'failed', finished_at = {now}, reason = 'replica ' || replica || ?"
-            " WHERE state = 'running' AND lock_session IS NOT NULL"
-            " AND lock_session NOT IN (SELECT pid FROM pg_stat_activity WHERE pid IS NOT NULL) RETURNING *",
+            f" WHERE state = 'running' AND lock_session IS NOT NULL AND lock_session NOT IN {live}"
+            " RETURNING *",
             (_died_suffix(SESSION_GONE),),
+            write=True,
+        )
+        before, after = GONE_BEFORE_START.split("{}")
+        gone += self._jobs(
+            "UPDATE {t} SET state = 'failed', finished_at = {now}, reason = ? || replica || ?"
+            f" WHERE state = 'queued' AND replica_session IS NOT NULL AND replica_session NOT IN {live}"
+            " RETURNING *",
+            (before, after),
             write=True,
         )
         return gone + super().sweep_jobs(stale_seconds)
@@ -415,15 +447,16 @@ class PostgresCatalogue(SQLJobTable, Catalogue):
         )
 
     def get_version(self, model_id: str, version: int) -> VersionRecord | None:
+        """One round trip (a replica following a commit waits on it): the row and its artifacts."""
         rows = self._rows(
-            "SELECT * FROM hagil_versions WHERE model_id = %s AND version = %s", (model_id, version)
+            "SELECT v.*, (SELECT coalesce(json_object_agg(a.name, a.blob), '{}'::json) FROM hagil_artifacts a"
+            " WHERE a.model_id = v.model_id AND a.version = v.version) AS artifact_blobs"
+            " FROM hagil_versions v WHERE v.model_id = %s AND v.version = %s",
+            (model_id, version),
         )
         if not rows:
             return None
-        arts = self._rows(
-            "SELECT name, blob FROM hagil_artifacts WHERE model_id = %s AND version = %s", (model_id, version)
-        )
-        return self._record(rows[0], {r["name"]: r["blob"] for r in arts})
+        return self._record(rows[0], dict(rows[0]["artifact_blobs"]))
 
     _MODELS = (
         "SELECT m.*, (SELECT count(*) FROM hagil_versions v WHERE v.model_id = m.model_id) AS num_versions"
@@ -472,6 +505,8 @@ class PostgresCatalogue(SQLJobTable, Catalogue):
         return _advisory_lock(self, model_id, timeout)
 
     def close(self) -> None:
+        if self._presence is not None:
+            self._presence.close()
         self.pool.close()
 
 

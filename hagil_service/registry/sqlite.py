@@ -59,7 +59,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     started_at   REAL,
     finished_at  REAL,
     heartbeat_at REAL NOT NULL,
-    lock_session INTEGER
+    lock_session INTEGER,
+    replica_session INTEGER
 );
 CREATE INDEX IF NOT EXISTS jobs_open ON jobs(model_id, state, seq);
 """

@@ -118,8 +118,13 @@ class Catalogue(ABC):
         """Release connections."""
 
     # ----- the job table (registry/jobs.py: SQLJobTable implements these for both catalogues) ------
-    def add_job(self, job_id: str, model_id: str, operation: str, replica: str) -> JobRecord:
+    def add_job(
+        self, job_id: str, model_id: str, operation: str, replica: str, session: int | None = None
+    ) -> JobRecord:
         raise NotImplementedError(f"{type(self).__name__} has no job table")
+
+    def presence(self) -> int | None:
+        return None
 
     def start_job(self, job_id: str, lock_session: int | None = None) -> JobRecord | None:
         raise NotImplementedError(f"{type(self).__name__} has no job table")

@@ -63,7 +63,8 @@ class JobJournal:
     # ----- a job's life ----------------------------------------------------------------------------
     def queued(self, job: Job) -> None:
         """Record an admitted job (StorageUnavailableError: the registry is unreachable, not admitted)."""
-        self.catalogue.add_job(job.id, job.model_id, job.spec.operation, self.replica)
+        session = self.catalogue.presence()
+        self.catalogue.add_job(job.id, job.model_id, job.spec.operation, self.replica, session)
         with self._guard:
             self._open[job.id] = job
 

@@ -5,7 +5,9 @@ a re-check alone on SQLite) and installs each version another replica committed 
 version cache. The learner is read and deserialised completely before the swap, and the swap
 replaces ``slot.current`` in one assignment, so a Predict answers from the old version or the new
 one, never from a half-loaded one. A notification older than what is loaded is ignored (this
-replica's own commits arrive as notifications too).
+replica's own commits arrive as notifications too). What lies between a commit and the swap is
+kept short: one query for the version, then the learner (read and deserialised, tens of ms; none
+for a rollback to a version this replica served lately, whose bytes it still holds).
 
 ``cluster_lock`` is held by a job from before it reads the model's current version until after its
 commit: the registry's per-model lock (an advisory lock on PostgreSQL), so the jobs of one model run
@@ -18,16 +20,21 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
+import time
+from collections import OrderedDict
 from collections.abc import Iterator
 
-from hagil_service.errors import HagilError, NotFoundError
+from hagil_service.errors import HagilError
 from hagil_service.learner import IncrementalLearner
 from hagil_service.registry import ModelRegistry
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.watch import CatalogueWatcher
 from hagil_service.service.cache import VersionCache
+from hagil_service.service.models import LoadedVersion
 
 log = logging.getLogger("hagil.service.replication")
+RECENT_LEARNERS = 4
 
 
 class RegistryFollower:
@@ -36,6 +43,30 @@ class RegistryFollower:
         self.registry = registry
         self.interval = interval
         self._watcher: CatalogueWatcher | None = None
+        # learners this replica served lately, by (model, content hash): a rollback to one of them
+        # (its version shares the bytes) is swapped in without reading or deserialising anything
+        self._recent: OrderedDict[tuple[str, str], IncrementalLearner] = OrderedDict()
+        self._recent_lock = threading.Lock()  # follow runs on the watcher thread and on job threads
+
+    def _remember(self, loaded: LoadedVersion | None) -> None:
+        if loaded is None:
+            return
+        key = (loaded.model_id, loaded.record.content_hash)
+        with self._recent_lock:
+            self._recent[key] = loaded.learner
+            self._recent.move_to_end(key)
+            while len(self._recent) > RECENT_LEARNERS:
+                self._recent.popitem(last=False)
+
+    def _recalled(self, model_id: str, content_hash: str) -> IncrementalLearner | None:
+        with self._recent_lock:
+            return self._recent.get((model_id, content_hash))
+
+    def forget(self, model_id: str) -> None:
+        """Drop the model's remembered learners (an erasure: their exemplars must not stay in memory)."""
+        with self._recent_lock:
+            for key in [k for k in self._recent if k[0] == model_id]:
+                del self._recent[key]
 
     def start(self) -> None:
         self._watcher = self.registry.catalogue.watch(self.follow, self.interval)
@@ -47,16 +78,18 @@ class RegistryFollower:
 
     def follow(self, model_id: str, version: int) -> bool:
         """Install ``version`` of ``model_id`` unless something as new is loaded; True if installed."""
+        t0 = time.perf_counter()
         slot = self.cache.slot(model_id, create=True)
         current = slot.current
         if current is not None and current.version >= version:
             return False
-        try:
-            record = self.registry.get(model_id, version)
-        except NotFoundError:  # removed by gc meanwhile: whatever is current now
+        record = self.registry.catalogue.get_version(model_id, version)  # one query, no model look-up
+        if record is None:  # removed by gc meanwhile: whatever is current now
             record = self.registry.get(model_id)
+        learner = self._recalled(model_id, record.content_hash)  # a rollback: bytes already loaded
         try:  # read and deserialise completely, outside the model lock (Predict never waits on it)
-            learner = IncrementalLearner.from_bytes(self.registry.read_artifact(record, LEARNER))
+            if learner is None:
+                learner = IncrementalLearner.from_bytes(self.registry.read_artifact(record, LEARNER))
         except HagilError as exc:
             log.error("model %s: version %d of another replica cannot be loaded: %s", model_id, version, exc)
             return False
@@ -64,8 +97,14 @@ class RegistryFollower:
             current = slot.current
             if current is not None and current.version >= record.version:
                 return False
+            self._remember(current)
             self.cache.swap_in(record, learner)
-        log.info("model %s: now serving version %d (committed by another replica)", model_id, record.version)
+        log.info(
+            "model %s: now serving version %d (committed by another replica; loaded in %.1f ms)",
+            model_id,
+            record.version,
+            1000 * (time.perf_counter() - t0),
+        )
         self.cache.notify(model_id, record)
         return True
 
