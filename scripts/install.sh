@@ -6,8 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV="${HAGIL_VENV:-.venv}"
-# --test-tools: also the Debian tools the deploy tests use for real checks (promtool, docker-compose;
-# no Docker engine is needed or started). Needs root and apt-get.
+# --test-tools: also the Debian tools the deploy tests use for real checks (promtool, docker-compose,
+# kubectl for `kubectl kustomize`; no Docker engine or cluster is needed or started). Needs root and apt-get.
 if [ "${1:-}" = "--test-tools" ]; then
   if ! command -v promtool >/dev/null || ! command -v docker-compose >/dev/null; then
     apt-get update -qq
@@ -18,6 +18,8 @@ if [ "${1:-}" = "--test-tools" ]; then
     apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends libgrpc++-dev libprotobuf-dev protobuf-compiler-grpc cmake make g++ pkg-config >/dev/null
   fi
+  # kubectl (Debian: kubernetes-client) builds deploy/kubernetes/ with its kustomize (tests/test_deploy_kubernetes.py).
+  command -v kubectl >/dev/null || { apt-get update -qq; DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends kubernetes-client >/dev/null; }
   # PostgreSQL for the registry tests (they start a throw-away cluster; no service is enabled).
   ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || { apt-get update -qq; DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null; }
 fi

@@ -112,12 +112,24 @@ def test_client_library_accepts_the_headless_service_name() -> None:
         client.close()
 
 
-@pytest.mark.skipif(shutil.which("kubectl") is None, reason="kubectl not installed")
+@pytest.mark.skipif(
+    shutil.which("kubectl") is None, reason="kubectl not installed (install.sh --test-tools installs it)"
+)
 def test_kubectl_kustomize_builds_the_manifests() -> None:
+    """Debian's kubectl 1.20 (what install.sh --test-tools installs; kustomize v2) and current ones."""
     done = subprocess.run(["kubectl", "kustomize", str(K8S)], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
-    kinds = {d["kind"] for d in yaml.safe_load_all(done.stdout)}
+    docs = list(yaml.safe_load_all(done.stdout))
+    kinds = {d["kind"] for d in docs}
     assert kinds == {"ConfigMap", "Secret", "Deployment", "Service", "PodDisruptionBudget"}
+    part_of = {"app.kubernetes.io/part-of": "hagil-service"}
+    for d in docs:  # the common label on every object, and selectors that still match the pods
+        assert d["metadata"]["labels"].items() >= part_of.items(), d["kind"]
+    by_kind = {d["kind"]: d for d in docs}
+    pods = by_kind["Deployment"]["spec"]["template"]["metadata"]["labels"]
+    assert by_kind["Deployment"]["spec"]["selector"]["matchLabels"].items() <= pods.items()
+    assert by_kind["Service"]["spec"]["selector"].items() <= pods.items()
+    assert by_kind["PodDisruptionBudget"]["spec"]["selector"]["matchLabels"].items() <= pods.items()
 
 
 def test_compose_replicas_share_the_postgres_registry(monkeypatch) -> None:

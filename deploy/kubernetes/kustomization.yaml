@@ -6,9 +6,10 @@
 # Not applied in this repository's CI (no cluster): tests/test_deploy_kubernetes.py checks the files.
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
-labels:
-  - pairs:
-      app.kubernetes.io/part-of: hagil-service
+# commonLabels (not the newer `labels:`) so that Debian's kubectl 1.20 (kubernetes-client, kustomize v2),
+# which `scripts/install.sh --test-tools` installs, builds it as well as current kubectl does.
+commonLabels:
+  app.kubernetes.io/part-of: hagil-service
 resources:
   - configmap.yaml
   - secret.yaml

@@ -55,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--postgres", help="postgresql:// URL of an existing database (default: start one)")
     p.add_argument("--commits", type=int, default=50, help="commits (rollbacks) timed for propagation")
     p.add_argument(
-        "--train-commits", type=int, default=10, help="AddClass commits timed for propagation (new learners)"
+        "--train-commits", type=int, default=20, help="AddClass commits timed for propagation (new learners)"
     )
     p.add_argument("--jobs", type=int, default=50, help="racing AddClass jobs on one model")
     p.add_argument("--kills", type=int, default=10, help="SIGKILLs of the training replica mid-job")
