@@ -99,8 +99,11 @@ REQUESTS = {
     "MergeClasses": pb.MergeClassesRequest(class_names=["a", "b"], into="ab"),
     "EraseSubject": pb.EraseSubjectRequest(subject="someone"),
     "ExportVersion": pb.ExportVersionRequest(),
+    "GetJob": pb.GetJobRequest(job_id="0123456789ab"),
+    "ListJobs": pb.ListJobsRequest(),
 }
 LIFECYCLE = ("UpdateClass", "RemoveClass", "RenameClass", "MergeClasses", "EraseSubject")
+JOBS = ("GetJob", "ListJobs")  # what teaching jobs became: the teach role
 
 
 def snapshot(srv) -> list[tuple[str, int, int]]:
@@ -111,7 +114,7 @@ def test_every_rpc_has_a_rule_and_a_request_here():
     names = {m.name for m in pb.DESCRIPTOR.services_by_name["GestureService"].methods}
     assert {SERVICE + n for n in names} == set(RULES)
     assert names == set(REQUESTS)
-    teach_only = ("AddClass", "Rollback", "ExportVersion", *LIFECYCLE)
+    teach_only = ("AddClass", "Rollback", "ExportVersion", *LIFECYCLE, *JOBS)
     assert {r.role for n, r in RULES.items() if n.endswith(teach_only)} == {"teach"}
 
 
@@ -148,7 +151,7 @@ def test_predict_role_reads_but_may_not_teach(server):
             reader.add_class({"c": hands("c")})
         with pytest.raises(PermissionDeniedError, match="may not call Rollback"):
             reader.rollback(1)
-        for method in LIFECYCLE:  # every class-lifecycle RPC needs the teach role
+        for method in (*LIFECYCLE, *JOBS):  # every class-lifecycle and job RPC needs the teach role
             code, details = raw_call(server, method, REQUESTS[method], (("authorization", f"Bearer {READ}"),))
             assert code == grpc.StatusCode.PERMISSION_DENIED and f"may not call {method}" in details
     assert snapshot(server) == before

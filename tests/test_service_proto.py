@@ -58,4 +58,6 @@ def test_descriptor_matches_a_fresh_compile(tmp_path):
         "MergeClasses",
         "EraseSubject",
         "ExportVersion",
+        "GetJob",
+        "ListJobs",
     ]
