@@ -318,3 +318,17 @@ def test_predict_rpc_lists_unreadable_images_unless_strict(server):
             client.predict_raw(pb.PredictRequest(images=[good[0], junk], strict=True))
         with pytest.raises(InvalidArgumentError, match="image 'broken.jpg'"):  # nothing usable at all
             client.predict_raw(pb.PredictRequest(images=[junk]))
+
+
+def test_jobs_and_job_show_what_each_job_became(server, capsys):
+    import json
+
+    code, out, err = hagil(capsys, "client", "jobs", "--json", "--target", server[0])
+    assert code == 0, err
+    first = json.loads(out)["jobs"][-1]  # the oldest: the fixture's AddClass
+    assert (first["state"], first["version"], first["operation"]) == ("committed", 1, "add")
+    code, out, _ = hagil(capsys, "client", "job", first["job_id"], "--target", server[0])
+    assert code == 0 and out.startswith(f"{first['job_id']} add on ") and "committed -> version 1" in out
+    code, _, err = hagil(capsys, "client", "job", "nope", "--target", server[0])
+    assert code == 1
+    assert_one_line(err, "NOT_FOUND", "has no job 'nope'")

@@ -4,7 +4,7 @@
     hagil client add-class --name N --images DIR [--name N2 --images DIR2] | --images ROOT | --landmarks F.npz
     hagil client teach --name N --camera 0 | --video FILE
     hagil client evaluate --images ROOT | --landmarks F.npz
-    hagil client models | versions | show | classes | rollback --version V
+    hagil client models | versions | show | classes | rollback --version V | jobs | job ID
     hagil client update-class NAME --images DIR | remove-class NAME | rename-class OLD NEW
     hagil client merge-classes A B --into A/B | erase-subject S
 

@@ -1,4 +1,4 @@
-"""`hagil client models | versions | show | classes | rollback`: what a server holds."""
+"""`hagil client models | versions | show | classes | rollback | jobs | job ID`: what a server holds."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from typing import Any
 from hagil_client.client import HagilClient
 from hagil_client.commands.inputs import non_negative_int, positive_int
 from hagil_client.commands.output import emit, open_set_words, version_dict
+from hagil_client.types import JobInfo
 
 
 def cmd_models(client: HagilClient, args: argparse.Namespace) -> int:
@@ -69,6 +70,30 @@ def cmd_classes(client: HagilClient, args: argparse.Namespace) -> int:
     return 0
 
 
+def _job_line(j: JobInfo) -> str:
+    when = f"{j.created_at:%Y-%m-%d %H:%M:%S}" if j.created_at else "-"
+    result = f" -> version {j.version}" if j.version else ""
+    reason = f": {j.reason}" if j.reason else ""
+    return f"{j.job_id} {j.operation} on {j.replica}, {j.state}{result} ({when}){reason}"
+
+
+def _job_dict(j: JobInfo) -> dict[str, Any]:
+    return {k: (v.isoformat() if hasattr(v, "isoformat") else v) for k, v in j.__dict__.items()}
+
+
+def cmd_jobs(client: HagilClient, args: argparse.Namespace) -> int:
+    jobs = client.list_jobs(args.model, args.limit)
+    data = {"model_id": args.model, "jobs": [_job_dict(j) for j in jobs]}
+    emit(args, data, "\n".join(_job_line(j) for j in jobs) or "no jobs")
+    return 0
+
+
+def cmd_job(client: HagilClient, args: argparse.Namespace) -> int:
+    job = client.get_job(args.job_id, args.model)
+    emit(args, _job_dict(job), _job_line(job))
+    return 0
+
+
 def register(command: Any) -> None:
     command("models", cmd_models, "list the models")
     command("versions", cmd_versions, "list a model's versions, newest last")
@@ -79,3 +104,7 @@ def register(command: Any) -> None:
     p = command("rollback", cmd_rollback, "make an older version current again")
     p.add_argument("--version", type=positive_int, required=True, help="the version to bring back")
     p.add_argument("--note", default="")
+    p = command("jobs", cmd_jobs, "a model's recent jobs on any replica, newest first (teach role)")
+    p.add_argument("--limit", type=non_negative_int, default=0, help="how many (default 50)")
+    p = command("job", cmd_job, "one job by its id: committed (which version) or failed, and why")
+    p.add_argument("job_id", help="the job id its progress showed")
