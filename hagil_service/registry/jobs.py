@@ -162,12 +162,15 @@ class SQLJobTable:
         return bool(rows)
 
     def heartbeat_jobs(self, job_ids: list[str]) -> None:
-        for job_id in job_ids:  # a handful per replica; one statement each keeps SQL portable
+        for start in range(0, len(job_ids), 500):  # one statement per 500 open jobs
+            chunk = job_ids[start : start + 500]
+            marks = ", ".join("?" * len(chunk))
             self._job_rows(
                 self._sql(
-                    "UPDATE {t} SET heartbeat_at = {now} WHERE job_id = ? AND state IN ('queued', 'running')"
+                    "UPDATE {t} SET heartbeat_at = {now}"
+                    f" WHERE job_id IN ({marks}) AND state IN ('queued', 'running')"
                 ),
-                (job_id,),
+                tuple(chunk),
                 write=True,
             )
 
