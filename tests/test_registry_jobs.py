@@ -11,6 +11,15 @@ from postgres_cluster import needs_postgres
 from test_registry_replicas import Opener, meta, open_replica  # noqa: F401 - the fixture
 
 from hagil_service.registry import VersionConflictError
+from hagil_service.registry.jobs import JobRecord
+
+
+def swept(catalogue, seconds: float = 10.0) -> list[JobRecord]:
+    """Sweep until something is found: a closed session leaves pg_stat_activity a moment later."""
+    deadline = time.monotonic() + seconds
+    while not (found := catalogue.sweep_jobs(3600)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return found
 
 
 def test_a_job_row_follows_the_job_and_its_commit_marks_it_in_the_same_transaction(
@@ -107,7 +116,7 @@ def test_a_running_job_whose_lock_session_ended_is_failed_at_once_by_the_sweep(p
             a.catalogue.start_job("j1", session)
             assert b.catalogue.sweep_jobs(3600) == []  # its session holds the lock: alive
         # the lock's session ended without the job's end being written (its process was killed)
-        [dead] = b.catalogue.sweep_jobs(3600)
+        [dead] = swept(b.catalogue)
         assert dead.job_id == "j1" and dead.state == "failed"
         assert "stopped while training (its database session holding the model's lock is gone)" in dead.reason
         assert b.catalogue.get_job("j2").state == "queued"  # heartbeated recently enough
@@ -128,10 +137,59 @@ def test_a_queued_job_whose_replica_ended_its_presence_session_is_failed_at_once
         b.catalogue.add_job("other", "m", "add", "r2", b.catalogue.presence())
         assert b.catalogue.sweep_jobs(3600) == []
         a.close()  # the process ends: its sessions with it
-        [dead] = b.catalogue.sweep_jobs(3600)
+        [dead] = swept(b.catalogue)
         assert dead.job_id == "waiting" and dead.state == "failed"
         assert dead.reason.startswith("replica r1 stopped before the job started")
         assert "nothing was committed" in dead.reason
         assert b.catalogue.get_job("other").state == "queued"
     finally:
         b.close()
+
+
+@needs_postgres
+def test_a_presence_session_lost_with_the_database_is_replaced_and_restamped(postgres_url: str) -> None:
+    import psycopg
+
+    from hagil_service.registry import ModelRegistry
+
+    a, b = ModelRegistry.connect(postgres_url), ModelRegistry.connect(postgres_url)
+    try:
+        old = a.catalogue.presence()
+        a.catalogue.add_job("waiting", "m", "add", "r1", old)
+        with psycopg.connect(postgres_url, autocommit=True) as admin:  # as a database restart would
+            admin.execute("SELECT pg_terminate_backend(%s)", (old,))
+        new = a.catalogue.presence()
+        assert isinstance(new, int) and new != old
+        a.catalogue.heartbeat_jobs(["waiting"], new)  # the journal's next tick
+        assert b.catalogue.sweep_jobs(3600) == []
+        assert b.catalogue.get_job("waiting").state == "queued"
+    finally:
+        a.close()
+        b.close()
+
+
+def test_an_embedded_registry_of_schema_1_gains_the_job_table(tmp_path) -> None:
+    import sqlite3
+
+    from hagil_service.registry import ModelRegistry
+
+    reg = ModelRegistry.open(tmp_path / "data")
+    reg.commit("m", meta("a"), {"learner": b"w1"})
+    reg.close()
+    db = sqlite3.connect(tmp_path / "data" / "registry.sqlite3")
+    db.execute("DROP TABLE jobs")
+    db.execute("PRAGMA user_version=1")  # what the previous release wrote
+    db.commit()
+    db.close()
+    ro = ModelRegistry.open(tmp_path / "data", read_only=True)  # read-only commands still read it
+    assert ro.get("m").version == 1
+    ro.close()
+    rw = ModelRegistry.open(tmp_path / "data")
+    try:
+        rw.catalogue.add_job("j", "m", "add", "r")
+        assert rw.catalogue.get_job("j").state == "queued" and rw.get("m").version == 1
+    finally:
+        rw.close()
+    db = sqlite3.connect(tmp_path / "data" / "registry.sqlite3")
+    assert db.execute("PRAGMA user_version").fetchone()[0] == 2
+    db.close()

@@ -161,16 +161,18 @@ class SQLJobTable:
         )
         return bool(rows)
 
-    def heartbeat_jobs(self, job_ids: list[str]) -> None:
+    def heartbeat_jobs(self, job_ids: list[str], session: int | None = None) -> None:
+        """Mark the jobs alive now; ``session``: the replica's presence session, re-stamped on its
+        queued jobs (it changes when the connection was replaced)."""
         for start in range(0, len(job_ids), 500):  # one statement per 500 open jobs
             chunk = job_ids[start : start + 500]
             marks = ", ".join("?" * len(chunk))
             self._job_rows(
                 self._sql(
-                    "UPDATE {t} SET heartbeat_at = {now}"
+                    "UPDATE {t} SET heartbeat_at = {now}, replica_session = coalesce(?, replica_session)"
                     f" WHERE job_id IN ({marks}) AND state IN ('queued', 'running')"
                 ),
-                tuple(chunk),
+                (session, *chunk),
                 write=True,
             )
 

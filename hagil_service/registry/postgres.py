@@ -236,13 +236,24 @@ class PostgresCatalogue(SQLJobTable, Catalogue):
             return cur.fetchall() if cur.description else []
 
     def presence(self) -> int | None:
-        """The backend pid of a connection this catalogue keeps open (reopened when it dropped)."""
+        """The backend pid of a connection this catalogue keeps open, asked each time (one round
+        trip), so a session lost with a database restart is replaced, not reported as alive."""
         with self._presence_lock:
-            conn = self._presence
-            if conn is None or conn.closed or conn.broken:
-                with db_errors("opening the replica's presence session"):
-                    conn = self._presence = self.connect()
-            return int(conn.info.backend_pid)
+            for attempt in (1, 2):
+                conn = self._presence
+                try:
+                    if conn is None or conn.closed:
+                        with db_errors("opening the replica's presence session"):
+                            conn = self._presence = self.connect()
+                    row = conn.execute("SELECT pg_backend_pid()").fetchone()
+                    assert row is not None
+                    return int(row[0])
+                except psycopg.OperationalError:
+                    if conn is not None:
+                        conn.close()
+                    if attempt == 2:
+                        raise StorageUnavailableError("the replica's presence session is lost") from None
+            return None
 
     def add_job(
         self, job_id: str, model_id: str, operation: str, replica: str, session: int | None = None

@@ -132,7 +132,7 @@ class Catalogue(ABC):
     def end_job(self, job_id: str, state: JobState, reason: str = "", version: int = 0) -> bool:
         raise NotImplementedError(f"{type(self).__name__} has no job table")
 
-    def heartbeat_jobs(self, job_ids: list[str]) -> None:
+    def heartbeat_jobs(self, job_ids: list[str], session: int | None = None) -> None:
         raise NotImplementedError(f"{type(self).__name__} has no job table")
 
     def get_job(self, job_id: str) -> JobRecord | None:

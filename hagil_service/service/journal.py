@@ -135,7 +135,7 @@ class JobJournal:
         with self._guard:
             ids = list(self._open)
         if ids:
-            self.catalogue.heartbeat_jobs(ids)
+            self.catalogue.heartbeat_jobs(ids, self.catalogue.presence())
         for dead in self.catalogue.sweep_jobs(self.stale):
             log.warning("model %s: job %s failed: %s", dead.model_id, dead.job_id, dead.reason)
 
