@@ -29,7 +29,7 @@ from hagil_service.registry import VersionRecord
 from hagil_service.registry.jobs import JobState, job_lost
 from hagil_service.registry.storage import Catalogue
 from hagil_service.registry.watch import LockTimeoutError
-from hagil_service.service.errors import status_name
+from hagil_service.service.errors import UnavailableError, status_name
 from hagil_service.service.jobs import Job
 
 log = logging.getLogger("hagil.service.jobs")
@@ -97,7 +97,8 @@ class JobJournal:
                     f"model {job.model_id!r}: job {first.job_id} (on {first.replica}) is ahead of this one; "
                     f"gave up after {self.timeout:.0f} s"
                 )
-            self._stop.wait(wait)
+            if self._stop.wait(wait):
+                raise UnavailableError("server shutting down: the job had not started; send it again")
             wait = min(_BACKOFF[1], wait * 2)
 
     def end(self, job: Job, state: JobState, reason: str = "", version: int = 0) -> None:
