@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from hagil_service.errors import FailedPreconditionError, NotFoundError
-from hagil_service.registry.faults import fault_point
+from hagil_service.registry.faults import fault_point, storage_errors
 from hagil_service.registry.jobs import SQLJobTable, job_lost
 from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
@@ -135,10 +135,11 @@ class SQLiteCatalogue(SQLJobTable, Catalogue):
     _NOW = "((julianday('now') - 2440587.5) * 86400.0)"
 
     def _job_rows(self, sql: str, args: tuple[Any, ...] = (), *, write: bool = False) -> list[dict[str, Any]]:
-        if not write:
-            return [dict(r) for r in self._query(sql, args)]
-        with self._tx() as db:
-            return [dict(r) for r in db.execute(sql, args).fetchall()]
+        with storage_errors("writing the job table" if write else "reading the job table"):
+            if not write:
+                return [dict(r) for r in self._query(sql, args)]
+            with self._tx() as db:
+                return [dict(r) for r in db.execute(sql, args).fetchall()]
 
     def _commit_job(self, db: sqlite3.Connection, job_id: str, version: int) -> None:
         cur = db.execute(
