@@ -34,9 +34,7 @@ def test_each_jobs_row_ends_as_the_job_did(manager, tmp_path) -> None:
     record = first.wait(60)
     dry = manager.submit_add_class(spec("c", validate_only=True))
     assert [e.stage for e in dry.events()][-1] == "validated"  # a dry run ends without a version
-    refused = manager.submit_lifecycle(
-        spec(operation="rename", arguments={"class": "zz", "new_name": "y"})
-    )
+    refused = manager.submit_lifecycle(spec(operation="rename", arguments={"class": "zz", "new_name": "y"}))
     with pytest.raises(NotFoundError):
         refused.wait(60)
     rows = {j.job_id: j for j in manager.list_jobs("default")}
