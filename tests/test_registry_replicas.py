@@ -287,6 +287,7 @@ def test_a_schema_1_sqlite_catalogue_is_upgraded_in_place(tmp_path) -> None:
     reg.close()
     with sqlite3.connect(path) as db:  # as an older hagil-service left it
         db.execute("ALTER TABLE models DROP COLUMN rewrites")
+        db.execute("DROP TABLE jobs")
         db.execute("PRAGMA user_version=1")
     ro = ModelRegistry.open(tmp_path / "data", read_only=True)  # `hagil registry list` before an upgrade
     try:
@@ -303,4 +304,5 @@ def test_a_schema_1_sqlite_catalogue_is_upgraded_in_place(tmp_path) -> None:
     finally:
         reg.close()
     with sqlite3.connect(path) as db:
-        assert db.execute("PRAGMA user_version").fetchone()[0] == 2
+        assert db.execute("PRAGMA user_version").fetchone()[0] == 3
+        assert db.execute("SELECT count(*) FROM jobs").fetchone()[0] == 0  # and the job table

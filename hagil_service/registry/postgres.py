@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import select
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import AbstractContextManager, contextmanager
@@ -41,6 +42,14 @@ from psycopg_pool import ConnectionPool, PoolTimeout
 
 from hagil_service.errors import FailedPreconditionError, NotFoundError
 from hagil_service.registry.faults import StorageUnavailableError, fault_point
+from hagil_service.registry.jobs import (
+    GONE_BEFORE_START,
+    SESSION_GONE,
+    JobRecord,
+    SQLJobTable,
+    _died_suffix,
+    job_lost,
+)
 from hagil_service.registry.storage import (
     BlobStore,
     Catalogue,
@@ -106,6 +115,30 @@ MIGRATIONS: list[tuple[int, str, str]] = [
         "per-model count of rewritten or deleted older versions",
         "ALTER TABLE hagil_models ADD COLUMN rewrites bigint NOT NULL DEFAULT 0",
     ),
+    (
+        3,
+        "job table",
+        """
+        CREATE TABLE hagil_jobs (
+            seq          bigint GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
+            job_id       text NOT NULL UNIQUE,
+            model_id     text NOT NULL,
+            operation    text NOT NULL,
+            replica      text NOT NULL,
+            state        text NOT NULL CHECK (state IN ('queued', 'running', 'committed', 'validated',
+                                                        'failed', 'cancelled')),
+            reason       text NOT NULL DEFAULT '',
+            version      bigint NOT NULL DEFAULT 0,
+            created_at   double precision NOT NULL,
+            started_at   double precision,
+            finished_at  double precision,
+            heartbeat_at double precision NOT NULL,
+            lock_session integer,
+            replica_session integer
+        );
+        CREATE INDEX hagil_jobs_open ON hagil_jobs(model_id, state, seq);
+        """,
+    ),
 ]
 SCHEMA_VERSION = MIGRATIONS[-1][0]
 
@@ -156,7 +189,7 @@ def migrate(conn: psycopg.Connection[Any]) -> int:
     return SCHEMA_VERSION
 
 
-class PostgresCatalogue(Catalogue):
+class PostgresCatalogue(SQLJobTable, Catalogue):
     """Catalogue in PostgreSQL; thread-safe through its connection pool."""
 
     def __init__(self, url: str, *, pool_size: int = 8, connect_timeout: float = 10.0) -> None:
@@ -171,6 +204,8 @@ class PostgresCatalogue(Catalogue):
             name="hagil-registry",
             open=False,
         )
+        self._presence: psycopg.Connection[Any] | None = None
+        self._presence_lock = threading.Lock()
         with db_errors(f"opening the registry at {_redact(url)}"):
             self.pool.open(wait=True, timeout=connect_timeout)
             with self.pool.connection() as conn:
@@ -196,6 +231,88 @@ class PostgresCatalogue(Catalogue):
             cur.execute(sql, args)  # type: ignore[arg-type]
             return cur.fetchall()
 
+    # ----- jobs (registry/jobs.py) -----------------------------------------------------------------
+    _JOBS_TABLE = "hagil_jobs"
+    _NOW = "extract(epoch from clock_timestamp())::double precision"
+
+    def _job_rows(self, sql: str, args: tuple[Any, ...] = (), *, write: bool = False) -> list[dict[str, Any]]:
+        sql = sql.replace("?", "%s")
+        if not write:
+            return self._rows(sql, args)
+        with db_errors("writing the job table"), self._tx() as db, db.cursor(row_factory=dict_row) as cur:
+            cur.execute(sql, args)  # type: ignore[arg-type]
+            return cur.fetchall() if cur.description else []
+
+    def presence(self) -> int | None:
+        """The backend pid of a connection this catalogue keeps open, asked each time (one round
+        trip), so a session lost with a database restart is replaced, not reported as alive."""
+        with self._presence_lock:
+            for attempt in (1, 2):
+                conn = self._presence
+                try:
+                    if conn is None or conn.closed:
+                        with db_errors("opening the replica's presence session"):
+                            conn = self._presence = self.connect()
+                    row = conn.execute("SELECT pg_backend_pid()").fetchone()
+                    assert row is not None
+                    return int(row[0])
+                except psycopg.OperationalError:
+                    if conn is not None:
+                        conn.close()
+                    if attempt == 2:
+                        raise StorageUnavailableError("the replica's presence session is lost") from None
+            return None
+
+    def add_job(
+        self, job_id: str, model_id: str, operation: str, replica: str, session: int | None = None
+    ) -> JobRecord:
+        """As ``SQLJobTable.add_job``, with a per-model transaction lock around the insert, so the
+        jobs of one model become visible in the order of their ``seq``."""
+        with db_errors("recording a job"), self._tx() as db, db.cursor(row_factory=dict_row) as cur:
+            cur.execute("SELECT pg_advisory_xact_lock(hashtextextended(%s, 0))", ("hagil-jobs:" + model_id,))
+            cur.execute(
+                self._sql(
+                    "INSERT INTO {t} (job_id, model_id, operation, replica, state, created_at, heartbeat_at,"
+                    " replica_session) VALUES (%s, %s, %s, %s, 'queued', {now}, {now}, %s) RETURNING *"
+                ),
+                (job_id, model_id, operation, replica, session),
+            )
+            row = cur.fetchone()
+        assert row is not None
+        return self.job_of(row)
+
+    def sweep_jobs(self, stale_seconds: float) -> list[JobRecord]:
+        """Also, at once: running jobs whose database session holding the model's lock is gone, and
+        queued jobs whose replica's presence session is gone."""
+        live = "(SELECT pid FROM pg_stat_activity WHERE pid IS NOT NULL)"
+        gone = self._jobs(
+            "UPDATE {t} SET state = 'failed', finished_at = {now}, reason = 'replica ' || replica || ?"
+            f" WHERE state = 'running' AND lock_session IS NOT NULL AND lock_session NOT IN {live}"
+            " RETURNING *",
+            (_died_suffix(SESSION_GONE),),
+            write=True,
+        )
+        before, after = GONE_BEFORE_START.split("{}")
+        gone += self._jobs(
+            "UPDATE {t} SET state = 'failed', finished_at = {now}, reason = ? || replica || ?"
+            f" WHERE state = 'queued' AND replica_session IS NOT NULL AND replica_session NOT IN {live}"
+            " RETURNING *",
+            (before, after),
+            write=True,
+        )
+        return gone + super().sweep_jobs(stale_seconds)
+
+    def _commit_job(self, db: psycopg.Connection[Any], job_id: str, version: int) -> None:
+        cur = db.execute(
+            self._sql("UPDATE hagil_jobs SET state = 'committed', version = %s, finished_at = {now}"
+                      " WHERE job_id = %s AND state = 'running'"),
+            (version, job_id),
+        )  # fmt: skip
+        if cur.rowcount != 1:
+            with db.cursor(row_factory=dict_row) as c:
+                row = c.execute("SELECT * FROM hagil_jobs WHERE job_id = %s", (job_id,)).fetchone()
+            raise job_lost(job_id, self.job_of(row) if row else None)
+
     # ----- writes ----------------------------------------------------------------------------------
     def insert_version(
         self,
@@ -207,6 +324,7 @@ class PostgresCatalogue(Catalogue):
         artifacts: dict[str, str],
         created_at: float,
         expect_current: int | None,
+        job_id: str | None = None,
     ) -> VersionRecord:
         with db_errors(f"committing a version of {model_id!r}"), self._tx() as db:
             db.execute(
@@ -249,6 +367,8 @@ class PostgresCatalogue(Catalogue):
                 " WHERE model_id = %s",
                 (number, number + 1, created_at, model_id),
             )
+            if job_id:
+                self._commit_job(db, job_id, number)
             db.execute("SELECT pg_notify(%s, %s)", (CHANNEL, f"{model_id} {number}"))
             fault_point("catalogue.commit")
             return record
@@ -348,15 +468,16 @@ class PostgresCatalogue(Catalogue):
         )
 
     def get_version(self, model_id: str, version: int) -> VersionRecord | None:
+        """One round trip (a replica following a commit waits on it): the row and its artifacts."""
         rows = self._rows(
-            "SELECT * FROM hagil_versions WHERE model_id = %s AND version = %s", (model_id, version)
+            "SELECT v.*, (SELECT coalesce(json_object_agg(a.name, a.blob), '{}'::json) FROM hagil_artifacts a"
+            " WHERE a.model_id = v.model_id AND a.version = v.version) AS artifact_blobs"
+            " FROM hagil_versions v WHERE v.model_id = %s AND v.version = %s",
+            (model_id, version),
         )
         if not rows:
             return None
-        arts = self._rows(
-            "SELECT name, blob FROM hagil_artifacts WHERE model_id = %s AND version = %s", (model_id, version)
-        )
-        return self._record(rows[0], {r["name"]: r["blob"] for r in arts})
+        return self._record(rows[0], dict(rows[0]["artifact_blobs"]))
 
     _MODELS = (
         "SELECT m.*, (SELECT count(*) FROM hagil_versions v WHERE v.model_id = m.model_id) AS num_versions"
@@ -406,10 +527,13 @@ class PostgresCatalogue(Catalogue):
     ) -> CatalogueWatcher:
         return PostgresWatcher(self, on_change, interval, on_rewrite).start()
 
-    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
+    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:
+        """Yields the lock's database session (its backend pid), which the job table records."""
         return _advisory_lock(self, model_id, timeout)
 
     def close(self) -> None:
+        if self._presence is not None:
+            self._presence.close()
         self.pool.close()
 
 
@@ -423,7 +547,9 @@ def _count_rewrite(db: psycopg.Connection[Any], model_id: str) -> None:
 
 
 @contextmanager
-def _advisory_lock(catalogue: PostgresCatalogue, model_id: str, timeout: float | None) -> Iterator[None]:
+def _advisory_lock(
+    catalogue: PostgresCatalogue, model_id: str, timeout: float | None
+) -> Iterator[int | None]:
     """``pg_advisory_lock`` on a connection of its own, held for the block; waiters queue in order."""
     key = "hagil-model:" + model_id
     with db_errors(f"locking model {model_id!r} for training"):
@@ -439,7 +565,7 @@ def _advisory_lock(catalogue: PostgresCatalogue, model_id: str, timeout: float |
             ) from None
         except psycopg.OperationalError as exc:
             raise StorageUnavailableError(f"cannot lock model {model_id!r}: database: {exc}") from exc
-        yield
+        yield conn.info.backend_pid
     finally:
         conn.close()  # ends the session: PostgreSQL releases the lock with it
 

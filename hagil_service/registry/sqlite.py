@@ -11,12 +11,14 @@ from pathlib import Path
 from typing import Any
 
 from hagil_service.errors import FailedPreconditionError, NotFoundError
-from hagil_service.registry.faults import fault_point
+from hagil_service.registry.faults import fault_point, storage_errors
+from hagil_service.registry.jobs import SQLJobTable, job_lost
 from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
 from hagil_service.registry.watch import FileModelLock
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3  # 2: models.rewrites (erasure reaches other replicas); 3: the job table (registry/jobs.py)
+MIN_READ_SCHEMA = 1  # read-only commands read the versions, which schemas 2 and 3 left as they were
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS models (
     model_id        TEXT PRIMARY KEY,
@@ -45,11 +47,35 @@ CREATE TABLE IF NOT EXISTS artifacts (
 );
 CREATE INDEX IF NOT EXISTS artifacts_blob ON artifacts(blob);
 """
-_UPGRADES = {2: "ALTER TABLE models ADD COLUMN rewrites INTEGER NOT NULL DEFAULT 0"}
-"""Schema version -> the statement that brings a file of the version before up to it."""
+_JOBS_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    seq          INTEGER PRIMARY KEY AUTOINCREMENT,
+    job_id       TEXT NOT NULL UNIQUE,
+    model_id     TEXT NOT NULL,
+    operation    TEXT NOT NULL,
+    replica      TEXT NOT NULL,
+    state        TEXT NOT NULL CHECK (state IN ('queued', 'running', 'committed', 'validated', 'failed',
+                                                'cancelled')),
+    reason       TEXT NOT NULL DEFAULT '',
+    version      INTEGER NOT NULL DEFAULT 0,
+    created_at   REAL NOT NULL,
+    started_at   REAL,
+    finished_at  REAL,
+    heartbeat_at REAL NOT NULL,
+    lock_session INTEGER,
+    replica_session INTEGER
+);
+CREATE INDEX IF NOT EXISTS jobs_open ON jobs(model_id, state, seq);
+"""
+_SCHEMA += _JOBS_SCHEMA
+_UPGRADES = {
+    2: ("ALTER TABLE models ADD COLUMN rewrites INTEGER NOT NULL DEFAULT 0",),
+    3: tuple(filter(str.strip, _JOBS_SCHEMA.split(";"))),
+}
+"""Schema version -> the statements that bring a file of the version before up to it."""
 
 
-class SQLiteCatalogue(Catalogue):
+class SQLiteCatalogue(SQLJobTable, Catalogue):
     """Catalogue in ``path``. One connection guarded by a lock; other processes (the CLI) may open the
     same file, SQLite's own locking keeps them consistent."""
 
@@ -83,7 +109,7 @@ class SQLiteCatalogue(Catalogue):
             )
         self._counts_rewrites = found >= 2  # schema 1 (read-only, not upgraded): no rewrite count
         if read_only:
-            if found < 1:
+            if found < MIN_READ_SCHEMA:
                 raise FailedPreconditionError(
                     f"{self.path} has registry schema {found}; open it once read-write to upgrade it"
                 )
@@ -98,7 +124,8 @@ class SQLiteCatalogue(Catalogue):
                     for stmt in filter(str.strip, _SCHEMA.split(";")):
                         self._db.execute(stmt)
                 for version in range(found + 1, SCHEMA_VERSION + 1) if found else ():
-                    self._db.execute(_UPGRADES[version])
+                    for stmt in _UPGRADES[version]:
+                        self._db.execute(stmt)
                 self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
             self._counts_rewrites = True
 
@@ -118,6 +145,27 @@ class SQLiteCatalogue(Catalogue):
         with self._lock:
             return self._db.execute(sql, args).fetchall()
 
+    # ----- jobs (registry/jobs.py) -----------------------------------------------------------------
+    _JOBS_TABLE = "jobs"
+    _NOW = "((julianday('now') - 2440587.5) * 86400.0)"
+
+    def _job_rows(self, sql: str, args: tuple[Any, ...] = (), *, write: bool = False) -> list[dict[str, Any]]:
+        with storage_errors("writing the job table" if write else "reading the job table"):
+            if not write:
+                return [dict(r) for r in self._query(sql, args)]
+            with self._tx() as db:
+                return [dict(r) for r in db.execute(sql, args).fetchall()]
+
+    def _commit_job(self, db: sqlite3.Connection, job_id: str, version: int) -> None:
+        cur = db.execute(
+            self._sql("UPDATE jobs SET state = 'committed', version = ?, finished_at = {now}"
+                      " WHERE job_id = ? AND state = 'running'"),
+            (version, job_id),
+        )  # fmt: skip
+        if cur.rowcount != 1:
+            rows = db.execute("SELECT * FROM jobs WHERE job_id = ?", (job_id,)).fetchall()
+            raise job_lost(job_id, self.job_of(dict(rows[0])) if rows else None)
+
     # ----- writes ----------------------------------------------------------------------------------
     def insert_version(
         self,
@@ -129,6 +177,7 @@ class SQLiteCatalogue(Catalogue):
         artifacts: dict[str, str],
         created_at: float,
         expect_current: int | None,
+        job_id: str | None = None,
     ) -> VersionRecord:
         with self._tx() as db:
             row = db.execute(
@@ -170,6 +219,8 @@ class SQLiteCatalogue(Catalogue):
                 "UPDATE models SET current_version = ?, next_version = ?, updated_at = ? WHERE model_id = ?",
                 (number, number + 1, created_at, model_id),
             )
+            if job_id:
+                self._commit_job(db, job_id, number)
             fault_point("catalogue.commit")
             return record
 
@@ -307,7 +358,7 @@ class SQLiteCatalogue(Catalogue):
         rows = self._query("SELECT model_id, rewrites FROM models WHERE rewrites > 0")
         return {r["model_id"]: int(r["rewrites"]) for r in rows}
 
-    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[None]:
+    def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:
         """An flock beside the file, so processes sharing it (replicas on one machine) agree."""
         return FileModelLock(self.path.parent / "locks").hold(model_id, timeout)
 
