@@ -111,3 +111,13 @@ def test_icarl_ablation_switches_change_the_classifier():
     with torch.no_grad():
         head_scores = torch.softmax(nem.net(x_nem), 1).numpy()
     assert not np.allclose(nem.scores(data["g2"]), head_scores, atol=1e-3)
+
+
+def test_entry_points_are_read_once_per_sys_path(tmp_path, monkeypatch):
+    from hagil_service.entrypoints import group_entry_points
+
+    first = group_entry_points("hagil.strategies")
+    assert group_entry_points("hagil.strategies") is first  # no second scan of the distributions
+    assert {"icarl", "il2m", "lwf", "joint", "finetune"} <= {ep.name for ep in first}
+    monkeypatch.syspath_prepend(str(tmp_path))  # a new path may hold new distributions
+    assert group_entry_points("hagil.strategies") is not first

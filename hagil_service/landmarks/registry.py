@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from importlib.metadata import entry_points
 from typing import Any
 
 from pydantic import ValidationError
 
+from hagil_service.entrypoints import group_entry_points
 from hagil_service.errors import InvalidInputError, NotFoundError
 from hagil_service.landmarks.backend import BackendParams, LandmarkBackend
 
@@ -14,11 +14,11 @@ BACKEND_GROUP = "hagil.landmark_backends"
 
 
 def available_backends() -> list[str]:
-    return sorted({ep.name for ep in entry_points(group=BACKEND_GROUP)})
+    return sorted({ep.name for ep in group_entry_points(BACKEND_GROUP)})
 
 
 def backend_class(name: str) -> type[LandmarkBackend]:
-    matches = [ep for ep in entry_points(group=BACKEND_GROUP) if ep.name == name]
+    matches = [ep for ep in group_entry_points(BACKEND_GROUP) if ep.name == name]
     if not matches:
         raise NotFoundError(
             f"unknown landmark backend {name!r}; installed: {', '.join(available_backends()) or 'none'}"

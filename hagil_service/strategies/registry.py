@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from importlib.metadata import entry_points
 from typing import Any
 
 from pydantic import ValidationError
 
+from hagil_service.entrypoints import group_entry_points
 from hagil_service.errors import InvalidInputError, NotFoundError
 from hagil_service.strategies.base import Strategy
 
@@ -14,11 +14,11 @@ STRATEGY_GROUP = "hagil.strategies"
 
 
 def available_strategies() -> list[str]:
-    return sorted({ep.name for ep in entry_points(group=STRATEGY_GROUP)})
+    return sorted({ep.name for ep in group_entry_points(STRATEGY_GROUP)})
 
 
 def strategy_class(name: str) -> type[Strategy]:
-    matches = [ep for ep in entry_points(group=STRATEGY_GROUP) if ep.name == name]
+    matches = [ep for ep in group_entry_points(STRATEGY_GROUP) if ep.name == name]
     if not matches:
         raise NotFoundError(
             f"unknown strategy {name!r}; installed: {', '.join(available_strategies()) or 'none'}"
