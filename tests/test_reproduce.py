@@ -246,3 +246,26 @@ def test_default_datasets_are_the_shared_ones():
     from hagil_service.reproduce import DEFAULT_DATASETS_DIR
 
     assert DEFAULT_DATASETS_DIR.resolve() == SHARED.resolve()
+
+
+def test_resume_never_reuses_runs_of_other_learning_code(quick, monkeypatch):
+    import hagil_service.reproduce.suite as suite
+
+    monkeypatch.setattr(suite, "learning_code_fingerprint", lambda: "other-code")
+    res = run_suite(Settings.make(quick=True), only=["features"], out=quick, resume=True, show_progress=False)
+    assert res.summary["partial_runs"][-1]["runs_made"] > 0  # trained again: the cache is another code's
+    assert (quick / ".cache" / "other-code").is_dir()
+
+
+def test_the_fingerprint_follows_the_learning_code(tmp_path, monkeypatch):
+    from hagil_service.reproduce import fingerprint
+
+    src = tmp_path / "loop.py"
+    src.write_text("LR = 1e-3\n")
+    monkeypatch.setattr(fingerprint, "_sources", lambda: [src])
+    fingerprint.learning_code_fingerprint.cache_clear()
+    first = fingerprint.learning_code_fingerprint()
+    src.write_text("LR = 3e-4\n")
+    fingerprint.learning_code_fingerprint.cache_clear()
+    assert fingerprint.learning_code_fingerprint() != first
+    fingerprint.learning_code_fingerprint.cache_clear()

@@ -34,6 +34,7 @@ from hagil_service.reproduce.confusion import ConfusionAnalysis
 from hagil_service.reproduce.epochs import Epochs
 from hagil_service.reproduce.exemplars import Exemplars
 from hagil_service.reproduce.features import Features
+from hagil_service.reproduce.fingerprint import learning_code_fingerprint
 from hagil_service.reproduce.regularisation import Regularisation
 from hagil_service.reproduce.runner import (
     planned_runs,
@@ -143,7 +144,7 @@ def run_suite(
             with tqdm(total=e.steps(settings), desc=e.name, unit="step", disable=not show_progress) as bar:
                 measured[e.name] = e.measure(settings, paths, bar.update)
 
-    cache = out / CACHE_DIR
+    cache = out / CACHE_DIR / learning_code_fingerprint()  # runs of other code are never reused
     all_variants = [v for vs in variants.values() for v in vs]
     done: dict[str, ExperimentResult] = {}
     if resume:
