@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 import threading
+import time
 
 import cv2
 import numpy as np
@@ -241,4 +242,35 @@ def test_a_backend_nobody_closes_is_collected_and_its_landmarkers_closed():
     del b
     gc.collect()
     assert ref() is None  # nothing (pool factory, finalizer, exit hook) keeps it alive
+    deadline = time.monotonic() + 30  # the closer thread closes what the collector queued
+    while pool.size and time.monotonic() < deadline:
+        time.sleep(0.02)
     assert pool.size == 0
+
+
+def test_a_collected_backend_is_closed_on_the_closer_thread_not_where_the_collector_ran(monkeypatch):
+    """CI hung once: the collector ran a lost backend's finalizer inside HandLandmarker.detect, while
+    MediaPipe's dispatcher held its executor's lock, and closing submitted to that same executor. So
+    the finalizer only queues; the landmarkers are closed on a thread of their own."""
+    import threading
+
+    from hagil_backends import mediapipe_backend
+
+    ran_on: list[str] = []
+    real = mediapipe_backend._close_all
+
+    def recording(*parts):
+        ran_on.append(threading.current_thread().name)
+        real(*parts)
+
+    monkeypatch.setattr(mediapipe_backend, "_close_all", recording)
+    b = load_backend("mediapipe")
+    b.detect(np.zeros((64, 64, 3), np.uint8))
+    pool = b.pool
+    b._finalizer()  # what the collector calls, wherever it happens to run
+    deadline = time.monotonic() + 30
+    while pool.size and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert pool.size == 0 and ran_on == ["hagil-mediapipe-closer"]
+    b.close()  # already closed: nothing left to close, nothing raised
+    assert ran_on == ["hagil-mediapipe-closer"]

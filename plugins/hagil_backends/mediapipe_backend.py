@@ -17,10 +17,13 @@ import contextlib
 import functools
 import hashlib
 import importlib.resources
+import itertools
 import os
+import queue
 import threading
 import weakref
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -210,8 +213,13 @@ class MediaPipeBackend(LandmarkBackend):
         self._streams: OrderedDict[str, _Stream] = OrderedDict()
         self._streams_lock = threading.Lock()
         self._closed = False
-        self._finalizer = weakref.finalize(self, _close_all, self._pool, self._streams, self._streams_lock)
-        _close_before_thread_shutdown(self._finalizer)
+        self._key = next(_KEYS)
+        _OPEN[self._key] = (self._pool, self._streams, self._streams_lock)
+        _start_closer()
+        # Collected without close(): the garbage collector may run this anywhere, even inside a
+        # MediaPipe call holding its dispatcher's lock, so it only queues the closing (see _defer_close).
+        self._finalizer = weakref.finalize(self, _defer_close, self._key)
+        self._finalizer.atexit = False  # at exit, _close_everything closes what is still open
 
     # -- construction -------------------------------------------------------------------------
     def create_landmarker(self, mode: vision.RunningMode) -> vision.HandLandmarker:
@@ -346,7 +354,10 @@ class MediaPipeBackend(LandmarkBackend):
 
     def close(self) -> None:
         self._closed = True
-        self._finalizer()
+        self._finalizer.detach()
+        parts = _OPEN.pop(self._key, None)
+        if parts is not None:
+            _close_all(*parts)
 
     def describe(self) -> dict[str, Any]:
         out = super().describe()
@@ -413,7 +424,7 @@ def _close_stream(stream: _Stream) -> None:
         stream.landmarker = None
 
 
-def _close_before_thread_shutdown(finalizer: weakref.finalize) -> None:
+def _close_before_thread_shutdown(finalizer: Callable[[], None]) -> None:
     """Run ``finalizer`` at exit before concurrent.futures shuts its executors down.
 
     Each landmarker talks to MediaPipe through a ThreadPoolExecutor, and concurrent.futures refuses
@@ -429,6 +440,50 @@ def _close_before_thread_shutdown(finalizer: weakref.finalize) -> None:
         register(finalizer)
     except RuntimeError:  # no such hook on this Python, or already shutting down
         atexit.register(finalizer)
+
+
+_Parts = tuple[InstancePool[Any], "OrderedDict[str, _Stream]", threading.Lock]
+_OPEN: dict[int, _Parts] = {}
+"""The landmarker pools and streams of every backend not closed yet, by key."""
+_KEYS = itertools.count()
+_DEFERRED: queue.SimpleQueue[int] = queue.SimpleQueue()
+_closer_started = threading.Lock()
+_closer: list[threading.Thread] = []
+
+
+def _defer_close(key: int) -> None:
+    """The finalizer of a backend collected without close(): queue its closing, nothing more.
+
+    The garbage collector runs finalizers at any allocation, also inside ``HandLandmarker.detect``
+    while MediaPipe's dispatcher holds its executor's lock; closing a landmarker there submits to
+    that executor and deadlocks the thread. ``SimpleQueue.put`` is safe from finalizers; the closer
+    thread does the work.
+    """
+    _DEFERRED.put(key)
+
+
+def _closer_loop() -> None:
+    while True:
+        parts = _OPEN.pop(_DEFERRED.get(), None)
+        if parts is not None:
+            _close_all(*parts)
+
+
+def _close_everything() -> None:
+    for key in list(_OPEN):
+        parts = _OPEN.pop(key, None)
+        if parts is not None:
+            _close_all(*parts)
+
+
+def _start_closer() -> None:
+    with _closer_started:
+        if _closer:
+            return
+        thread = threading.Thread(target=_closer_loop, name="hagil-mediapipe-closer", daemon=True)
+        thread.start()
+        _closer.append(thread)
+        _close_before_thread_shutdown(_close_everything)
 
 
 def _close_all(pool: InstancePool[Any], streams: OrderedDict[str, _Stream], lock: threading.Lock) -> None:
