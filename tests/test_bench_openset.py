@@ -38,3 +38,17 @@ def test_bench_openset_writes_the_issues_keys_and_the_same_shape_auroc(tmp_path,
     # With no pairs named, nothing is left out; with Massey's pairs, only twins of known classes are.
     assert res_plain["auroc_without_same_shape"] == res_plain["auroc"]
     assert res["auroc_without_same_shape"] != res["auroc"]
+
+
+def test_bench_openset_refuses_settings_that_would_leave_nothing_to_measure(capsys):
+    import pytest
+
+    for argv, words in (
+        (["--runs", "0"], "--runs: expected an integer >= 1"),
+        (["--known-fraction", "1"], "--known-fraction: expected a share between 0 and 1"),
+        (["--one-class", "-1"], "--one-class: expected an integer >= 0"),
+        (["--same-shape", "0-o"], "--same-shape: expected pairs like 0/o"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main(["bench", "openset", *argv])
+        assert exc.value.code == 2 and words in capsys.readouterr().err

@@ -18,6 +18,7 @@ import torch
 from tqdm import tqdm
 
 from hagil_service.cli.experiment import int_list
+from hagil_service.cli.extract import positive_int
 from hagil_service.data import LandmarkDataset, load_dataset
 from hagil_service.experiments.protocol import SplitConfig, make_split, make_tasks
 from hagil_service.learner import IncrementalLearner, LearnerConfig
@@ -28,6 +29,27 @@ DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/
 HOLDOUT = 0.2  # the service's training.holdout_fraction default
 SAME_SHAPE = "0/o,2/v,6/w"
 """Massey's identical pairs (docs/RESULTS.md, confusion): no score can tell such an unknown from its twin."""
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0 (0: none), got {value}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    """A share of the classes strictly between 0 and 1: some known, some left as unknowns."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a share between 0 and 1 (both excluded), got {value}")
+    return value
 
 
 def _pairs(text: str) -> list[tuple[str, str]]:
@@ -52,13 +74,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--test-subjects", type=int_list, default=None, help="subjects held out, e.g. 3,4")
     g.add_argument("--split", choices=("frame-blocks",), default=None, help="hold out the last frame block")
-    p.add_argument("--known-fraction", type=float, default=0.5, help="share of the classes taught")
+    p.add_argument("--known-fraction", type=_fraction, default=0.5, help="share of the classes taught")
     p.add_argument("--strategy", default="icarl")
-    p.add_argument("--runs", type=int, default=5)
+    p.add_argument("--runs", type=positive_int, default=5)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--target-tpr", type=float, default=0.95, help="calibration target (open_set.target_tpr)")
+    p.add_argument(
+        "--target-tpr", type=_fraction, default=0.95, help="calibration target (open_set.target_tpr)"
+    )
     p.add_argument("--spread", type=float, default=None, help="calibration spread (default: the learner's)")
-    p.add_argument("--one-class", type=int, default=None, help="one-class models for this many classes (all)")
+    p.add_argument(
+        "--one-class", type=_count, default=None, help="one-class models for this many classes (all; 0: none)"
+    )
     p.add_argument(
         "--same-shape",
         type=_pairs,
@@ -85,7 +111,8 @@ def _held_out(
 def one_run(data: LandmarkDataset, split: Any, args: argparse.Namespace, run: int) -> dict[str, Any]:
     rng = np.random.default_rng(args.seed * 1000 + run)
     n_cls = len(data.class_names)
-    known = sorted(rng.permutation(n_cls)[: max(2, round(n_cls * args.known_fraction))].tolist())
+    taught = min(n_cls - 1, max(2, round(n_cls * args.known_fraction)))  # leave some classes unknown
+    known = sorted(rng.permutation(n_cls)[:taught].tolist())
     tasks = [[known[i] for i in t] for t in make_tasks(len(known), 2, 1, rng)]
     train, held = _held_out(split.train, known, rng)
     learner = IncrementalLearner(LearnerConfig(strategy=args.strategy, seed=args.seed * 1000 + run))
