@@ -350,3 +350,6 @@ def test_jobs_and_job_show_what_each_job_became(server, capsys):
     code, _, err = hagil(capsys, "client", "job", "nope", "--target", server[0])
     assert code == 1
     assert_one_line(err, "NOT_FOUND", "has no job 'nope'")
+    code, _, err = hagil(capsys, "client", "job", "x" * 100, "--target", server[0])
+    assert code == 1
+    assert_one_line(err, "INVALID_ARGUMENT", "GetJob needs the job_id")

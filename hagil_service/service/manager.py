@@ -32,7 +32,7 @@ from hagil_service.api.types import (
     SampleSet,
 )
 from hagil_service.config import BackendSettings, HagilSettings
-from hagil_service.errors import NotFoundError
+from hagil_service.errors import InvalidInputError, NotFoundError
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionRecord, validate_model_id
 from hagil_service.registry.jobs import JobRecord
@@ -57,6 +57,7 @@ from hagil_service.service.training import TrainingExecutor, make_executor
 __all__ = ["DEFAULT_MODEL", "ModelManager"]
 
 log = logging.getLogger("hagil.service")
+MAX_JOB_ID_CHARS = 64
 
 
 class ModelManager:
@@ -277,7 +278,12 @@ class ModelManager:
         """A job of ``model_id`` from the registry's job table, whichever replica ran it."""
         self.state.require(READY, STOPPING)
         validate_model_id(model_id)
-        job = self.registry.catalogue.get_job(job_id) if job_id else None
+        if not job_id or len(job_id) > MAX_JOB_ID_CHARS:  # ids are 12 hex digits (service/jobs.py)
+            raise InvalidInputError(
+                "GetJob needs the job_id an AddClass progress message gave (`hagil client jobs` lists them); "
+                f"got {job_id[:40]!r}{'...' if len(job_id) > 40 else ''}"
+            )
+        job = self.registry.catalogue.get_job(job_id)
         if job is None or job.model_id != model_id:
             raise NotFoundError(f"model {model_id!r} has no job {job_id!r}")
         return job
