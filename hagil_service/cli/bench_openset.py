@@ -18,7 +18,7 @@ import torch
 from tqdm import tqdm
 
 from hagil_service.cli.experiment import int_list
-from hagil_service.cli.extract import positive_int
+from hagil_service.cli.extract import int_at_least, positive_int
 from hagil_service.data import LandmarkDataset, load_dataset
 from hagil_service.experiments.protocol import SplitConfig, make_split, make_tasks
 from hagil_service.learner import IncrementalLearner, LearnerConfig
@@ -29,16 +29,6 @@ DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/
 HOLDOUT = 0.2  # the service's training.holdout_fraction default
 SAME_SHAPE = "0/o,2/v,6/w"
 """Massey's identical pairs (docs/RESULTS.md, confusion): no score can tell such an unknown from its twin."""
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0 (0: none), got {value}")
-    return value
 
 
 def _fraction(text: str) -> float:
@@ -83,7 +73,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--spread", type=float, default=None, help="calibration spread (default: the learner's)")
     p.add_argument(
-        "--one-class", type=_count, default=None, help="one-class models for this many classes (all; 0: none)"
+        "--one-class",
+        type=int_at_least(0),
+        default=None,
+        help="one-class models for this many classes (all; 0: none)",
     )
     p.add_argument(
         "--same-shape",
