@@ -45,6 +45,13 @@ class ServerSettings(_Section):
     host: str = Field("127.0.0.1", description="listen address; 0.0.0.0 or [::] to accept other machines")
     port: int = Field(50051, ge=0, le=65535, description="0 picks a free port")
     grpc_threads: int = Field(64, ge=2, description="RPC handler threads (each open stream holds one)")
+    workers: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description="serving processes sharing the port (SO_REUSEPORT, Linux), each with its own "
+        "models in memory, following the same registry; more than 1 uses more cores, one GIL each",
+    )
     grace_seconds: float = Field(
         20.0, ge=0, description="on SIGTERM, how long in-flight calls and training get"
     )

@@ -115,16 +115,18 @@ def test_watcher_reports_another_replicas_commit(open_replica: Opener) -> None:
     a, b = open_replica(), open_replica()
     a.commit("m", meta("a"), {"learner": b"w1"})
     seen: queue.Queue[tuple[str, int]] = queue.Queue()
-    # PostgreSQL: LISTEN/NOTIFY, the re-check only every 30 s; SQLite: the re-check is the mechanism.
-    interval = 30.0 if open_replica.kind == "postgres" else 0.1  # type: ignore[attr-defined]
-    watcher = b.catalogue.watch(lambda m, v: seen.put((m, v)), interval=interval)
+    # The timed re-check only every 30 s: PostgreSQL reacts to LISTEN/NOTIFY, SQLite to its change
+    # counter (PRAGMA data_version, polled), both well within a second
+    watcher = b.catalogue.watch(lambda m, v: seen.put((m, v)), interval=30.0)
     try:
+        t0 = time.monotonic()
         a.commit("m", meta("b"), {"learner": b"w2"})
         a.commit("other", meta("z"), {"learner": b"z"})
         got = {seen.get(timeout=10), seen.get(timeout=10)}
         assert got == {("m", 2), ("other", 1)}  # not ("m", 1): the watcher started after it
+        assert time.monotonic() - t0 < 5.0
         a.rollback("m", 1)
-        assert seen.get(timeout=10) == ("m", 3)
+        assert seen.get(timeout=5) == ("m", 3)
         with pytest.raises(queue.Empty):  # each change once, even if re-check and notify both see it
             seen.get(timeout=0.5)
     finally:

@@ -5,8 +5,9 @@ but no interceptors, no model and no conversion: each Predict gets a fixed respo
 real server gave to a request of the same size, so both send the same bytes back). What it costs
 is what Python gRPC itself costs on this machine.
 
-Run as ``python -m hagil_service.cli.bench_noop PORT_FILE RESPONSES_FILE``; it writes the bound
-port to PORT_FILE and serves until SIGTERM.
+Run as ``python -m hagil_service.cli.bench_noop PORT_FILE RESPONSES_FILE [PORT]``; it writes the
+bound port to PORT_FILE and serves until SIGTERM. With PORT it binds that port with SO_REUSEPORT, so
+several no-op processes share one port, as `hagil serve --workers N` does.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from concurrent import futures
 from pathlib import Path
 
 
-def serve(port_file: Path, responses_file: Path) -> None:
+def serve(port_file: Path, responses_file: Path, shared_port: int | None = None) -> None:
     import grpc
 
     from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
@@ -43,11 +44,11 @@ def serve(port_file: Path, responses_file: Path) -> None:
         options=[
             ("grpc.max_receive_message_length", lim.max_message_bytes),
             ("grpc.max_send_message_length", lim.max_message_bytes),
-            ("grpc.so_reuseport", 0),
+            ("grpc.so_reuseport", 0 if shared_port is None else 1),
         ],
     )
     pb_grpc.add_GestureServiceServicer_to_server(Noop(), server)
-    port = server.add_insecure_port("127.0.0.1:0")
+    port = server.add_insecure_port(f"127.0.0.1:{shared_port or 0}")
     server.start()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -59,4 +60,4 @@ def serve(port_file: Path, responses_file: Path) -> None:
 
 
 if __name__ == "__main__":
-    serve(Path(sys.argv[1]), Path(sys.argv[2]))
+    serve(Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3]) if len(sys.argv) > 3 else None)

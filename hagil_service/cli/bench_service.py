@@ -4,6 +4,7 @@ Run from the repository root (the defaults point at ../shared/datasets):
 
     hagil bench service                   # starts its own server on a free port, temporary data dir
     hagil bench service --target H:P      # an already running server (teaches model "bench-*")
+    hagil bench service --server-workers 2  # `hagil serve --workers 2` against a 2-process no-op
 
 Figures, all on this machine with the server and the clients sharing its cores, each beside the
 same figure for a no-op server (``bench_noop``: the same proto, clients and run, answering every
@@ -12,7 +13,8 @@ Predict with a fixed response; what Python gRPC itself costs), measured back to 
   no-op server: ``ratio_p50_vs_noop``, ``ratio_p99_vs_noop``), and the same for 8 hands per call;
 - throughput with 16 concurrent clients (in 4 processes), one hand per call and a batch of 8 hands
   per call (target >= 0.8 x the no-op server's calls/s: ``ratio_throughput_vs_noop``,
-  ``ratio_throughput_batch8_vs_noop``; batched >= 10,000 predictions/s);
+  ``ratio_throughput_batch8_vs_noop``; batched >= 10,000 predictions/s); with ``--server-workers
+  N`` the no-op server has as many processes, and ``ratio_throughput_vs_noop1`` compares with one;
 - Predict from a 200 x 200 JPEG against the same backend in this process (decode + detect) on the
   same photos: ratio of the medians (target <= 1.2);
 - scoring alone (``LoadedVersion.scores``, in this process) at batch 1, 8, 64 and 1024 hands:
@@ -39,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from hagil_service.bench.server import BenchServer
+from hagil_service.cli.extract import int_at_least
 
 DEFAULT_LANDMARKS = Path("../shared/datasets/massey_asl_mediapipe/landmarks.npz")
 DEFAULT_IMAGES = Path("../shared/datasets/massey_asl_photos")
@@ -57,20 +60,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jpeg-images", type=int, default=60, help="photos in the JPEG comparison (0: skip)")
     p.add_argument("--train-epochs", type=int, default=400, help="epochs of the AddClass run during Predict")
     p.add_argument("--skip-training", action="store_true", help="no p99-during-AddClass run")
+    p.add_argument(
+        "--server-workers", type=int_at_least(1, 64), default=1,
+        help="serving processes of the started server (hagil serve --workers); the no-op server "
+        "gets as many, and the throughput runs are repeated against one no-op process",
+    )  # fmt: skip
     p.add_argument("--json", type=Path, default=None, help="also write the figures here")
 
 
 # ----- server ---------------------------------------------------------------------------------------
-def _Server(epochs: int) -> BenchServer:  # noqa: N802 (was a class; one shared launcher now)
+def _Server(epochs: int, workers: int = 1) -> BenchServer:  # noqa: N802 (was a class)
     """`hagil serve` on a free loopback port with a temporary data dir."""
     defaults = {"strategy_params": {"epochs_first": 30, "epochs_incremental": epochs}}
-    return BenchServer({"model_defaults": defaults})
+    return BenchServer({"model_defaults": defaults, "server": {"workers": workers}})
 
 
 class _NoopServer:
-    """The ceiling: ``bench_noop`` in its own process, answering with the real server's responses."""
+    """The ceiling: ``bench_noop`` in its own process (``workers`` processes sharing one port, as
+    `hagil serve --workers` does), answering with the real server's responses."""
 
-    def __init__(self, requests: list[Any], stub: Any) -> None:
+    def __init__(self, requests: list[Any], stub: Any, workers: int = 1) -> None:
+        from hagil_service.cli.serve_workers import reserve_port
+
         self.tmp = tempfile.TemporaryDirectory(prefix="hagil-noop-")
         root = Path(self.tmp.name)
         responses = {
@@ -78,29 +89,31 @@ class _NoopServer:
             for r in requests
         }
         (root / "responses.json").write_text(json.dumps(responses))
-        port_file = root / "port.json"
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "hagil_service.cli.bench_noop",
-                str(port_file),
-                str(root / "responses.json"),
-            ],
-        )
+        self.reserved = reserve_port("127.0.0.1", 0) if workers > 1 else None
+        shared = [str(self.reserved.getsockname()[1])] if self.reserved is not None else []
+        files = [root / f"port-{i}.json" for i in range(workers)]
+        module = [sys.executable, "-m", "hagil_service.cli.bench_noop"]
+        self.procs = [
+            subprocess.Popen([*module, str(f), str(root / "responses.json"), *shared]) for f in files
+        ]
         deadline = time.monotonic() + 60
-        while not port_file.exists():
-            if self.proc.poll() is not None or time.monotonic() > deadline:
+        while not all(f.exists() for f in files):
+            if any(p.poll() is not None for p in self.procs) or time.monotonic() > deadline:
+                self.close()
                 raise RuntimeError("the no-op bench server did not start")
             time.sleep(0.05)
-        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
+        self.target = f"127.0.0.1:{json.loads(files[0].read_text())['port']}"
 
     def close(self) -> None:
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
+        for p in self.procs:
+            p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        if self.reserved is not None:
+            self.reserved.close()
         self.tmp.cleanup()
 
 
@@ -206,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
     def rows(cls: str, subj: tuple[int, ...], limit: int) -> np.ndarray:
         return lm[(labels == names.index(cls)) & np.isin(subjects, subj)][:limit]
 
-    server = None if args.target else _Server(args.train_epochs)
+    server = None if args.target else _Server(args.train_epochs, args.server_workers)
     target = args.target or server.target  # type: ignore[union-attr]
     model = f"bench-{os.getpid()}"
     results: dict[str, Any] = {"target": target, "cpus": os.cpu_count()}
@@ -221,7 +234,9 @@ def run(args: argparse.Namespace) -> int:
             probe = np.concatenate([rows(c, (3, 4, 5), 40) for c in CLASSES])
             single = _landmark_requests(pb, probe, model, 1)
             batched = _landmark_requests(pb, probe, model, args.batch)
-            noop = _NoopServer([single[0], batched[0]], stub)  # answers with the real server's bytes
+            # the no-op answers with the real server's bytes, from as many processes as it has
+            noop = _NoopServer([single[0], batched[0]], stub, args.server_workers)
+            results["server_workers"] = args.server_workers
             noop_channel = grpc.insecure_channel(noop.target)
             noop_stub = pb_grpc.GestureServiceStub(noop_channel)
             results["noop_target"] = noop.target
@@ -239,20 +254,27 @@ def run(args: argparse.Namespace) -> int:
                         / results[f"noop_predict_landmarks_1client{tag}_{q}_ms"]
                     )
 
-            # 2. many clients, against the no-op server in the same run
+            # 2. many clients, against the no-op server in the same run (and, with several
+            # workers, against one no-op process too: what one process of Python gRPC costs)
+            ceilings = {"noop_": noop}
+            if args.server_workers > 1:
+                ceilings["noop1_"] = _NoopServer([single[0], batched[0]], stub)
             for batch in (1, args.batch):
                 payloads = [r.SerializeToString() for r in _landmark_requests(pb, probe, model, batch)]
                 key = f"throughput_{args.clients}clients_batch{batch}"
-                for prefix, t in (("", target), ("noop_", noop.target)):
+                targets = [("", target)] + [(prefix, c.target) for prefix, c in ceilings.items()]
+                for prefix, t in targets:
                     tp = _throughput(t, args.clients, args.processes, payloads, args.seconds)
                     results[f"{prefix}{key}_predictions_per_s"] = tp["predictions_per_s"]
                     results[f"{prefix}{key}_calls_per_s"] = tp["calls_per_s"]
                 tag = "" if batch == 1 else f"_batch{batch}"
-                results[f"ratio_throughput{tag}_vs_noop"] = (
-                    results[f"{key}_calls_per_s"] / results[f"noop_{key}_calls_per_s"]
-                )
+                for prefix in ceilings:
+                    results[f"ratio_throughput{tag}_vs_{prefix.rstrip('_')}"] = (
+                        results[f"{key}_calls_per_s"] / results[f"{prefix}{key}_calls_per_s"]
+                    )
             noop_channel.close()
-            noop.close()
+            for ceiling in ceilings.values():
+                ceiling.close()
 
             # 3. batched scoring in this process: one matrix product per batch of hands
             results.update(_batch_scoring(probe))

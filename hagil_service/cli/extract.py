@@ -28,8 +28,8 @@ def parse_backend_params(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def int_at_least(low: int) -> Callable[[str], int]:
-    """An argparse type: a whole number no smaller than ``low``."""
+def int_at_least(low: int, high: int | None = None) -> Callable[[str], int]:
+    """An argparse type: a whole number no smaller than ``low`` (and no larger than ``high``)."""
 
     def parse(text: str) -> int:
         try:
@@ -38,6 +38,8 @@ def int_at_least(low: int) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"expected an integer <= {high}, got {value}")
         return value
 
     return parse

@@ -50,6 +50,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command)
     args, unknown = parser.parse_known_args(argv)
+    args.argv = argv  # what a command that re-runs itself (serve --workers) passes on
     if unknown:  # a typo'd flag: the usage of the command it was given to, not the top-level one
         getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
     if not args.verbose and str(getattr(args, "log_level", "") or "").upper() != "DEBUG":

@@ -10,6 +10,8 @@ import signal
 import threading
 from pathlib import Path
 
+from hagil_service.cli.extract import int_at_least
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -25,6 +27,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data-dir", type=Path, help="registry directory (config: storage.data_dir)")
     p.add_argument("--port-file", type=Path, help="once serving, write {host, port, pid} as JSON here")
     p.add_argument("--log-level", help="DEBUG, INFO, WARNING (config: log_level)")
+    p.add_argument(
+        "--workers", type=int_at_least(1, 64), metavar="N",
+        help="serving processes sharing the port (SO_REUSEPORT, Linux), for more cores: each loads the "
+        "models and follows the registry; worker i serves /metrics on the metrics port + i "
+        "(config: server.workers, default 1)",
+    )  # fmt: skip
+    p.add_argument("--worker-index", type=int, help=argparse.SUPPRESS)  # set by the supervisor
     p.add_argument(
         "--allow-insecure-no-auth",
         action="store_true",
@@ -53,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = load_settings(
         args.config,
-        server={"host": args.host, "port": args.port},
+        server={"host": args.host, "port": args.port, "workers": args.workers},
         storage={"data_dir": args.data_dir},
         log_level=args.log_level,
         observability={"metrics_port": args.metrics_port, "rerun": _rerun_overrides(args)},
@@ -66,6 +75,10 @@ def run(args: argparse.Namespace) -> int:
     from hagil_service.service.server import HagilServer
 
     check_exposure(settings.server.host, settings.security)  # refuse before the registry is created
+    if settings.server.workers > 1 and args.worker_index is None:
+        from hagil_service.cli.serve_workers import run_supervisor
+
+        return run_supervisor(settings, args)
 
     stop = threading.Event()
 

@@ -15,7 +15,7 @@ from hagil_service.registry.faults import fault_point, storage_errors
 from hagil_service.registry.jobs import SQLJobTable, job_lost
 from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
-from hagil_service.registry.watch import FileModelLock
+from hagil_service.registry.watch import CatalogueWatcher, CounterWatcher, FileModelLock, OnChange
 
 SCHEMA_VERSION = 3  # 2: models.rewrites (erasure reaches other replicas); 3: the job table (registry/jobs.py)
 MIN_READ_SCHEMA = 1  # read-only commands read the versions, which schemas 2 and 3 left as they were
@@ -351,6 +351,25 @@ class SQLiteCatalogue(SQLJobTable, Catalogue):
 
     def referenced_blobs(self) -> set[str]:
         return {r["blob"] for r in self._query("SELECT DISTINCT blob FROM artifacts")}
+
+    def data_version(self) -> int:
+        """Moves whenever another connection (another process) committed to the file."""
+        with self._lock:
+            return int(self._db.execute("PRAGMA data_version").fetchone()[0])
+
+    def watch(
+        self, on_change: OnChange, interval: float = 5.0, on_rewrite: OnChange | None = None
+    ) -> CatalogueWatcher:
+        """A re-check as soon as another process commits (``PRAGMA data_version``, polled), and
+        every ``interval`` seconds."""
+        return CounterWatcher(
+            self.data_version,
+            self.current_versions,
+            on_change,
+            interval,
+            rewrites=self.rewrites,
+            on_rewrite=on_rewrite,
+        ).start()
 
     def rewrites(self) -> dict[str, int]:
         if not self._counts_rewrites:

@@ -16,9 +16,11 @@ import fcntl
 import logging
 import os
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from hagil_service.errors import FailedPreconditionError
 
@@ -124,6 +126,46 @@ class CatalogueWatcher:
         self._stop.set()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=5)
+
+
+class CounterWatcher(CatalogueWatcher):
+    """Re-checks as soon as a cheap change counter moves (SQLite's ``PRAGMA data_version``), polled
+    every ``poll`` seconds, and every ``interval`` seconds regardless.
+
+    Serving processes sharing one SQLite file (``hagil serve --workers N``) see each other's commits
+    within ``poll`` seconds instead of ``interval``; the counter is one statement, no table read."""
+
+    def __init__(
+        self,
+        counter: Callable[[], int],
+        current: Callable[[], dict[str, int]],
+        on_change: OnChange,
+        interval: float,
+        poll: float = 0.05,
+        **kwargs: Any,
+    ) -> None:
+        self._counter = counter
+        self.poll = poll
+        self._last = self._safe_counter()
+        super().__init__(current, on_change, interval, **kwargs)
+
+    def _safe_counter(self) -> int | None:
+        try:
+            return self._counter()
+        except Exception as exc:  # a locked or vanished file: fall back to the timed re-check
+            log.debug("registry change counter unavailable: %s", exc)
+            return None
+
+    def _wait(self, timeout: float) -> list[tuple[str, int]] | None:
+        deadline = time.monotonic() + timeout
+        while not self._stop.wait(min(self.poll, max(0.0, deadline - time.monotonic()))):
+            now = self._safe_counter()
+            if now != self._last:
+                self._last = now
+                return None  # something was committed elsewhere: re-check now
+            if time.monotonic() >= deadline:
+                break
+        return None
 
 
 class FileModelLock:

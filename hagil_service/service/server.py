@@ -78,7 +78,9 @@ class HagilServer:
         options = [
             ("grpc.max_receive_message_length", lim.max_message_bytes),
             ("grpc.max_send_message_length", lim.max_message_bytes),
-            ("grpc.so_reuseport", 0),
+            # workers > 1: every serving process binds the same port and the kernel spreads
+            # connections over them; otherwise a second server on the port must fail to bind
+            ("grpc.so_reuseport", 1 if s.workers > 1 else 0),
         ]
         server = grpc.server(
             futures.ThreadPoolExecutor(max_workers=s.grpc_threads, thread_name_prefix="hagil-rpc"),

@@ -1,0 +1,143 @@
+"""`hagil serve --workers N`: several serving processes on one port, following one SQLite registry.
+
+Real processes, real sockets: the supervisor, its workers, the kernel's SO_REUSEPORT spread of new
+connections, a commit by one worker served by the other, a killed worker restarted, a clean stop.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from service_helpers import ServerProcess, landmarks, requires_landmarks, write_config
+
+from hagil_client import HagilClient
+
+pytestmark = requires_landmarks
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not yet reaped) counts as gone
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _predicts(metrics_port: int) -> float:
+    text = urllib.request.urlopen(f"http://127.0.0.1:{metrics_port}/metrics", timeout=10).read().decode()
+    found = re.search(r'^hagil_rpc_requests_total\{code="OK",rpc="Predict"[^}]*\} (\S+)$', text, re.M)
+    return float(found.group(1)) if found else 0.0
+
+
+def _wait_for(check, timeout: float, what: str):  # type: ignore[no-untyped-def]
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = check()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"{what} within {timeout} s")
+
+
+@pytest.fixture
+def two_workers(tmp_path: Path):  # type: ignore[no-untyped-def]
+    config = write_config(
+        tmp_path / "hagil.yaml",
+        {
+            "server": {"workers": 2, "grace_seconds": 5, "drain_seconds": 0},
+            "storage": {"data_dir": str(tmp_path / "data")},
+            "observability": {"metrics_port": 0},
+            "model_defaults": {"strategy_params": {"epochs_first": 5, "epochs_incremental": 2}},
+        },
+    )
+    server = ServerProcess(config, tmp_path / "server.log").start()
+    yield server
+    server.stop()
+
+
+def test_workers_share_the_port_and_serve_each_others_commits(two_workers: ServerProcess) -> None:
+    info = json.loads(two_workers.port_file.read_text())
+    workers = info["workers"]
+    assert len(workers) == 2 and len({w["pid"] for w in workers}) == 2
+    assert all(_alive(w["pid"]) for w in workers) and info["pid"] == two_workers.proc.pid  # type: ignore[union-attr]
+    assert len({w["metrics_port"] for w in workers}) == 2  # one /metrics per worker
+    with HagilClient(two_workers.target) as client:
+        client.add_class({"a": landmarks("a"), "b": landmarks("b")}, model_id="fleet")
+        newest = client.add_class({"c": landmarks("c")}, model_id="fleet").version
+    probe = landmarks("c", (3,), 1)
+    for _ in range(30):  # a new connection each time: the kernel picks the worker
+        with HagilClient(two_workers.target) as client:
+
+            def served_newest() -> bool:
+                return client.predict(landmarks=probe, model_id="fleet").model_version == newest
+
+            _wait_for(served_newest, 5.0, f"every worker serves version {newest}")
+    served = [_predicts(w["metrics_port"]) for w in workers]
+    assert all(n > 0 for n in served), f"Predicts per worker: {served}"  # both took connections
+
+
+def test_a_killed_worker_is_replaced_and_a_sigterm_stops_them_all(two_workers: ServerProcess) -> None:
+    workers = json.loads(two_workers.port_file.read_text())["workers"]
+    victim = workers[0]["pid"]
+    os.kill(victim, signal.SIGKILL)
+
+    def replaced() -> list[int] | None:
+        pids = [w["pid"] for w in json.loads(two_workers.port_file.read_text())["workers"]]
+        return pids if victim not in pids and all(p and _alive(p) for p in pids) else None
+
+    pids = _wait_for(replaced, 120.0, "the supervisor starts a new worker and rewrites the port file")
+    with HagilClient(two_workers.target) as client:
+        client.wait_until_serving(30)
+    assert "exited with code -9; restarting it" in two_workers.log.read_text()
+    assert two_workers.stop() == 0
+    assert not any(_alive(p) for p in pids)
+
+
+def test_workers_out_of_range_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hagil_service.cli.main",
+            "serve",
+            "--workers",
+            "0",
+            "--data-dir",
+            str(tmp_path),
+        ],  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert "--workers: expected an integer >= 1, got 0" in run.stderr
+    assert not (tmp_path / "registry.sqlite3").exists()
+
+
+def test_bench_service_measures_workers_beside_a_noop_server_of_as_many_processes(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    run = subprocess.run(
+        [sys.executable, "-m", "hagil_service.cli.main", "bench", "service", "--server-workers", "2",
+         "--requests", "40", "--seconds", "0.5", "--clients", "4", "--processes", "2",
+         "--jpeg-images", "0", "--skip-training", "--json", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    r = json.loads(out.read_text())
+    assert r["server_workers"] == 2
+    key = "throughput_4clients_batch1_calls_per_s"
+    assert r[key] > 0 and r[f"noop_{key}"] > 0 and r[f"noop1_{key}"] > 0
+    assert r["ratio_throughput_vs_noop"] == pytest.approx(r[key] / r[f"noop_{key}"])
+    assert r["ratio_throughput_vs_noop1"] == pytest.approx(r[key] / r[f"noop1_{key}"])
