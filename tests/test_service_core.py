@@ -318,3 +318,22 @@ def test_shutdown_drops_queued_jobs_as_unavailable(tmp_path, gated):
         queued.wait(1)
     with pytest.raises(UnavailableError, match="shutting down"):
         m.submit_add_class(spec("y"))
+
+
+def test_top_k_is_the_same_for_few_and_many_rows_and_ties_keep_the_class_order(manager, gated):
+    teach(manager, gated, "a", "b", "c")
+    loaded = manager.serving("default", 0)
+    names = loaded.class_names
+    rows = np.array([[0.2, 0.5, 0.3], [0.4, 0.2, 0.4], [1 / 3, 1 / 3, 1 / 3]], np.float32)
+    few = loaded.top_k(rows, 2)  # Python's sort
+    many = loaded.top_k(np.tile(rows, (20, 1)), 2)[:3]  # NumPy's argsort (over SMALL_BATCH rows)
+    assert [t.labels for t in few] == [t.labels for t in many]
+    assert [t.scores for t in few] == [t.scores for t in many]
+    assert few[0].labels == [names[1], names[2]] and few[0].scores == [
+        float(np.float32(0.5)),
+        float(np.float32(0.3)),
+    ]
+    assert few[1].labels == [names[0], names[2]]  # a tie: the earlier class first
+    assert few[2].labels == [names[0], names[1]]
+    assert all(isinstance(s, float) for t in few + many for s in t.scores)
+    assert [len(t.labels) for t in loaded.top_k(rows, 10)] == [3, 3, 3]  # k past the classes

@@ -331,7 +331,10 @@ class IncrementalLearner:
         """N x (C + 1): the class scores, then the known-ness, from one scoring pass
         (``on_stages`` as in ``scores``)."""
         s, known = self._scores_and_knownness(landmarks, on_stages)
-        return np.concatenate([s, known[:, None].astype(s.dtype)], axis=1)
+        out = np.empty((s.shape[0], s.shape[1] + 1), s.dtype)  # not concatenate: it drops the GIL
+        out[:, :-1] = s
+        out[:, -1] = known
+        return out
 
     def knownness(self, landmarks: np.ndarray) -> np.ndarray:
         """N known-ness scores (higher = more like the taught classes); see ``hagil_service.openset``."""

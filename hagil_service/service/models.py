@@ -17,6 +17,9 @@ from hagil_service.features import validate_landmarks
 from hagil_service.learner import IncrementalLearner
 from hagil_service.registry.types import VersionRecord
 
+SMALL_BATCH = 16
+"""Up to this many hands, top-k is sorted in Python (see ``LoadedVersion.top_k``)."""
+
 
 class _Pending:
     __slots__ = ("error", "event", "lead", "result", "rows", "x")
@@ -189,9 +192,17 @@ class LoadedVersion:
         return known < thr, float(thr)
 
     def top_k(self, scores: np.ndarray, k: int) -> list[TopK]:
+        """The ``k`` best classes of each row, best first; ties keep the class order."""
         k = max(1, min(k, scores.shape[1]))
-        order = np.argsort(-scores, axis=1, kind="stable")[:, :k]
         names = self.class_names
-        return [
-            TopK([names[i] for i in row], [float(s) for s in scores[r, row]]) for r, row in enumerate(order)
-        ]
+        if len(scores) <= SMALL_BATCH:
+            # a few rows: Python's stable sort on plain floats. NumPy's argsort and fancy indexing
+            # would each release and re-take the GIL, a thread switch under concurrent calls.
+            out = []
+            for row in scores.tolist():
+                best = sorted(range(len(row)), key=row.__getitem__, reverse=True)[:k]
+                out.append(TopK([names[i] for i in best], [row[i] for i in best]))
+            return out
+        order = np.argsort(-scores, axis=1, kind="stable")[:, :k]
+        top = np.take_along_axis(scores, order, axis=1).tolist()
+        return [TopK([names[i] for i in row], top[r]) for r, row in enumerate(order.tolist())]
