@@ -130,7 +130,7 @@ def test_bench_service_measures_workers_beside_a_noop_server_of_as_many_processe
     out = tmp_path / "bench.json"
     run = subprocess.run(
         [sys.executable, "-m", "hagil_service.cli.main", "bench", "service", "--server-workers", "2",
-         "--requests", "40", "--seconds", "0.5", "--clients", "4", "--processes", "2",
+         "--requests", "40", "--seconds", "0.5", "--rounds", "2", "--clients", "4", "--processes", "2",
          "--jpeg-images", "0", "--skip-training", "--json", str(out)],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
@@ -139,5 +139,7 @@ def test_bench_service_measures_workers_beside_a_noop_server_of_as_many_processe
     assert r["server_workers"] == 2
     key = "throughput_4clients_batch1_calls_per_s"
     assert r[key] > 0 and r[f"noop_{key}"] > 0 and r[f"noop1_{key}"] > 0
-    assert r["ratio_throughput_vs_noop"] == pytest.approx(r[key] / r[f"noop_{key}"])
-    assert r["ratio_throughput_vs_noop1"] == pytest.approx(r[key] / r[f"noop1_{key}"])
+    for ceiling in ("noop", "noop1"):  # the median of the rounds' own ratios
+        per_round = r[f"ratio_throughput_vs_{ceiling}_rounds"]
+        assert len(per_round) == 2 and all(x > 0 for x in per_round)
+        assert r[f"ratio_throughput_vs_{ceiling}"] == pytest.approx(sum(per_round) / 2, abs=1e-3)

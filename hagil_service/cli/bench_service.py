@@ -57,6 +57,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--processes", type=int, default=4, help="client processes they are spread over")
     p.add_argument("--batch", type=int, default=8, help="hands per call in the batched throughput run")
     p.add_argument("--seconds", type=float, default=5.0, help="length of each throughput run")
+    p.add_argument(
+        "--rounds", type=int_at_least(1), default=3,
+        help="throughput runs per server, alternating between them; figures are medians",
+    )  # fmt: skip
     p.add_argument("--jpeg-images", type=int, default=60, help="photos in the JPEG comparison (0: skip)")
     p.add_argument("--train-epochs", type=int, default=400, help="epochs of the AddClass run during Predict")
     p.add_argument("--skip-training", action="store_true", help="no p99-during-AddClass run")
@@ -263,15 +267,25 @@ def run(args: argparse.Namespace) -> int:
                 payloads = [r.SerializeToString() for r in _landmark_requests(pb, probe, model, batch)]
                 key = f"throughput_{args.clients}clients_batch{batch}"
                 targets = [("", target)] + [(prefix, c.target) for prefix, c in ceilings.items()]
-                for prefix, t in targets:
-                    tp = _throughput(t, args.clients, args.processes, payloads, args.seconds)
-                    results[f"{prefix}{key}_predictions_per_s"] = tp["predictions_per_s"]
-                    results[f"{prefix}{key}_calls_per_s"] = tp["calls_per_s"]
+                rounds: dict[str, list[dict[str, float]]] = {prefix: [] for prefix, _ in targets}
+                for _ in range(args.rounds):  # alternating, so a slow spell of the machine hits all
+                    for prefix, t in targets:
+                        tp = _throughput(t, args.clients, args.processes, payloads, args.seconds)
+                        rounds[prefix].append(tp)
+                for prefix, runs in rounds.items():
+                    for what in ("predictions_per_s", "calls_per_s"):
+                        results[f"{prefix}{key}_{what}"] = float(np.median([r[what] for r in runs]))
                 tag = "" if batch == 1 else f"_batch{batch}"
-                for prefix in ceilings:
-                    results[f"ratio_throughput{tag}_vs_{prefix.rstrip('_')}"] = (
-                        results[f"{key}_calls_per_s"] / results[f"{prefix}{key}_calls_per_s"]
-                    )
+                for prefix in ceilings:  # the median of each round's own ratio
+                    per_round = [
+                        a["calls_per_s"] / b["calls_per_s"]
+                        for a, b in zip(rounds[""], rounds[prefix], strict=True)
+                    ]
+                    results[f"ratio_throughput{tag}_vs_{prefix.rstrip('_')}"] = float(np.median(per_round))
+                    if args.rounds > 1:
+                        results[f"ratio_throughput{tag}_vs_{prefix.rstrip('_')}_rounds"] = [
+                            round(r, 3) for r in per_round
+                        ]
             noop_channel.close()
             for ceiling in ceilings.values():
                 ceiling.close()
