@@ -16,6 +16,7 @@ import numpy as np
 from hagil_service.features import validate_landmarks
 from hagil_service.learner import IncrementalLearner
 from hagil_service.registry.types import VersionRecord
+from hagil_service.service.response_size import longest_label_bytes
 
 SMALL_BATCH = 16
 """Up to this many hands, top-k is sorted in Python (see ``LoadedVersion.top_k``)."""
@@ -137,6 +138,7 @@ class LoadedVersion:
         self.record = record
         self.learner = learner
         self.class_names = list(learner.class_names)
+        self.label_bytes = longest_label_bytes(self.class_names)  # bounds every Predict's answer
         self.dims = learner.feature_spec.dims
         # learner.scores_open: class scores and known-ness (last column) from one pass.
         fn = functools.partial(learner.scores_open, on_stages=on_stages)

@@ -111,10 +111,12 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         self.admission = StreamAdmission(manager.settings)
 
     def _check_response(self, request: pb.PredictRequest, model_id: str, hands: int, images: bool) -> None:
-        names = self.manager.serving(model_id, request.version).class_names
+        loaded = self.manager.serving(model_id, request.version)
         top_k = request.top_k or self.manager.settings.prediction.top_k
         limit = self.manager.settings.limits.max_message_bytes
-        check_predict_response(hands, top_k, names, limit, from_images=images)
+        check_predict_response(
+            hands, top_k, loaded.class_names, limit, from_images=images, label_bytes=loaded.label_bytes
+        )
 
     @_guarded
     def Predict(self, request: pb.PredictRequest, context: grpc.ServicerContext) -> pb.PredictResponse:
