@@ -139,6 +139,10 @@ def test_bench_service_measures_workers_beside_a_noop_server_of_as_many_processe
     assert r["server_workers"] == 2
     key = "throughput_4clients_batch1_calls_per_s"
     assert r[key] > 0 and r[f"noop_{key}"] > 0 and r[f"noop1_{key}"] > 0
+    batched = "throughput_4clients_batch8"  # 8 hands a call, 63 values each (it once counted 12)
+    for prefix in ("", "noop_", "noop1_"):
+        calls = r[f"{prefix}{batched}_calls_per_s"]
+        assert r[f"{prefix}{batched}_predictions_per_s"] == pytest.approx(8 * calls)
     for ceiling in ("noop", "noop1"):  # the median of the rounds' own ratios
         per_round = r[f"ratio_throughput_vs_{ceiling}_rounds"]
         assert len(per_round) == 2 and all(x > 0 for x in per_round)

@@ -149,7 +149,8 @@ def _throughput_worker(
 
     requests = [pb.PredictRequest.FromString(p) for p in payloads]
     counts = [0] * threads
-    hands = len(requests[0].landmarks.values) // 42
+    first = requests[0].landmarks
+    hands = len(first.values) // (21 * (first.dims or 3))  # 63 values a hand in 3-D
 
     def client(k: int) -> None:
         with grpc.insecure_channel(target) as channel:
