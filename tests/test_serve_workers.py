@@ -88,6 +88,17 @@ def test_workers_share_the_port_and_serve_each_others_commits(two_workers: Serve
     assert all(n > 0 for n in served), f"Predicts per worker: {served}"  # both took connections
 
 
+def test_a_second_supervisor_on_a_port_in_use_is_refused(two_workers: ServerProcess, tmp_path: Path) -> None:
+    run = subprocess.run(
+        [sys.executable, "-m", "hagil_service.cli.main", "serve", "--workers", "2",
+         "--port", str(two_workers.port), "--data-dir", str(tmp_path / "other")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert f"cannot listen on 127.0.0.1:{two_workers.port}: something already listens there" in run.stderr
+    assert not (tmp_path / "other" / "registry.sqlite3").exists()
+
+
 def test_a_killed_worker_is_replaced_and_a_sigterm_stops_them_all(two_workers: ServerProcess) -> None:
     workers = json.loads(two_workers.port_file.read_text())["workers"]
     victim = workers[0]["pid"]

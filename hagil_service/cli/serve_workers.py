@@ -47,6 +47,9 @@ def reserve_port(host: str, port: int) -> socket.socket:
     family, _, _, _, address = socket.getaddrinfo(
         host.strip("[]"), port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
     )[0]
+    if port and _listening(family, address):
+        # SO_REUSEPORT would let a second deployment share the port and split the traffic
+        raise FailedPreconditionError(f"cannot listen on {host}:{port}: something already listens there")
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
     try:
@@ -55,6 +58,17 @@ def reserve_port(host: str, port: int) -> socket.socket:
         sock.close()
         raise FailedPreconditionError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
     return sock
+
+
+def _listening(family: int, address: tuple[Any, ...]) -> bool:
+    host = address[0]
+    if host in ("0.0.0.0", "::"):  # a wildcard bind: ask the loopback address of the same family
+        host = "127.0.0.1" if family == socket.AF_INET else "::1"
+    try:
+        with socket.create_connection((host, address[1]), timeout=0.5):
+            return True
+    except OSError:
+        return False
 
 
 def worker_metrics_port(settings: HagilSettings, index: int) -> int | None:
