@@ -158,3 +158,26 @@ def test_bench_service_measures_workers_beside_a_noop_server_of_as_many_processe
         per_round = r[f"ratio_throughput_vs_{ceiling}_rounds"]
         assert len(per_round) == 2 and all(x > 0 for x in per_round)
         assert r[f"ratio_throughput_vs_{ceiling}"] == pytest.approx(sum(per_round) / 2, abs=1e-3)
+
+
+def test_a_sigterm_while_the_workers_start_stops_them_and_exits_0(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hagil_service.cli.main", "serve", "--workers", "2", "--port", "0",
+         "--data-dir", str(tmp_path / "data"), "--metrics-port", "off"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+
+    def workers_started() -> list[int] | None:
+        pids = [int(p) for p in children.read_text().split()] if children.exists() else []
+        return pids if len(pids) >= 2 else None
+
+    try:
+        pids = _wait_for(workers_started, 60.0, "the supervisor starts two workers")
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 0, proc.stderr.read().decode()[-2000:]  # type: ignore[union-attr]
+        assert not any(_alive(p) for p in pids)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)

@@ -129,7 +129,7 @@ class Supervisor:
             for w in self.workers:
                 w.start()
             if not self._wait_all_serving():
-                return 1
+                return 0 if self.stop.is_set() else 1  # asked to stop while starting: not a failure
             self._write_port_file(port)
             log.info("serving on %s:%d with %d workers", s.host, port, s.workers)
             return self._watch()
