@@ -337,3 +337,25 @@ def test_top_k_is_the_same_for_few_and_many_rows_and_ties_keep_the_class_order(m
     assert few[2].labels == [names[0], names[1]]
     assert all(isinstance(s, float) for t in few + many for s in t.scores)
     assert [len(t.labels) for t in loaded.top_k(rows, 10)] == [3, 3, 3]  # k past the classes
+
+
+def test_a_model_committed_by_another_process_is_served_before_its_watcher_reports_it(tmp_path):
+    """Workers and replicas: a client that taught through one asks the other at once."""
+    a = ModelManager(settings(tmp_path), executor=InlineExecutor())
+    b = ModelManager(settings(tmp_path), executor=InlineExecutor())
+    a.start()
+    b.start()
+    b.follower.close()  # no watcher: only the registry look-up of a miss can find it
+    try:
+        first = a.submit_add_class(spec("a", "b", model="fleet")).wait(60)
+        hand = landmarks("a", (3,), 1)
+        assert b.predict_landmarks("fleet", hand).model_version == first.version  # unseen model
+        b.cache.slot("fleet-2", create=True)  # known here, no version yet (the watcher saw the row)
+        second = a.submit_add_class(spec("a", "b", model="fleet-2")).wait(60)
+        assert b.predict_landmarks("fleet-2", hand).model_version == second.version
+        with pytest.raises(NotFoundError):
+            b.predict_landmarks("nobody-taught-this", hand)
+        assert "nobody-taught-this" not in b.cache.slots()  # the look-up leaves no phantom slot
+    finally:
+        a.shutdown(5)
+        b.shutdown(5)

@@ -51,6 +51,9 @@ class VersionCache:
         self._lock = threading.Lock()
         self._listeners: list[VersionListener] = []
         self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
+        # Loads the registry's current version of a model now (the manager sets the follower's):
+        # another process may have committed it a moment before its watcher tells this one.
+        self.catch_up: Callable[[str], object] | None = None
 
     # ----- slots -----------------------------------------------------------------------------------
     def declared(self, model_id: str) -> bool:
@@ -87,6 +90,17 @@ class VersionCache:
     def current(self, model_id: str) -> LoadedVersion | None:
         return self.slot(model_id).current
 
+    def _caught_up(self, model_id: str) -> bool:
+        if self.catch_up is None:
+            return False
+        try:
+            self.catch_up(model_id)
+        except HagilError as exc:  # the registry is unreachable: answer as before the look-up
+            log.warning("model %s: registry look-up failed: %s", model_id, exc)
+            return False
+        with self._lock:
+            return model_id in self._slots
+
     # ----- loading ---------------------------------------------------------------------------------
     def load(self, record: VersionRecord) -> LoadedVersion:
         learner = IncrementalLearner.from_bytes(self.registry.read_artifact(record, LEARNER))
@@ -113,10 +127,21 @@ class VersionCache:
                 log.error("%s", slot.broken)
 
     def serving(self, model_id: str, version: int = 0) -> LoadedVersion:
-        """The loaded version that answers a call: the current one (0), or a pinned older one."""
-        slot = self.slot(model_id)
+        """The loaded version that answers a call: the current one (0), or a pinned older one.
+
+        A model this process has not seen, or has no version of, is looked up in the registry once
+        before the call is refused: a worker or replica beside this one may have just committed it
+        (its client then asks here before the watcher has reported the commit)."""
+        try:
+            slot = self.slot(model_id)
+        except NotFoundError:
+            if not self._caught_up(model_id):
+                raise
+            slot = self.slot(model_id)
         current = slot.current
         if not version:
+            if current is None and not slot.broken and self._caught_up(model_id):
+                current = slot.current
             if current is None:
                 if slot.broken:
                     raise FailedPreconditionError(slot.broken)

@@ -79,6 +79,7 @@ class ModelManager:
         self.cache = VersionCache(settings, self.registry)
         # other replicas' commits, and one trainer per model across replicas (replication.py)
         self.follower = RegistryFollower(self.cache, self.registry, settings.registry.recheck_seconds)
+        self.cache.catch_up = self.follower.catch_up  # a model committed next door a moment ago
         self.predictor = Predictor(settings, self.cache, self.backends, self.state)
         # the job table; each job's turn holds the cluster lock and catches up with other replicas
         self.journal = JobJournal(self.registry.catalogue, settings.registry, lock=self.follower.cluster_lock)
