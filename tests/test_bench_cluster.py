@@ -37,3 +37,16 @@ def test_bench_cluster_reports_every_key_and_no_loss(tmp_path, postgres_url, cap
     assert r["propagation_train_ms"]["n"] == 2
     assert set(r["predict_p50_ms"]) >= {"sqlite", "postgres", "sqlite_b", "postgres_over_sqlite"}
     assert "propagation_ms.p50" in capsys.readouterr().out
+
+
+def test_a_picked_port_is_free_and_below_the_ephemeral_range() -> None:
+    """A client socket can never take it between the pick and the server's bind."""
+    import socket
+
+    from hagil_service.bench.ports import RANGE_FILE, free_port
+
+    low = int(RANGE_FILE.read_text().split()[0])
+    ports = {free_port() for _ in range(20)}
+    assert all(1024 <= p < low for p in ports) and len(ports) > 1
+    with socket.socket() as s:  # and it really is free
+        s.bind(("127.0.0.1", ports.pop()))

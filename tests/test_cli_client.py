@@ -5,7 +5,6 @@ error of the server; a refused connection says to start `hagil serve` or check -
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -16,6 +15,7 @@ from service_helpers import landmarks, photo_tree, photos, requires_landmarks, r
 
 from hagil_client.cli import user_words
 from hagil_client.commands.inputs import UsageError, class_folders
+from hagil_service.bench.ports import free_port
 from hagil_service.cli.main import main
 from hagil_service.config import load_settings
 from hagil_service.service.server import HagilServer
@@ -59,12 +59,6 @@ def files(server, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "photo": photos("a", (5,), 1)[0],
         "missing": root / "no-such-file.jpg",
     }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def hagil(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:

@@ -13,7 +13,6 @@ import json
 import os
 import re
 import shutil
-import socket
 import subprocess
 import time
 import urllib.parse
@@ -28,6 +27,7 @@ from prometheus_client.core import CollectorRegistry
 from service_helpers import ServerProcess, landmarks, requires_landmarks, write_config
 
 from hagil_service.api.types import ModelSummary
+from hagil_service.bench.ports import free_port as _free_port
 from hagil_service.observability import metrics
 from hagil_service.observability.metrics import ManagerCollector
 
@@ -245,12 +245,6 @@ def test_dashboard_queries_are_valid_promql(tmp_path: Path) -> None:
 
 
 # ----- a real Prometheus against a real server ----------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _query(base: str, path: str, **params: str) -> Any:
     url = f"{base}{path}?{urllib.parse.urlencode(params)}" if params else f"{base}{path}"
     with urllib.request.urlopen(url, timeout=10) as resp:

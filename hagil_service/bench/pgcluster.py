@@ -16,13 +16,14 @@ import glob
 import os
 import pwd
 import shutil
-import socket
 import subprocess
 import tempfile
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+from hagil_service.bench.ports import free_port as _free_port
 
 
 def pg_bin_dir() -> Path | None:
@@ -34,12 +35,6 @@ def pg_bin_dir() -> Path | None:
 
 
 PG_BIN = pg_bin_dir()
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Cluster:

@@ -12,12 +12,13 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
 import time
 from pathlib import Path
+
+from hagil_service.bench.ports import free_port
 
 LAUNCHER = textwrap.dedent(
     """
@@ -44,12 +45,6 @@ LAUNCHER = textwrap.dedent(
             print(os.waitstatus_to_exitcode(status), flush=True)
     """
 )
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Replica:
