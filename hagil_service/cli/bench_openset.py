@@ -17,8 +17,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from hagil_service.cli.argtypes import int_at_least, positive_int
 from hagil_service.cli.experiment import int_list
-from hagil_service.cli.extract import int_at_least, positive_int
 from hagil_service.data import LandmarkDataset, load_dataset
 from hagil_service.experiments.protocol import SplitConfig, make_split, make_tasks
 from hagil_service.learner import IncrementalLearner, LearnerConfig

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from hagil_service.bench.server import BenchServer
-from hagil_service.cli.extract import int_at_least
+from hagil_service.cli.argtypes import int_at_least
 
 DEFAULT_LANDMARKS = Path("../shared/datasets/massey_asl_mediapipe/landmarks.npz")
 DEFAULT_IMAGES = Path("../shared/datasets/massey_asl_photos")

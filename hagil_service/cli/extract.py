@@ -6,12 +6,12 @@ import argparse
 import json
 import os
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
+from hagil_service.cli.argtypes import positive_int
 from hagil_service.errors import InvalidInputError
 from hagil_service.landmarks import backend_params
 from hagil_service.landmarks.extract import extract_images, save_dataset, scan_image_dir
@@ -26,26 +26,6 @@ def parse_backend_params(items: list[str]) -> dict[str, Any]:
             raise InvalidInputError(f"--param expects key=value, got {item!r}")
         out[key.strip().replace("-", "_")] = value.strip()
     return out
-
-
-def int_at_least(low: int, high: int | None = None) -> Callable[[str], int]:
-    """An argparse type: a whole number no smaller than ``low`` (and no larger than ``high``)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
-        if high is not None and value > high:
-            raise argparse.ArgumentTypeError(f"expected an integer <= {high}, got {value}")
-        return value
-
-    return parse
-
-
-positive_int = int_at_least(1)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -10,7 +10,7 @@ import signal
 import threading
 from pathlib import Path
 
-from hagil_service.cli.extract import int_at_least
+from hagil_service.cli.argtypes import int_at_least
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
