@@ -28,6 +28,7 @@ from pydantic_settings import (
 
 from hagil_service.errors import InvalidInputError
 from hagil_service.features import DEFAULT_FEATURES
+from hagil_service.features.canonical import Invariance
 from hagil_service.registry.types import RetentionPolicy, validate_model_id
 from hagil_service.security.settings import SecuritySettings
 
@@ -149,6 +150,11 @@ class ModelSettings(_Section):
     features: str = DEFAULT_FEATURES
     feature_dims: int = Field(2, ge=2, le=3)
     feature_normalization: Literal["none", "scale"] = "none"
+    feature_invariance: str = Field(
+        "none",
+        description="what the features ignore: 'none', 'all' or '+'-joined mirror (either hand), "
+        "rotation (camera roll), scale (distance); features.canonical",
+    )
     net: dict[str, Any] = Field(default_factory=dict, description="HagilNet fields (hidden, dropout, ...)")
     memory: dict[str, Any] = Field(default_factory=dict, description="exemplar memory fields")
     seed: int = 0
@@ -168,6 +174,11 @@ class ModelSettings(_Section):
         "max_forgetting_points or the new classes took more than that percent of one old class's "
         "held-out samples (a confidence bound); 'mean' the mean only (docs/LIFECYCLE.md)",
     )
+
+    @field_validator("feature_invariance")
+    @classmethod
+    def _known_invariance(cls, v: str) -> str:
+        return Invariance.parse(v).name  # raises ValueError naming the unknown word
 
     def learner_fields(self) -> dict[str, Any]:
         """The fields of ``LearnerConfig`` (validated there, where the strategy is known)."""

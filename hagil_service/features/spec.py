@@ -14,6 +14,7 @@ from typing import Any, Literal
 import numpy as np
 
 from hagil_service.errors import InvalidInputError
+from hagil_service.features.canonical import Invariance, canonicalize
 
 NUM_LANDMARKS = 21
 MAX_ABS_COORDINATE = 1e6
@@ -57,15 +58,23 @@ class FeatureSpec:
 
     ``dims=2`` uses x, y only (the paper's choice); ``dims=3`` adds z. ``normalization="scale"``
     divides by the hand's size (mean wrist distance), which makes features independent of how far
-    the hand is from the camera; the paper uses ``"none"``.
+    the hand is from the camera; the paper uses ``"none"``. ``invariance`` puts the landmarks in a
+    canonical pose first (either hand, camera roll, distance: ``features.canonical``).
     """
 
     parts: tuple[str, ...] = ("AllEuclidean", "WristDiff", "AllDiff")
     dims: int = 2
     normalization: Normalization = "none"
+    invariance: Invariance = field(default_factory=Invariance)
 
     @classmethod
-    def parse(cls, spec: str = DEFAULT_FEATURES, dims: int = 2, normalization: str = "none") -> FeatureSpec:
+    def parse(
+        cls,
+        spec: str = DEFAULT_FEATURES,
+        dims: int = 2,
+        normalization: str = "none",
+        invariance: str = "none",
+    ) -> FeatureSpec:
         lookup = {n.lower(): n for n in FEATURE_NAMES}
         parts = []
         for raw in spec.split("+"):
@@ -79,7 +88,11 @@ class FeatureSpec:
             raise InvalidInputError(f"dims must be 2 or 3, got {dims}")
         if normalization not in ("none", "scale"):
             raise InvalidInputError(f"normalization must be 'none' or 'scale', got {normalization!r}")
-        return cls(tuple(parts), dims, normalization)  # type: ignore[arg-type]
+        try:
+            inv = Invariance.parse(invariance)
+        except ValueError as exc:
+            raise InvalidInputError(str(exc)) from None
+        return cls(tuple(parts), dims, normalization, inv)  # type: ignore[arg-type]
 
     @property
     def name(self) -> str:
@@ -100,11 +113,19 @@ class FeatureSpec:
         return sum(self.part_size(p) for p in self.parts)
 
     def to_dict(self) -> dict[str, object]:
-        return {"parts": list(self.parts), "dims": self.dims, "normalization": self.normalization}
+        out: dict[str, object] = {
+            "parts": list(self.parts),
+            "dims": self.dims,
+            "normalization": self.normalization,
+        }
+        if self.invariance.any:  # absent = none, as in specs written before invariance existed
+            out["invariance"] = self.invariance.to_dict()
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FeatureSpec:
-        return cls.parse("+".join(d["parts"]), int(d["dims"]), str(d["normalization"]))
+        inv = Invariance.from_dict(d.get("invariance"))
+        return cls.parse("+".join(d["parts"]), int(d["dims"]), str(d["normalization"]), inv.name)
 
 
 def _difference_matrix(first: np.ndarray, second: np.ndarray, dims: int) -> np.ndarray:
@@ -170,6 +191,7 @@ class FeatureExtractor:
 
     def __call__(self, landmarks: np.ndarray) -> np.ndarray:
         lm = validate_landmarks(landmarks, self.spec.dims)[:, :, : self.spec.dims]
+        lm = canonicalize(lm, self.spec.invariance)
         if self.spec.normalization == "scale":
             centred = lm - lm[:, WRIST : WRIST + 1]
             scale = np.linalg.norm(centred[:, 1:], axis=2).mean(axis=1)

@@ -60,6 +60,9 @@ class LearnerConfig(BaseModel):
     features: str = Field(DEFAULT_FEATURES, description="'+'-joined feature representations")
     feature_dims: int = Field(2, description="2: x, y (paper); 3: x, y, z")
     feature_normalization: str = Field("none", description="'none' (paper) or 'scale'")
+    feature_invariance: str = Field(
+        "none", description="'none' (paper), 'all' or '+'-joined mirror, rotation, scale (features.canonical)"
+    )
     net: NetConfig = Field(default_factory=NetConfig)
     memory: MemoryConfig = Field(default_factory=MemoryConfig)
     seed: int = 0
@@ -132,7 +135,9 @@ class IncrementalLearner:
             cfg = cfg.model_copy(update=overrides)
             cfg = LearnerConfig.model_validate(cfg.model_dump())
         self.config = cfg
-        self.feature_spec = FeatureSpec.parse(cfg.features, cfg.feature_dims, cfg.feature_normalization)
+        self.feature_spec = FeatureSpec.parse(
+            cfg.features, cfg.feature_dims, cfg.feature_normalization, cfg.feature_invariance
+        )
         self.extractor = FeatureExtractor(self.feature_spec)
         self.strategy = load_strategy(cfg.strategy, cfg.strategy_params)
         with torch.random.fork_rng(devices=[]):
