@@ -151,9 +151,14 @@ class ModelSettings(_Section):
     feature_dims: int = Field(2, ge=2, le=3)
     feature_normalization: Literal["none", "scale"] = "none"
     feature_invariance: str = Field(
-        "none",
+        "all",
         description="what the features ignore: 'none', 'all' or '+'-joined mirror (either hand), "
         "rotation (camera roll), scale (distance); features.canonical",
+    )
+    open_set_score: Literal["prior", "strategy"] = Field(
+        "prior",
+        description="known-ness: 'prior' (threshold holds for new people from one photo up, "
+        "openset.prior) or 'strategy' (the strategy's own score, fitted on held-out hands)",
     )
     net: dict[str, Any] = Field(default_factory=dict, description="HagilNet fields (hidden, dropout, ...)")
     memory: dict[str, Any] = Field(default_factory=dict, description="exemplar memory fields")

@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import torch
@@ -20,17 +20,29 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
 from hagil_service.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec, validate_landmarks
-from hagil_service.learner.open_scoring import OpenScorer, build_open_scorer, solo_scorer
+from hagil_service.learner.open_scoring import (
+    OpenScorer,
+    build_open_scorer,
+    prior_scorer,
+    solo_scorer,
+    uses_prior_features,
+)
 from hagil_service.memory import ExemplarMemory, MemoryConfig
 from hagil_service.nn import HagilNet, NetConfig
 from hagil_service.openset import OpenSetCalibration, calibrate
-from hagil_service.openset.calibration import DEFAULT_SPREAD, MIN_HELD_OUT
+from hagil_service.openset.calibration import DEFAULT_SPREAD, MIN_HELD_OUT, calibrate_prior
+from hagil_service.openset.prior import PRIOR_KIND, prior_temperature
+from hagil_service.openset.temperature import fit_temperature, temper
 from hagil_service.strategies import TaskContext
 from hagil_service.strategies.base import ProgressFn
 from hagil_service.strategies.registry import load_strategy
 
 STATE_FORMAT = 1
 T = TypeVar("T")
+
+
+def _one_class(x: np.ndarray) -> np.ndarray:
+    return np.ones((len(x), 1), np.float32)
 
 
 def _staged(
@@ -62,6 +74,11 @@ class LearnerConfig(BaseModel):
     feature_normalization: str = Field("none", description="'none' (paper) or 'scale'")
     feature_invariance: str = Field(
         "none", description="'none' (paper), 'all' or '+'-joined mirror, rotation, scale (features.canonical)"
+    )
+    open_set_score: Literal["strategy", "prior"] = Field(
+        "strategy",
+        description="known-ness: 'prior' (a fixed space whose threshold holds for new people, "
+        "openset.prior) or 'strategy' (its own score; versions saved before 'prior' existed)",
     )
     net: NetConfig = Field(default_factory=NetConfig)
     memory: MemoryConfig = Field(default_factory=MemoryConfig)
@@ -155,6 +172,8 @@ class IncrementalLearner:
         self.solo_subjects: list[str] | None = None
         """The subject tag of each row of ``solo`` (None: untagged), carried into the first trained task."""
         self.open_set: OpenSetCalibration | None = None
+        self.temperature = 1.0
+        """Class probabilities are p ** (1 / temperature), renormalised (fitted by ``calibrate_open_set``)."""
 
     # ----- learning ------------------------------------------------------------------------------
     @property
@@ -209,6 +228,7 @@ class IncrementalLearner:
         self._scorer = None
         self._open_scorer = None
         self.open_set = None  # a changed model needs a new threshold (``calibrate_open_set``)
+        self.temperature = 1.0
 
     def _learn_solo(
         self, name: str, landmarks: np.ndarray, start: float, tags: np.ndarray | None = None
@@ -302,10 +322,17 @@ class IncrementalLearner:
     def scores(
         self, landmarks: np.ndarray, on_stages: Callable[[float, float], None] | None = None
     ) -> np.ndarray:
-        """N x C class scores for a batch of hands (or one hand, 21 x D).
+        """N x C class probabilities for a batch of hands (or one hand, 21 x D), tempered by the
+        version's calibrated temperature (1 until ``calibrate_open_set``).
 
         ``on_stages(feature_seconds, inference_seconds)`` is told how long each stage took (the
         serving metrics' hook); without it nothing is timed."""
+        return self._tempered(self.raw_scores(landmarks, on_stages))
+
+    def raw_scores(
+        self, landmarks: np.ndarray, on_stages: Callable[[float, float], None] | None = None
+    ) -> np.ndarray:
+        """The strategy's own class scores, before temperature scaling."""
         if self.num_classes == 0:
             raise FailedPreconditionError("the model has not learned any class yet")
         if self.solo is not None:
@@ -315,6 +342,9 @@ class IncrementalLearner:
             scorer = self._scorer = self.strategy.numpy_scorer(self.net) or self._torch_scorer
         return _staged(self.extractor, scorer, landmarks, on_stages)
 
+    def _tempered(self, p: np.ndarray) -> np.ndarray:
+        return temper(p, self.temperature)
+
     def _scores_and_knownness(
         self, landmarks: np.ndarray, on_stages: Callable[[float, float], None] | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -323,9 +353,35 @@ class IncrementalLearner:
         scorer = self._open_scorer
         if scorer is None:
             scorer = self._open_scorer = self._build_open_scorer()
-        return _staged(self.extractor, scorer, landmarks, on_stages)
+        lm = validate_landmarks(landmarks, self.feature_spec.dims)
+        t0 = time.perf_counter()
+        x = self.extractor(lm)
+        t1 = time.perf_counter()
+        s, known = scorer(x, lm)
+        if on_stages is not None:
+            on_stages(t1 - t0, time.perf_counter() - t1)
+        return self._tempered(s), known
+
+    @property
+    def open_set_kind(self) -> str:
+        """The known-ness score this model answers with (``hagil_service.openset``)."""
+        if self.config.open_set_score == "prior" and (self.solo is not None or len(self.memory)):
+            return PRIOR_KIND
+        if self.solo is not None:
+            return "cosine-input"
+        return self.strategy.open_set_fit(self.net, self.memory)[0]
 
     def _build_open_scorer(self) -> OpenScorer:
+        if self.open_set_kind == PRIOR_KIND:
+            if self.solo is not None:
+                per_class = [self.solo]
+                class_scores: Callable[[np.ndarray], np.ndarray] = _one_class
+            else:
+                d = self.feature_spec.dims
+                empty = np.zeros((0, 21, d), np.float32)
+                per_class = [self.memory.landmarks.get(c, empty) for c in range(self.num_classes)]
+                class_scores = self.strategy.numpy_scorer(self.net) or self._torch_scorer
+            return prior_scorer(class_scores, per_class, uses_prior_features(self.feature_spec))
         if self.solo is not None:
             return solo_scorer(self.extractor(self.solo))
         return build_open_scorer(self.strategy, self.net, self.memory, self._torch_scorer)
@@ -360,19 +416,46 @@ class IncrementalLearner:
             validate_landmarks(a, dims)[:, :, :dims] for n, a in held_out.items() if n in self.class_names
         ]
         rows = [r for r in rows if len(r)]
+        lms = np.concatenate(rows) if rows else np.zeros((0, 21, dims), np.float32)
+        if spread is None:
+            spread = DEFAULT_SPREAD
+        kind = self.open_set_kind
+        self.temperature = self._fit_temperature(held_out)
+        if kind == PRIOR_KIND:  # the shipped prior; the teachers' own hands only lower it
+            own = self.knownness(lms) if len(lms) else np.zeros(0)
+            self.open_set = calibrate_prior(own, target_tpr, spread)
+            self.open_set.temperature = self.temperature
+            return self.open_set
         source = "held-out"
-        lms = np.concatenate(rows) if rows else np.zeros((0, 21, self.feature_spec.dims), np.float32)
         if len(lms) < MIN_HELD_OUT:
             source = "training"
             lms = self.solo if self.solo is not None else self.memory_landmarks()
-        kind = (
-            "cosine-input" if self.solo is not None else self.strategy.open_set_fit(self.net, self.memory)[0]
-        )
-        if spread is None:
-            spread = DEFAULT_SPREAD
-        scores = self.knownness(lms[:, :, : self.feature_spec.dims]) if len(lms) else np.zeros(0)
+        scores = self.knownness(lms[:, :, :dims]) if len(lms) else np.zeros(0)
         self.open_set = calibrate(kind, scores, target_tpr, spread, source)
+        self.open_set.temperature = self.temperature
         return self.open_set
+
+    def _fit_temperature(self, held_out: Mapping[str, np.ndarray]) -> float:
+        """The shipped prior's temperature for this strategy (fitted on new people's hands), else
+        the least-NLL one on ``held_out`` (its teachers' hands: at least ``MIN_HELD_OUT``), else 1."""
+        self.temperature = 1.0
+        if self.solo is not None:
+            return 1.0
+        if self.config.open_set_score == "prior":
+            prior = prior_temperature(self.config.strategy)
+            if prior is not None:
+                return prior
+        dims = self.feature_spec.dims
+        index = {n: i for i, n in enumerate(self.class_names)}
+        parts = [
+            (index[n], validate_landmarks(a, dims)[:, :, :dims]) for n, a in held_out.items() if n in index
+        ]
+        parts = [(i, a) for i, a in parts if len(a)]
+        if sum(len(a) for _, a in parts) < MIN_HELD_OUT:
+            return 1.0
+        lms = np.concatenate([a for _, a in parts])
+        y = np.concatenate([np.full(len(a), i) for i, a in parts])
+        return fit_temperature(np.log(np.maximum(self.raw_scores(lms), 1e-30)), y)
 
     def memory_landmarks(self) -> np.ndarray:
         d = self.feature_spec.dims  # exemplars of different tasks may have 2 or 3 coordinates
@@ -412,12 +495,14 @@ class IncrementalLearner:
             "solo": self.solo,
             "solo_subjects": self.solo_subjects,
             "open_set": self.open_set,
+            "temperature": self.temperature,
         }
 
     def _restore(self, snap: dict[str, Any]) -> None:
         self.net, self.memory, self.strategy = snap["net"], snap["memory"], snap["strategy"]
         self.class_names, self.tasks, self.reports = snap["class_names"], snap["tasks"], snap["reports"]
         self.solo, self.solo_subjects, self.open_set = snap["solo"], snap["solo_subjects"], snap["open_set"]
+        self.temperature = snap["temperature"]
 
     def clone(self) -> IncrementalLearner:
         """An independent copy (the service trains a clone while the original keeps serving)."""
@@ -439,6 +524,7 @@ class IncrementalLearner:
             "solo": None if self.solo is None else torch.from_numpy(np.ascontiguousarray(self.solo)),
             "solo_subjects": None if self.solo_subjects is None else list(self.solo_subjects),
             "open_set": None if self.open_set is None else self.open_set.to_dict(),
+            "temperature": float(self.temperature),
         }
 
     @classmethod
@@ -461,6 +547,7 @@ class IncrementalLearner:
         learner.reports = [TaskReport(**r) for r in state.get("reports", [])]  # absent in older states
         if state.get("open_set"):
             learner.open_set = OpenSetCalibration.from_dict(state["open_set"])
+        learner.temperature = float(state.get("temperature", 1.0))  # absent: saved before it existed
         return learner
 
     def to_bytes(self) -> bytes:
