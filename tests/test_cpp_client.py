@@ -138,6 +138,9 @@ def test_cpp_example_teaches_predicts_streams_and_is_refused_a_wrong_token(examp
     for (label, score, top), ref in zip(hands, reference.hands, strict=True):
         assert label == ref.label and abs(score - ref.score) < 1e-6
         assert top == pytest.approx(dict(ref.top_k), abs=1e-6)
+    # and says "unknown" exactly as the Python client does
+    shown = [ln[len("  shown: ") :] for ln in predicted.stdout.splitlines() if ln.startswith("  shown: ")]
+    assert shown == [h.shown for h in reference.hands]
 
     # An encoded image, and StreamPredict over real photos as video frames.
     image = photos("l", (5,), 1)[0]

@@ -361,3 +361,31 @@ def test_il2m_exports_its_rectification_in_either_score_space(scores):
     assert learner.strategy.num_old == 4
     got = OnnxScorer(export_learner(learner)).scores(hands)
     assert np.abs(got - learner.scores(hands)).max() <= PARITY
+
+
+@requires_landmarks
+@pytest.mark.parametrize("invariance", ["all", "mirror", "rotation+scale"])
+def test_canonical_pose_prior_knownness_and_temperature_export_exactly(invariance):
+    """The user's-regime defaults: canonical landmarks, the prior space's known-ness, tempered scores,
+    and an ``unknown`` output that is the server's answer."""
+    names = ["a", "b", "l", "y"]
+    lm, labels, classes, subjects = real_hands()
+    learner = IncrementalLearner(
+        strategy="icarl",
+        strategy_params={"epochs_first": 5},
+        feature_invariance=invariance,
+        open_set_score="prior",
+    )
+    learner.learn({n: lm[(labels == classes.index(n)) & (subjects == 1)][:5] for n in names})
+    held = {n: lm[(labels == classes.index(n)) & (subjects == 2)][:5] for n in names}
+    cal = learner.calibrate_open_set(held)
+    assert learner.temperature > 1.0 and cal.kind == "prior-cosine"
+    query = lm[subjects >= 3][:300].copy()
+    query[::2, :, 0] = 1.0 - query[::2, :, 0]  # half of them mirrored
+    out = OnnxScorer(export_learner(learner)).run(query)
+    pred = learner.predict(query, open_set=True)
+    assert np.abs(out["scores"] - pred.scores).max() <= PARITY
+    assert np.abs(out["knownness"] - pred.knownness).max() <= PARITY
+    near = np.abs(pred.knownness - cal.threshold) < 1e-5  # float rounding may fall either side
+    assert (out["unknown"][~near] == pred.unknown[~near]).all() and pred.unknown.any()
+    assert read_metadata(export_learner(learner))["knownness_kind"] == "prior-cosine"

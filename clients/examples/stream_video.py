@@ -67,7 +67,7 @@ def draw(frame: np.ndarray, result: FramePrediction) -> np.ndarray:
                 int(v) for v in (hand.bbox[0] * w, hand.bbox[1] * h, hand.bbox[2] * w, hand.bbox[3] * h)
             )
             cv2.rectangle(out, (x0, y0), (x1, y1), (0, 200, 0), 2)
-            text = f"{hand.label} {hand.score:.2f}" + (f" ({hand.handedness})" if hand.handedness else "")
+            text = hand.shown + (f" [{hand.handedness}]" if hand.handedness else "")
             cv2.putText(out, text, label_origin(text, x0, y0, w), cv2.FONT_HERSHEY_SIMPLEX, LABEL_SCALE,
                         (0, 200, 0), 2, cv2.LINE_AA)  # fmt: skip
     status = f"skipped: {result.error}" if result.error else f"v{result.model_version}"
@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
                     cv2.imshow("hagil", shown)
                     if cv2.waitKey(1) & 0xFF in (27, ord("q")):
                         break
-                labels = ", ".join(f"{h.label} {h.score:.2f}" for h in result.hands) or "no hand"
+                labels = ", ".join(h.shown for h in result.hands) or "no hand"
                 print(f"frame {result.frame_index} v{result.model_version}: {labels}")
     except HagilRpcError as exc:
         print(f"stream failed: {exc}", file=sys.stderr)

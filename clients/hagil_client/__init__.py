@@ -30,9 +30,11 @@ from hagil_client.types import (
     Progress,
     TaskMetrics,
     VersionInfo,
+    describe_hand,
 )
 
 __all__ = [
+    "describe_hand",
     "DEFAULT_TARGET",
     "NO_RETRY",
     "AbortedError",

@@ -21,6 +21,16 @@ def _landmarks(msg: pb.LandmarkArray) -> np.ndarray | None:
     return np.asarray(msg.values, dtype=np.float32).reshape(-1, 21, dims)
 
 
+def describe_hand(label: str, score: float, unknown: bool, knownness: float, threshold: float | None) -> str:
+    """How every client shows one answer: 'a (0.97)', or, for a hand like none of the taught
+    classes, 'unknown (closest: a, 0.41; known-ness 0.52 < 0.71)'. The C++ client
+    (clients/cpp/src/client.cc, ``Describe``) writes the same text."""
+    if unknown:
+        below = f" < {threshold:.2f}" if threshold is not None else ""
+        return f"unknown (closest: {label}, {score:.2f}; known-ness {knownness:.2f}{below})"
+    return f"{label} ({score:.2f})"
+
+
 @dataclass
 class Hand:
     input_index: int
@@ -37,14 +47,12 @@ class Hand:
     smoothed_frames: int = 0
     unknown: bool = False  # open set: looks like no taught class; label/top_k are the closest
     knownness: float = 0.0
-    unknown_threshold: float = 0.0
+    unknown_threshold: float | None = None  # None: no threshold, nothing is called unknown
 
     @property
     def shown(self) -> str:
-        """'a (0.97)', or 'unknown (closest: a, 0.41)'."""
-        if self.unknown:
-            return f"unknown (closest: {self.label}, {self.score:.2f})"
-        return f"{self.label} ({self.score:.2f})"
+        """'a (0.97)', or 'unknown (closest: a, 0.41; known-ness 0.52 < 0.71)' (``describe_hand``)."""
+        return describe_hand(self.label, self.score, self.unknown, self.knownness, self.unknown_threshold)
 
     @classmethod
     def from_proto(cls, m: pb.HandPrediction) -> Hand:
@@ -65,7 +73,7 @@ class Hand:
             smoothed_frames=m.smoothed_frames,
             unknown=m.unknown,
             knownness=m.knownness,
-            unknown_threshold=m.unknown_threshold,
+            unknown_threshold=m.unknown_threshold if m.HasField("unknown_threshold") else None,
         )
 
 
@@ -278,6 +286,13 @@ class Evaluation:
     confusion_matrix: list[list[int]]  # rows = true, columns = predicted, in ``labels`` order
     per_task: list[TaskMetrics]
     images_without_hand: int
+    unknown: int = 0  # answered "unknown": never correct
+    confusion_unknown: list[int] = field(default_factory=list)  # per true class (``labels`` order)
+    closed_set_correct: int = 0  # correct by the closest class alone
+    closed_set_accuracy: float = 0.0
+    sample_knownness: list[float] = field(default_factory=list)
+    sample_labels: list[int] = field(default_factory=list)  # true class per sample, into ``labels``
+    unknown_threshold: float | None = None  # None: nothing was called unknown
 
     @classmethod
     def from_proto(cls, m: pb.EvaluateResponse) -> Evaluation:
@@ -297,6 +312,13 @@ class Evaluation:
             confusion_matrix=[flat[i * n : (i + 1) * n] for i in range(n)],
             per_task=[TaskMetrics(t.task_index, list(t.classes), t.samples, t.accuracy) for t in m.per_task],
             images_without_hand=m.images_without_hand,
+            unknown=m.unknown,
+            confusion_unknown=list(m.confusion_unknown),
+            closed_set_correct=m.closed_set_correct,
+            closed_set_accuracy=m.closed_set_accuracy,
+            sample_knownness=list(m.sample_knownness),
+            sample_labels=list(m.sample_labels),
+            unknown_threshold=m.unknown_threshold if m.HasField("unknown_threshold") else None,
         )
 
 

@@ -14,7 +14,8 @@ class ClassMetrics:
     correct: int
     precision: float
     recall: float
-    unknown: int = 0  # open set: samples of this class answered "unknown"
+    unknown: int = 0  # open set: samples of this class answered "unknown" (not correct)
+    closed_set_correct: int = 0  # correct by the closest class alone
 
     @property
     def accuracy(self) -> float:
@@ -41,3 +42,10 @@ class EvaluationResult:
     confusion: np.ndarray  # L x L, rows = true, cols = predicted
     per_task: list[TaskAccuracy] = field(default_factory=list)
     images_without_hand: int = 0
+    unknown: int = 0  # open set: answered "unknown", never correct
+    confusion_unknown: np.ndarray | None = None  # L: per true class, answered "unknown"
+    closed_set_correct: int = 0  # correct by the closest class alone
+    closed_set_accuracy: float = 0.0
+    knownness: np.ndarray | None = None  # per sample (for the known-ness histogram)
+    true: np.ndarray | None = None  # per sample, the true class index into labels
+    unknown_threshold: float | None = None

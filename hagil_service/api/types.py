@@ -67,7 +67,7 @@ class HandResult:
     smoothed_frames: int = 0
     unknown: bool = False  # open set: looks like no taught class
     knownness: float = 0.0
-    unknown_threshold: float = 0.0
+    unknown_threshold: float | None = None  # None: no threshold (nothing is called unknown)
 
 
 @dataclass

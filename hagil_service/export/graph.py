@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from onnx import NodeProto, TensorProto, helper, numpy_helper
 
+from hagil_service.export.canonical import canonical_landmarks
 from hagil_service.features import FeatureExtractor, FeatureSpec
 from hagil_service.features.spec import NUM_LANDMARKS, WRIST
 from hagil_service.nn import HagilNet
@@ -110,9 +111,14 @@ class ScoreGraph:
             self._logits = self.linear(self.penultimate(), self._head[0], self._head[1], what="head")
         return self._logits
 
-    def _build_features(self) -> str:
-        spec, d = self.spec, self.spec.dims
-        lm = self.slice(INPUT, 2, 0, d)
+    def features_of(self, spec: FeatureSpec) -> str:
+        """N x spec.size features of another spec (the open-set prior's space), or the shared ones."""
+        return self.features() if spec == self.spec else self._build_features(spec)
+
+    def _build_features(self, spec: FeatureSpec | None = None) -> str:
+        spec = spec or self.spec
+        d = spec.dims
+        lm = canonical_landmarks(self, self.slice(INPUT, 2, 0, d), d, spec.invariance)
         if spec.normalization == "scale":
             wrist = self.slice(lm, 1, WRIST, WRIST + 1)
             centred = self.slice(self.op("Sub", lm, wrist), 1, 1, NUM_LANDMARKS)

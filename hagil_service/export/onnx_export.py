@@ -22,7 +22,7 @@ from onnx import TensorProto, helper, numpy_helper
 from hagil_service import __version__
 from hagil_service.errors import FailedPreconditionError, InvalidInputError
 from hagil_service.export.graph import INPUT, ScoreGraph
-from hagil_service.export.openset import knownness_extras
+from hagil_service.export.openset import UNKNOWN, knownness_extras
 from hagil_service.export.targets import DEFAULT_TARGET, TARGETS, Target
 from hagil_service.features.spec import NUM_LANDMARKS
 from hagil_service.learner import IncrementalLearner
@@ -66,6 +66,9 @@ def export_learner(
         scores = graph.op("ConstantOfShape", n_by_1, value=numpy_helper.from_array(np.ones(1, np.float32)))
     else:
         scores = learner.strategy.export_scores(graph)
+        if learner.temperature != 1.0:  # openset.temperature: p ** (1 / T), renormalised
+            log_p = graph.op("Log", graph.op("Max", scores, graph.const(np.float32(1e-30))))
+            scores = graph.softmax(graph.op("Div", log_p, graph.const(np.float32(learner.temperature))))
     outputs = [(scores, SCORES, [None, learner.num_classes], TensorProto.FLOAT)]
     labels = graph.op("ArgMax", scores, axis=1, keepdims=0, what="argmax")
     outputs.append((labels, LABELS, [None], TensorProto.INT64))
@@ -73,7 +76,10 @@ def export_learner(
     hooks: list[ExtraOutputs] = [functools.partial(knownness_extras, calibration=open_set), *extras]
     for hook in hooks:
         more, meta_more = hook(graph, learner)
-        outputs.extend((tensor, name, [None], TensorProto.FLOAT) for name, tensor in more.items())
+        outputs.extend(
+            (tensor, name, [None], TensorProto.BOOL if name == UNKNOWN else TensorProto.FLOAT)
+            for name, tensor in more.items()
+        )
         extra_meta.update(meta_more)
     value_infos = []
     for inner, public, shape, dtype in outputs:

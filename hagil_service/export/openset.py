@@ -8,11 +8,13 @@ hand whose known-ness is below ``hagil.unknown_threshold`` is what the server an
 from __future__ import annotations
 
 import json
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hagil_service.export.graph import ScoreGraph
+from hagil_service.openset.prior import PRIOR_KIND, PRIOR_SPEC, prior_space
 from hagil_service.openset.scores import l2_normalize
 
 if TYPE_CHECKING:
@@ -20,6 +22,9 @@ if TYPE_CHECKING:
 
 KNOWNNESS = "knownness"
 """Output: N float32, higher = more like the taught classes."""
+UNKNOWN = "unknown"
+"""Output: N bool, true where known-ness is below the version's threshold (what the server answers
+"unknown"); all false when the version has no threshold."""
 
 
 def _logsumexp(g: ScoreGraph, z: str) -> str:
@@ -34,9 +39,23 @@ def _max_over_classes(g: ScoreGraph, x: str) -> str:
 
 def knownness_tensor(g: ScoreGraph, learner: IncrementalLearner) -> tuple[str, str]:
     """(kind, tensor) of the learner's known-ness score."""
+    if learner.solo is not None and learner.open_set_kind == PRIOR_KIND:
+        space = prior_space()
+        mean_t = space.class_means([learner.solo]).T.copy()
+        centred = g.op("Sub", g.features_of(PRIOR_SPEC), g.const(space.centre, "prior_centre"))
+        return PRIOR_KIND, _max_over_classes(g, g.op("MatMul", g.l2_normalize(centred), g.const(mean_t)))
     if learner.solo is not None:  # one-class model: cosine of input features to the samples' mean
         mean = l2_normalize(learner.extractor(learner.solo).mean(axis=0, keepdims=True))[0]
         return "cosine-input", g.op("MatMul", g.l2_normalize(g.features()), g.const(mean, "solo_mean"))
+    if learner.open_set_kind == PRIOR_KIND:  # the fixed prior space (openset.prior)
+        space = prior_space()
+        d = learner.feature_spec.dims
+        empty = np.zeros((0, 21, d), np.float32)
+        per_class = [learner.memory.landmarks.get(c, empty) for c in range(learner.num_classes)]
+        means_t = space.class_means(per_class).T.copy()
+        centred = g.op("Sub", g.features_of(PRIOR_SPEC), g.const(space.centre, "prior_centre"))
+        sims = g.op("MatMul", g.l2_normalize(centred), g.const(means_t, "prior_means"))
+        return PRIOR_KIND, _max_over_classes(g, sims)
     kind, state = learner.strategy.open_set_fit(learner.net, learner.memory)
     if kind == "msp":
         z = g.logits()
@@ -72,7 +91,13 @@ def knownness_extras(
         learner.open_set.to_dict() if learner.open_set is not None else None
     )  # fmt: skip
     meta = {"knownness_kind": kind}
+    threshold = None if cal is None else cal.get("threshold")
+    has = isinstance(threshold, int | float) and math.isfinite(float(threshold))
     if cal is not None:
-        meta["unknown_threshold"] = repr(float(cal["threshold"]))
         meta["open_set"] = json.dumps(cal, sort_keys=True)
-    return {KNOWNNESS: tensor}, meta
+    if has:
+        meta["unknown_threshold"] = repr(float(threshold))  # type: ignore[arg-type]
+        unknown = g.op("Less", tensor, g.const(np.float32(threshold)), what="unknown")
+    else:
+        unknown = g.op("Less", tensor, g.const(np.float32(-np.inf)), what="unknown")
+    return {KNOWNNESS: tensor, UNKNOWN: unknown}, meta

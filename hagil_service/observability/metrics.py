@@ -76,7 +76,12 @@ INFERENCE_SECONDS = Histogram(
 PREDICTED_HANDS = Counter(
     "hagil_predicted_hands", "Hands classified by Predict and StreamPredict", ["model_id"]
 )
+UNKNOWN_ANSWERS = Counter(
+    "hagil_unknown_answers", "Hands answered 'unknown' (open set) by Predict and StreamPredict", ["model_id"]
+)
 EVALUATIONS = Counter("hagil_evaluations", "Evaluate calls that produced a result", ["model_id"])
+ACCEPTED_WINDOW = 500
+"""Hands over which the accepted share (hagil_model_accepted_ratio) is averaged, exponentially."""
 
 # ----- training ----------------------------------------------------------------------------------------
 JOBS_STARTED = Counter("hagil_training_jobs_started", "AddClass jobs that started", ["strategy"])
@@ -185,6 +190,7 @@ class MetricsObserver(ServiceObserver):
     def __init__(self, manager: ModelSource) -> None:
         self.manager = manager
         self._evaluated: dict[str, tuple[int, float]] = {}  # model_id -> (version, accuracy)
+        self._accepted: dict[str, float] = {}  # model_id -> share of recent hands not called unknown
         self._lock = threading.Lock()
 
     def _strategy(self, model_id: str) -> str:
@@ -200,7 +206,20 @@ class MetricsObserver(ServiceObserver):
         landmarks: np.ndarray | None = None,
     ) -> None:
         if result.hands:
-            PREDICTED_HANDS.labels(result.model_id).inc(len(result.hands))
+            n = len(result.hands)
+            PREDICTED_HANDS.labels(result.model_id).inc(n)
+            unknown = sum(1 for h in result.hands if h.unknown)
+            if unknown:
+                UNKNOWN_ANSWERS.labels(result.model_id).inc(unknown)
+            share = 1.0 - unknown / n
+            weight = min(1.0, n / ACCEPTED_WINDOW)
+            with self._lock:
+                old = self._accepted.get(result.model_id)
+                self._accepted[result.model_id] = share if old is None else old + (share - old) * weight
+
+    def accepted_shares(self) -> dict[str, float]:
+        with self._lock:
+            return dict(self._accepted)
 
     def scored(self, feature_seconds: float, inference_seconds: float) -> None:
         observe_stages(feature_seconds, inference_seconds)
@@ -264,6 +283,12 @@ class ManagerCollector(Collector):
             "Strategy and landmark backend of the model (always 1)",
             labels=["model_id", "strategy", "backend"],
         )
+        accepted = GaugeMetricFamily(
+            "hagil_model_accepted_ratio",
+            f"Share of the model's recent hands (exponential average over ~{ACCEPTED_WINDOW}) that Predict "
+            "and StreamPredict answered with a class, not 'unknown'",
+            labels=["model_id"],
+        )
         updated = GaugeMetricFamily(
             "hagil_model_last_update_timestamp_seconds",
             "When the model's current version last changed (Unix time)",
@@ -275,6 +300,7 @@ class ManagerCollector(Collector):
             log.debug("metrics: listing models failed", exc_info=True)
             models = []
         evaluated = self.observer.last_evaluated() if self.observer else {}
+        shares = self.observer.accepted_shares() if self.observer else {}
         for m in models:
             mid = m.model_id
             version.add_metric([mid], m.current_version)
@@ -295,4 +321,6 @@ class ManagerCollector(Collector):
                     accuracy.add_metric([mid, "holdout"], loaded.record.accuracy.overall)
             if mid in evaluated:
                 accuracy.add_metric([mid, "evaluate"], evaluated[mid][1])
-        yield from (version, classes, exemplars, accuracy, queue, info, updated)
+            if mid in shares:
+                accepted.add_metric([mid], shares[mid])
+        yield from (version, classes, exemplars, accuracy, queue, info, updated, accepted)

@@ -26,6 +26,7 @@ from hagil_service.api.types import (
 )
 from hagil_service.config import FORGETTING_RULES
 from hagil_service.errors import InvalidInputError
+from hagil_service.openset.calibration import OpenSetCalibration
 from hagil_service.registry.jobs import JobRecord
 from hagil_service.registry.types import AccuracyFigures, VersionRecord
 
@@ -159,7 +160,8 @@ def hand_to_proto(hand: HandResult, out: pb.HandPrediction) -> None:
     out.smoothed_frames = hand.smoothed_frames
     out.unknown = hand.unknown
     out.knownness = hand.knownness
-    out.unknown_threshold = hand.unknown_threshold
+    if hand.unknown_threshold is not None:
+        out.unknown_threshold = hand.unknown_threshold
 
 
 def predict_to_proto(result: PredictResult) -> pb.PredictResponse:
@@ -258,11 +260,7 @@ def version_to_proto(record: VersionRecord, current: int = 0) -> pb.VersionInfo:
     if isinstance(open_set, dict):
         info.open_set.enabled = bool(open_set.get("enabled", True))
         info.open_set.score = str(open_set.get("kind", ""))
-        info.open_set.threshold = float(open_set.get("threshold", 0.0))
-        info.open_set.target_tpr = float(open_set.get("target_tpr", 0.0))
-        info.open_set.accepted = float(open_set.get("accepted", 0.0))
-        info.open_set.samples = int(open_set.get("samples", 0))
-        info.open_set.source = str(open_set.get("source", ""))
+        open_set_to_proto(open_set, info.open_set)
     for c in record.extra.get("confusable", []):
         info.confusable.add(
             new_class=str(c["new_class"]),
@@ -271,6 +269,28 @@ def version_to_proto(record: VersionRecord, current: int = 0) -> pb.VersionInfo:
             when=str(c.get("when", "before")),
         )
     return info
+
+
+def open_set_to_proto(open_set: dict[str, Any], out: pb.OpenSetInfo) -> None:
+    """A version's stored calibration; a missing or non-finite threshold is "none" (has_threshold)."""
+    threshold = open_set.get("threshold")
+    has = isinstance(threshold, int | float) and math.isfinite(float(threshold))
+    out.has_threshold = has
+    out.threshold = float(threshold) if has else 0.0  # type: ignore[arg-type]
+    out.target_tpr = float(open_set.get("target_tpr") or 0.0)
+    out.accepted = float(open_set.get("accepted") or 0.0)
+    out.samples = int(open_set.get("samples") or 0)
+    out.source = str(open_set.get("source") or "")
+    own = open_set.get("own_rejected")
+    out.has_own_rejected = own is not None
+    out.own_rejected = float(own or 0.0)
+    out.prior_threshold = float(open_set.get("prior") or 0.0)
+    out.temperature = float(open_set.get("temperature") or 1.0)
+    if has:
+        try:
+            out.description = OpenSetCalibration.from_dict(open_set).describe()
+        except (TypeError, ValueError):
+            out.description = ""
 
 
 def event_to_proto(event: JobEvent, current: int = 0) -> pb.AddClassProgress:
@@ -302,7 +322,17 @@ def evaluation_to_proto(result: EvaluationResult) -> pb.EvaluateResponse:
         confusion_labels=result.labels,
         confusion_matrix=result.confusion.ravel().tolist(),
         images_without_hand=result.images_without_hand,
+        unknown=result.unknown,
+        closed_set_correct=result.closed_set_correct,
+        closed_set_accuracy=result.closed_set_accuracy,
     )
+    if result.confusion_unknown is not None:
+        resp.confusion_unknown.extend(int(v) for v in result.confusion_unknown)
+    if result.knownness is not None and result.true is not None:
+        resp.sample_knownness.extend(result.knownness.tolist())
+        resp.sample_labels.extend(result.true.tolist())
+    if result.unknown_threshold is not None:
+        resp.unknown_threshold = result.unknown_threshold
     for c in result.per_class:
         resp.per_class.add(
             label=c.label,
@@ -312,6 +342,7 @@ def evaluation_to_proto(result: EvaluationResult) -> pb.EvaluateResponse:
             precision=c.precision,
             recall=c.recall,
             unknown=c.unknown,
+            closed_set_correct=c.closed_set_correct,
         )
     for t in result.per_task:
         resp.per_task.add(task_index=t.task_index, classes=t.classes, samples=t.samples, accuracy=t.accuracy)

@@ -13,6 +13,9 @@ from hagil_service.api.evaluation import ClassMetrics, TaskAccuracy
 from hagil_service.confusion import confusion_matrix
 from hagil_service.registry.types import AccuracyFigures
 
+UNKNOWN_LABEL = "<unknown>"
+"""The confusion column of hands answered "unknown" (a name no class can take: see naming)."""
+
 
 def score_predictions(
     true: np.ndarray,
@@ -26,6 +29,7 @@ def score_predictions(
     cm = confusion_matrix(true, pred, len(class_names))
     index = {c: i for i, c in enumerate(class_names)}
     present = order if order is not None else [class_names[i] for i in sorted(set(true.tolist()))]
+    # an answer column beyond the classes (UNKNOWN_LABEL) is never a true label: it only lowers recall
     per_class = []
     for name in present:
         i = index[name]

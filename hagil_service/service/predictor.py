@@ -25,7 +25,7 @@ from hagil_service.service.cache import VersionCache
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.decode_pool import ImageDecoder
 from hagil_service.service.decoding import backend_name, extract_samples
-from hagil_service.service.evaluation import score_predictions
+from hagil_service.service.evaluation import UNKNOWN_LABEL, score_predictions
 from hagil_service.service.limits import check_images, check_rows
 from hagil_service.service.models import LoadedVersion
 from hagil_service.service.state import READY, STOPPING, ServiceState
@@ -86,7 +86,7 @@ class Predictor:
                 t.scores,
                 unknown=bool(unknown[i]),
                 knownness=float(known[i]),
-                unknown_threshold=thr or 0.0,
+                unknown_threshold=thr,
             )
             for i, t in enumerate(loaded.top_k(scores, self._top_k(top_k)))
         ]
@@ -161,7 +161,7 @@ class Predictor:
                     detection_score=det.score,
                     unknown=bool(unknown[j]),
                     knownness=float(known[j]),
-                    unknown_threshold=thr or 0.0,
+                    unknown_threshold=thr,
                 )
             )
         result.scores, result.knownness, result.unknown_threshold = scores, known, thr
@@ -221,14 +221,23 @@ class Predictor:
             raise InvalidInputError(f"no hand found in any of the {no_hand} images")
         true = np.concatenate(ys)
         scores, known = loaded.open_scores(np.concatenate(xs))
-        pred = scores.argmax(axis=1)
+        closest = scores.argmax(axis=1)
         is_unknown, _ = loaded.open_set(known, None, self._open_enabled(model_id))
+        pred = np.where(is_unknown, len(names), closest)  # "unknown" is an answer, never a correct one
         order = list(dict.fromkeys(s.name for s in samples if s.name in index))
         order = [n for n in order if (true == index[n]).any()]
-        correct, per_class, cm, per_task = score_predictions(true, pred, names, loaded.learner.tasks, order)
+        correct, per_class, cm, per_task = score_predictions(
+            true, pred, [*names, UNKNOWN_LABEL], loaded.learner.tasks, order
+        )
         per_class = [
-            dataclasses.replace(c, unknown=int(is_unknown[true == index[c.label]].sum())) for c in per_class
+            dataclasses.replace(
+                c,
+                unknown=int(is_unknown[true == index[c.label]].sum()),
+                closed_set_correct=int((closest[true == index[c.label]] == index[c.label]).sum()),
+            )
+            for c in per_class
         ]
+        closed = int((closest == true).sum())
         result = EvaluationResult(
             model_id=model_id,
             model_version=loaded.version,
@@ -237,9 +246,16 @@ class Predictor:
             accuracy=correct / len(true),
             per_class=per_class,
             labels=list(names),
-            confusion=cm,
+            confusion=cm[: len(names), : len(names)],
             per_task=per_task,
             images_without_hand=no_hand,
+            unknown=int(is_unknown.sum()),
+            confusion_unknown=cm[: len(names), len(names)].copy(),
+            closed_set_correct=closed,
+            closed_set_accuracy=closed / len(true),
+            knownness=known,
+            true=true,
+            unknown_threshold=loaded.open_set(known[:1], None, self._open_enabled(model_id))[1],
         )
         self.observer.evaluated(result, loaded.learner.tasks)
         return result

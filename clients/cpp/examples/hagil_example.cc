@@ -61,7 +61,8 @@ void PrintHand(const std::string& prefix, const hagil::Hand& h) {
   for (size_t i = 0; i < h.top_k.size(); ++i) {
     std::printf("%s%s:%.6f", i ? "," : "", h.top_k[i].label.c_str(), h.top_k[i].score);
   }
-  std::printf("\n");
+  std::printf(" unknown=%d knownness=%.6f\n  shown: %s\n", h.unknown ? 1 : 0, h.knownness,
+              hagil::Describe(h).c_str());
 }
 
 int Usage() {

@@ -1,6 +1,7 @@
 #include "hagil/client.h"
 
 #include <chrono>
+#include <cstdio>
 
 namespace hagil {
 
@@ -10,6 +11,19 @@ Error::Error(grpc::StatusCode code, const std::string& message)
     : std::runtime_error(StatusCodeName(code) + ": " + message), code_(code) {}
 
 std::string Error::code_name() const { return StatusCodeName(code_); }
+
+std::string Describe(const Hand& hand) {
+  char buf[512];
+  if (!hand.unknown) {
+    std::snprintf(buf, sizeof buf, "%s (%.2f)", hand.label.c_str(), hand.score);
+    return buf;
+  }
+  char below[64] = "";
+  if (hand.has_unknown_threshold) std::snprintf(below, sizeof below, " < %.2f", hand.unknown_threshold);
+  std::snprintf(buf, sizeof buf, "unknown (closest: %s, %.2f; known-ness %.2f%s)", hand.label.c_str(), hand.score,
+                hand.knownness, below);
+  return buf;
+}
 
 std::string StatusCodeName(grpc::StatusCode code) {
   switch (code) {
@@ -55,6 +69,10 @@ Hand ToHand(const pb::HandPrediction& h) {
   hand.label = h.label();
   hand.score = h.score();
   for (const auto& s : h.top_k()) hand.top_k.push_back({s.label(), s.score()});
+  hand.unknown = h.unknown();
+  hand.knownness = h.knownness();
+  hand.has_unknown_threshold = h.has_unknown_threshold();
+  hand.unknown_threshold = h.unknown_threshold();
   return hand;
 }
 

@@ -49,11 +49,17 @@ def open_set_words(v: VersionInfo) -> str:
     words = ""
     os_ = v.open_set
     if os_:
-        words += (
-            f", unknown below {os_.get('threshold', 0.0):.3g} ({os_.get('score', '')}; accepts "
-            f"{100 * os_.get('accepted', 0.0):.0f}% of {os_.get('samples', 0)} "
-            f"{os_.get('source', '')} hands" + ("" if os_.get("enabled", False) else ", off") + ")"
-        )
+        off = "" if os_.get("enabled", False) else " (open set off for this model)"
+        if not os_.get("has_threshold", False):
+            words += f"; no unknown threshold: nothing is called unknown{off}"
+        elif os_.get("description"):
+            words += f"; {os_['description']}{off}"
+        else:  # a server from before descriptions
+            words += (
+                f", unknown below {os_.get('threshold', 0.0):.3g} ({os_.get('score', '')}; accepts "
+                f"{100 * os_.get('accepted', 0.0):.0f}% of {os_.get('samples', 0)} "
+                f"{os_.get('source', '')} hands){off}"
+            )
     looks = [c for c in v.confusable if c.get("when") == "before"]
     if looks:
         words += "; " + ", ".join(
@@ -100,6 +106,10 @@ def evaluation_dict(e: Evaluation) -> dict[str, Any]:
         "accuracy": _pct(e.accuracy),
         "samples": e.samples,
         "correct": e.correct,
+        "unknown": e.unknown,
+        "closed_set_correct": e.closed_set_correct,
+        "closed_set_accuracy": _pct(e.closed_set_accuracy),
+        "unknown_threshold": e.unknown_threshold,
         "per_class": {
             c.label: {
                 "accuracy": _pct(c.accuracy),
@@ -107,11 +117,13 @@ def evaluation_dict(e: Evaluation) -> dict[str, Any]:
                 "recall": _pct(c.recall),
                 "samples": c.samples,
                 "correct": c.correct,
+                "unknown": c.unknown,
             }
             for c in e.per_class
         },
         "labels": e.labels,
         "confusion_matrix": e.confusion_matrix,
+        "confusion_unknown": e.confusion_unknown,
         "per_task": [
             {"task": t.task_index, "classes": t.classes, "samples": t.samples, "accuracy": _pct(t.accuracy)}
             for t in e.per_task

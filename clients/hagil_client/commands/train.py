@@ -119,7 +119,8 @@ def cmd_evaluate(client: HagilClient, args: argparse.Namespace) -> int:
     result = client.evaluate(samples, model_id=args.model, version=args.version)
     lines = [
         f"model {result.model_id} version {result.model_version}: accuracy {100 * result.accuracy:.1f}% "
-        f"({result.correct}/{result.samples})"
+        f"({result.correct}/{result.samples}); {result.unknown} answered unknown; closest class right for "
+        f"{result.closed_set_correct}/{result.samples} ({100 * result.closed_set_accuracy:.1f}%)"
     ]
     lines += [
         f"  {c.label}: {100 * c.accuracy:.1f}% of {c.samples} (precision {100 * c.precision:.1f}%)"
@@ -131,12 +132,25 @@ def cmd_evaluate(client: HagilClient, args: argparse.Namespace) -> int:
     ]
     if result.images_without_hand:
         lines.append(f"  {result.images_without_hand} image(s) without a hand were not scored")
-    if args.plot:
-        from hagil_service.plots import confusion_matrix_plot  # matplotlib only when asked for
+    if args.plot or args.histogram:
+        from hagil_service.plots import (
+            confusion_matrix_plot,
+            knownness_histogram_plot,
+        )  # matplotlib when asked
 
         title = f"{result.model_id} v{result.model_version}: {100 * result.accuracy:.1f}% on {result.samples}"
-        confusion_matrix_plot(result.confusion_matrix, result.labels, args.plot, title=title)
-        lines.append(f"  confusion matrix drawn to {args.plot}")
+        if args.plot:
+            unknown = result.confusion_unknown or None
+            confusion_matrix_plot(
+                result.confusion_matrix, result.labels, args.plot, title=title, unknown=unknown
+            )
+            lines.append(f"  confusion matrix drawn to {args.plot}")
+        if args.histogram:
+            knownness_histogram_plot(
+                result.sample_knownness, result.sample_labels, result.labels, args.histogram,
+                result.unknown_threshold,
+            )  # fmt: skip
+            lines.append(f"  known-ness per class drawn to {args.histogram}")
     emit(args, evaluation_dict(result), "\n".join(lines) if not args.quiet else lines[0])
     return 0
 
@@ -170,5 +184,10 @@ def register(command: Any) -> None:
     p.add_argument("--limit", type=positive_int, help="at most this many images / rows per class")
     p.add_argument("--glob", help="only image files whose name matches this pattern, e.g. 'hand5_*'")
     p.add_argument("--version", type=non_negative_int, default=0)
-    p.add_argument("--plot", type=Path, help="draw the confusion matrix to this PNG")
+    p.add_argument("--plot", type=Path, help="draw the confusion matrix (with an unknown column) to this PNG")
+    p.add_argument(
+        "--histogram",
+        type=Path,
+        help="draw each class's known-ness against the unknown threshold to this PNG",
+    )
     p.add_argument("--quiet", action="store_true", help="only the overall accuracy line")

@@ -64,7 +64,15 @@ struct Hand {
   std::string label;         // top class (smoothed in a stream with smoothing)
   float score = 0.0f;
   std::vector<ClassScore> top_k;
+  bool unknown = false;                 // open set: looks like none of the taught classes
+  float knownness = 0.0f;               // higher = more like a taught class
+  bool has_unknown_threshold = false;   // false: no threshold, nothing is called unknown
+  float unknown_threshold = 0.0f;
 };
+
+// How every client shows one answer: "a (0.97)", or "unknown (closest: a, 0.41; known-ness 0.52 < 0.71)"
+// (the Python client's hagil_client.describe_hand writes the same text).
+std::string Describe(const Hand& hand);
 
 struct Prediction {
   std::string model_id;

@@ -362,7 +362,7 @@ class EvaluateRequest(_message.Message):
     def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., samples: _Optional[_Iterable[_Union[LabelledSamples, _Mapping]]] = ...) -> None: ...
 
 class ClassMetrics(_message.Message):
-    __slots__ = ("label", "samples", "correct", "accuracy", "precision", "recall", "unknown")
+    __slots__ = ("label", "samples", "correct", "accuracy", "precision", "recall", "unknown", "closed_set_correct")
     LABEL_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     CORRECT_FIELD_NUMBER: _ClassVar[int]
@@ -370,6 +370,7 @@ class ClassMetrics(_message.Message):
     PRECISION_FIELD_NUMBER: _ClassVar[int]
     RECALL_FIELD_NUMBER: _ClassVar[int]
     UNKNOWN_FIELD_NUMBER: _ClassVar[int]
+    CLOSED_SET_CORRECT_FIELD_NUMBER: _ClassVar[int]
     label: str
     samples: int
     correct: int
@@ -377,7 +378,8 @@ class ClassMetrics(_message.Message):
     precision: float
     recall: float
     unknown: int
-    def __init__(self, label: _Optional[str] = ..., samples: _Optional[int] = ..., correct: _Optional[int] = ..., accuracy: _Optional[float] = ..., precision: _Optional[float] = ..., recall: _Optional[float] = ..., unknown: _Optional[int] = ...) -> None: ...
+    closed_set_correct: int
+    def __init__(self, label: _Optional[str] = ..., samples: _Optional[int] = ..., correct: _Optional[int] = ..., accuracy: _Optional[float] = ..., precision: _Optional[float] = ..., recall: _Optional[float] = ..., unknown: _Optional[int] = ..., closed_set_correct: _Optional[int] = ...) -> None: ...
 
 class TaskMetrics(_message.Message):
     __slots__ = ("task_index", "classes", "samples", "accuracy")
@@ -392,7 +394,7 @@ class TaskMetrics(_message.Message):
     def __init__(self, task_index: _Optional[int] = ..., classes: _Optional[_Iterable[str]] = ..., samples: _Optional[int] = ..., accuracy: _Optional[float] = ...) -> None: ...
 
 class EvaluateResponse(_message.Message):
-    __slots__ = ("model_id", "model_version", "samples", "correct", "accuracy", "per_class", "confusion_labels", "confusion_matrix", "per_task", "images_without_hand")
+    __slots__ = ("model_id", "model_version", "samples", "correct", "accuracy", "per_class", "confusion_labels", "confusion_matrix", "per_task", "images_without_hand", "unknown", "confusion_unknown", "closed_set_correct", "closed_set_accuracy", "sample_knownness", "sample_labels", "unknown_threshold")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
@@ -403,6 +405,13 @@ class EvaluateResponse(_message.Message):
     CONFUSION_MATRIX_FIELD_NUMBER: _ClassVar[int]
     PER_TASK_FIELD_NUMBER: _ClassVar[int]
     IMAGES_WITHOUT_HAND_FIELD_NUMBER: _ClassVar[int]
+    UNKNOWN_FIELD_NUMBER: _ClassVar[int]
+    CONFUSION_UNKNOWN_FIELD_NUMBER: _ClassVar[int]
+    CLOSED_SET_CORRECT_FIELD_NUMBER: _ClassVar[int]
+    CLOSED_SET_ACCURACY_FIELD_NUMBER: _ClassVar[int]
+    SAMPLE_KNOWNNESS_FIELD_NUMBER: _ClassVar[int]
+    SAMPLE_LABELS_FIELD_NUMBER: _ClassVar[int]
+    UNKNOWN_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     model_version: int
     samples: int
@@ -413,7 +422,14 @@ class EvaluateResponse(_message.Message):
     confusion_matrix: _containers.RepeatedScalarFieldContainer[int]
     per_task: _containers.RepeatedCompositeFieldContainer[TaskMetrics]
     images_without_hand: int
-    def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., samples: _Optional[int] = ..., correct: _Optional[int] = ..., accuracy: _Optional[float] = ..., per_class: _Optional[_Iterable[_Union[ClassMetrics, _Mapping]]] = ..., confusion_labels: _Optional[_Iterable[str]] = ..., confusion_matrix: _Optional[_Iterable[int]] = ..., per_task: _Optional[_Iterable[_Union[TaskMetrics, _Mapping]]] = ..., images_without_hand: _Optional[int] = ...) -> None: ...
+    unknown: int
+    confusion_unknown: _containers.RepeatedScalarFieldContainer[int]
+    closed_set_correct: int
+    closed_set_accuracy: float
+    sample_knownness: _containers.RepeatedScalarFieldContainer[float]
+    sample_labels: _containers.RepeatedScalarFieldContainer[int]
+    unknown_threshold: float
+    def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., samples: _Optional[int] = ..., correct: _Optional[int] = ..., accuracy: _Optional[float] = ..., per_class: _Optional[_Iterable[_Union[ClassMetrics, _Mapping]]] = ..., confusion_labels: _Optional[_Iterable[str]] = ..., confusion_matrix: _Optional[_Iterable[int]] = ..., per_task: _Optional[_Iterable[_Union[TaskMetrics, _Mapping]]] = ..., images_without_hand: _Optional[int] = ..., unknown: _Optional[int] = ..., confusion_unknown: _Optional[_Iterable[int]] = ..., closed_set_correct: _Optional[int] = ..., closed_set_accuracy: _Optional[float] = ..., sample_knownness: _Optional[_Iterable[float]] = ..., sample_labels: _Optional[_Iterable[int]] = ..., unknown_threshold: _Optional[float] = ...) -> None: ...
 
 class AccuracyFigures(_message.Message):
     __slots__ = ("overall", "new_classes", "old_classes", "per_class", "samples", "has_overall", "has_new_classes", "has_old_classes")
@@ -505,7 +521,7 @@ class VersionInfo(_message.Message):
     def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., kind: _Optional[str] = ..., parent_version: _Optional[int] = ..., parent_model_id: _Optional[str] = ..., created_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., content_hash: _Optional[str] = ..., size_bytes: _Optional[int] = ..., class_names: _Optional[_Iterable[str]] = ..., new_classes: _Optional[_Iterable[str]] = ..., num_tasks: _Optional[int] = ..., strategy: _Optional[str] = ..., strategy_params: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ..., features: _Optional[str] = ..., feature_dims: _Optional[int] = ..., feature_normalization: _Optional[str] = ..., backend: _Optional[str] = ..., backend_version: _Optional[str] = ..., train_seconds: _Optional[float] = ..., total_seconds: _Optional[float] = ..., epochs: _Optional[int] = ..., train_samples: _Optional[int] = ..., accuracy: _Optional[_Union[AccuracyFigures, _Mapping]] = ..., current: _Optional[bool] = ..., note: _Optional[str] = ..., operation: _Optional[str] = ..., arguments_json: _Optional[str] = ..., open_set: _Optional[_Union[OpenSetInfo, _Mapping]] = ..., confusable: _Optional[_Iterable[_Union[Confusable, _Mapping]]] = ...) -> None: ...
 
 class OpenSetInfo(_message.Message):
-    __slots__ = ("enabled", "score", "threshold", "target_tpr", "accepted", "samples", "source")
+    __slots__ = ("enabled", "score", "threshold", "target_tpr", "accepted", "samples", "source", "has_threshold", "own_rejected", "has_own_rejected", "prior_threshold", "temperature", "description")
     ENABLED_FIELD_NUMBER: _ClassVar[int]
     SCORE_FIELD_NUMBER: _ClassVar[int]
     THRESHOLD_FIELD_NUMBER: _ClassVar[int]
@@ -513,6 +529,12 @@ class OpenSetInfo(_message.Message):
     ACCEPTED_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     SOURCE_FIELD_NUMBER: _ClassVar[int]
+    HAS_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
+    OWN_REJECTED_FIELD_NUMBER: _ClassVar[int]
+    HAS_OWN_REJECTED_FIELD_NUMBER: _ClassVar[int]
+    PRIOR_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
+    TEMPERATURE_FIELD_NUMBER: _ClassVar[int]
+    DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
     enabled: bool
     score: str
     threshold: float
@@ -520,7 +542,13 @@ class OpenSetInfo(_message.Message):
     accepted: float
     samples: int
     source: str
-    def __init__(self, enabled: _Optional[bool] = ..., score: _Optional[str] = ..., threshold: _Optional[float] = ..., target_tpr: _Optional[float] = ..., accepted: _Optional[float] = ..., samples: _Optional[int] = ..., source: _Optional[str] = ...) -> None: ...
+    has_threshold: bool
+    own_rejected: float
+    has_own_rejected: bool
+    prior_threshold: float
+    temperature: float
+    description: str
+    def __init__(self, enabled: _Optional[bool] = ..., score: _Optional[str] = ..., threshold: _Optional[float] = ..., target_tpr: _Optional[float] = ..., accepted: _Optional[float] = ..., samples: _Optional[int] = ..., source: _Optional[str] = ..., has_threshold: _Optional[bool] = ..., own_rejected: _Optional[float] = ..., has_own_rejected: _Optional[bool] = ..., prior_threshold: _Optional[float] = ..., temperature: _Optional[float] = ..., description: _Optional[str] = ...) -> None: ...
 
 class Confusable(_message.Message):
     __slots__ = ("new_class", "existing", "share", "when")
