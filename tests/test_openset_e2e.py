@@ -49,9 +49,10 @@ def server(tmp_path_factory):
 def test_three_classes_from_photos_then_a_fourth_is_unknown(server, capsys):
     with HagilClient(server.target) as client:
         v = client.add_class({c: photos(c, (1, 2), 25) for c in "abl"}, model_id="abl")
-        assert v.open_set["score"] == "mahalanobis"
-        assert v.open_set["source"] == "held-out" and v.open_set["samples"] >= 10
-        assert v.open_set["accepted"] >= 0.9
+        assert v.open_set["score"] == "prior-cosine"  # the service default: the shipped prior's space
+        assert v.open_set["source"] == "prior+held-out" and v.open_set["samples"] >= 10
+        assert v.open_set["accepted"] >= 0.9 and v.open_set["has_threshold"]
+        assert "held-out hand(s)" in v.open_set["description"]
         unseen = photos("y", (5,), 8)
         pred = client.predict(unseen, model_id="abl")
         assert len(pred.hands) >= 6
@@ -72,6 +73,38 @@ def test_three_classes_from_photos_then_a_fourth_is_unknown(server, capsys):
     assert "unknown (closest: " in out
     assert client_main(["--target", server.target, "versions", "--model", "abl"]) == 0
     assert "unknown below" in capsys.readouterr().out
+
+
+def test_five_photos_of_one_person_then_everyone_either_hand(server, tmp_path):
+    """The user's regime: 5 photos per letter of person 1, then person 5's photos of them (accepted,
+    and the same photos flipped: the other hand), and a fourth letter (unknown)."""
+    import cv2
+
+    with HagilClient(server.target) as client:
+        v = client.add_class({c: photos(c, (1,), 5) for c in "abl"}, model_id="handful")
+        assert v.open_set["has_threshold"] and v.open_set["score"] == "prior-cosine"
+        theirs = [(c, p) for c in "abl" for p in photos(c, (5,), 8)]
+        flipped = []
+        for i, (_, p) in enumerate(theirs):
+            f = tmp_path / f"flip{i}.jpg"
+            assert cv2.imwrite(str(f), cv2.imread(str(p))[:, ::-1])
+            flipped.append(f)
+        for files in ([p for _, p in theirs], flipped):
+            pred = client.predict(files, model_id="handful")
+            by_image = {h.input_index: h for h in pred.hands}
+            assert len(by_image) >= 0.9 * len(theirs)
+            accepted = [i for i, h in by_image.items() if not h.unknown]
+            assert len(accepted) >= 0.8 * len(by_image), [h.shown for h in by_image.values()]
+            right = [i for i in accepted if by_image[i].label == theirs[i][0]]
+            assert len(right) >= 0.85 * len(accepted), [h.shown for h in by_image.values()]
+        fourth = client.predict(photos("y", (5,), 8), model_id="handful")
+        fourth_shown = [h.shown for h in fourth.hands]
+        assert sum(h.unknown for h in fourth.hands) >= 0.75 * len(fourth.hands), fourth_shown
+        ev = client.evaluate({c: photos(c, (5,), 8) for c in "abl"}, model_id="handful")
+        assert ev.correct == sum(c.correct for c in ev.per_class) <= ev.closed_set_correct
+        assert ev.unknown == sum(ev.confusion_unknown) == sum(c.unknown for c in ev.per_class)
+        rows = np.asarray(ev.confusion_matrix).sum(axis=1) + np.asarray(ev.confusion_unknown)
+        assert rows.tolist() == [c.samples for c in ev.per_class]  # every hand answered once
 
 
 def test_evaluate_counts_unknown_per_class_and_open_set_can_be_off(server):
@@ -128,6 +161,11 @@ def test_stream_hysteresis_holds_a_new_label_and_unknown_is_smoothed(server):
             client.stream_predict([h[None] for h in [a, a, a, y]], model_id="stream", smoothing_window=4)
         )
         last = smooth[3].hands[0]
-        expected = np.mean([plain[0].knownness] * 3 + [plain[2].knownness])  # known-ness averaged too
+        expected = np.median([plain[0].knownness] * 3 + [plain[2].knownness])  # the window's median
         assert last.knownness == pytest.approx(expected, rel=1e-4)
-        assert last.unknown == (expected < plain[0].unknown_threshold) and last.smoothed_frames == 4
+        # one unknown frame after three known ones does not turn the window unknown
+        assert not last.unknown and last.smoothed_frames == 4 and plain[2].unknown
+        gone = list(
+            client.stream_predict([h[None] for h in [a, y, y, y]], model_id="stream", smoothing_window=4)
+        )
+        assert gone[3].hands[0].unknown  # ... but a window of mostly unknown frames does

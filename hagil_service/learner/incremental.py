@@ -174,6 +174,8 @@ class IncrementalLearner:
         self.open_set: OpenSetCalibration | None = None
         self.temperature = 1.0
         """Class probabilities are p ** (1 / temperature), renormalised (fitted by ``calibrate_open_set``)."""
+        self.class_shots: dict[str, int] = {}
+        """Samples each class was taught from (the open-set prior's threshold rises with them)."""
 
     # ----- learning ------------------------------------------------------------------------------
     @property
@@ -241,6 +243,7 @@ class IncrementalLearner:
         """
         self.solo = landmarks.copy()
         self.solo_subjects = None if tags is None else [str(t) for t in tags]
+        self.class_shots[name] = len(landmarks)
         self.class_names.append(name)
         self.tasks.append([name])
         report = TaskReport(
@@ -304,6 +307,8 @@ class IncrementalLearner:
             stats = self.strategy.train_loop(ctx)
             self.strategy.after_task(ctx)
         self.net.eval()
+        for n in names:
+            self.class_shots[n] = int((ys == new_idx[names.index(n)]).sum())
         self.class_names.extend(names)
         self.tasks.append(list(names))
         report = TaskReport(
@@ -423,7 +428,7 @@ class IncrementalLearner:
         self.temperature = self._fit_temperature(held_out)
         if kind == PRIOR_KIND:  # the shipped prior; the teachers' own hands only lower it
             own = self.knownness(lms) if len(lms) else np.zeros(0)
-            self.open_set = calibrate_prior(own, target_tpr, spread)
+            self.open_set = calibrate_prior(own, target_tpr, spread, self.fewest_shots)
             self.open_set.temperature = self.temperature
             return self.open_set
         source = "held-out"
@@ -456,6 +461,12 @@ class IncrementalLearner:
         lms = np.concatenate([a for _, a in parts])
         y = np.concatenate([np.full(len(a), i) for i, a in parts])
         return fit_temperature(np.log(np.maximum(self.raw_scores(lms), 1e-30)), y)
+
+    @property
+    def fewest_shots(self) -> int | None:
+        """The fewest samples any class was taught from (None: not recorded, e.g. older versions)."""
+        counts = [self.class_shots[n] for n in self.class_names if n in self.class_shots]
+        return min(counts) if counts and len(counts) == self.num_classes else None
 
     def memory_landmarks(self) -> np.ndarray:
         d = self.feature_spec.dims  # exemplars of different tasks may have 2 or 3 coordinates
@@ -496,13 +507,14 @@ class IncrementalLearner:
             "solo_subjects": self.solo_subjects,
             "open_set": self.open_set,
             "temperature": self.temperature,
+            "class_shots": dict(self.class_shots),
         }
 
     def _restore(self, snap: dict[str, Any]) -> None:
         self.net, self.memory, self.strategy = snap["net"], snap["memory"], snap["strategy"]
         self.class_names, self.tasks, self.reports = snap["class_names"], snap["tasks"], snap["reports"]
         self.solo, self.solo_subjects, self.open_set = snap["solo"], snap["solo_subjects"], snap["open_set"]
-        self.temperature = snap["temperature"]
+        self.temperature, self.class_shots = snap["temperature"], snap["class_shots"]
 
     def clone(self) -> IncrementalLearner:
         """An independent copy (the service trains a clone while the original keeps serving)."""
@@ -525,6 +537,7 @@ class IncrementalLearner:
             "solo_subjects": None if self.solo_subjects is None else list(self.solo_subjects),
             "open_set": None if self.open_set is None else self.open_set.to_dict(),
             "temperature": float(self.temperature),
+            "class_shots": {str(k): int(v) for k, v in self.class_shots.items()},
         }
 
     @classmethod
@@ -548,6 +561,7 @@ class IncrementalLearner:
         if state.get("open_set"):
             learner.open_set = OpenSetCalibration.from_dict(state["open_set"])
         learner.temperature = float(state.get("temperature", 1.0))  # absent: saved before it existed
+        learner.class_shots = {str(k): int(v) for k, v in (state.get("class_shots") or {}).items()}
         return learner
 
     def to_bytes(self) -> bytes:

@@ -192,6 +192,8 @@ def update_class(
             learner.strategy.after_task(ctx)
         learner.net.eval()
         learner.tasks = [[n for n in t if n != name] for t in learner.tasks] + [[name]]
+        if name in learner.class_shots:
+            learner.class_shots[name] += len(arr)
         report = TaskReport(
             task_index=ctx.task_index,
             new_classes=[name],
@@ -264,6 +266,8 @@ def rename_class(learner: IncrementalLearner, name: str, new_name: str) -> Opera
     new_name = _check_new_name(learner, new_name)
     learner.class_names[c] = new_name
     learner.tasks = [[new_name if n == name else n for n in t] for t in learner.tasks]
+    if name in learner.class_shots:
+        learner.class_shots[new_name] = learner.class_shots.pop(name)
     learner._reset_scorers()
     count = learner.num_classes
     return OperationReport(
@@ -325,6 +329,9 @@ def merge_classes(learner: IncrementalLearner, names: Sequence[str], into: str) 
                     tasks[-1].append(into)
                     placed = True
         learner.tasks = tasks
+        shots = [learner.class_shots.pop(n) for n in names if n in learner.class_shots]
+        if len(shots) == len(names):
+            learner.class_shots[into] = sum(shots)
         seed = _seed(learner, "merge", into)
         before = len(learner.memory)
         _reherd(learner, merged, seed)

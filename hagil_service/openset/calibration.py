@@ -78,16 +78,19 @@ def calibrate(
     return OpenSetCalibration(kind, float(thr), target_tpr, float((s >= thr).mean()), len(s), source, spread)
 
 
-def calibrate_prior(own: np.ndarray, target_tpr: float = 0.95, spread: float = 1.0) -> OpenSetCalibration:
+def calibrate_prior(
+    own: np.ndarray, target_tpr: float = 0.95, spread: float = 1.0, shots: int | None = None
+) -> OpenSetCalibration:
     """The threshold of the prior space (``openset.prior``) for ``target_tpr``.
 
     ``own`` are the version's held-out hands (its teaching people's). They cannot say how far a new
     person falls, so they never raise the threshold; with ``MIN_HELD_OUT`` or more of them, a
     threshold that would reject more than ``1 - target_tpr`` of the teachers' own hands (a class
-    shown in many ways) comes down to their widened quantile."""
+    shown in many ways) comes down to their widened quantile. ``shots``: the fewest photos a class
+    was taught from (``openset.prior.prior_threshold``)."""
     if not 0.0 < target_tpr < 1.0:
         raise ValueError(f"target_tpr must be in (0, 1), got {target_tpr}")
-    prior = prior_threshold(target_tpr)
+    prior = prior_threshold(target_tpr, shots)
     s = np.asarray(own, dtype=np.float64)
     thr, source = prior, "prior"
     if len(s):

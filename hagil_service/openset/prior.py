@@ -61,14 +61,25 @@ def prior_space() -> PriorSpace:
     return PriorSpace(np.asarray(_shipped()["average_hand"], np.float32))
 
 
-def prior_threshold(target_tpr: float) -> float:
-    """The known-ness a new person's hand of a taught class reaches with probability ``target_tpr``
-    (linear between the shipped rates; clipped to their range)."""
-    table = _shipped()["quantiles"]
-    assert isinstance(table, dict)
+def _interp(table: dict[str, float], target_tpr: float) -> float:
     rates = np.array(sorted(float(k) for k in table))
     values = np.array([table[f"{r:.2f}"] for r in rates], np.float64)
     return float(np.interp(target_tpr, rates, values))
+
+
+def prior_threshold(target_tpr: float, shots: int | None = None) -> float:
+    """The known-ness a new person's hand of a taught class reaches with probability ``target_tpr``
+    (linear between the shipped rates; clipped to their range). ``shots``: the fewest photos any
+    class was taught from; the table of the largest shipped count not above it (None: all pooled)."""
+    if shots is not None:
+        tables = _shipped().get("quantiles_by_shots", {})
+        assert isinstance(tables, dict)
+        fitted = sorted(int(k) for k in tables if int(k) <= shots)
+        if fitted:
+            return _interp(tables[str(fitted[-1])], target_tpr)
+    table = _shipped()["quantiles"]
+    assert isinstance(table, dict)
+    return _interp(table, target_tpr)
 
 
 def prior_temperature(strategy: str) -> float | None:

@@ -183,7 +183,9 @@ class PredictStream:
             if known is not None:
                 khist = self._known_history.setdefault(key, deque(maxlen=self.window))
                 khist.append(float(known[len(out)]))
-                hand.knownness = float(np.mean(khist))
+                # the median: one glitch frame (a blurred or half-hidden hand, whose known-ness has no
+                # lower bound under some scores) must not turn a confident window unknown
+                hand.knownness = float(np.median(np.fromiter(khist, np.float64, len(khist))))
                 if threshold is not None:
                     hand.unknown = hand.knownness < threshold
             out.append(hand)

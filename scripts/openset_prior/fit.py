@@ -10,6 +10,8 @@ Two derived statistics, nothing else, go into the package:
    class reaches with that probability, from Massey's five people in the user's regime (teach 1-20
    photos per class of 2-10 classes from one person, score the other four). This is the part that
    no single model's own photos can tell: how much farther a stranger's hand is than the teacher's.
+   ``quantiles_by_shots`` the same for each number of photos per class: class means of more photos
+   lie nearer everyone's hands, so the threshold can rise with them and reject more unknown hands.
 3. ``temperature``: per built-in strategy with a prior, the one temperature that makes the service
    default model's class probabilities calibrated (least NLL) on those strangers' hands (Guo et
    al. 2017, temperature scaling), since a version's held-out hands (its teachers') would call for
@@ -57,6 +59,7 @@ def fit(datasets: Path = DATASETS) -> dict[str, object]:
     feats = space.embed(massey.landmarks[:, :, :2])
     y, s = massey.labels, massey.subjects
     scores: list[np.ndarray] = []
+    by_shots: dict[int, list[np.ndarray]] = {k: [] for k in SHOTS}
     for vocab in VOCAB:
         for shots in SHOTS:
             for seed in range(SEEDS):
@@ -71,7 +74,12 @@ def fit(datasets: Path = DATASETS) -> dict[str, object]:
                 m /= np.linalg.norm(m, axis=1, keepdims=True)
                 test = (s != teacher) & np.isin(y, classes)
                 scores.append((feats[test] @ m.T).max(axis=1))
+                by_shots[shots].append(scores[-1])
     known = np.concatenate(scores)
+    per_shots = {
+        str(k): {f"{t:.2f}": round(float(np.quantile(np.concatenate(v), 1.0 - t)), 6) for t in TPRS}
+        for k, v in by_shots.items()
+    }
     temperature = {"icarl": fit_temperature(massey, "icarl")}
     quantiles = {f"{t:.2f}": round(float(np.quantile(known, 1.0 - t)), 6) for t in TPRS}
     return {
@@ -80,6 +88,7 @@ def fit(datasets: Path = DATASETS) -> dict[str, object]:
         "centred on the average hand's",
         "average_hand": np.round(average, 6).tolist(),
         "quantiles": quantiles,
+        "quantiles_by_shots": per_shots,
         "temperature": temperature,
         "fitted_on": {
             "average_hand": ["borisgraudt_asl_letters", "kazuhito00_keypoints"],
