@@ -84,24 +84,37 @@ def chirality(lm: np.ndarray) -> np.ndarray:
 
 
 def canonicalize(landmarks: np.ndarray, invariance: Invariance) -> np.ndarray:
-    """N x 21 x D landmarks in canonical pose (a new array; the input is returned as is when all is off)."""
+    """N x 21 x D landmarks in canonical pose (a new array; the input is returned as is when all is off).
+
+    Each hand's mirror and rotation fold into one 2 x 2 matrix, and scale into one factor, so the
+    whole batch takes a couple of dozen array operations: this runs on every Predict."""
     if not invariance.any:
         return landmarks
-    lm = landmarks - landmarks[:, WRIST : WRIST + 1]
-    if invariance.mirror:
-        lm[:, :, 0] *= chirality(lm)[:, None]
-    if invariance.rotation:
-        v = lm[:, list(PALM_BASE), :2].mean(axis=1)
-        u = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), _EPS)
-        ux, uy = u[:, 0:1], u[:, 1:2]
-        x, y = lm[:, :, 0].copy(), lm[:, :, 1].copy()
-        # The rotation that takes u to (0, -1), "up" in image coordinates (y grows downwards).
-        lm[:, :, 0] = -uy * x + ux * y
-        lm[:, :, 1] = -ux * x - uy * y
+    c = landmarks - landmarks[:, WRIST : WRIST + 1]
+    xy = c[:, :, :2]
+    n = len(c)
+    sign = np.ones(n, c.dtype)
+    if invariance.mirror or invariance.rotation:
+        base = xy[:, list(PALM_BASE)]  # N x 4 x 2: index, middle, ring, pinky MCPs
+        if invariance.mirror:
+            i, p = base[:, 0], base[:, 3]
+            sign = np.where(i[:, 0] * p[:, 1] - i[:, 1] * p[:, 0] < 0, -1.0, 1.0).astype(c.dtype)
+        if invariance.rotation:
+            v = base.sum(axis=1)  # the palm axis (a mean's direction needs no division by 4)
+            vx, vy = v[:, 0] * sign, v[:, 1]
+            norm = np.maximum(np.sqrt(vx * vx + vy * vy), _EPS)
+            ux, uy = vx / norm, vy / norm
+            # R M: M flips x where the chirality is negative, R takes u to (0, -1), "up" in image
+            # coordinates (y grows downwards): R = [[-uy, ux], [-ux, -uy]].
+            a = np.stack([-uy * sign, ux, -ux * sign, -uy], axis=1).reshape(n, 2, 2)
+            c[:, :, :2] = np.matmul(xy, a.transpose(0, 2, 1))
+        else:
+            c[:, :, 0] *= sign[:, None]
     if invariance.scale:
-        size = np.linalg.norm(lm[:, 1:, :2], axis=2).mean(axis=1)
-        lm = lm / np.maximum(size, _EPS)[:, None, None]
-    return lm.astype(landmarks.dtype, copy=False)
+        rest = c[:, 1:, :2]
+        size = np.sqrt(np.einsum("npc,npc->np", rest, rest)).mean(axis=1)
+        c *= (1.0 / np.maximum(size, _EPS))[:, None, None]
+    return c.astype(landmarks.dtype, copy=False)
 
 
 def mirror_image(landmarks: np.ndarray) -> np.ndarray:

@@ -190,8 +190,11 @@ class FeatureExtractor:
         return LinearPlan(self._matrix.copy(), tuple(self._linear_slices), tuple(self._norm_slices))
 
     def __call__(self, landmarks: np.ndarray) -> np.ndarray:
-        lm = validate_landmarks(landmarks, self.spec.dims)[:, :, : self.spec.dims]
-        lm = canonicalize(lm, self.spec.invariance)
+        return self.of_valid(validate_landmarks(landmarks, self.spec.dims))
+
+    def of_valid(self, lm: np.ndarray) -> np.ndarray:
+        """Features of landmarks already through ``validate_landmarks`` (no second check)."""
+        lm = canonicalize(lm[:, :, : self.spec.dims], self.spec.invariance)
         if self.spec.normalization == "scale":
             centred = lm - lm[:, WRIST : WRIST + 1]
             scale = np.linalg.norm(centred[:, 1:], axis=2).mean(axis=1)

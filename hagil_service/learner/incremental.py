@@ -360,7 +360,7 @@ class IncrementalLearner:
             scorer = self._open_scorer = self._build_open_scorer()
         lm = validate_landmarks(landmarks, self.feature_spec.dims)
         t0 = time.perf_counter()
-        x = self.extractor(lm)
+        x = self.extractor.of_valid(lm)
         t1 = time.perf_counter()
         s, known = scorer(x, lm)
         if on_stages is not None:

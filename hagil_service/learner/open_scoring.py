@@ -55,7 +55,7 @@ def prior_scorer(
         if not model_spec_is_prior:
             return space.embed(lm[:, :, :2])
         f = x - space.centre
-        return f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+        return f / np.maximum(np.sqrt(np.einsum("nf,nf->n", f, f)), 1e-12)[:, None]
 
     def score(x: np.ndarray, lm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return class_scores(x), (unit(x, lm) @ means_t).max(axis=1)

@@ -18,9 +18,9 @@ def temper(p: np.ndarray, temperature: float) -> np.ndarray:
     """Rows of ``p`` raised to ``1 / temperature`` and renormalised (``p`` itself at 1)."""
     if temperature == 1.0 or p.shape[1] < 2:
         return p
-    z = np.log(np.maximum(p, 1e-30)) / temperature
-    z -= z.max(axis=1, keepdims=True)
-    e = np.exp(z)
+    # p ** (1/T) / sum: the row's max is 1 after dividing by it, so no overflow and no log
+    q = np.maximum(p, 1e-30)  # as the exported graph's Log(Max(p, 1e-30))
+    e = (q / q.max(axis=1, keepdims=True)) ** (1.0 / temperature)
     return (e / e.sum(axis=1, keepdims=True)).astype(p.dtype, copy=False)
 
 
