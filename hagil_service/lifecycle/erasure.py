@@ -11,7 +11,8 @@ classes stay a function of the data they were trained on, this person's included
 means from the remaining exemplars is done, retraining from scratch is not); samples taught without
 a subject tag cannot be told apart and stay; a Joint model (it keeps every sample untagged) is
 refused; copies outside the data directory (exports, backups, the disk's free blocks) are out of
-reach. Interrupted: run it again, it picks up the versions still holding the subject.
+reach. Interrupted (even by SIGKILL): run it again; nothing or everything was committed, and it
+first deletes the files an interrupted run journaled (registry/storage.py ``journal_deletion``).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from hagil_service.heldout.samples import (
 from hagil_service.learner import IncrementalLearner
 from hagil_service.learner.lifecycle import erase_subject
 from hagil_service.registry import ModelRegistry
+from hagil_service.registry.faults import fault_point, storage_errors
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import VersionMeta, VersionRecord
 
@@ -98,60 +100,106 @@ def _meta(record: VersionRecord, learner: IncrementalLearner, **extra: object) -
     return VersionMeta(**fields)
 
 
+@dataclass
+class _Rewrite:
+    version: int
+    meta: VersionMeta
+    artifacts: dict[str, str]  # name -> hash of the rewritten file (already stored)
+    size_bytes: int
+
+
+def _store(registry: ModelRegistry, artifacts: dict[str, bytes]) -> tuple[dict[str, str], int]:
+    return {name: registry.blobs.put(data) for name, data in artifacts.items()}, sum(
+        map(len, artifacts.values())
+    )
+
+
 def erase_subject_everywhere(
     registry: ModelRegistry, model_id: str, subject: str, open_set: OpenSetSettings | None = None
 ) -> ErasureReport:
     """Commit a version of ``model_id`` without ``subject`` and rewrite every older one holding them.
 
     ``open_set``: the model's open-set settings, for the threshold each changed version is refitted
-    with (as at AddClass)."""
+    with (as at AddClass).
+
+    All of it is one catalogue transaction, under the model's write lock: every changed version is
+    computed and its files stored first; then the new version, the rewritten and the deleted ones
+    commit together (a crash before that COMMIT changes nothing; run it again). The files only the
+    old versions used are journaled before the COMMIT and deleted after it; a crash meanwhile leaves
+    the journal, which the next erasure of the model (or ``gc``) finishes first, with no grace."""
     open_set = open_set or OpenSetSettings()
-    current = registry.get(model_id)
-    artifacts = {name: registry.read_artifact(current, name) for name in current.artifacts}
-    result = _erase_artifacts(artifacts, subject, open_set)
     report = ErasureReport(model_id, None)
-    if result is not None:
-        (
-            new_artifacts,
-            learner,
-            report.exemplars_removed,
-            report.holdout_removed,
-            report.removed_classes,
-            cal,
-        ) = result
-        meta = _meta(current, learner, operation="erase", arguments={"subject": ERASED}, open_set=cal)
-        meta = meta.model_copy(update={"kind": "train", "parent_version": current.version, "note": "erasure"})
-        record = registry.commit(model_id, meta, new_artifacts, expect_current=current.version)
-        report.new_version = record.version
-    doomed_blobs: set[str] = set()
-    for record in registry.list_versions(model_id):
-        if record.version == report.new_version:
-            continue
-        arts = {name: registry.read_artifact(record, name) for name in record.artifacts}
-        try:
-            result = _erase_artifacts(arts, subject, open_set)
-        except FailedPreconditionError:  # Joint (cannot tell their samples apart), or no class left
-            registry.catalogue.delete_versions(model_id, [record.version])
-            report.deleted_versions.append(record.version)
-            doomed_blobs.update(record.artifacts.values())
-            continue
-        if result is None:
-            continue
-        new_arts, learner, *_, cal = result
-        hashes = {name: registry.blobs.put(data) for name, data in new_arts.items()}
-        erased = {"erased": [*record.extra.get("erased", []), ERASED], "open_set": cal}
-        registry.catalogue.replace_version(
-            model_id,
-            record.version,
-            _meta(record, learner, **erased),
-            content_hash=hashes[LEARNER],
-            size_bytes=sum(len(d) for d in new_arts.values()),
-            artifacts=hashes,
-        )
-        report.rewritten_versions.append(record.version)
-        doomed_blobs.update(d for name, d in record.artifacts.items() if hashes[name] != d)
-    referenced = registry.catalogue.referenced_blobs()
-    for digest in sorted(doomed_blobs - referenced):
-        registry.blobs.delete(digest)
-        report.deleted_blobs += 1
+    with registry.writing(model_id):
+        report.deleted_blobs += registry.finish_deletions(model_id)
+        current = registry.get(model_id)
+        artifacts = {name: registry.read_artifact(current, name) for name in current.artifacts}
+        result = _erase_artifacts(artifacts, subject, open_set)
+        new_version: tuple[VersionMeta, dict[str, str], int] | None = None
+        if result is not None:
+            (
+                new_artifacts,
+                learner,
+                report.exemplars_removed,
+                report.holdout_removed,
+                report.removed_classes,
+                cal,
+            ) = result
+            meta = _meta(current, learner, operation="erase", arguments={"subject": ERASED}, open_set=cal)
+            meta = meta.model_copy(
+                update={"kind": "train", "parent_version": current.version, "note": "erasure"}
+            )
+            new_version = (meta, *_store(registry, new_artifacts))
+        rewrites: list[_Rewrite] = []
+        doomed_blobs: set[str] = set()
+        for record in registry.list_versions(model_id):
+            arts = {name: registry.read_artifact(record, name) for name in record.artifacts}
+            try:
+                result = _erase_artifacts(arts, subject, open_set)
+            except FailedPreconditionError:  # Joint (cannot tell their samples apart), or no class left
+                report.deleted_versions.append(record.version)
+                doomed_blobs.update(record.artifacts.values())
+                continue
+            if result is None:
+                continue
+            new_arts, learner, *_, cal = result
+            hashes, size = _store(registry, new_arts)
+            erased = {"erased": [*record.extra.get("erased", []), ERASED], "open_set": cal}
+            rewrites.append(_Rewrite(record.version, _meta(record, learner, **erased), hashes, size))
+            doomed_blobs.update(d for name, d in record.artifacts.items() if hashes[name] != d)
+        fault_point("erase.planned")
+        if new_version is None and not rewrites and not report.deleted_versions:
+            return report
+        registry.blobs.journal_deletion(model_id, doomed_blobs)
+        fault_point("erase.journaled")
+        cat = registry.catalogue
+        with storage_errors(f"erasing a subject from {model_id!r}"), cat.batch():
+            if new_version is not None:
+                meta, hashes, size = new_version
+                committed = cat.insert_version(
+                    model_id,
+                    meta,
+                    content_hash=hashes[LEARNER],
+                    size_bytes=size,
+                    artifacts=hashes,
+                    created_at=registry.now(),
+                    expect_current=current.version,
+                )
+                report.new_version = committed.version
+            for rw in rewrites:
+                cat.replace_version(
+                    model_id,
+                    rw.version,
+                    rw.meta,
+                    content_hash=rw.artifacts[LEARNER],
+                    size_bytes=rw.size_bytes,
+                    artifacts=rw.artifacts,
+                )
+            cat.delete_versions(model_id, report.deleted_versions)
+            report.rewritten_versions = [rw.version for rw in rewrites]
+            fault_point("erase.catalogue")
+            if registry.blobs.transactional:  # the old files go in the same transaction
+                report.deleted_blobs += registry.delete_unreferenced(doomed_blobs)
+        fault_point("erase.committed")
+        report.deleted_blobs += registry.delete_unreferenced(doomed_blobs, point="erase.deleting")
+        registry.blobs.end_deletion(model_id)
     return report

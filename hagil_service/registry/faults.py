@@ -8,16 +8,18 @@ The version that was current stays current and keeps serving.
 ``fault_point`` marks places on the write path where tests inject failures or delays. It does
 nothing unless the ``HAGIL_FAULTS`` environment variable (or ``set_faults``) configures it, as
 ``point=action[,point=action...]`` with ``action`` one of ``sleep:SECONDS``, ``enospc``, ``erofs``,
-``eio``. Points: ``blob.write`` (before a file is written), ``commit.after_blobs`` (files written,
-catalogue not yet touched), ``catalogue.commit`` (inside the catalogue transaction, just before
-COMMIT). A reached point prints ``hagil-fault: POINT ACTION`` on stderr, so a test driving a server
-process knows where it is. Never set ``HAGIL_FAULTS`` in production.
+``eio``, ``kill`` (SIGKILL this process: the crash tests). Points: ``blob.write`` (before a file is
+written), ``commit.after_blobs`` (files written, catalogue not yet touched), ``catalogue.commit``
+(inside the catalogue transaction, just before COMMIT), and an erasure's steps (``ERASE_POINTS``,
+lifecycle/erasure.py). A reached point prints ``hagil-fault: POINT ACTION`` on stderr, so a test
+driving a server process knows where it is. Never set ``HAGIL_FAULTS`` in production.
 """
 
 from __future__ import annotations
 
 import errno
 import os
+import signal
 import sqlite3
 import sys
 import time
@@ -26,7 +28,14 @@ from contextlib import contextmanager
 
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, ResourceExhaustedError
 
-POINTS = ("blob.write", "commit.after_blobs", "catalogue.commit")
+ERASE_POINTS = (
+    "erase.planned",  # the rewritten versions' files written, nothing else touched
+    "erase.journaled",  # the files to delete journaled, the catalogue not yet touched
+    "erase.catalogue",  # inside the erasure's one catalogue transaction, before COMMIT
+    "erase.committed",  # committed, no old file deleted yet
+    "erase.deleting",  # committed, the first old file deleted
+)
+POINTS = ("blob.write", "commit.after_blobs", "catalogue.commit", *ERASE_POINTS)
 _ERRNO = {"enospc": errno.ENOSPC, "erofs": errno.EROFS, "eio": errno.EIO}
 _FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
 _SQLITE_FULL = 13
@@ -46,7 +55,7 @@ def parse_faults(spec: str) -> dict[str, str]:
         point, sep, action = item.partition("=")
         if not sep or point not in POINTS:
             raise InvalidInputError(f"HAGIL_FAULTS: {item!r} is not POINT=ACTION with POINT in {POINTS}")
-        if action not in _ERRNO and not action.startswith("sleep:"):
+        if action not in _ERRNO and action != "kill" and not action.startswith("sleep:"):
             raise InvalidInputError(f"HAGIL_FAULTS: unknown action {action!r}")
         if action.startswith("sleep:"):
             float(action[6:])
@@ -74,6 +83,8 @@ def fault_point(name: str) -> None:
     if action.startswith("sleep:"):
         time.sleep(float(action[6:]))
         return
+    if action == "kill":
+        os.kill(os.getpid(), signal.SIGKILL)
     code = _ERRNO[action]
     raise OSError(code, f"{os.strerror(code)} (injected at {name})")
 

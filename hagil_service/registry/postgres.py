@@ -205,6 +205,7 @@ class PostgresCatalogue(SQLJobTable, Catalogue):
             open=False,
         )
         self._presence: psycopg.Connection[Any] | None = None
+        self._batch = threading.local()  # .conn: the connection of this thread's ``batch``
         self._presence_lock = threading.Lock()
         with db_errors(f"opening the registry at {_redact(url)}"):
             self.pool.open(wait=True, timeout=connect_timeout)
@@ -218,14 +219,41 @@ class PostgresCatalogue(SQLJobTable, Catalogue):
         )
 
     @contextmanager
-    def _tx(self) -> Iterator[psycopg.Connection[Any]]:
-        with self.pool.connection() as conn, conn.transaction():
+    def _conn(self) -> Iterator[psycopg.Connection[Any]]:
+        """This thread's ``batch`` connection if it has one, else one from the pool."""
+        conn = getattr(self._batch, "conn", None)
+        if conn is not None:
             yield conn
+            return
+        with self.pool.connection() as conn:
+            yield conn
+
+    @contextmanager
+    def _tx(self) -> Iterator[psycopg.Connection[Any]]:
+        with self._conn() as conn, conn.transaction():  # a savepoint inside a batch
+            yield conn
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """One transaction for this thread's writes (and blob deletes) in the block."""
+        if getattr(self._batch, "conn", None) is not None:
+            yield
+            return
+        with (
+            db_errors("committing a registry transaction"),
+            self.pool.connection() as conn,
+            conn.transaction(),
+        ):
+            self._batch.conn = conn
+            try:
+                yield
+            finally:
+                self._batch.conn = None
 
     def _rows(self, sql: str, args: tuple[Any, ...] = ()) -> list[dict[str, Any]]:
         with (
             db_errors("reading the registry"),
-            self.pool.connection() as conn,
+            self._conn() as conn,
             conn.cursor(row_factory=dict_row) as cur,
         ):
             cur.execute(sql, args)  # type: ignore[arg-type]
@@ -646,7 +674,10 @@ class PostgresWatcher(CatalogueWatcher):
 class PostgresBlobStore(BlobStore):
     """Blobs as ``bytea`` rows of ``hagil_blobs``, sharing the catalogue's pool."""
 
+    transactional = True  # a delete inside a catalogue batch commits (or rolls back) with it
+
     def __init__(self, catalogue: PostgresCatalogue) -> None:
+        self.catalogue = catalogue
         self.pool = catalogue.pool
 
     def put(self, data: bytes) -> str:
@@ -671,7 +702,7 @@ class PostgresBlobStore(BlobStore):
         return data
 
     def delete(self, digest: str) -> None:
-        with db_errors("removing a blob"), self.pool.connection() as conn:
+        with db_errors("removing a blob"), self.catalogue._conn() as conn:
             conn.execute("DELETE FROM hagil_blobs WHERE digest = %s", (digest,))
 
     def list_blobs(self) -> Iterator[tuple[str, float, int]]:

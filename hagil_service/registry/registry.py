@@ -4,6 +4,10 @@ A commit writes the version's files first (content-addressed, each one atomicall
 catalogue transaction, inserts the version and makes it current. A crash before the transaction
 leaves only unreferenced files (``gc`` removes them); a crash inside it rolls it back. Either way the
 previous version stays current and intact, never a half version.
+
+Every write of a model's versions (commit, rollback, import, erasure, gc's removals) holds the
+model's cross-process write lock (registry/locking.py), so a rollback never interleaves with an
+erasure: it copies a version either before the erasure began or after it rewrote every version.
 """
 
 from __future__ import annotations
@@ -13,13 +17,15 @@ import json
 import threading
 import time
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.registry.faults import fault_point, storage_errors
+from hagil_service.registry.locking import write_lock
 from hagil_service.registry.sqlite import SQLiteCatalogue
 from hagil_service.registry.storage import BlobStore, Catalogue, LocalBlobStore, content_hash
 from hagil_service.registry.types import (
@@ -29,6 +35,7 @@ from hagil_service.registry.types import (
     VersionRecord,
     validate_model_id,
 )
+from hagil_service.registry.watch import LockTimeoutError
 
 LEARNER = "learner"
 """The artifact every version has: the learner state (weights, exemplar memory, class names)."""
@@ -36,6 +43,8 @@ EXPORT_FORMAT = "hagil-version/1"
 CATALOGUE_FILE = "registry.sqlite3"
 MAX_VERSION = 2**63 - 1
 BLOB_DIR = "blobs"
+WRITE_LOCK_TIMEOUT = 300.0
+"""Seconds a writer waits for the model's write lock (an erasure of many versions holds it longest)."""
 
 
 @dataclass
@@ -44,6 +53,7 @@ class GcReport:
     deleted_blobs: int = 0
     freed_bytes: int = 0
     dry_run: bool = False
+    skipped_models: list[str] = field(default_factory=list)  # being written meanwhile: next time
 
 
 class ModelRegistry:
@@ -56,6 +66,7 @@ class ModelRegistry:
         self.blobs = blobs
         self._clock = clock
         self._gc_lock = threading.Lock()
+        self.write_timeout: float | None = WRITE_LOCK_TIMEOUT
 
     @classmethod
     def open(cls, data_dir: str | Path, *, read_only: bool = False) -> ModelRegistry:
@@ -79,6 +90,46 @@ class ModelRegistry:
     def close(self) -> None:
         self.catalogue.close()
 
+    def now(self) -> float:
+        """The registry's clock (what dates versions)."""
+        return self._clock()
+
+    @contextmanager
+    def writing(self, model_id: str, timeout: float | None = -1.0) -> Iterator[None]:
+        """Hold ``model_id``'s write lock (re-entrant; ``timeout`` -1: ``write_timeout``)."""
+        with write_lock(self.catalogue, model_id, self.write_timeout if timeout == -1.0 else timeout):
+            yield
+
+    # ----- deleting files no version references ------------------------------------------------------
+    def delete_unreferenced(self, digests: Iterable[str], point: str = "") -> int:
+        """Delete those of ``digests`` that no version references (now, no grace); how many.
+        ``point``: a fault point reached after the first delete (the crash tests)."""
+        deleted = 0
+        with self._gc_lock:
+            referenced = self.catalogue.referenced_blobs()
+            for digest in sorted(set(digests) - referenced):
+                self.blobs.delete(digest)
+                deleted += 1
+                if deleted == 1 and point:
+                    fault_point(point)
+        return deleted
+
+    def finish_deletions(self, key: str | None = None) -> int:
+        """Finish the journaled deletions (of ``key``; None: all) that a crash interrupted."""
+        deleted = 0
+        for name in self.blobs.pending_deletions():
+            if key is not None and name != key:
+                continue
+            try:
+                with self.writing(name, timeout=0.0):  # re-entrant for the erasure that holds it
+                    digests = self.blobs.pending_deletions().get(name)
+                    if digests is not None:
+                        deleted += self.delete_unreferenced(digests)
+                        self.blobs.end_deletion(name)
+            except LockTimeoutError:  # that model's erasure is under way: it deletes them itself
+                continue
+        return deleted
+
     # ----- writes ----------------------------------------------------------------------------------
     def commit(
         self,
@@ -101,7 +152,7 @@ class ModelRegistry:
         with storage_errors(f"committing a version of {model_id!r}"):
             hashes = {name: self.blobs.put(bytes(data)) for name, data in artifacts.items()}
             fault_point("commit.after_blobs")
-        with self._gc_lock, storage_errors(f"committing a version of {model_id!r}"):
+        with self.writing(model_id), self._gc_lock, storage_errors(f"committing a version of {model_id!r}"):
             return self.catalogue.insert_version(
                 model_id,
                 meta,
@@ -117,7 +168,13 @@ class ModelRegistry:
         """Make ``version`` current again by committing a copy of it as a new version (a rollback).
 
         The copy shares the files of the original (same content hash), so a rollback costs no space.
+        It holds the model's write lock: an erasure under way finishes first, and the copy is of the
+        version as that erasure left it.
         """
+        with self.writing(model_id):
+            return self._set_current(model_id, version, note)
+
+    def _set_current(self, model_id: str, version: int, note: str) -> VersionRecord:
         model = self.get_model(model_id)
         target = self.get(model_id, version)
         if target.version == model.current_version:
@@ -190,18 +247,28 @@ class ModelRegistry:
         policy = policy or RetentionPolicy()
         report = GcReport(dry_run=dry_run)
         now = self._clock()
+        if not dry_run:  # an erasure's files that a crash left: no grace for those
+            report.deleted_blobs += self.finish_deletions()
+        for model in self.catalogue.list_models():
+            try:
+                lock: AbstractContextManager[None] = (
+                    nullcontext() if dry_run else self.writing(model.model_id, timeout=0.0)
+                )
+                with lock, self._gc_lock:
+                    model = self.catalogue.get_model(model.model_id) or model
+                    versions = self.catalogue.list_versions(model.model_id)
+                    keep = {model.current_version}
+                    keep.update(v.version for v in versions[-policy.keep_last :])
+                    if policy.keep_within_days is not None:
+                        horizon = now - policy.keep_within_days * 86400
+                        keep.update(v.version for v in versions if v.created_at >= horizon)
+                    doomed = [v.version for v in versions if v.version not in keep]
+                    report.deleted_versions.extend((model.model_id, v) for v in doomed)
+                    if not dry_run:
+                        self.catalogue.delete_versions(model.model_id, doomed)
+            except LockTimeoutError:  # a writer (an erasure, a commit) holds it: its versions wait
+                report.skipped_models.append(model.model_id)
         with self._gc_lock:
-            for model in self.catalogue.list_models():
-                versions = self.catalogue.list_versions(model.model_id)
-                keep = {model.current_version}
-                keep.update(v.version for v in versions[-policy.keep_last :])
-                if policy.keep_within_days is not None:
-                    horizon = now - policy.keep_within_days * 86400
-                    keep.update(v.version for v in versions if v.created_at >= horizon)
-                doomed = [v.version for v in versions if v.version not in keep]
-                report.deleted_versions.extend((model.model_id, v) for v in doomed)
-                if not dry_run:
-                    self.catalogue.delete_versions(model.model_id, doomed)
             referenced = self.catalogue.referenced_blobs()
             if dry_run:
                 doomed_versions = set(report.deleted_versions)

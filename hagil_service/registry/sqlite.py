@@ -86,6 +86,7 @@ class SQLiteCatalogue(SQLJobTable, Catalogue):
         self.path = Path(path)
         self.read_only = read_only
         self._lock = threading.RLock()
+        self._batch_thread: int | None = None  # the thread whose ``batch`` holds the connection
         if read_only:
             if not self.path.is_file():
                 raise FailedPreconditionError(f"no registry catalogue at {self.path}")
@@ -131,8 +132,12 @@ class SQLiteCatalogue(SQLJobTable, Catalogue):
 
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
-        """BEGIN IMMEDIATE ... COMMIT; any exception rolls the whole transaction back."""
+        """BEGIN IMMEDIATE ... COMMIT; any exception rolls the whole transaction back. Inside this
+        thread's ``batch`` it joins the batch's transaction."""
         with self._lock:
+            if self._batch_thread == threading.get_ident():
+                yield self._db
+                return
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 yield self._db
@@ -140,6 +145,32 @@ class SQLiteCatalogue(SQLJobTable, Catalogue):
                 self._db.execute("ROLLBACK")
                 raise
             self._db.execute("COMMIT")
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """One transaction for this thread's writes in the block (the connection is this thread's
+        meanwhile: other threads' reads and writes wait)."""
+        with self._lock:
+            if self._batch_thread == threading.get_ident():
+                yield
+                return
+            with storage_errors("starting a registry transaction"):
+                self._db.execute("BEGIN IMMEDIATE")
+            self._batch_thread = threading.get_ident()
+            try:
+                yield
+            except BaseException:
+                self._batch_thread = None
+                self._db.execute("ROLLBACK")
+                raise
+            self._batch_thread = None
+            with storage_errors("committing a registry transaction"):
+                try:
+                    self._db.execute("COMMIT")
+                except BaseException:
+                    if self._db.in_transaction:
+                        self._db.execute("ROLLBACK")
+                    raise
 
     def _query(self, sql: str, args: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
         with self._lock:

@@ -9,11 +9,12 @@ embedded ones to let several replicas share a registry.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import threading
 import uuid
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -27,6 +28,7 @@ if TYPE_CHECKING:
     from hagil_service.registry.jobs import JobRecord, JobState
 
 HASH_PREFIX = "sha256:"
+JOURNAL_DIR = ".deleting"
 
 
 class IntegrityError(HagilError):
@@ -97,6 +99,11 @@ class Catalogue(ABC):
     @abstractmethod
     def delete_versions(self, model_id: str, versions: list[int]) -> None:
         """Remove versions (never the current one). Their numbers are not reused."""
+
+    def batch(self) -> AbstractContextManager[None]:
+        """One transaction for every write this thread makes inside the block (an erasure: its new
+        version, the older versions rewritten and the ones deleted commit together or not at all)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot batch writes (needed by erasure)")
 
     @abstractmethod
     def referenced_blobs(self) -> set[str]:
@@ -200,6 +207,21 @@ def _process_lock(owner: object, model_id: str, timeout: float | None) -> Iterat
 class BlobStore(ABC):
     """Immutable bytes addressed by their content hash."""
 
+    transactional = False
+    """Whether a ``delete`` made inside a catalogue ``batch`` commits with it (blobs in its database)."""
+
+    def journal_deletion(self, key: str, digests: Iterable[str]) -> None:  # noqa: B027 - optional
+        """Record durably, before a catalogue transaction that stops referencing them, that
+        ``digests`` are to be deleted (an erasure); a crash after that transaction leaves the journal,
+        and ``pending_deletions`` finds it. Nothing to do where deletes are ``transactional``."""
+
+    def pending_deletions(self) -> dict[str, list[str]]:
+        """Journaled deletions not yet ended, by key."""
+        return {}
+
+    def end_deletion(self, key: str) -> None:  # noqa: B027 - optional
+        """The journaled deletion ``key`` is done."""
+
     @abstractmethod
     def put(self, data: bytes) -> str:
         """Store ``data`` durably and return its hash; storing the same bytes twice is a no-op."""
@@ -278,6 +300,39 @@ class LocalBlobStore(BlobStore):
             for f in sorted(sub.iterdir()):
                 st = f.stat()
                 yield HASH_PREFIX + f.name, st.st_mtime, st.st_size
+
+    # ----- the deletion journal (an erasure's old files, deleted even after a crash) ----------------
+    def _journal(self, key: str) -> Path:
+        return self.root / JOURNAL_DIR / f"{key}.json"
+
+    def journal_deletion(self, key: str, digests: Iterable[str]) -> None:
+        path = self._journal(key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.tmp / f"{uuid.uuid4().hex}.journal"
+        with open(tmp, "w") as f:
+            json.dump(sorted(digests), f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+
+    def pending_deletions(self) -> dict[str, list[str]]:
+        folder = self.root / JOURNAL_DIR
+        if not folder.is_dir():
+            return {}
+        out: dict[str, list[str]] = {}
+        for f in sorted(folder.glob("*.json")):
+            try:
+                out[f.stem] = [str(d) for d in json.loads(f.read_text())]
+            except (OSError, ValueError):  # unreadable: written before a crash cannot be (os.replace)
+                continue
+        return out
+
+    def end_deletion(self, key: str) -> None:
+        path = self._journal(key)
+        if path.exists():
+            path.unlink()
+            _fsync_dir(path.parent)
 
     def clean_tmp(self, older_than: float) -> int:
         """Remove temporary files left by a crash mid-write; returns how many."""

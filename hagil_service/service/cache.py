@@ -196,9 +196,12 @@ class VersionCache:
         return loaded
 
     def rollback(self, model_id: str, version: int, note: str = "") -> VersionRecord:
-        """Make ``version`` current again (as a new version); loaded before anything is committed."""
+        """Make ``version`` current again (as a new version); loaded before anything is committed.
+
+        Read and committed under the model's write lock (registry/locking.py; after ``slot.lock``):
+        an erasure in this process or another finishes first, so the copy is of the rewritten version."""
         slot = self.slot(model_id)
-        with slot.lock:
+        with slot.lock, self.registry.writing(model_id):
             target = self.registry.get(model_id, version)
             learner = IncrementalLearner.from_bytes(self.registry.read_artifact(target, LEARNER))
             record = self.registry.set_current(model_id, version, note)

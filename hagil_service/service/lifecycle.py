@@ -224,16 +224,17 @@ class LifecycleWork:
         from hagil_service.lifecycle.erasure import erase_subject_everywhere
 
         spec = job.spec
-        slot = self.cache.slot(spec.model_id)
-        with slot.lock:  # no commit, swap or rollback of this model meanwhile
+        slot, registry = self.cache.slot(spec.model_id), self.cache.registry
+        # no commit, swap or rollback of this model meanwhile, in this process (slot.lock) or any other
+        with slot.lock, registry.writing(spec.model_id):
             report = erase_subject_everywhere(
-                self.cache.registry,
+                registry,
                 spec.model_id,
                 spec.arguments["subject"],
                 self.settings.model_settings(spec.model_id).open_set,
             )
             self.cache.drop_older(spec.model_id)  # loaded older versions may still hold their samples
-            record = self.cache.registry.get(spec.model_id)
+            record = registry.get(spec.model_id)  # what the erasure left current
             if report.new_version is not None:
                 self.cache.swap_in(record)
         job.erasure = report  # type: ignore[attr-defined]
