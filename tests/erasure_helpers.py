@@ -194,3 +194,27 @@ class Launcher:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+
+
+def spawn(op: str, args: dict[str, Any], faults: str = "") -> subprocess.Popen[str]:
+    """One operation in a fresh process (its fault points' lines on stderr)."""
+    here = str(Path(__file__).resolve().parent)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([here, os.environ.get("PYTHONPATH", "")])}
+    env["HAGIL_FAULTS"] = faults
+    code = f"import json, erasure_helpers as eh; print(json.dumps(eh.run_operation({op!r}, {args!r})))"
+    return subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
+
+
+def wait_for_faults(proc: subprocess.Popen[str], point: str, count: int, timeout: float = 120.0) -> None:
+    """Block until ``proc`` reported reaching fault point ``point`` ``count`` times."""
+    import time
+
+    assert proc.stderr is not None
+    seen, deadline = 0, time.monotonic() + timeout
+    while seen < count:
+        line = proc.stderr.readline()
+        assert line, f"the process exited early ({proc.wait()}): {proc.stdout.read() if proc.stdout else ''}"
+        seen += line.startswith(f"hagil-fault: {point}")
+        assert time.monotonic() < deadline, f"the process never reached {point} {count} times"

@@ -10,21 +10,13 @@ committed its new version and before it rewrote version 1, which the rollback th
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import pytest
-from erasure_helpers import MODEL, build_model, open_registry, subjects_of_version
+from erasure_helpers import MODEL, build_model, open_registry, spawn, subjects_of_version, wait_for_faults
 from postgres_cluster import needs_postgres
 
 from hagil_service.config import load_settings
 from hagil_service.service.cache import VersionCache
-
-HERE = Path(__file__).resolve().parent
-ERASER = "import json, erasure_helpers as eh; print(json.dumps(eh.run_operation('erase', {})))"
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=needs_postgres)])
@@ -32,33 +24,6 @@ def where(request, tmp_path) -> str:
     if request.param == "sqlite":
         return str(tmp_path / "data")
     return str(request.getfixturevalue("postgres_url"))
-
-
-def _start_eraser(where: str) -> subprocess.Popen[str]:
-    args = json.dumps({"where": where, "subject": "alice"})
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
-        "HAGIL_FAULTS": "blob.write=sleep:1",
-    }
-    return subprocess.Popen(
-        [sys.executable, "-c", ERASER.replace("{}", args)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-
-
-def _wait_for_faults(proc: subprocess.Popen[str], count: int, timeout: float = 120.0) -> None:
-    """Block until the eraser reported reaching ``count`` fault points (each is one file written)."""
-    assert proc.stderr is not None
-    seen, deadline = 0, time.monotonic() + timeout
-    while seen < count:
-        line = proc.stderr.readline()
-        assert line, f"the eraser exited early ({proc.wait()}): {proc.stdout.read() if proc.stdout else ''}"
-        seen += line.startswith("hagil-fault: blob.write")
-        assert time.monotonic() < deadline, "the eraser never reached its fault points"
 
 
 @pytest.mark.timeout(240)
@@ -69,10 +34,10 @@ def test_a_rollback_during_an_erasure_in_another_process_never_brings_the_person
         assert "alice" in subjects_of_version(reg, 1)
         cache = VersionCache(load_settings(None), reg)
         cache.load_all()
-        eraser = _start_eraser(where)
+        eraser = spawn("erase", {"where": where, "subject": "alice"}, "blob.write=sleep:1")
         try:
             # two files are the new version's; the third is the first older version rewritten
-            _wait_for_faults(eraser, 3)
+            wait_for_faults(eraser, "blob.write", 3)
             rolled = cache.rollback(MODEL, 1, note="during the erasure")
             out, err = eraser.communicate(timeout=120)
         finally:

@@ -36,7 +36,7 @@ from hagil_service.learner import IncrementalLearner
 from hagil_service.learner.lifecycle import erase_subject
 from hagil_service.registry import ModelRegistry
 from hagil_service.registry.faults import fault_point, storage_errors
-from hagil_service.registry.registry import LEARNER
+from hagil_service.registry.registry import ERASE_JOURNAL, LEARNER
 from hagil_service.registry.types import VersionMeta, VersionRecord
 
 ERASED = "<erased>"
@@ -169,7 +169,7 @@ def erase_subject_everywhere(
         fault_point("erase.planned")
         if new_version is None and not rewrites and not report.deleted_versions:
             return report
-        registry.blobs.journal_deletion(model_id, doomed_blobs)
+        registry.blobs.journal_deletion(model_id + ERASE_JOURNAL, doomed_blobs)
         fault_point("erase.journaled")
         cat = registry.catalogue
         with storage_errors(f"erasing a subject from {model_id!r}"), cat.batch():
@@ -201,5 +201,5 @@ def erase_subject_everywhere(
                 report.deleted_blobs += registry.delete_unreferenced(doomed_blobs)
         fault_point("erase.committed")
         report.deleted_blobs += registry.delete_unreferenced(doomed_blobs, point="erase.deleting")
-        registry.blobs.end_deletion(model_id)
+        registry.blobs.end_deletion(model_id + ERASE_JOURNAL)
     return report

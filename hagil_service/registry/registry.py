@@ -43,6 +43,10 @@ EXPORT_FORMAT = "hagil-version/1"
 CATALOGUE_FILE = "registry.sqlite3"
 MAX_VERSION = 2**63 - 1
 BLOB_DIR = "blobs"
+COMMIT_JOURNAL = "@commit"
+ERASE_JOURNAL = "@erase"
+"""Deletion journal keys (``<model id>@commit``, ``<model id>@erase``): one of each per model at a
+time, written under the model's write lock."""
 WRITE_LOCK_TIMEOUT = 300.0
 """Seconds a writer waits for the model's write lock (an erasure of many versions holds it longest)."""
 
@@ -114,14 +118,16 @@ class ModelRegistry:
                     fault_point(point)
         return deleted
 
-    def finish_deletions(self, key: str | None = None) -> int:
-        """Finish the journaled deletions (of ``key``; None: all) that a crash interrupted."""
+    def finish_deletions(self, model_id: str | None = None) -> int:
+        """Finish the journaled deletions (of ``model_id``'s erasures and commits; None: all models')
+        that a crash interrupted: the listed files no version references are deleted, now."""
         deleted = 0
         for name in self.blobs.pending_deletions():
-            if key is not None and name != key:
+            owner = name.split("@", 1)[0]  # the model whose write lock guards the journal
+            if model_id is not None and owner != model_id:
                 continue
             try:
-                with self.writing(name, timeout=0.0):  # re-entrant for the erasure that holds it
+                with self.writing(owner, timeout=0.0):  # re-entrant for the erasure that holds it
                     digests = self.blobs.pending_deletions().get(name)
                     if digests is not None:
                         deleted += self.delete_unreferenced(digests)
@@ -149,20 +155,26 @@ class ModelRegistry:
         validate_model_id(model_id)
         if LEARNER not in artifacts:
             raise InvalidInputError(f"a version needs a {LEARNER!r} artifact")
-        with storage_errors(f"committing a version of {model_id!r}"):
+        with self.writing(model_id), storage_errors(f"committing a version of {model_id!r}"):
+            # journaled first: a crash before the catalogue transaction leaves files that may hold a
+            # person's samples, which their erasure (or gc) then deletes without waiting for the grace
+            key = model_id + COMMIT_JOURNAL
+            self.blobs.journal_deletion(key, {content_hash(bytes(d)) for d in artifacts.values()})
             hashes = {name: self.blobs.put(bytes(data)) for name, data in artifacts.items()}
             fault_point("commit.after_blobs")
-        with self.writing(model_id), self._gc_lock, storage_errors(f"committing a version of {model_id!r}"):
-            return self.catalogue.insert_version(
-                model_id,
-                meta,
-                content_hash=hashes[LEARNER],
-                size_bytes=sum(len(d) for d in artifacts.values()),
-                artifacts=hashes,
-                created_at=self._clock(),
-                expect_current=expect_current,
-                job_id=job_id,
-            )
+            with self._gc_lock:
+                record = self.catalogue.insert_version(
+                    model_id,
+                    meta,
+                    content_hash=hashes[LEARNER],
+                    size_bytes=sum(len(d) for d in artifacts.values()),
+                    artifacts=hashes,
+                    created_at=self._clock(),
+                    expect_current=expect_current,
+                    job_id=job_id,
+                )
+            self.blobs.end_deletion(key)
+            return record
 
     def set_current(self, model_id: str, version: int, note: str = "") -> VersionRecord:
         """Make ``version`` current again by committing a copy of it as a new version (a rollback).
