@@ -4,15 +4,18 @@ The graph is the learner's prediction path made portable: the feature transform,
 eval-mode body with batch norm folded, the head, and the strategy's scoring rule, which the
 strategy itself writes through its ``export_scores`` hook. Everything a caller needs to read the
 scores (class names, model id, version, the registry's content hash, the feature spec) goes
-into the model's metadata. Building it involves no clock or randomness and serialises
-deterministically, so one version always gives the same bytes.
+into the model's metadata. Building it involves no clock or randomness, computes its constants on
+one thread (``fixed_threads``) and serialises deterministically, so one version always gives the
+same bytes, in any process.
 """
 
 from __future__ import annotations
 
 import functools
 import json
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -35,6 +38,27 @@ LABELS = "labels"
 META_PREFIX = "hagil."
 ExtraOutputs = Callable[[ScoreGraph, IncrementalLearner], tuple[dict[str, str], dict[str, str]]]
 """(graph, learner) -> ({public output name: tensor}, {metadata key: value})."""
+
+
+_threads_lock = threading.Lock()
+
+
+@contextmanager
+def fixed_threads() -> Iterator[None]:
+    """One torch and one BLAS thread while an export computes its constants (folded layers, class
+    means, the known-ness fit), so a server (its own thread settings) and ``hagil export`` compute
+    the same floats in the same order and write the same bytes. Exports run one at a time."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    with _threads_lock:
+        before = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with threadpool_limits(limits=1, user_api="blas"):
+                yield
+        finally:
+            torch.set_num_threads(before)
 
 
 def export_learner(
@@ -60,6 +84,19 @@ def export_learner(
     tgt = TARGETS.get(target)
     if tgt is None:
         raise InvalidInputError(f"unknown export target {target!r}; known: {', '.join(TARGETS)}")
+    with fixed_threads():
+        return _export(learner, model_id, version, content_hash, tgt, extras, open_set)
+
+
+def _export(
+    learner: IncrementalLearner,
+    model_id: str,
+    version: int,
+    content_hash: str,
+    tgt: Target,
+    extras: Sequence[ExtraOutputs],
+    open_set: dict[str, Any] | None,
+) -> bytes:
     graph = ScoreGraph(learner.feature_spec, learner.net)
     if learner.is_one_class:  # a detector: its one class scores 1, the known-ness says how sure
         n_by_1 = graph.op("Concat", graph.slice(graph.op("Shape", INPUT), 0, 0, 1), graph.const([1]), axis=0)
@@ -128,8 +165,14 @@ def export_version(
 ) -> tuple[bytes, VersionRecord]:
     """Export one committed version (``None`` or 0: the current one) from the registry."""
     record = registry.get(model_id, version)
+    return export_record(registry, record, target), record
+
+
+def export_record(registry: ModelRegistry, record: VersionRecord, target: str = DEFAULT_TARGET) -> bytes:
+    """The export of ``record`` from its stored bytes: what ``hagil export`` and the server's
+    ExportVersion both compute (a learner in memory may carry state its bytes do not)."""
     learner = IncrementalLearner.from_bytes(registry.read_artifact(record))
-    data = export_learner(
+    return export_learner(
         learner,
         model_id=record.model_id,
         version=record.version,
@@ -137,7 +180,6 @@ def export_version(
         target=target,
         open_set=record.extra.get("open_set") or None,
     )
-    return data, record
 
 
 def read_metadata(model: bytes | onnx.ModelProto) -> dict[str, Any]:

@@ -1,13 +1,17 @@
 """ExportVersion for the server: the loaded version exported, a few recent results kept.
 
-Exporting costs tens of milliseconds of CPU and about a megabyte; the last few exports are kept
-(keyed by model, version and target: a version never changes), so a fleet of robots fetching
-the same version costs one export. Imported lazily by the servicer, which stays onnx- and torch-free.
+Exporting costs tens of milliseconds of CPU and about a megabyte; the last few exports are kept,
+so a fleet of robots fetching the same version costs one export. They are keyed by the version's
+content (model, version, the learner's content hash, its open-set calibration, target): an erasure
+rewrites older versions under the same number, and their next export is of the rewritten bytes.
+The export is computed from the registry's bytes as ``hagil export`` does (export_record), so both
+give the same bytes. Imported lazily by the servicer, which stays onnx- and torch-free.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -35,7 +39,7 @@ class ExportedVersion:
     class_names: tuple[str, ...]
 
 
-_cache: OrderedDict[tuple[str, int, str], ExportedVersion] = OrderedDict()
+_cache: OrderedDict[tuple[str, int, str, str, str], ExportedVersion] = OrderedDict()
 _lock = threading.Lock()
 
 
@@ -49,23 +53,19 @@ def export_served_version(
     if target not in TARGETS:
         raise InvalidInputError(f"unknown export target {target!r}; known: {', '.join(TARGETS)}")
     loaded = manager.serving(model_id, version)
-    record = loaded.record
-    key = (record.model_id, record.version, target)
+    # the registry's record of that version: an erasure in another process may have rewritten it
+    # a moment ago, before this process's watcher dropped what it holds
+    record = manager.registry.get(model_id, loaded.version)
+    calibration = json.dumps(record.extra.get("open_set") or None, sort_keys=True)
+    key = (record.model_id, record.version, record.content_hash, calibration, target)
     with _lock:
         hit = _cache.get(key)
         if hit is not None:
             _cache.move_to_end(key)
             return hit
-    from hagil_service.export.onnx_export import export_learner
+    from hagil_service.export.onnx_export import export_record
 
-    data = export_learner(
-        loaded.learner,
-        model_id=record.model_id,
-        version=record.version,
-        content_hash=record.content_hash,
-        target=target,
-        open_set=record.extra.get("open_set") or None,  # as export_version: the same bytes
-    )
+    data = export_record(manager.registry, record, target)
     out = ExportedVersion(
         record.model_id,
         record.version,
@@ -74,7 +74,7 @@ def export_served_version(
         data,
         "sha256:" + hashlib.sha256(data).hexdigest(),
         record.content_hash,
-        tuple(loaded.learner.class_names),
+        tuple(record.class_names),
     )
     with _lock:
         _cache[key] = out
