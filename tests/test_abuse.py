@@ -15,6 +15,7 @@ import zlib
 import grpc
 import numpy as np
 import pytest
+from call_probes import CallsFinished
 from hardening_helpers import hands, running, settings
 
 from hagil_client import (
@@ -40,6 +41,7 @@ from hagil_service.registry.storage import LocalBlobStore
 from hagil_service.service.deadline import CallDeadline
 from hagil_service.service.decode_pool import ImageDecoder, MiB, decoded_bytes
 from hagil_service.service.errors import CancelledError, DeadlineExceededError
+from hagil_service.service.interceptors import default_interceptors
 
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 
@@ -169,8 +171,16 @@ def test_smoothing_window_is_capped(served):
 
 
 # ----- 7. a cancelled stream is not a server error ------------------------------------------------------
-def test_cancelled_stream_logs_no_error(served, caplog):
-    srv, client = served
+def test_cancelled_stream_logs_no_error(tmp_path, caplog):
+    finished = CallsFinished()  # the server's own interceptors come after it
+    config = settings(tmp_path, model_defaults=PRECOMPUTED)
+    interceptors = [finished, *default_interceptors(config)]
+    with running(config, interceptors=interceptors) as srv, client_of(srv) as client:
+        client.add_class({"a": hands("a"), "b": hands("b")})
+        _cancel_streams(srv, client, finished, caplog)
+
+
+def _cancel_streams(srv, client, finished, caplog) -> None:
     caplog.set_level(logging.DEBUG, logger="hagil.rpc")
     gate = threading.Event()
 
@@ -188,7 +198,7 @@ def test_cancelled_stream_logs_no_error(served, caplog):
     while time.monotonic() < end and srv.servicer.admission.open_streams:  # each cancel noticed
         time.sleep(0.05)
     assert srv.servicer.admission.open_streams == 0
-    time.sleep(0.3)
+    finished.wait_for("StreamPredict", 3)  # each call ended, its error handling and logging done
     errors = [r for r in caplog.records if r.name == "hagil.rpc" and r.levelno >= logging.WARNING]
     assert errors == []
     assert client.predict(landmarks=hands("a", 1)).hands[0].label == "a"

@@ -10,6 +10,7 @@ import cv2
 import grpc
 import numpy as np
 import pytest
+from call_probes import CallsFinished
 from hardening_helpers import hands, running, settings
 
 from hagil_client import (
@@ -230,7 +231,8 @@ class SlowInterceptor(grpc.ServerInterceptor):
 
 def test_expired_deadline_is_not_worked_on(tmp_path):
     config = settings(tmp_path)
-    interceptors = [SlowInterceptor(0.4), DeadlineInterceptor()]
+    finished = CallsFinished()
+    interceptors = [finished, SlowInterceptor(0.4), DeadlineInterceptor()]
     with running(config, interceptors=interceptors) as srv, client_of(srv) as client:
         client.add_class({"a": hands("a"), "b": hands("b")}, timeout=60)
         calls = []
@@ -238,7 +240,7 @@ def test_expired_deadline_is_not_worked_on(tmp_path):
         srv.manager.predict_landmarks = lambda *a, **k: calls.append(1) or real(*a, **k)
         with pytest.raises(DeadlineExceededError):
             client.predict(landmarks=hands("a", 1), timeout=0.2)
-        time.sleep(0.5)  # the server has now seen the call, past its deadline
+        finished.wait_for("Predict")  # the server is done with the call, which came past its deadline
         assert calls == []
         assert client.predict(landmarks=hands("a", 1), timeout=5).hands[0].label == "a"
         assert calls == [1]
