@@ -19,7 +19,15 @@ class CallsFinished(WrappingInterceptor):
     def __init__(self) -> None:
         super().__init__()
         self.methods: list[str] = []
+        self.seen: list[str] = []  # calls whose handler was looked up (every interceptor after this ran)
         self._cond = threading.Condition()
+
+    def intercept_service(self, continuation: Any, handler_call_details: grpc.HandlerCallDetails) -> Any:
+        handler = super().intercept_service(continuation, handler_call_details)
+        with self._cond:
+            self.seen.append(handler_call_details.method)
+            self._cond.notify_all()
+        return handler
 
     def _done(self, method: str) -> None:
         with self._cond:
@@ -45,10 +53,12 @@ class CallsFinished(WrappingInterceptor):
 
         return unary
 
-    def wait_for(self, name: str, count: int = 1, timeout: float = 30.0) -> None:
-        """Block until ``count`` calls of the method named ``name`` (e.g. "Predict") finished."""
+    def wait_for(self, name: str, count: int = 1, timeout: float = 30.0, *, seen: bool = False) -> None:
+        """Block until ``count`` calls of the method named ``name`` (e.g. "Predict") finished (or,
+        ``seen``: were looked up; gRPC does not run the handler of a call cancelled by then)."""
+        calls = self.seen if seen else self.methods
         with self._cond:
             done = self._cond.wait_for(
-                lambda: sum(m.rsplit("/", 1)[-1] == name for m in self.methods) >= count, timeout
+                lambda: sum(m.rsplit("/", 1)[-1] == name for m in calls) >= count, timeout
             )
-        assert done, f"the server did not finish {count} {name} call(s) within {timeout} s: {self.methods}"
+        assert done, f"the server did not get {count} {name} call(s) within {timeout} s: {calls}"

@@ -240,7 +240,7 @@ def test_expired_deadline_is_not_worked_on(tmp_path):
         srv.manager.predict_landmarks = lambda *a, **k: calls.append(1) or real(*a, **k)
         with pytest.raises(DeadlineExceededError):
             client.predict(landmarks=hands("a", 1), timeout=0.2)
-        finished.wait_for("Predict")  # the server is done with the call, which came past its deadline
+        finished.wait_for("Predict", seen=True)  # the server took the call, past its deadline
         assert calls == []
         assert client.predict(landmarks=hands("a", 1), timeout=5).hands[0].label == "a"
         assert calls == [1]

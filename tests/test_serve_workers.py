@@ -6,6 +6,7 @@ connections, a commit by one worker served by the other, a killed worker restart
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -89,14 +90,30 @@ def test_workers_share_the_port_and_serve_each_others_commits(two_workers: Serve
 
 
 def test_a_second_supervisor_on_a_port_in_use_is_refused(two_workers: ServerProcess, tmp_path: Path) -> None:
-    run = subprocess.run(
-        [sys.executable, "-m", "hagil_service.cli.main", "serve", "--workers", "2",
-         "--port", str(two_workers.port), "--data-dir", str(tmp_path / "other")],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert run.returncode == 2, run.stderr[-2000:]
-    assert f"cannot listen on 127.0.0.1:{two_workers.port}: something already listens there" in run.stderr
-    assert not (tmp_path / "other" / "registry.sqlite3").exists()
+    """Refused at once; if it is not (a regression), the test fails as soon as the second supervisor
+    opens its registry, and its whole process group (supervisor and workers) is killed: no leak."""
+    catalogue = tmp_path / "other" / "registry.sqlite3"
+    errors = tmp_path / "second.err"
+    with errors.open("w") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hagil_service.cli.main", "serve", "--workers", "2",
+             "--port", str(two_workers.port), "--data-dir", str(tmp_path / "other")],
+            stdout=subprocess.DEVNULL, stderr=err, start_new_session=True,
+        )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and not catalogue.exists() and time.monotonic() < deadline:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(0.05)
+        assert proc.poll() is not None, "the second supervisor was not refused: it started serving"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    stderr = errors.read_text()
+    assert proc.returncode == 2, stderr[-2000:]
+    assert f"cannot listen on 127.0.0.1:{two_workers.port}: something already listens there" in stderr
+    assert not catalogue.exists()
 
 
 def test_a_killed_worker_is_replaced_and_a_sigterm_stops_them_all(two_workers: ServerProcess) -> None:
