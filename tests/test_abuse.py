@@ -298,6 +298,8 @@ def open_stream(srv, token: str, requests) -> grpc.Future:
             result["responses"] = list(call)
         except grpc.RpcError as exc:
             result["code"], result["details"] = exc.code(), exc.details()
+        finally:
+            channel.close()  # explicitly: a channel left to the garbage collector once hung a run
 
     thread = threading.Thread(target=drain, daemon=True)
     thread.start()

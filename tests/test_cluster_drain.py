@@ -89,17 +89,27 @@ def test_rolling_restart_of_one_replica_fails_no_predict(cluster):
     watcher_stop = threading.Event()
     watcher = threading.Thread(target=watch_health, args=(b.target, statuses, watcher_stop))
     workers = [threading.Thread(target=predict_forever) for _ in range(3)]
+    def answered_more_than(count: int) -> None:  # a bounded poll, not a sleep: Predicts go on
+        deadline = time.monotonic() + 60
+        while ok <= count + 20 and not failed:
+            assert time.monotonic() < deadline, f"Predict stalled at {ok} answers"
+            time.sleep(0.02)
+
     try:
         for t in [*workers, watcher]:
             t.start()
-        time.sleep(1.0)
+        answered_more_than(0)
         before = ok
         assert b.terminate() == 0  # drains: NOT_SERVING, then in-flight calls finish, then exit
         assert "NOT_SERVING" in statuses and statuses.index("NOT_SERVING") < statuses.index("DOWN")
         during = ok
         b.start()  # same port, new process
-        HagilClient(b.target).wait_until_serving(60)
-        time.sleep(1.0)
+        with HagilClient(b.target) as restarted:
+            restarted.wait_until_serving(60)
+        answered_more_than(ok)
+        deadline = time.monotonic() + 30
+        while statuses[-1:] != ["SERVING"] and time.monotonic() < deadline:  # the watcher saw it back
+            time.sleep(0.02)
     finally:
         stop.set()
         watcher_stop.set()

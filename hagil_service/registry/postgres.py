@@ -683,7 +683,7 @@ class PostgresBlobStore(BlobStore):
     def put(self, data: bytes) -> str:
         digest = content_hash(data)
         fault_point("blob.write")
-        with db_errors("storing a blob"), self.pool.connection() as conn:
+        with db_errors("storing a blob"), self.catalogue._conn() as conn:
             conn.execute(
                 "INSERT INTO hagil_blobs (digest, data, size_bytes, touched_at) VALUES (%s, %s, %s, %s)"
                 " ON CONFLICT (digest) DO UPDATE SET touched_at = EXCLUDED.touched_at",

@@ -155,7 +155,9 @@ class ModelRegistry:
         validate_model_id(model_id)
         if LEARNER not in artifacts:
             raise InvalidInputError(f"a version needs a {LEARNER!r} artifact")
-        with self.writing(model_id), storage_errors(f"committing a version of {model_id!r}"):
+        # blobs in the catalogue's database: files and version in one transaction, no orphan ever
+        atomic = self.catalogue.batch() if self.blobs.transactional else nullcontext()
+        with self.writing(model_id), storage_errors(f"committing a version of {model_id!r}"), atomic:
             # journaled first: a crash before the catalogue transaction leaves files that may hold a
             # person's samples, which their erasure (or gc) then deletes without waiting for the grace
             key = model_id + COMMIT_JOURNAL
