@@ -189,7 +189,10 @@ def cmd_erase(args: argparse.Namespace) -> int:
     reg = _open(args)
     try:
         open_set = args.settings.model_settings(args.model).open_set
-        report = erase_subject_everywhere(reg, args.model, args.subject, open_set)
+        # the model's job lock too (as the server's erase job holds it): a job of a server on this
+        # registry that read an older version before the erasure cannot commit what it trained on it
+        with reg.catalogue.model_lock(args.model, reg.write_timeout):
+            report = erase_subject_everywhere(reg, args.model, args.subject, open_set)
         if args.json:
             print(json.dumps(asdict(report), indent=2))
             return 0
