@@ -126,7 +126,7 @@ LAUNCHER = textwrap.dedent(
 
 def run_operation(op: str, args: dict[str, Any]) -> Any:
     """One registry operation of the crash matrix (in a launcher's child)."""
-    from hagil_service.learner.lifecycle import merge_classes, remove_class, rename_class
+    from hagil_service.learner.lifecycle import merge_classes, remove_class, rename_class, update_class
     from hagil_service.lifecycle.erasure import erase_subject_everywhere
 
     reg = open_registry(args["where"])
@@ -146,6 +146,9 @@ def run_operation(op: str, args: dict[str, Any]) -> Any:
             rename_class(learner, args["class"], args["new_name"])
         elif op == "merge":
             merge_classes(learner, args["classes"], args["into"])
+        elif op == "update":  # Carol's new samples of the class: a short training, then the commit
+            carol = synthetic_gestures(1, 8, seed=99)["g0"]
+            update_class(learner, args["class"], carol, subjects=["carol"] * len(carol))
         else:
             raise ValueError(f"unknown operation {op!r}")
         names = list(learner.class_names)

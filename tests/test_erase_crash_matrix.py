@@ -1,4 +1,5 @@
-"""SIGKILL at every fault point of erasure, rollback and each lifecycle operation, then resume.
+"""SIGKILL at every fault point of erasure, rollback and each lifecycle operation (update, remove,
+rename, merge), then resume.
 
 Each case copies one registry (built once for the session: model ``m``, three versions that Alice
 and Bob taught), runs the operation in a child process that a ``kill`` fault point SIGKILLs, and
@@ -48,6 +49,7 @@ OPERATIONS = {
     "remove": {"class": "g1"},
     "rename": {"class": "g1", "new_name": "g1-renamed"},
     "merge": {"classes": ["g0", "g1"], "into": "g01"},
+    "update": {"class": "g2"},
     "rollback": {"version": 1},
 }
 CASES = [("erase", p) for p in ERASE_POINTS] + [
