@@ -63,6 +63,12 @@ class ServerSettings(_Section):
         "load balancers and readiness probes move traffic away first (counted within grace_seconds)",
     )
     reflection: bool = Field(True, description="serve grpc.reflection.v1alpha")
+    progress_stall_seconds: float = Field(
+        10.0,
+        gt=0,
+        description="health says NOT_SERVING while a lock every model call needs stays held this long "
+        "(model calls cannot make progress); SERVING again once it comes free",
+    )
 
 
 class StorageSettings(_Section):

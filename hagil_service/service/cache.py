@@ -7,13 +7,13 @@ record another replica committed; ``install`` loads the learner itself when not 
 
 Concurrency: ``slot.current`` is replaced, never mutated; a call reads it once and keeps that
 version to its end. ``slot.lock`` (re-entrant) is the model lock: commit + swap, rollback and the
-job queue's changes hold it, so a rollback cannot fall between a commit and its swap.
+job queue's changes hold it, so a rollback cannot fall between a commit and its swap. The slot
+table's own lock comes after the model lock and the job runner's (service/locks.py has the order).
 """
 
 from __future__ import annotations
 
 import logging
-import threading
 from collections import OrderedDict
 from collections.abc import Callable
 
@@ -23,6 +23,7 @@ from hagil_service.learner import IncrementalLearner
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
+from hagil_service.service.locks import CACHE, MODEL, RankedLock
 from hagil_service.service.models import LoadedVersion
 
 log = logging.getLogger("hagil.service")
@@ -36,7 +37,8 @@ class ModelSlot:
 
     def __init__(self, model_id: str) -> None:
         self.model_id = model_id
-        self.lock = threading.RLock()  # the model lock: commit + swap, rollback, queue changes
+        # the model lock: commit + swap, rollback, queue changes (first in service/locks.py's order)
+        self.lock = RankedLock(MODEL, f"model {model_id}", reentrant=True)
         self.current: LoadedVersion | None = None
         self.broken: str = ""  # why the current version could not be loaded at start-up
         self.pinned: OrderedDict[int, LoadedVersion] = OrderedDict()
@@ -48,7 +50,7 @@ class VersionCache:
         self.settings = settings
         self.registry = registry
         self._slots: dict[str, ModelSlot] = {}
-        self._lock = threading.Lock()
+        self._lock = RankedLock(CACHE, "slot table")  # a leaf: nothing is called while it is held
         self._listeners: list[VersionListener] = []
         self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
         # Loads the registry's current version of a model now (the manager sets the follower's):
@@ -76,11 +78,14 @@ class VersionCache:
 
     def forget_if_empty(self, slot: ModelSlot, has_jobs: Callable[[], bool]) -> None:
         """Drop ``slot`` when a refused AddClass created it and nothing uses it, so no phantom
-        model stays listed (and slows every lookup) after a refusal."""
-        with slot.lock, self._lock:
-            empty = slot.current is None and not slot.broken and not has_jobs()
-            if empty and not self.declared(slot.model_id) and self._slots.get(slot.model_id) is slot:
-                del self._slots[slot.model_id]
+        model stays listed (and slows every lookup) after a refusal. ``has_jobs`` (it takes the
+        runner's lock) is asked before the slot table's lock, never under it."""
+        with slot.lock:
+            if slot.current is not None or slot.broken or has_jobs() or self.declared(slot.model_id):
+                return
+            with self._lock:
+                if self._slots.get(slot.model_id) is slot:
+                    del self._slots[slot.model_id]
 
     def slots(self) -> dict[str, ModelSlot]:
         """A snapshot of the slot table."""

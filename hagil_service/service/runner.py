@@ -10,6 +10,8 @@ silently discarding the rollback.
 
 The per-server limits (models held, jobs queued or running) are counted and the job appended
 under one lock, so two requests creating two new models at once cannot both take the last place.
+That lock comes after the model lock and before the slot table's (service/locks.py); the job's row
+is written to the registry after it is released, under the model lock alone.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from hagil_service.registry import ModelRegistry, VersionMeta, VersionRecord
 from hagil_service.service.cache import VersionCache
 from hagil_service.service.jobs import Job
 from hagil_service.service.journal import JobJournal, reason_of
+from hagil_service.service.locks import RUNNER, RankedLock
 from hagil_service.service.training import TrainingExecutor, TrainRequest, TrainResult
 
 log = logging.getLogger("hagil.service")
@@ -40,7 +43,7 @@ dry run that committed nothing)."""
 class ModelQueue:
     """A model's jobs (the running one first) and the thread draining them."""
 
-    def __init__(self, model_id: str, lock: threading.RLock) -> None:
+    def __init__(self, model_id: str, lock: RankedLock) -> None:
         self.model_id = model_id
         self.lock = lock  # the model lock (``ModelSlot.lock``)
         self.entries: deque[tuple[Job, JobWork]] = deque()
@@ -68,7 +71,7 @@ class JobRunner:
         self.journal = journal or JobJournal(registry.catalogue, settings.registry)
         self.observer: ServiceObserver = ServiceObserver()  # set by the manager's ``observer``
         self._queues: dict[str, ModelQueue] = {}
-        self._lock = threading.Lock()
+        self._lock = RankedLock(RUNNER, "job runner")
 
     def start(self) -> None:
         self.executor.start()
@@ -92,25 +95,31 @@ class JobRunner:
         lim = self.settings.limits
         model_id = job.model_id
         lock = self.cache.slot(model_id, create=True).lock
-        with lock, self._lock:
-            q = self._queues.get(model_id)
-            if q is None:
-                q = self._queues[model_id] = ModelQueue(model_id, lock)
-            held = {m for m, s in self.cache.slots().items() if s.current is not None or s.broken}
-            held |= {m for m, other in self._queues.items() if other.entries}
-            if model_id not in held and len(held) >= lim.max_models:
-                raise ResourceExhaustedError(
-                    f"the server already holds {len(held)} models (limit {lim.max_models}); "
-                    f"cannot create model {model_id!r}"
-                )
-            jobs = sum(len(other.entries) for other in self._queues.values())
-            if jobs >= lim.max_jobs_per_server:
-                raise ResourceExhaustedError(
-                    f"{jobs} AddClass jobs are queued or running on this server (limit "
-                    f"{lim.max_jobs_per_server}); try again later"
-                )
-            self.journal.queued(job)  # in the registry's job table, in admission order
-            q.entries.append((job, work))
+        with lock:
+            with self._lock:
+                q = self._queues.get(model_id)
+                if q is None:
+                    q = self._queues[model_id] = ModelQueue(model_id, lock)
+                held = {m for m, s in self.cache.slots().items() if s.current is not None or s.broken}
+                held |= {m for m, other in self._queues.items() if other.entries}
+                if model_id not in held and len(held) >= lim.max_models:
+                    raise ResourceExhaustedError(
+                        f"the server already holds {len(held)} models (limit {lim.max_models}); "
+                        f"cannot create model {model_id!r}"
+                    )
+                jobs = sum(len(other.entries) for other in self._queues.values())
+                if jobs >= lim.max_jobs_per_server:
+                    raise ResourceExhaustedError(
+                        f"{jobs} AddClass jobs are queued or running on this server (limit "
+                        f"{lim.max_jobs_per_server}); try again later"
+                    )
+                q.entries.append((job, work))  # its place, held while the row is written
+            try:
+                self.journal.queued(job)  # in the registry's job table, in the model's admission order
+            except BaseException:
+                with self._lock:
+                    q.entries.remove((job, work))
+                raise
             job.emit("queued", queue_position=len(q.entries) - 1)
             if q.worker is None:
                 q.worker = threading.Thread(

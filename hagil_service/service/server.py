@@ -28,6 +28,7 @@ from hagil_service.security.exposure import check_exposure
 from hagil_service.security.tls import server_credentials
 from hagil_service.service.interceptors import default_interceptors
 from hagil_service.service.manager import ModelManager
+from hagil_service.service.progress import ProgressWatchdog
 from hagil_service.service.servicer import SERVICE_NAME, GestureServicer
 
 log = logging.getLogger("hagil.server")
@@ -71,6 +72,17 @@ class HagilServer:
         self.port = 0
         self._server: grpc.Server | None = None
         self._stopped = threading.Event()
+        self._stopping = False
+        self.progress = ProgressWatchdog(
+            [("slot table", self.manager.cache._lock), ("job runner", self.manager.runner._lock)],
+            settings.server.progress_stall_seconds,
+            self._progress_changed,
+        )
+
+    def _progress_changed(self, healthy: bool) -> None:
+        if not self._stopping:
+            for name in ("", SERVICE_NAME):
+                self.health.set(name, SERVING if healthy else NOT_SERVING)
 
     def start(self) -> int:
         """Bind, serve health as NOT_SERVING, load the models, then SERVING; returns the bound port."""
@@ -118,6 +130,7 @@ class HagilServer:
         self.observability.models_loaded()
         for name in ("", SERVICE_NAME):
             self.health.set(name, SERVING)
+        self.progress.start()
         log.info("serving on %s after %.1f s", _address(s.host, port), time.perf_counter() - t0)
         return port
 
@@ -127,6 +140,7 @@ class HagilServer:
             return
         grace = self.settings.server.grace_seconds if grace is None else grace
         log.info("shutting down (grace %.0f s)", grace)
+        self._stopping = True
         self.health.enter_graceful_shutdown()
         self.manager.stop_accepting_jobs()
         drain = min(self.settings.server.drain_seconds, grace)
@@ -135,6 +149,7 @@ class HagilServer:
         done = self._server.stop(grace)
         self.manager.shutdown(grace)
         done.wait(grace + 1)
+        self.progress.close()
         self.observability.close()
         self._stopped.set()
         log.info("stopped")
