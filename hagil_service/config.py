@@ -265,6 +265,17 @@ class LimitsSettings(_Section):
         "is always kept free for health checks and unary calls)",
     )
     max_streams_per_token: int = Field(8, ge=1, description="StreamPredict calls open at once per token")
+    max_hands_per_frame: int = Field(
+        16,
+        ge=1,
+        description="landmark rows (hands) in one StreamPredict frame (each keeps a smoothing history)",
+    )
+    max_answer_bytes_in_flight: int = Field(
+        256 * MiB,
+        ge=1024,
+        description="estimated Predict and StreamPredict answer bytes built at once by the whole server; "
+        "beyond, RESOURCE_EXHAUSTED at once",
+    )
     stream_first_message_seconds: float = Field(
         10.0, gt=0, description="a stream that sends nothing this long after opening is cancelled"
     )

@@ -19,16 +19,18 @@ import grpc
 
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
-from hagil_service.errors import InvalidInputError
+from hagil_service.errors import InvalidInputError, ResourceExhaustedError
 from hagil_service.rpc.status import clip_message
 from hagil_service.service import convert
 from hagil_service.service.admission import StreamAdmission
+from hagil_service.service.answer_budget import AnswerBudget
 from hagil_service.service.deadline import CallDeadline
 from hagil_service.service.errors import status_name
-from hagil_service.service.response_size import check_predict_response
+from hagil_service.service.response_size import check_predict_response, predict_response_bytes
 
 if TYPE_CHECKING:
     from hagil_service.service.manager import ModelManager
+    from hagil_service.service.streams import PredictStream
 
 log = logging.getLogger("hagil.rpc")
 F = TypeVar("F", bound=Callable[..., Any])
@@ -109,21 +111,37 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
     def __init__(self, manager: ModelManager) -> None:
         self.manager = manager
         self.admission = StreamAdmission(manager.settings)
+        self.answers = AnswerBudget(manager.settings.limits.max_answer_bytes_in_flight)
 
-    def _check_response(self, request: pb.PredictRequest, model_id: str, hands: int, images: bool) -> None:
-        loaded = self.manager.serving(model_id, request.version)
-        top_k = request.top_k or self.manager.settings.prediction.top_k
+    def _check_response(self, model_id: str, version: int, top_k: int, hands: int, images: bool) -> int:
+        """RESOURCE_EXHAUSTED unless the answer fits the send limit; its estimated size."""
+        loaded = self.manager.serving(model_id, version)
+        top_k = top_k or self.manager.settings.prediction.top_k
         limit = self.manager.settings.limits.max_message_bytes
-        check_predict_response(
-            hands, top_k, loaded.class_names, limit, from_images=images, label_bytes=loaded.label_bytes
-        )
+        label = loaded.label_bytes
+        check_predict_response(hands, top_k, loaded.class_names, limit, from_images=images, label_bytes=label)
+        return predict_response_bytes(hands, top_k, loaded.class_names, images, label)
+
+    def _hands_per_image(self, model_id: str) -> int:
+        most = self.manager.backend_settings(model_id).params.get("num_hands", 2)
+        return most if isinstance(most, int) and most > 0 else 2  # hands one image may hold
 
     @_guarded
     def Predict(self, request: pb.PredictRequest, context: grpc.ServicerContext) -> pb.PredictResponse:
         model_id = convert.model_id_of(request.model_id)
+        size = 0
         if request.landmarks.values:  # bound the answer before the rows are even converted
             rows = len(request.landmarks.values) // (21 * (request.landmarks.dims or 3))
-            self._check_response(request, model_id, max(1, rows), False)
+            size = self._check_response(model_id, request.version, request.top_k, max(1, rows), False)
+        elif request.images:
+            hands = len(request.images) * self._hands_per_image(model_id)
+            size = self._check_response(model_id, request.version, request.top_k, hands, True)
+        with self.answers.hold(size):  # the server-wide bound on answers being built at once
+            return self._predict(model_id, request, context)
+
+    def _predict(
+        self, model_id: str, request: pb.PredictRequest, context: grpc.ServicerContext
+    ) -> pb.PredictResponse:
         landmarks = convert.landmarks_from_proto(request.landmarks)
         if request.images and landmarks is not None:
             raise InvalidInputError("send images or landmarks in one PredictRequest, not both")
@@ -133,9 +151,6 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
                 model_id, landmarks, request.version, request.top_k, unknown_threshold=thr
             )
         elif request.images:
-            most = self.manager.backend_settings(model_id).params.get("num_hands", 2)
-            per_image = most if isinstance(most, int) and most > 0 else 2  # hands one image may hold
-            self._check_response(request, model_id, len(request.images) * per_image, True)
             images = convert.images_from_proto(request.images)
             result = self.manager.predict_images(
                 model_id,
@@ -149,6 +164,25 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         else:
             raise InvalidInputError("PredictRequest has neither images nor landmarks")
         return convert.predict_to_proto(result)
+
+    def _frame_answer_bytes(self, stream: PredictStream, frame: pb.VideoFrame) -> int:
+        """A frame's bounds before any work: hands per frame, and its answer against the send limit
+        (as Predict's); RESOURCE_EXHAUSTED past either. Its estimated answer size."""
+        values = len(frame.landmarks.values)
+        images = not values and bool(frame.image)
+        hands = (
+            self._hands_per_image(stream.model_id) if images else values // (21 * (frame.landmarks.dims or 3))
+        )
+        cap = self.manager.settings.limits.max_hands_per_frame
+        if hands > cap:
+            raise ResourceExhaustedError(
+                f"frame {stream.frame_index} holds {hands} hands; a stream frame may hold at most {cap} "
+                "(limits.max_hands_per_frame): send more hands in a Predict request, or fewer per frame"
+            )
+        try:
+            return self._check_response(stream.model_id, stream.version, stream.top_k, max(1, hands), images)
+        except ResourceExhaustedError as exc:
+            raise ResourceExhaustedError(f"frame {stream.frame_index}: {exc}") from None
 
     @_guarded
     def StreamPredict(
@@ -186,12 +220,16 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
                 if stream is None:
                     stream = self.manager.open_stream("default")
                 frame = req.frame
-                try:
-                    landmarks = convert.landmarks_from_proto(frame.landmarks, f"frame {stream.frame_index}")
-                    result = stream.process(frame.image or None, landmarks, frame.timestamp_ms)
-                except InvalidInputError as exc:
-                    result = stream.bad_frame(exc)
-                yield convert.frame_to_proto(result)
+                with self.answers.hold(self._frame_answer_bytes(stream, frame)):
+                    try:
+                        landmarks = convert.landmarks_from_proto(
+                            frame.landmarks, f"frame {stream.frame_index}"
+                        )
+                        result = stream.process(frame.image or None, landmarks, frame.timestamp_ms)
+                    except InvalidInputError as exc:
+                        result = stream.bad_frame(exc)
+                    answer = convert.frame_to_proto(result)
+                yield answer
         finally:
             if stream is not None:
                 stream.close()
