@@ -63,6 +63,29 @@ class ServerSettings(_Section):
         "load balancers and readiness probes move traffic away first (counted within grace_seconds)",
     )
     reflection: bool = Field(True, description="serve grpc.reflection.v1alpha")
+    max_connections: int = Field(
+        1000,
+        ge=1,
+        description="client connections held at once (fewer when the file-descriptor limit leaves less "
+        "after fd_reserve); one past the cap is closed at once",
+    )
+    fd_reserve: int = Field(
+        256, ge=16, description="file descriptors never given to client connections (registry, models, logs)"
+    )
+    handshake_timeout_seconds: float = Field(
+        10.0,
+        gt=0,
+        description="a connection that has not finished its TLS / HTTP/2 handshake by then is closed",
+    )
+    connection_idle_seconds: float = Field(
+        300.0, gt=0, description="a connection with no call for this long is closed (clients reconnect)"
+    )
+    connection_max_age_seconds: float = Field(
+        3600.0, gt=0, description="a connection older than this is asked to go away (load spreads again)"
+    )
+    connection_age_grace_seconds: float = Field(
+        30.0, ge=0, description="how long an aged connection's calls get to finish before it is closed"
+    )
     progress_stall_seconds: float = Field(
         10.0,
         gt=0,

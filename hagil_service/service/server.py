@@ -26,6 +26,7 @@ from hagil_service.errors import FailedPreconditionError
 from hagil_service.observability.service import Observability
 from hagil_service.security.exposure import check_exposure
 from hagil_service.security.tls import server_credentials
+from hagil_service.service.connections import connection_options
 from hagil_service.service.interceptors import default_interceptors
 from hagil_service.service.manager import ModelManager
 from hagil_service.service.progress import ProgressWatchdog
@@ -93,6 +94,7 @@ class HagilServer:
             # workers > 1: every serving process binds the same port and the kernel spreads
             # connections over them; otherwise a second server on the port must fail to bind
             ("grpc.so_reuseport", 1 if s.workers > 1 else 0),
+            *connection_options(s),  # handshake and idle timeouts, connection age, the connection cap
         ]
         server = grpc.server(
             futures.ThreadPoolExecutor(max_workers=s.grpc_threads, thread_name_prefix="hagil-rpc"),
