@@ -8,10 +8,12 @@ The version that was current stays current and keeps serving.
 ``fault_point`` marks places on the write path where tests inject failures or delays. It does
 nothing unless the ``HAGIL_FAULTS`` environment variable (or ``set_faults``) configures it, as
 ``point=action[,point=action...]`` with ``action`` one of ``sleep:SECONDS``, ``enospc``, ``erofs``,
-``eio``. Points: ``blob.write`` (before a file is written), ``commit.after_blobs`` (files written,
+``eio``, ``emfile``. Points: ``blob.write`` (before a file is written), ``commit.after_blobs`` (files written,
 catalogue not yet touched), ``catalogue.commit`` (inside the catalogue transaction, just before
-COMMIT). A reached point prints ``hagil-fault: POINT ACTION`` on stderr, so a test driving a server
-process knows where it is. Never set ``HAGIL_FAULTS`` in production.
+COMMIT), ``jobs.turn`` (a job asks for its turn) and ``jobs.end`` (a job's end is written).
+``ACTION*N`` fires N times, then the point is quiet (a transient failure). A reached point prints
+``hagil-fault: POINT ACTION`` on stderr, so a test driving a server process knows where it is.
+Never set ``HAGIL_FAULTS`` in production.
 """
 
 from __future__ import annotations
@@ -26,10 +28,13 @@ from contextlib import contextmanager
 
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, ResourceExhaustedError
 
-POINTS = ("blob.write", "commit.after_blobs", "catalogue.commit")
+POINTS: tuple[str, ...] = ("blob.write", "commit.after_blobs", "catalogue.commit")
 _ERRNO = {"enospc": errno.ENOSPC, "erofs": errno.EROFS, "eio": errno.EIO}
 _FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
 _SQLITE_FULL = 13
+# the job table's writes (service/journal.py): a transient EMFILE must not leave a job open forever
+POINTS = POINTS + ("jobs.turn", "jobs.end")
+_ERRNO["emfile"] = errno.EMFILE
 
 
 class StorageFullError(ResourceExhaustedError):
@@ -46,21 +51,30 @@ def parse_faults(spec: str) -> dict[str, str]:
         point, sep, action = item.partition("=")
         if not sep or point not in POINTS:
             raise InvalidInputError(f"HAGIL_FAULTS: {item!r} is not POINT=ACTION with POINT in {POINTS}")
-        if action not in _ERRNO and not action.startswith("sleep:"):
+        base, star, times = action.partition("*")
+        if base not in _ERRNO and not base.startswith("sleep:"):
             raise InvalidInputError(f"HAGIL_FAULTS: unknown action {action!r}")
-        if action.startswith("sleep:"):
-            float(action[6:])
+        if base.startswith("sleep:"):
+            float(base[6:])
+        if star and not (times.isdigit() and int(times) > 0):
+            raise InvalidInputError(f"HAGIL_FAULTS: {action!r}: after '*' comes how many times (1 or more)")
         out[point] = action
     return out
 
 
 _faults: dict[str, str] = parse_faults(os.environ.get("HAGIL_FAULTS", ""))
+_fired: dict[str, int] = {}  # how often each point fired (for ``ACTION*N``)
 
 
 def set_faults(spec: str | dict[str, str] | None) -> None:
     """Configure fault points in this process (tests); None or "" turns them all off."""
     global _faults
-    _faults = parse_faults(spec) if isinstance(spec, str) else dict(spec or {})
+    _faults = (
+        parse_faults(spec)
+        if isinstance(spec, str)
+        else parse_faults(",".join(f"{k}={v}" for k, v in (spec or {}).items()))
+    )
+    _fired.clear()
 
 
 def fault_point(name: str) -> None:
@@ -70,6 +84,11 @@ def fault_point(name: str) -> None:
     action = _faults.get(name)
     if action is None:
         return
+    action, star, times = action.partition("*")
+    if star:
+        if _fired.get(name, 0) >= int(times):
+            return
+        _fired[name] = _fired.get(name, 0) + 1
     print(f"hagil-fault: {name} {action}", file=sys.stderr, flush=True)
     if action.startswith("sleep:"):
         time.sleep(float(action[6:]))

@@ -184,6 +184,10 @@ class SQLJobTable:
         """The model's jobs, newest first."""
         return self._jobs("SELECT * FROM {t} WHERE model_id = ? ORDER BY seq DESC LIMIT ?", (model_id, limit))
 
+    def open_jobs(self) -> list[JobRecord]:
+        """Every job still queued or running, oldest first."""
+        return self._jobs("SELECT * FROM {t} WHERE state IN ('queued', 'running') ORDER BY seq")
+
     def first_open_job(self, model_id: str) -> JobRecord | None:
         """The model's oldest job still queued or running: the one whose turn it is."""
         rows = self._jobs(

@@ -144,6 +144,10 @@ class Catalogue(ABC):
     def first_open_job(self, model_id: str) -> JobRecord | None:
         raise NotImplementedError(f"{type(self).__name__} has no job table")
 
+    def open_jobs(self) -> list[JobRecord]:
+        """Every job still queued or running, oldest first."""
+        raise NotImplementedError(f"{type(self).__name__} has no job table")
+
     def fail_orphans(self, model_id: str, keep: str) -> list[JobRecord]:
         raise NotImplementedError(f"{type(self).__name__} has no job table")
 
