@@ -260,6 +260,9 @@ class LimitsSettings(_Section):
         64, ge=1, description="AddClass jobs queued or running on the server (each holds its samples)"
     )
     max_note_chars: int = Field(4096, ge=0, description="length of an AddClass or Rollback note")
+    max_subject_chars: int = Field(
+        128, ge=1, description="length of a subject tag (AddClass, UpdateClass, EraseSubject): a person's id"
+    )
     max_smoothing_window: int = Field(
         300, ge=1, description="largest StreamConfig.smoothing_window (frames of history per hand)"
     )

@@ -47,8 +47,13 @@ def holdout_to_bytes(
     buf = io.BytesIO()
     arrays = {f"c{i}": np.asarray(holdout[n], dtype=np.float32) for i, n in enumerate(names)}
     tags = {n: [str(t) for t in (subjects or {}).get(n, ())] for n in names}
-    if any(tags.values()):
-        arrays["subjects"] = np.array(json.dumps(tags))
+    if any(tags.values()):  # each distinct tag once (UTF-8), and per row its index in that table
+        table = sorted({t for v in tags.values() for t in v})
+        where = {t: i for i, t in enumerate(table)}
+        arrays["subject_table"] = np.frombuffer(json.dumps(table).encode("utf-8"), dtype=np.uint8)
+        for i, n in enumerate(names):
+            if tags[n]:
+                arrays[f"s{i}"] = np.asarray([where[t] for t in tags[n]], dtype=np.int32)
     np.savez(buf, names=np.array(json.dumps(names)), **arrays)  # type: ignore[arg-type]
     return buf.getvalue()
 
@@ -57,7 +62,11 @@ def holdout_subjects_from_bytes(data: bytes) -> dict[str, list[str]]:
     """The subject tags stored with a held-out set ({} for sets saved without them)."""
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            return json.loads(str(z["subjects"])) if "subjects" in z.files else {}
+            if "subject_table" in z.files:
+                table = json.loads(z["subject_table"].tobytes().decode("utf-8"))
+                names = json.loads(str(z["names"]))
+                return {n: [table[k] for k in z[f"s{i}"]] for i, n in enumerate(names) if f"s{i}" in z.files}
+            return json.loads(str(z["subjects"])) if "subjects" in z.files else {}  # one tag per row, before
     except Exception as exc:
         raise InvalidInputError(f"not a held-out sample set: {exc}") from None
 

@@ -53,6 +53,21 @@ def reason_of(exc: BaseException) -> str:
     return f"{status_name(exc) or 'INTERNAL'}: {exc or type(exc).__name__}"
 
 
+REDACTED = "<erased>"  # as lineage records an erased subject (lifecycle/erasure.py's ERASED)
+
+
+def redact(job: Job, text: str) -> str:
+    """``text`` without the job's subject tags: a job's reason is shown to every caller of the model
+    (GetJob, ListJobs) and logged, and the tag may identify the person."""
+    tags = {c.subject for c in job.spec.classes if c.subject}
+    subject = job.spec.arguments.get("subject") if job.spec.arguments else None
+    if isinstance(subject, str) and subject:
+        tags.add(subject)
+    for tag in sorted(tags, key=len, reverse=True):
+        text = text.replace(tag, REDACTED)
+    return text
+
+
 def _process_gone(replica: str) -> bool:
     """A replica named by the default ``host/pid`` of a process on this host that no longer runs."""
     host, _, pid = replica.rpartition("/")
@@ -150,7 +165,7 @@ class JobJournal:
         the sweep fails it)."""
         with self._guard:
             self._open.pop(job.id, None)
-        self._write_end(job.id, state, reason, version)
+        self._write_end(job.id, state, redact(job, reason), version)
 
     def _write_end(self, job_id: str, state: JobState, reason: str, version: int) -> bool:
         try:

@@ -41,7 +41,7 @@ from hagil_service.service.decoding import extract_samples
 from hagil_service.service.errors import UnavailableError
 from hagil_service.service.gate import GateRefusedError, check_gate
 from hagil_service.service.jobs import Job
-from hagil_service.service.limits import check_class_names, check_note
+from hagil_service.service.limits import check_class_names, check_note, check_subject
 from hagil_service.service.predictor import Predictor
 from hagil_service.service.runner import JobRunner
 from hagil_service.service.state import READY, ServiceState
@@ -276,8 +276,10 @@ class LifecycleFront:
             validate_spec(self.settings, spec)  # sample counts and sizes, images, held-out fraction
         if spec.operation == "merge" and len(set(args.get("classes", []))) < 2:
             raise InvalidInputError("MergeClasses needs two or more different classes")
-        if spec.operation == "erase" and not args.get("subject"):
-            raise InvalidInputError("EraseSubject needs a subject")
+        if spec.operation == "erase":
+            if not isinstance(args.get("subject"), str) or not args["subject"]:
+                raise InvalidInputError("EraseSubject needs a subject")
+            check_subject(lim, args["subject"])
         slot = self.cache.slot(spec.model_id)  # NOT_FOUND for an unknown model
         with slot.lock:
             self.state.require(READY)

@@ -11,6 +11,7 @@ refuses work whose deadline has already passed.
 from __future__ import annotations
 
 import logging
+import unicodedata
 from typing import TYPE_CHECKING, Any
 
 import grpc
@@ -28,6 +29,18 @@ log = logging.getLogger("hagil.limits")
 def check_note(limits: LimitsSettings, note: str, what: str = "note") -> None:
     if len(note) > limits.max_note_chars:
         raise InvalidInputError(f"{what} has {len(note)} characters; the limit is {limits.max_note_chars}")
+
+
+def check_subject(limits: LimitsSettings, subject: str) -> None:
+    """A subject tag is an id, bounded like a name (it is stored with the person's samples). The
+    message never quotes the tag: it may identify the person."""
+    if len(subject) > limits.max_subject_chars:
+        raise InvalidInputError(
+            f"the subject tag has {len(subject)} characters; the limit is {limits.max_subject_chars} "
+            "(limits.max_subject_chars): tag samples with a short id of the person, not their data"
+        )
+    if any(unicodedata.category(ch)[0] == "C" for ch in subject):
+        raise InvalidInputError("the subject tag holds control, format or unassigned characters")
 
 
 def check_class_names(names: list[str]) -> None:

@@ -29,7 +29,7 @@ from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionMeta, VersionRecord
 from hagil_service.service.cache import VersionCache
 from hagil_service.service.jobs import Job
-from hagil_service.service.journal import JobJournal, reason_of
+from hagil_service.service.journal import JobJournal, reason_of, redact
 from hagil_service.service.locks import RUNNER, RankedLock
 from hagil_service.service.training import TrainingExecutor, TrainRequest, TrainResult
 
@@ -147,7 +147,7 @@ class JobRunner:
                     if not isinstance(exc, HagilError):
                         log.exception("model %s: job %s failed", q.model_id, job.id)
                     else:
-                        log.info("model %s: job %s failed: %s", q.model_id, job.id, exc)
+                        log.info("model %s: job %s failed: %s", q.model_id, job.id, redact(job, str(exc)))
                     job.fail(exc)
                 else:
                     self.observer.job_finished(q.model_id, "succeeded", time.perf_counter() - t0)

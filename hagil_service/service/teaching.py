@@ -21,7 +21,13 @@ from hagil_service.service.cache import ModelSlot, VersionCache
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.errors import UnavailableError
 from hagil_service.service.jobs import Job
-from hagil_service.service.limits import check_class_names, check_images, check_note, check_rows
+from hagil_service.service.limits import (
+    check_class_names,
+    check_images,
+    check_note,
+    check_rows,
+    check_subject,
+)
 from hagil_service.service.runner import JobRunner, JobWork
 from hagil_service.service.state import READY, ServiceState
 
@@ -119,6 +125,7 @@ def validate_spec(settings: HagilSettings, spec: AddClassSpec) -> None:
     for c, name in zip(spec.classes, names, strict=True):
         c.name = name
     for c in spec.classes:
+        check_subject(lim, c.subject)
         if not c.count:
             raise InvalidInputError(f"class {c.name!r} has no images and no landmarks")
         if c.landmarks is not None:
