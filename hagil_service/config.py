@@ -114,6 +114,12 @@ class RegistrySettings(_Section):
     recheck_seconds: float = Field(
         5.0, gt=0, description="safety-net re-check of other replicas' commits (besides LISTEN/NOTIFY)"
     )
+    negative_cache_seconds: float = Field(
+        2.0,
+        ge=0,
+        description="a model the registry did not have (or had no version of) is not asked for again "
+        "this long (0: ask on every miss); a version committed or seen by the watcher ends it at once",
+    )
     lock_timeout: float | None = Field(
         None, gt=0, description="how long a job waits for another replica training the same model"
     )

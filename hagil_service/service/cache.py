@@ -14,6 +14,7 @@ table's own lock comes after the model lock and the job runner's (service/locks.
 from __future__ import annotations
 
 import logging
+import time
 from collections import OrderedDict
 from collections.abc import Callable
 
@@ -30,6 +31,7 @@ log = logging.getLogger("hagil.service")
 
 DEFAULT_MODEL = "default"
 VersionListener = Callable[[str, VersionRecord], None]
+MAX_MISSES = 10_000  # remembered misses (unknown ids are the caller's choice: bounded)
 
 
 class ModelSlot:
@@ -56,6 +58,11 @@ class VersionCache:
         # Loads the registry's current version of a model now (the manager sets the follower's):
         # another process may have committed it a moment before its watcher tells this one.
         self.catch_up: Callable[[str], object] | None = None
+        # Models the registry did not have (or had no version of) a moment ago, until when: a
+        # flood of Predicts for an unknown id makes one registry query per ``negative_cache_seconds``,
+        # not one per call. A version installed here (a commit, the watcher) forgets the miss.
+        self._misses: OrderedDict[str, float] = OrderedDict()
+        self.miss_seconds = settings.registry.negative_cache_seconds
 
     # ----- slots -----------------------------------------------------------------------------------
     def declared(self, model_id: str) -> bool:
@@ -98,13 +105,23 @@ class VersionCache:
     def _caught_up(self, model_id: str) -> bool:
         if self.catch_up is None:
             return False
+        now = time.monotonic()
+        with self._lock:
+            if self._misses.get(model_id, 0.0) > now:  # asked a moment ago: the registry had none
+                return model_id in self._slots
         try:
             self.catch_up(model_id)
         except HagilError as exc:  # the registry is unreachable: answer as before the look-up
             log.warning("model %s: registry look-up failed: %s", model_id, exc)
             return False
         with self._lock:
-            return model_id in self._slots
+            slot = self._slots.get(model_id)
+            if (slot is None or slot.current is None) and self.miss_seconds > 0:
+                self._misses[model_id] = now + self.miss_seconds
+                self._misses.move_to_end(model_id)
+                while len(self._misses) > MAX_MISSES:
+                    self._misses.popitem(last=False)
+            return slot is not None
 
     # ----- loading ---------------------------------------------------------------------------------
     def load(self, record: VersionRecord) -> LoadedVersion:
@@ -191,6 +208,8 @@ class VersionCache:
         with slot.lock:
             slot.current = loaded
             slot.broken = ""
+            with self._lock:
+                self._misses.pop(record.model_id, None)
         return loaded
 
     def install(self, record: VersionRecord, learner: IncrementalLearner | None = None) -> LoadedVersion:
