@@ -2,12 +2,15 @@
 
 Every server-side benchmark (service, load, abuse, export) measures a real `hagil serve`, started the
 same way: its config written to a temporary directory, port 0 reported through a port file, its log
-kept beside it for the error message when it does not start.
+kept beside it for the error message when it does not start. Its /metrics takes a free port (or the
+one the config names, or none: ``off``), never the default 9464 that the quick start's `hagil serve`
+holds on this machine.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -31,7 +34,11 @@ class BenchServer:
         self.data_dir = root / "data"
         storage = {"data_dir": str(self.data_dir), **config.get("storage", {})}
         self.config_path = root / "hagil.yaml"
-        self.config_path.write_text(json.dumps({**config, "storage": storage}))  # JSON is YAML
+        observability = {"metrics_port": 0, **config.get("observability", {})}  # a free port, not 9464
+        full = {**config, "storage": storage, "observability": observability}
+        self.config_path.write_text(json.dumps(full))  # JSON is YAML
+        metrics = observability["metrics_port"]  # the environment's setting must not win over it
+        env = {**os.environ, "HAGIL_OBSERVABILITY__METRICS_PORT": "off" if metrics is None else str(metrics)}
         port_file = root / "port.json"
         self.log_path = root / "server.log"
         self.log = self.log_path.open("wb")
@@ -41,6 +48,7 @@ class BenchServer:
             + ["--port", "0", "--port-file", str(port_file), "--log-level", "WARNING"],
             stdout=self.log,
             stderr=subprocess.STDOUT,
+            env=env,
         )
         end = time.monotonic() + START_TIMEOUT_S
         while not port_file.exists():
@@ -50,7 +58,9 @@ class BenchServer:
                 raise RuntimeError(f"bench server did not start; its log ends:\n{tail}")
             time.sleep(0.1)
         self.pid = self.proc.pid
-        self.target = f"127.0.0.1:{json.loads(port_file.read_text())['port']}"
+        ports = json.loads(port_file.read_text())
+        self.target = f"127.0.0.1:{ports['port']}"
+        self.metrics_port: int | None = ports.get("metrics_port")
 
     def log_tail(self, chars: int = 2000) -> str:
         self.log.flush()
