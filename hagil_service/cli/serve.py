@@ -88,13 +88,20 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    supervisor_gone = lambda: False  # noqa: E731
+    if args.worker_index is not None:  # a worker of `serve --workers`: exit when its supervisor dies
+        from hagil_service.cli.serve_workers import follow_supervisor
+
+        supervisor_gone = follow_supervisor()
     server = HagilServer(settings)
     try:
         port = server.start()
         if args.port_file:
             _write_port_file(args.port_file, settings.server.host, port, server.observability.metrics_port)
         while not stop.wait(0.5):
-            pass
+            if supervisor_gone():
+                logging.getLogger("hagil.server").warning("the supervisor is gone; stopping this worker")
+                break
     finally:
         server.stop()
     return 0

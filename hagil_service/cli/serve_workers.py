@@ -11,11 +11,20 @@ The supervisor reserves the port (a bound, non-listening SO_REUSEPORT socket, so
 every worker the same free port), starts the workers, writes the port file once all of them serve,
 restarts a worker that dies, and on SIGTERM or Ctrl-C passes the signal on and waits for each to
 drain. Limits that say "per server" (decode budget, stream caps, training pool) are per worker.
+
+A worker that dies soon after its start is restarted after a growing pause (1 s, doubling to a
+minute) while the other workers keep serving; the supervisor gives up only when every worker keeps
+dying. A supervisor killed outright (SIGKILL) cannot stop its workers, so each worker asks the
+kernel for a SIGTERM when its parent dies (``PR_SET_PDEATHSIG``, Linux) and also checks that its
+supervisor still runs: it drains and exits, and the port is free for a new supervisor.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
+import ctypes.util
 import json
 import logging
 import os
@@ -26,7 +35,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +44,24 @@ from hagil_service.errors import FailedPreconditionError
 
 log = logging.getLogger("hagil.server")
 START_TIMEOUT_S = 300.0
-RESTART_BACKOFF_S = 1.0
-CRASH_LOOP = 3  # deaths in a row, each within QUICK_DEATH_S of its start, stop the supervisor
+RESTART_BACKOFF_S = 1.0  # the first pause before restarting a worker that died soon after its start
+MAX_BACKOFF_S = 60.0
+CRASH_LOOP = 3  # deaths in a row, each within QUICK_DEATH_S of its start: that worker is crash-looping
 QUICK_DEATH_S = 15.0
+SUPERVISOR_ENV = "HAGIL_SUPERVISOR_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def follow_supervisor() -> Callable[[], bool]:
+    """In a worker: a SIGTERM from the kernel when the supervisor dies (Linux), and a check that it
+    is gone (other systems, and a supervisor that died before the request was made)."""
+    supervisor = int(os.environ.get(SUPERVISOR_ENV, "0") or 0)
+    if not supervisor:
+        return lambda: False
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    return lambda: os.getppid() != supervisor
 
 
 def reserve_port(host: str, port: int) -> socket.socket:
@@ -85,11 +109,14 @@ class _Worker:
         self.proc: subprocess.Popen[bytes] | None = None
         self.started = 0.0
         self.quick_deaths = 0
+        self.restart_at: float | None = None  # when a dead worker is started again
 
     def start(self) -> None:
         self.port_file.unlink(missing_ok=True)
-        self.proc = subprocess.Popen(self.command)
+        env = {**os.environ, SUPERVISOR_ENV: str(os.getpid())}  # the worker exits when we die
+        self.proc = subprocess.Popen(self.command, env=env)
         self.started = time.monotonic()
+        self.restart_at = None
 
     def info(self) -> dict[str, Any] | None:
         try:
@@ -156,20 +183,34 @@ class Supervisor:
 
     def _watch(self) -> int:
         while not self.stop.wait(0.5):
+            now = time.monotonic()
             for w in self.workers:
                 assert w.proc is not None
+                if w.restart_at is not None:
+                    if now >= w.restart_at:
+                        w.start()
+                        self._rewrite_port_file_when_serving(w)
+                    continue
                 code = w.proc.poll()
                 if code is None:
                     continue
-                quick = time.monotonic() - w.started < QUICK_DEATH_S
+                quick = now - w.started < QUICK_DEATH_S
                 w.quick_deaths = w.quick_deaths + 1 if quick else 0
-                if w.quick_deaths >= CRASH_LOOP:
-                    log.error("worker %d keeps dying (exit code %s); stopping", w.index, code)
-                    return 1
-                log.error("worker %d (pid %d) exited with code %s; restarting it", w.index, w.proc.pid, code)
-                time.sleep(RESTART_BACKOFF_S)
-                w.start()
-                self._rewrite_port_file_when_serving(w)
+                pause = min(MAX_BACKOFF_S, RESTART_BACKOFF_S * 2 ** max(0, w.quick_deaths - 1))
+                w.restart_at = now + pause
+                log.error(
+                    "worker %d (pid %d) exited with code %s; restarting it in %.0f s%s",
+                    w.index,
+                    w.proc.pid,
+                    code,
+                    pause,
+                    " (it keeps dying soon after its start; the other workers keep serving)"
+                    if w.quick_deaths >= CRASH_LOOP
+                    else "",
+                )
+            if all(w.quick_deaths >= CRASH_LOOP for w in self.workers):
+                log.error("every worker keeps dying soon after its start; stopping")
+                return 1
         return 0
 
     def _rewrite_port_file_when_serving(self, worker: _Worker) -> None:
