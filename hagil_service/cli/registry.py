@@ -48,6 +48,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("--keep-last", type=int, help="newest versions kept per model (config: storage.retention)")
     s.add_argument("--keep-days", type=float, help="also keep versions younger than this")
     s.add_argument("--orphan-grace", type=float, help="seconds before an unreferenced file may go")
+    s.add_argument(
+        "--keep-jobs-days",
+        type=float,
+        help="prune rows of jobs that ended longer ago (config: storage.retention.keep_jobs_days)",
+    )
     s.add_argument("--dry-run", action="store_true")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_gc)
@@ -155,6 +160,7 @@ def cmd_gc(args: argparse.Namespace) -> int:
             "keep_last": args.keep_last,
             "keep_within_days": args.keep_days,
             "orphan_grace_seconds": args.orphan_grace,
+            "keep_jobs_days": args.keep_jobs_days,
         }
         policy = policy.model_validate(
             {**policy.model_dump(), **{k: v for k, v in updates.items() if v is not None}}
@@ -165,6 +171,7 @@ def cmd_gc(args: argparse.Namespace) -> int:
             "deleted_versions": [{"model_id": m, "version": v} for m, v in report.deleted_versions],
             "deleted_files": report.deleted_blobs,
             "freed_bytes": report.freed_bytes,
+            "pruned_jobs": report.pruned_jobs,
         }
         if args.json:
             print(json.dumps(data, indent=2))
@@ -172,7 +179,7 @@ def cmd_gc(args: argparse.Namespace) -> int:
             verb = "would remove" if report.dry_run else "removed"
             print(
                 f"{verb} {len(report.deleted_versions)} version(s) and {report.deleted_blobs} file(s), "
-                f"{report.freed_bytes / 1e6:.1f} MB",
+                f"{report.freed_bytes / 1e6:.1f} MB, and {report.pruned_jobs} finished job row(s)",
                 file=sys.stdout,
             )
         return 0

@@ -206,6 +206,17 @@ class SQLJobTable:
             write=True,
         )
 
+    def prune_jobs(self, older_than_seconds: float, dry_run: bool = False) -> int:
+        """Delete the rows of jobs that ended more than ``older_than_seconds`` ago; how many (would) go."""
+        where = " WHERE state NOT IN ('queued', 'running') AND coalesce(finished_at, created_at) < {now} - ?"
+        if dry_run:
+            rows = self._job_rows(self._sql("SELECT count(*) AS n FROM {t}" + where), (older_than_seconds,))
+            return int(rows[0]["n"])
+        gone = self._job_rows(
+            self._sql("DELETE FROM {t}" + where + " RETURNING job_id"), (older_than_seconds,), write=True
+        )
+        return len(gone)
+
     def sweep_jobs(self, stale_seconds: float) -> list[JobRecord]:
         """Mark failed the open jobs whose replica stopped heartbeating them for ``stale_seconds``."""
         return self._jobs(

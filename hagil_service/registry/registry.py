@@ -44,6 +44,7 @@ class GcReport:
     deleted_blobs: int = 0
     freed_bytes: int = 0
     dry_run: bool = False
+    pruned_jobs: int = 0  # finished job rows older than the retention
 
 
 class ModelRegistry:
@@ -221,6 +222,8 @@ class ModelRegistry:
                     self.blobs.delete(digest)
             if not dry_run and isinstance(self.blobs, LocalBlobStore):
                 self.blobs.clean_tmp(wall - policy.orphan_grace_seconds)
+            if policy.keep_jobs_days is not None:
+                report.pruned_jobs = self.catalogue.prune_jobs(policy.keep_jobs_days * 86400, dry_run)
         return report
 
     # ----- exchange --------------------------------------------------------------------------------

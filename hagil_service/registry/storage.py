@@ -144,6 +144,10 @@ class Catalogue(ABC):
     def first_open_job(self, model_id: str) -> JobRecord | None:
         raise NotImplementedError(f"{type(self).__name__} has no job table")
 
+    def prune_jobs(self, older_than_seconds: float, dry_run: bool = False) -> int:
+        """Delete the rows of jobs that ended more than ``older_than_seconds`` ago (none: no table)."""
+        return 0
+
     def open_jobs(self) -> list[JobRecord]:
         """Every job still queued or running, oldest first."""
         raise NotImplementedError(f"{type(self).__name__} has no job table")

@@ -92,7 +92,9 @@ class RetentionPolicy(BaseModel):
 
     A version is kept when it is among the ``keep_last`` newest of its model, or younger than
     ``keep_within_days`` (when set). Files that no version references are removed once they are older
-    than ``orphan_grace_seconds`` (younger ones may belong to a commit in progress).
+    than ``orphan_grace_seconds`` (younger ones may belong to a commit in progress). Rows of jobs that
+    ended (committed, validated, failed, cancelled) more than ``keep_jobs_days`` ago are pruned; open
+    jobs are never touched.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -100,3 +102,6 @@ class RetentionPolicy(BaseModel):
     keep_last: int = Field(20, ge=1, description="newest versions kept per model")
     keep_within_days: float | None = Field(None, gt=0, description="also keep versions younger than this")
     orphan_grace_seconds: float = Field(3600.0, ge=0, description="age before an orphan file goes")
+    keep_jobs_days: float | None = Field(
+        30.0, gt=0, description="finished job rows older than this are pruned (None: kept forever)"
+    )
