@@ -27,3 +27,16 @@ def test_short_abuse_run(tmp_path, capsys):
     assert small["casefold_class_name"] == "ALREADY_EXISTS"
     assert small["garbage_without_token"] == "UNAUTHENTICATED"
     assert "peak_rss_mb" in capsys.readouterr().out
+    # the serving attacks of issue 22
+    assert figures["stuck_jobs"] == 0 and figures["lock_order"]["stuck_calls"] == 0
+    assert "DEADLINE_EXCEEDED" not in figures["lock_order"]["codes"]
+    assert figures["stream_frames"]["codes"] == {"RESOURCE_EXHAUSTED": 9}
+    assert set(figures["near_limit_answers"]["codes"]) <= {"OK", "RESOURCE_EXHAUSTED"}
+    flood = figures["silent_connections"]
+    assert (
+        flood["connections"] > flood["server_fd_limit"]
+        and flood["server_fds_peak"] < flood["server_fd_limit"]
+    )
+    assert flood["teach_during_flood"] == flood["predict_during_flood"] == "OK"
+    assert figures["huge_subject"]["code"] == "INVALID_ARGUMENT"
+    assert figures["huge_subject"]["registry_growth_mb"] < 1

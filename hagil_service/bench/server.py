@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -22,12 +23,22 @@ from typing import Any
 START_TIMEOUT_S = 180.0
 
 
+def _limit_open_files(n: int) -> None:
+    """In the server's process: at most ``n`` descriptors (the abuse bench's fd-exhaustion attack)."""
+    _, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (min(n, hard), hard))
+
+
 class BenchServer:
     """One `hagil serve` process; ``config`` is the YAML config as a dict (``storage.data_dir`` is set
     to a temporary folder unless given)."""
 
     def __init__(
-        self, config: dict[str, Any], prefix: str = "hagil-bench-", stop_timeout: float = 60
+        self,
+        config: dict[str, Any],
+        prefix: str = "hagil-bench-",
+        stop_timeout: float = 60,
+        max_open_files: int | None = None,
     ) -> None:
         self.tmp = tempfile.TemporaryDirectory(prefix=prefix)
         root = Path(self.tmp.name)
@@ -49,6 +60,7 @@ class BenchServer:
             stdout=self.log,
             stderr=subprocess.STDOUT,
             env=env,
+            preexec_fn=None if max_open_files is None else lambda: _limit_open_files(max_open_files),
         )
         end = time.monotonic() + START_TIMEOUT_S
         while not port_file.exists():

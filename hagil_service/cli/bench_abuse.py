@@ -6,11 +6,15 @@ Starts `hagil serve` with tokens (or uses ``--target`` with ``--token-file``s), 
 attack in turn with a predict-only token (a teach token only where the attack needs one, said
 so in its entry): response amplification, decompression bombs, a many-image request with a short
 deadline, idle streams, cancelled streams, phantom models, id leaks to a scoped token, ids with a
-final newline, a huge smoothing window, look-alike class names, garbage bytes without a token.
+final newline, a huge smoothing window, look-alike class names, garbage bytes without a token; and
+the serving attacks of issue 22 (``bench_abuse_serving``): the lock-order load, oversized stream
+frames, concurrent near-limit answers, silent connections past the descriptor limit, a huge subject
+tag.
 Beside them an honest client calls Predict (one hand) and a prober calls the health check. Reported:
 ``peak_rss_mb``, ``honest_p99_ms``, ``honest_errors``, ``health_failures``,
 ``cpu_after_deadline_s`` (server CPU seconds per call spent after the call's deadline, beyond the
-honest load), ``phantom_models``, ``ids_leaked``, and one entry per attack with its status codes.
+honest load), ``phantom_models``, ``ids_leaked``, ``stuck_jobs`` (jobs left open by the lock-order
+load), and one entry per attack with its status codes.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from hagil_service.cli.bench_abuse_attacks import (
     Attacks,
     hands,
 )
+from hagil_service.cli.bench_abuse_serving import ServingAttacks
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -58,11 +63,12 @@ def _Server() -> BenchServer:  # noqa: N802
     config = {
         "server": {"grace_seconds": 2},
         "training": {"isolation": "thread"},
-        "limits": {"stream_first_message_seconds": 2.0, "stream_idle_seconds": 5.0},
+        "limits": {"stream_first_message_seconds": 2.0, "stream_idle_seconds": 5.0, "max_models": 7},
         "model_defaults": {"strategy_params": {"epochs_first": 2, "epochs_incremental": 2}},
         "security": {"tokens": tokens},
     }
-    return BenchServer(config, prefix="hagil-abuse-", stop_timeout=30)
+    # 1,024 descriptors, as on many hosts: the silent-connection attack opens more than that
+    return BenchServer(config, prefix="hagil-abuse-", stop_timeout=30, max_open_files=1024)
 
 
 class _Watch(threading.Thread):
@@ -244,6 +250,17 @@ def run(args: argparse.Namespace) -> int:
         t = time.perf_counter()
         out["small_ones"] = attacks.small_ones()
         windows["small_ones"] = (t, time.perf_counter())
+        serving = ServingAttacks(attacks, pid, server.data_dir if server else None)
+        for name in (
+            "lock_order",
+            "stream_frames",
+            "near_limit_answers",
+            "silent_connections",
+            "huge_subject",
+        ):
+            t = time.perf_counter()
+            out[name] = getattr(serving, name)()
+            windows[name] = (t, time.perf_counter())
         honest = watch.finish()
         lat = np.asarray(honest["latencies"]) * 1000 if honest["latencies"] else np.zeros(1)
         res: dict[str, Any] = {
@@ -257,6 +274,7 @@ def run(args: argparse.Namespace) -> int:
             "cpu_after_deadline_s": out["deadline"]["cpu_after_deadline_s"],
             "phantom_models": out["phantom"]["phantom_models"],
             "ids_leaked": out["id_leak"]["ids_leaked"],
+            "stuck_jobs": out["lock_order"]["stuck_jobs"] + out["lock_order"]["stuck_calls"],
         }
         res["targets_met"] = {k: bool(res[k] <= v) for k, v in TARGETS.items()}
         times = np.asarray(honest["times"])

@@ -18,7 +18,7 @@ TEACH, ATTACK = "bench-abuse-teach-0123456789abcdef", "bench-abuse-attack-012345
 HONEST, SCOPED = "bench-abuse-honest-0123456789abcdef", "bench-abuse-robot-0123456789abcdef"
 SECRET_MODELS = ("robot-2", "secret-customer-x")
 TARGETS = {"peak_rss_mb": 1536, "honest_p99_ms": 50, "honest_errors": 0, "health_failures": 0,
-           "cpu_after_deadline_s": 0.5, "phantom_models": 0, "ids_leaked": 0}  # fmt: skip
+           "cpu_after_deadline_s": 0.5, "phantom_models": 0, "ids_leaked": 0, "stuck_jobs": 0}  # fmt: skip
 
 
 class Server(Protocol):
