@@ -63,6 +63,35 @@ class ServerSettings(_Section):
         "load balancers and readiness probes move traffic away first (counted within grace_seconds)",
     )
     reflection: bool = Field(True, description="serve grpc.reflection.v1alpha")
+    max_connections: int = Field(
+        1000,
+        ge=1,
+        description="client connections held at once (fewer when the file-descriptor limit leaves less "
+        "after fd_reserve); one past the cap is closed at once",
+    )
+    fd_reserve: int = Field(
+        256, ge=16, description="file descriptors never given to client connections (registry, models, logs)"
+    )
+    handshake_timeout_seconds: float = Field(
+        10.0,
+        gt=0,
+        description="a connection that has not finished its TLS / HTTP/2 handshake by then is closed",
+    )
+    connection_idle_seconds: float = Field(
+        300.0, gt=0, description="a connection with no call for this long is closed (clients reconnect)"
+    )
+    connection_max_age_seconds: float = Field(
+        3600.0, gt=0, description="a connection older than this is asked to go away (load spreads again)"
+    )
+    connection_age_grace_seconds: float = Field(
+        30.0, ge=0, description="how long an aged connection's calls get to finish before it is closed"
+    )
+    progress_stall_seconds: float = Field(
+        10.0,
+        gt=0,
+        description="health says NOT_SERVING while a lock every model call needs stays held this long "
+        "(model calls cannot make progress); SERVING again once it comes free",
+    )
 
 
 class StorageSettings(_Section):
@@ -84,6 +113,12 @@ class RegistrySettings(_Section):
     connect_timeout: float = Field(10.0, gt=0, description="seconds to wait for the database")
     recheck_seconds: float = Field(
         5.0, gt=0, description="safety-net re-check of other replicas' commits (besides LISTEN/NOTIFY)"
+    )
+    negative_cache_seconds: float = Field(
+        2.0,
+        ge=0,
+        description="a model the registry did not have (or had no version of) is not asked for again "
+        "this long (0: ask on every miss); a version committed or seen by the watcher ends it at once",
     )
     lock_timeout: float | None = Field(
         None, gt=0, description="how long a job waits for another replica training the same model"
@@ -236,6 +271,9 @@ class LimitsSettings(_Section):
         64, ge=1, description="AddClass jobs queued or running on the server (each holds its samples)"
     )
     max_note_chars: int = Field(4096, ge=0, description="length of an AddClass or Rollback note")
+    max_subject_chars: int = Field(
+        128, ge=1, description="length of a subject tag (AddClass, UpdateClass, EraseSubject): a person's id"
+    )
     max_smoothing_window: int = Field(
         300, ge=1, description="largest StreamConfig.smoothing_window (frames of history per hand)"
     )
@@ -264,6 +302,17 @@ class LimitsSettings(_Section):
         "is always kept free for health checks and unary calls)",
     )
     max_streams_per_token: int = Field(8, ge=1, description="StreamPredict calls open at once per token")
+    max_hands_per_frame: int = Field(
+        16,
+        ge=1,
+        description="landmark rows (hands) in one StreamPredict frame (each keeps a smoothing history)",
+    )
+    max_answer_bytes_in_flight: int = Field(
+        256 * MiB,
+        ge=1024,
+        description="estimated Predict and StreamPredict answer bytes built at once by the whole server; "
+        "beyond, RESOURCE_EXHAUSTED at once",
+    )
     stream_first_message_seconds: float = Field(
         10.0, gt=0, description="a stream that sends nothing this long after opening is cancelled"
     )

@@ -184,6 +184,10 @@ class SQLJobTable:
         """The model's jobs, newest first."""
         return self._jobs("SELECT * FROM {t} WHERE model_id = ? ORDER BY seq DESC LIMIT ?", (model_id, limit))
 
+    def open_jobs(self) -> list[JobRecord]:
+        """Every job still queued or running, oldest first."""
+        return self._jobs("SELECT * FROM {t} WHERE state IN ('queued', 'running') ORDER BY seq")
+
     def first_open_job(self, model_id: str) -> JobRecord | None:
         """The model's oldest job still queued or running: the one whose turn it is."""
         rows = self._jobs(
@@ -201,6 +205,17 @@ class SQLJobTable:
             (_died_suffix(LOST_LOCK), model_id, keep),
             write=True,
         )
+
+    def prune_jobs(self, older_than_seconds: float, dry_run: bool = False) -> int:
+        """Delete the rows of jobs that ended more than ``older_than_seconds`` ago; how many (would) go."""
+        where = " WHERE state NOT IN ('queued', 'running') AND coalesce(finished_at, created_at) < {now} - ?"
+        if dry_run:
+            rows = self._job_rows(self._sql("SELECT count(*) AS n FROM {t}" + where), (older_than_seconds,))
+            return int(rows[0]["n"])
+        gone = self._job_rows(
+            self._sql("DELETE FROM {t}" + where + " RETURNING job_id"), (older_than_seconds,), write=True
+        )
+        return len(gone)
 
     def sweep_jobs(self, stale_seconds: float) -> list[JobRecord]:
         """Mark failed the open jobs whose replica stopped heartbeating them for ``stale_seconds``."""
