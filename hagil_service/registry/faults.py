@@ -10,8 +10,9 @@ nothing unless the ``HAGIL_FAULTS`` environment variable (or ``set_faults``) con
 ``point=action[,point=action...]`` with ``action`` one of ``sleep:SECONDS``, ``enospc``, ``erofs``,
 ``eio``. Points: ``blob.write`` (before a file is written), ``commit.after_blobs`` (files written,
 catalogue not yet touched), ``catalogue.commit`` (inside the catalogue transaction, just before
-COMMIT). A reached point prints ``hagil-fault: POINT ACTION`` on stderr, so a test driving a server
-process knows where it is. Never set ``HAGIL_FAULTS`` in production.
+COMMIT; also in a model deletion's), ``delete.after_journal`` and ``delete.after_catalogue`` (a model
+deletion's journal written; its rows deleted, its files not yet). A reached point prints
+``hagil-fault: POINT ACTION`` on stderr, so a test driving a server process knows where it is. Never set ``HAGIL_FAULTS`` in production.
 """
 
 from __future__ import annotations
@@ -26,7 +27,13 @@ from contextlib import contextmanager
 
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, ResourceExhaustedError
 
-POINTS = ("blob.write", "commit.after_blobs", "catalogue.commit")
+POINTS = (
+    "blob.write",
+    "commit.after_blobs",
+    "catalogue.commit",
+    "delete.after_journal",
+    "delete.after_catalogue",
+)
 _ERRNO = {"enospc": errno.ENOSPC, "erofs": errno.EROFS, "eio": errno.EIO}
 _FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
 _SQLITE_FULL = 13

@@ -19,6 +19,7 @@ Several ``hagil serve`` replicas point at one database (``registry.url: postgres
   own connection and re-checks every ``interval`` seconds as a safety net. Rewriting or deleting
   older versions (erasure, gc) counts up the model's ``rewrites`` and sends
   ``NOTIFY hagil_rewrites, '<model_id> <rewrites>'``, so replicas drop the older versions they hold.
+  Deleting a model sends ``NOTIFY hagil_versions, '<model_id> 0'``: replicas forget it.
 - **One trainer per model**: a session advisory lock per model, held on a dedicated connection while
   a job trains and commits. PostgreSQL releases it when that connection ends, so a replica killed
   mid-job frees the model at once, and its uncommitted version never existed. Advisory locks need no
@@ -41,6 +42,7 @@ from psycopg.types.json import Jsonb
 from psycopg_pool import ConnectionPool, PoolTimeout
 
 from hagil_service.errors import FailedPreconditionError, NotFoundError
+from hagil_service.registry.deletion import ModelRemoval
 from hagil_service.registry.faults import StorageUnavailableError, fault_point
 from hagil_service.registry.jobs import (
     GONE_BEFORE_START,
@@ -58,7 +60,7 @@ from hagil_service.registry.storage import (
     content_hash,
 )
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
-from hagil_service.registry.watch import CatalogueWatcher, LockTimeoutError, OnChange
+from hagil_service.registry.watch import CatalogueWatcher, LockTimeoutError, OnChange, OnDelete
 
 log = logging.getLogger("hagil.registry.postgres")
 CHANNEL = "hagil_versions"
@@ -416,6 +418,29 @@ class PostgresCatalogue(SQLJobTable, Catalogue):
             )
             _count_rewrite(db, model_id)
 
+    def delete_model(self, model_id: str) -> ModelRemoval:
+        with db_errors(f"deleting model {model_id!r}"), self._tx() as db:
+            row = db.execute(
+                "SELECT 1 FROM hagil_models WHERE model_id = %s FOR UPDATE", (model_id,)
+            ).fetchone()
+            if row is None:
+                raise NotFoundError(f"model {model_id!r} does not exist")
+            used = {
+                r[0] for r in db.execute("SELECT blob FROM hagil_artifacts WHERE model_id = %s", (model_id,))
+            }
+            versions = db.execute("DELETE FROM hagil_versions WHERE model_id = %s", (model_id,)).rowcount
+            db.execute("DELETE FROM hagil_artifacts WHERE model_id = %s", (model_id,))
+            jobs = db.execute("DELETE FROM hagil_jobs WHERE model_id = %s", (model_id,)).rowcount
+            db.execute("DELETE FROM hagil_models WHERE model_id = %s", (model_id,))
+            gone = db.execute(
+                "DELETE FROM hagil_blobs b WHERE b.digest = ANY(%s) AND NOT EXISTS"
+                " (SELECT 1 FROM hagil_artifacts a WHERE a.blob = b.digest) RETURNING b.digest",
+                (sorted(used),),
+            ).fetchall()
+            db.execute("SELECT pg_notify(%s, %s)", (CHANNEL, f"{model_id} 0"))  # 0: deleted (watchers)
+            fault_point("catalogue.commit")
+            return ModelRemoval(versions, jobs, {r[0] for r in gone})
+
     def copy_version(self, record: VersionRecord) -> None:
         meta = VersionMeta(**record.model_dump(include=set(VersionMeta.model_fields)))
         with db_errors(f"copying version {record.version} of {record.model_id!r}"), self._tx() as db:
@@ -523,9 +548,13 @@ class PostgresCatalogue(SQLJobTable, Catalogue):
 
     # ----- replicas --------------------------------------------------------------------------------
     def watch(
-        self, on_change: OnChange, interval: float = 5.0, on_rewrite: OnChange | None = None
+        self,
+        on_change: OnChange,
+        interval: float = 5.0,
+        on_rewrite: OnChange | None = None,
+        on_delete: OnDelete | None = None,
     ) -> CatalogueWatcher:
-        return PostgresWatcher(self, on_change, interval, on_rewrite).start()
+        return PostgresWatcher(self, on_change, interval, on_rewrite, on_delete).start()
 
     def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:
         """Yields the lock's database session (its backend pid), which the job table records."""
@@ -579,6 +608,7 @@ class PostgresWatcher(CatalogueWatcher):
         on_change: OnChange,
         interval: float,
         on_rewrite: OnChange | None = None,
+        on_delete: OnDelete | None = None,
     ) -> None:
         self._catalogue = catalogue
         self._conn: psycopg.Connection[Any] | None = None
@@ -590,6 +620,7 @@ class PostgresWatcher(CatalogueWatcher):
             interval,
             rewrites=catalogue.rewrites,
             on_rewrite=on_rewrite,
+            on_delete=on_delete,
         )
 
     def _listen(self) -> bool:

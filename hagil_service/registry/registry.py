@@ -19,6 +19,12 @@ from pathlib import Path
 from typing import BinaryIO
 
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
+from hagil_service.registry.deletion import (
+    ModelDeletion,
+    delete_unreferenced,
+    finish_deletions,
+    write_journal,
+)
 from hagil_service.registry.faults import fault_point, storage_errors
 from hagil_service.registry.sqlite import SQLiteCatalogue
 from hagil_service.registry.storage import BlobStore, Catalogue, LocalBlobStore, content_hash
@@ -147,6 +153,28 @@ class ModelRegistry:
             )
 
     rollback = set_current
+
+    def delete_model(self, model_id: str) -> ModelDeletion:
+        """Remove the model: every version, the files only it used, and its job rows, crash-safe
+        (registry/deletion.py). Callers hold the model's lock (no job of it may run meanwhile)."""
+        validate_model_id(model_id)
+        self.get_model(model_id)  # NOT_FOUND
+        self.finish_deletions()
+        with self._gc_lock, storage_errors(f"deleting model {model_id!r}"):
+            used = {d for v in self.catalogue.list_versions(model_id) for d in v.artifacts.values()}
+            journal = write_journal(self.blobs, model_id, used)
+            fault_point("delete.after_journal")
+            removal = self.catalogue.delete_model(model_id)
+            fault_point("delete.after_catalogue")
+            delete_unreferenced(self.catalogue, self.blobs, used | removal.orphaned_blobs)
+            if journal is not None:
+                journal.unlink(missing_ok=True)
+        return ModelDeletion(model_id, removal.versions, removal.jobs, len(removal.orphaned_blobs))
+
+    def finish_deletions(self) -> int:
+        """Remove the files of model deletions a crash interrupted; how many."""
+        with self._gc_lock, storage_errors("finishing an interrupted model deletion"):
+            return finish_deletions(self.catalogue, self.blobs)
 
     # ----- reads -----------------------------------------------------------------------------------
     def get_model(self, model_id: str) -> ModelRecord:

@@ -11,11 +11,12 @@ from pathlib import Path
 from typing import Any
 
 from hagil_service.errors import FailedPreconditionError, NotFoundError
+from hagil_service.registry.deletion import ModelRemoval
 from hagil_service.registry.faults import fault_point, storage_errors
 from hagil_service.registry.jobs import SQLJobTable, job_lost
 from hagil_service.registry.storage import Catalogue, VersionConflictError
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
-from hagil_service.registry.watch import CatalogueWatcher, CounterWatcher, FileModelLock, OnChange
+from hagil_service.registry.watch import CatalogueWatcher, CounterWatcher, FileModelLock, OnChange, OnDelete
 
 SCHEMA_VERSION = 3  # 2: models.rewrites (erasure reaches other replicas); 3: the job table (registry/jobs.py)
 MIN_READ_SCHEMA = 1  # read-only commands read the versions, which schemas 2 and 3 left as they were
@@ -261,6 +262,21 @@ class SQLiteCatalogue(SQLJobTable, Catalogue):
             )
             db.execute("UPDATE models SET rewrites = rewrites + 1 WHERE model_id = ?", (model_id,))
 
+    def delete_model(self, model_id: str) -> ModelRemoval:
+        with self._tx() as db:
+            if db.execute("SELECT 1 FROM models WHERE model_id = ?", (model_id,)).fetchone() is None:
+                raise NotFoundError(f"model {model_id!r} does not exist")
+            used = {
+                r["blob"] for r in db.execute("SELECT blob FROM artifacts WHERE model_id = ?", (model_id,))
+            }
+            db.execute("DELETE FROM artifacts WHERE model_id = ?", (model_id,))
+            versions = db.execute("DELETE FROM versions WHERE model_id = ?", (model_id,)).rowcount
+            jobs = db.execute("DELETE FROM jobs WHERE model_id = ?", (model_id,)).rowcount
+            db.execute("DELETE FROM models WHERE model_id = ?", (model_id,))
+            fault_point("catalogue.commit")
+            still = {r["blob"] for r in db.execute("SELECT DISTINCT blob FROM artifacts")}
+            return ModelRemoval(versions, jobs, used - still)
+
     def copy_version(self, record: VersionRecord) -> None:
         meta = VersionMeta(**record.model_dump(include=set(VersionMeta.model_fields)))
         with self._tx() as db:
@@ -358,7 +374,11 @@ class SQLiteCatalogue(SQLJobTable, Catalogue):
             return int(self._db.execute("PRAGMA data_version").fetchone()[0])
 
     def watch(
-        self, on_change: OnChange, interval: float = 5.0, on_rewrite: OnChange | None = None
+        self,
+        on_change: OnChange,
+        interval: float = 5.0,
+        on_rewrite: OnChange | None = None,
+        on_delete: OnDelete | None = None,
     ) -> CatalogueWatcher:
         """A re-check as soon as another process commits (``PRAGMA data_version``, polled), and
         every ``interval`` seconds."""
@@ -369,6 +389,7 @@ class SQLiteCatalogue(SQLJobTable, Catalogue):
             interval,
             rewrites=self.rewrites,
             on_rewrite=on_rewrite,
+            on_delete=on_delete,
         ).start()
 
     def rewrites(self) -> dict[str, int]:

@@ -21,9 +21,10 @@ from typing import TYPE_CHECKING
 from hagil_service.errors import FailedPreconditionError, HagilError, NotFoundError
 from hagil_service.registry.faults import fault_point
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
-from hagil_service.registry.watch import CatalogueWatcher, LockTimeoutError, OnChange
+from hagil_service.registry.watch import CatalogueWatcher, LockTimeoutError, OnChange, OnDelete
 
 if TYPE_CHECKING:
+    from hagil_service.registry.deletion import ModelRemoval
     from hagil_service.registry.jobs import JobRecord, JobState
 
 HASH_PREFIX = "sha256:"
@@ -98,6 +99,12 @@ class Catalogue(ABC):
     def delete_versions(self, model_id: str, versions: list[int]) -> None:
         """Remove versions (never the current one). Their numbers are not reused."""
 
+    def delete_model(self, model_id: str) -> ModelRemoval:
+        """Remove the model, its versions and artifacts and its job rows in one transaction
+        (NotFoundError when it does not exist); says which blobs no version references any more
+        (a catalogue that holds the blobs deletes those in the same transaction)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot delete models")
+
     @abstractmethod
     def referenced_blobs(self) -> set[str]:
         """Hashes of every blob some version still uses."""
@@ -160,16 +167,26 @@ class Catalogue(ABC):
         return {}
 
     def watch(
-        self, on_change: OnChange, interval: float = 5.0, on_rewrite: OnChange | None = None
+        self,
+        on_change: OnChange,
+        interval: float = 5.0,
+        on_rewrite: OnChange | None = None,
+        on_delete: OnDelete | None = None,
     ) -> CatalogueWatcher:
         """Start calling ``on_change(model_id, version)`` when a model's current version moves, and
-        ``on_rewrite(model_id, rewrites)`` when older versions of it were rewritten or deleted.
+        ``on_rewrite(model_id, rewrites)`` when older versions of it were rewritten or deleted, and
+        ``on_delete(model_id)`` when the model itself was deleted.
 
         This default re-checks every ``interval`` seconds (fine for one SQLite file shared by
         processes on one machine); shared catalogues override it with something faster.
         """
         return CatalogueWatcher(
-            self.current_versions, on_change, interval, rewrites=self.rewrites, on_rewrite=on_rewrite
+            self.current_versions,
+            on_change,
+            interval,
+            rewrites=self.rewrites,
+            on_rewrite=on_rewrite,
+            on_delete=on_delete,
         ).start()
 
     def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:

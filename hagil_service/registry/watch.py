@@ -2,8 +2,9 @@
 
 Several ``hagil serve`` replicas share one catalogue. Each one must learn when another commits
 (``CatalogueWatcher``: calls ``on_change(model_id, current_version)`` whenever a model's current
-version differs from what it last reported, and ``on_rewrite(model_id, rewrites)`` when the model's
-count of rewritten or deleted older versions moved: an erasure rewrote versions a replica may hold)
+version differs from what it last reported, ``on_rewrite(model_id, rewrites)`` when the model's
+count of rewritten or deleted older versions moved: an erasure rewrote versions a replica may hold,
+and ``on_delete(model_id)`` when the model is gone: DeleteModel)
 and only one of them may train a given model at a time (``Catalogue.model_lock``). The polling
 watcher here works on any catalogue (a re-check every ``interval`` seconds); the PostgreSQL
 catalogue adds LISTEN/NOTIFY on top so a commit is seen in milliseconds, and keeps the re-check as
@@ -26,6 +27,7 @@ from hagil_service.errors import FailedPreconditionError
 
 log = logging.getLogger("hagil.registry.watch")
 OnChange = Callable[[str, int], object]
+OnDelete = Callable[[str], object]
 
 
 class LockTimeoutError(FailedPreconditionError):
@@ -48,8 +50,10 @@ class CatalogueWatcher:
         *,
         rewrites: Callable[[], dict[str, int]] | None = None,
         on_rewrite: OnChange | None = None,
+        on_delete: OnDelete | None = None,
     ) -> None:
         self._read_current = current
+        self._on_delete = on_delete
         self._on_change = on_change
         self.interval = interval
         self._seen: dict[str, int] = {}
@@ -95,7 +99,21 @@ class CatalogueWatcher:
         self._stop.wait(timeout)
         return None
 
+    def _report_deleted(self, model_id: str) -> None:
+        """The model is gone from the catalogue (DeleteModel): forget it, tell ``on_delete``."""
+        self._seen.pop(model_id, None)
+        self._seen_rewrites.pop(model_id, None)
+        if self._on_delete is None:
+            return
+        try:
+            self._on_delete(model_id)
+        except Exception:
+            log.exception("registry watcher delete callback failed for %s", model_id)
+
     def _report(self, model_id: str, version: int) -> None:
+        if version == 0:  # a notification of a deleted model (PostgreSQL sends '<model_id> 0')
+            self._report_deleted(model_id)
+            return
         if self._seen.get(model_id, 0) >= version:
             return  # already reported (a notification and a re-check may both see one commit)
         self._seen[model_id] = version
@@ -106,7 +124,15 @@ class CatalogueWatcher:
 
     def recheck(self) -> None:
         self.rechecks += 1
-        for model_id, version in sorted(self._safe_current().items()):
+        try:
+            current: dict[str, int] | None = self._read_current()
+        except Exception as exc:  # unreachable: report nothing (and no deletion), try again later
+            log.warning("registry re-check failed: %s", exc)
+            current = None
+        if current is not None:
+            for model_id in sorted(set(self._seen) - set(current)):
+                self._report_deleted(model_id)
+        for model_id, version in sorted((current or {}).items()):
             self._report(model_id, version)
         for model_id, count in sorted(self._safe_rewrites().items()):
             self._report_rewrite(model_id, count)
