@@ -12,7 +12,8 @@ nothing unless the ``HAGIL_FAULTS`` environment variable (or ``set_faults``) con
 catalogue not yet touched), ``catalogue.commit`` (inside the catalogue transaction, just before
 COMMIT; also in a model deletion's), ``delete.after_journal`` and ``delete.after_catalogue`` (a model
 deletion's journal written; its rows deleted, its files not yet). A reached point prints
-``hagil-fault: POINT ACTION`` on stderr, so a test driving a server process knows where it is. Never set ``HAGIL_FAULTS`` in production.
+``hagil-fault: POINT ACTION`` on stderr, so a test driving a server process knows where it is.
+Never set ``HAGIL_FAULTS`` in production.
 """
 
 from __future__ import annotations
