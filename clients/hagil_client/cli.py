@@ -6,7 +6,7 @@
     hagil client evaluate --images ROOT | --landmarks F.npz
     hagil client models | versions | show | classes | rollback --version V | jobs | job ID
     hagil client update-class NAME --images DIR | remove-class NAME | rename-class OLD NEW
-    hagil client merge-classes A B --into A/B | erase-subject S
+    hagil client merge-classes A B --into A/B | erase-subject S | delete-model MODEL --yes
 
 Every command takes --model ID (default "default") and --json. With --json, accuracy figures are
 percentages. ``ROOT`` folders hold one sub-folder of images per class (named after the class).

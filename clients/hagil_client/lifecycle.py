@@ -1,4 +1,5 @@
-"""Client calls of the class lifecycle: update, remove, rename, merge classes and erase a subject.
+"""Client calls of the class lifecycle: update, remove, rename, merge classes, erase a subject, and
+delete a whole model.
 
 Functions over a ``HagilClient`` (kept apart from client.py, which another change restructures).
 """
@@ -123,3 +124,20 @@ def erase_subject(
         resp.deleted_files,
         list(resp.removed_classes),
     )
+
+
+@dataclass
+class ModelDeletion:
+    model_id: str
+    deleted_versions: int
+    deleted_files: int
+    deleted_jobs: int
+
+
+def delete_model(client: HagilClient, model_id: str, *, timeout: float | None = None) -> ModelDeletion:
+    """Delete ``model_id`` with every version, file and job (the teach role; no undo). No default
+    model: the id must be given."""
+    if not model_id:
+        raise ValueError("delete_model needs the id of the model to delete")
+    resp = client._unary(client.stub.DeleteModel, pb.DeleteModelRequest(model_id=model_id), timeout)
+    return ModelDeletion(resp.model_id, resp.deleted_versions, resp.deleted_files, resp.deleted_jobs)

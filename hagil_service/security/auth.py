@@ -76,7 +76,7 @@ RULES: dict[str, Rule] = {
     SERVICE + "Rollback": Rule("teach", _model),
     **{
         SERVICE + m: Rule("teach", _model)
-        for m in ("RemoveClass", "RenameClass", "MergeClasses", "EraseSubject")
+        for m in ("RemoveClass", "RenameClass", "MergeClasses", "EraseSubject", "DeleteModel")
     },
     SERVICE + "UpdateClass": Rule("teach", _model),
     SERVICE + "ExportVersion": Rule("teach", _model),

@@ -82,6 +82,11 @@ class VersionCache:
             if empty and not self.declared(slot.model_id) and self._slots.get(slot.model_id) is slot:
                 del self._slots[slot.model_id]
 
+    def drop(self, model_id: str) -> bool:
+        """Forget the model entirely (it was deleted from the registry); True if it was held."""
+        with self._lock:
+            return self._slots.pop(model_id, None) is not None
+
     def slots(self) -> dict[str, ModelSlot]:
         """A snapshot of the slot table."""
         with self._lock:

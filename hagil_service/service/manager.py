@@ -35,12 +35,14 @@ from hagil_service.config import BackendSettings, HagilSettings
 from hagil_service.errors import InvalidInputError, NotFoundError
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionRecord, validate_model_id
+from hagil_service.registry.deletion import ModelDeletion
 from hagil_service.registry.jobs import JobRecord
 from hagil_service.registry.open import open_registry
 from hagil_service.service.add_class import AddClassWork, learner_config
 from hagil_service.service.backends import BackendPool
 from hagil_service.service.cache import DEFAULT_MODEL, VersionCache
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
+from hagil_service.service.deletion import ModelDeleter
 from hagil_service.service.jobs import Job
 from hagil_service.service.journal import JobJournal
 from hagil_service.service.lifecycle import LifecycleFront, LifecycleWork
@@ -98,6 +100,9 @@ class ModelManager:
             self.state,
             LifecycleWork(settings, self.cache, self.predictor, self.runner),
         )
+        self.deleter = ModelDeleter(
+            settings, self.registry, self.cache, self.runner, self.state, self.follower
+        )
         self._observer: ServiceObserver = ServiceObserver()
 
     # ----- observers -------------------------------------------------------------------------------
@@ -132,6 +137,7 @@ class ModelManager:
         self.state.value = LOADING
         for model_id in {DEFAULT_MODEL, *self.settings.models}:
             learner_config(self.settings, model_id)  # a bad strategy fails here, not at the first AddClass
+        self.registry.finish_deletions()  # files of a DeleteModel a crash interrupted
         self.runner.start()
         self.follower.start()  # before loading: a commit made while loading is reported, not missed
         self.cache.load_all()
@@ -224,6 +230,10 @@ class ModelManager:
     def submit_lifecycle(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
         """Queue an update / remove / rename / merge / erase (``spec.operation``) on its model."""
         return self.lifecycle.submit(spec, deadline)
+
+    def delete_model(self, model_id: str) -> ModelDeletion:
+        """Delete the model with every version, file and job row (service/deletion.py)."""
+        return self.deleter.delete(model_id)
 
     def rollback(self, model_id: str, version: int, note: str = "") -> VersionRecord:
         """Make ``version`` current again (as a new version); loaded before anything is committed."""

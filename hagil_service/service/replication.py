@@ -73,7 +73,9 @@ class RegistryFollower:
                 del self._recent[key]
 
     def start(self) -> None:
-        self._watcher = self.registry.catalogue.watch(self.follow, self.interval, on_rewrite=self.rewritten)
+        self._watcher = self.registry.catalogue.watch(
+            self.follow, self.interval, on_rewrite=self.rewritten, on_delete=self.deleted
+        )
 
     def close(self) -> None:
         if self._watcher is not None:
@@ -122,6 +124,18 @@ class RegistryFollower:
             rewrites,
             dropped,
         )
+
+    def deleted(self, model_id: str) -> None:
+        """The model was deleted from the registry (DeleteModel on any replica): forget it here."""
+        slot = self.cache.slots().get(model_id)
+        if slot is None:
+            return
+        with slot.lock:
+            if self.registry.catalogue.get_model(model_id) is not None:
+                return  # created again meanwhile: the watcher reports its version next
+            self.cache.drop(model_id)
+        self.forget(model_id)
+        log.info("model %s: deleted in the registry; no longer served here", model_id)
 
     def catch_up(self, model_id: str) -> None:
         """Load the registry's current version of ``model_id`` if it is newer than the loaded one."""

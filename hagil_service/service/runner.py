@@ -94,8 +94,8 @@ class JobRunner:
         lock = self.cache.slot(model_id, create=True).lock
         with lock, self._lock:
             q = self._queues.get(model_id)
-            if q is None:
-                q = self._queues[model_id] = ModelQueue(model_id, lock)
+            if q is None or (q.lock is not lock and not q.entries and q.worker is None):
+                q = self._queues[model_id] = ModelQueue(model_id, lock)  # a new slot: its lock
             held = {m for m, s in self.cache.slots().items() if s.current is not None or s.broken}
             held |= {m for m, other in self._queues.items() if other.entries}
             if model_id not in held and len(held) >= lim.max_models:
@@ -124,6 +124,10 @@ class JobRunner:
             with q.lock:
                 if not q.entries:
                     q.worker = None
+                    # a new model whose jobs all failed: no empty model stays listed or counted
+                    slot = self.cache.slots().get(q.model_id)
+                    if slot is not None and slot.lock is q.lock:
+                        self.cache.forget_if_empty(slot, lambda: False)
                     return
                 job, work = q.entries[0]
             if job.try_start():
@@ -152,6 +156,13 @@ class JobRunner:
                 q.entries.popleft()
                 for position, (waiting, _) in enumerate(q.entries):
                     waiting.emit("queued", queue_position=position)
+
+    def forget_queue(self, model_id: str) -> None:
+        """Drop the model's idle queue (the model was deleted)."""
+        with self._lock:
+            q = self._queues.get(model_id)
+            if q is not None and not q.entries and q.worker is None:
+                del self._queues[model_id]
 
     # ----- what work uses --------------------------------------------------------------------------
     def training_worker_free(self) -> bool:

@@ -298,6 +298,18 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
             resp.version.CopyFrom(convert.version_to_proto(record, record.version))
         return resp
 
+    @_guarded
+    def DeleteModel(
+        self, request: pb.DeleteModelRequest, context: grpc.ServicerContext
+    ) -> pb.DeleteModelResponse:
+        report = self.manager.delete_model(request.model_id)  # no default: the id must be given
+        return pb.DeleteModelResponse(
+            model_id=report.model_id,
+            deleted_versions=report.deleted_versions,
+            deleted_files=report.deleted_blobs,
+            deleted_jobs=report.deleted_jobs,
+        )
+
     # ----- jobs ------------------------------------------------------------------------------------
     @_guarded
     def GetJob(self, request: pb.GetJobRequest, context: grpc.ServicerContext) -> pb.JobInfo:

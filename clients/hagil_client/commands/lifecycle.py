@@ -1,4 +1,4 @@
-"""`hagil client update-class | remove-class | rename-class | merge-classes | erase-subject`.
+"""`hagil client update-class | remove-class | rename-class | merge-classes | erase-subject | delete-model`.
 
 Each commits a new version that records its operation (``hagil client versions`` shows it); see
 docs/LIFECYCLE.md. ``dry_run`` prints a ``--validate-only`` job's figures (add-class uses it too).
@@ -7,6 +7,7 @@ docs/LIFECYCLE.md. ``dry_run`` prints a ``--validate-only`` job's figures (add-c
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable, Iterator
 from dataclasses import asdict
 from typing import Any
@@ -144,12 +145,34 @@ def cmd_erase_subject(client: HagilClient, args: argparse.Namespace) -> int:
     out = lc.erase_subject(client, args.subject, model_id=args.model, timeout=args.timeout)
     data = asdict(out)
     data["version"] = out.version.version if out.version else None
+    if out.version is None and not (out.rewritten_versions or out.deleted_versions):
+        text = f"nothing of {args.subject!r} was left to erase in model {args.model!r}; nothing changed"
+    else:
+        current = f"new version {data['version']}" if out.version else "the current version held none"
+        text = (
+            f"removed {out.exemplars_removed} exemplar(s) and {out.holdout_removed} held-out sample(s); "
+            f"{current}; rewrote {out.rewritten_versions or 'none'}, deleted {out.deleted_versions or 'none'}"
+        )
+    emit(args, data, text)
+    return 0
+
+
+def cmd_delete_model(client: HagilClient, args: argparse.Namespace) -> int:
+    if not args.yes:
+        if not sys.stdin.isatty():
+            raise UsageError(
+                f"deleting model {args.model_id!r} removes every version, file and job, with no undo; "
+                "add --yes to confirm"
+            )
+        answer = input(f"delete model {args.model_id!r} with every version, file and job? type its id: ")
+        if answer.strip() != args.model_id:
+            raise UsageError(f"not confirmed (the answer was not {args.model_id!r}); nothing was deleted")
+    out = lc.delete_model(client, args.model_id, timeout=args.timeout)
     emit(
         args,
-        data,
-        f"removed {out.exemplars_removed} exemplar(s) and {out.holdout_removed} held-out sample(s); "
-        f"new version {data['version']}; rewrote {out.rewritten_versions or 'none'}, "
-        f"deleted {out.deleted_versions or 'none'}",
+        asdict(out),
+        f"deleted model {out.model_id}: {out.deleted_versions} version(s), {out.deleted_files} stored "
+        f"file(s), {out.deleted_jobs} job record(s)",
     )
     return 0
 
@@ -197,3 +220,6 @@ def register(command: Any) -> None:
     p.add_argument("--note", default="")
     p = command("erase-subject", cmd_erase_subject, "erase a person's samples from the model's history")
     p.add_argument("subject")
+    p = command("delete-model", cmd_delete_model, "delete a model: every version, file and job (no undo)")
+    p.add_argument("model_id", metavar="MODEL", help="the model to delete (no default)")
+    p.add_argument("--yes", action="store_true", help="confirm without asking")

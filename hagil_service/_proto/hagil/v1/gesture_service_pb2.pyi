@@ -341,6 +341,24 @@ class EraseSubjectResponse(_message.Message):
     removed_classes: _containers.RepeatedScalarFieldContainer[str]
     def __init__(self, version: _Optional[_Union[VersionInfo, _Mapping]] = ..., exemplars_removed: _Optional[int] = ..., holdout_removed: _Optional[int] = ..., rewritten_versions: _Optional[_Iterable[int]] = ..., deleted_versions: _Optional[_Iterable[int]] = ..., deleted_files: _Optional[int] = ..., removed_classes: _Optional[_Iterable[str]] = ...) -> None: ...
 
+class DeleteModelRequest(_message.Message):
+    __slots__ = ("model_id",)
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    def __init__(self, model_id: _Optional[str] = ...) -> None: ...
+
+class DeleteModelResponse(_message.Message):
+    __slots__ = ("model_id", "deleted_versions", "deleted_files", "deleted_jobs")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    DELETED_VERSIONS_FIELD_NUMBER: _ClassVar[int]
+    DELETED_FILES_FIELD_NUMBER: _ClassVar[int]
+    DELETED_JOBS_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    deleted_versions: int
+    deleted_files: int
+    deleted_jobs: int
+    def __init__(self, model_id: _Optional[str] = ..., deleted_versions: _Optional[int] = ..., deleted_files: _Optional[int] = ..., deleted_jobs: _Optional[int] = ...) -> None: ...
+
 class LabelledSamples(_message.Message):
     __slots__ = ("label", "images", "landmarks")
     LABEL_FIELD_NUMBER: _ClassVar[int]

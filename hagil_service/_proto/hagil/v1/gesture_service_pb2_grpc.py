@@ -119,6 +119,11 @@ class GestureServiceStub:
                 request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsRequest.SerializeToString,
                 response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsResponse.FromString,
                 _registered_method=True)
+        self.DeleteModel = channel.unary_unary(
+                '/hagil.v1.GestureService/DeleteModel',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.DeleteModelRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DeleteModelResponse.FromString,
+                _registered_method=True)
 
 
 class GestureServiceServicer:
@@ -255,6 +260,17 @@ class GestureServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def DeleteModel(self, request, context):
+        """----- models (role "teach") ----------------------------------------------------------------------
+        Delete a model: every version, every stored file only it used, and its job rows (no rollback can
+        bring it back). Refused (FAILED_PRECONDITION) while a job of the model is queued or running on any
+        replica. Other replicas stop serving it when their registry watcher sees it gone. The model id
+        must be given: an empty one is INVALID_ARGUMENT, never "default".
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GestureServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -342,6 +358,11 @@ def add_GestureServiceServicer_to_server(servicer, server):
                     servicer.ListJobs,
                     request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsRequest.FromString,
                     response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsResponse.SerializeToString,
+            ),
+            'DeleteModel': grpc.unary_unary_rpc_method_handler(
+                    servicer.DeleteModel,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DeleteModelRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.DeleteModelResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -803,6 +824,33 @@ class GestureService:
             '/hagil.v1.GestureService/ListJobs',
             hagil_dot_v1_dot_gesture__service__pb2.ListJobsRequest.SerializeToString,
             hagil_dot_v1_dot_gesture__service__pb2.ListJobsResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def DeleteModel(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/DeleteModel',
+            hagil_dot_v1_dot_gesture__service__pb2.DeleteModelRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.DeleteModelResponse.FromString,
             options,
             channel_credentials,
             insecure,
