@@ -101,8 +101,9 @@ REQUESTS = {
     "ExportVersion": pb.ExportVersionRequest(),
     "GetJob": pb.GetJobRequest(job_id="0123456789ab"),
     "ListJobs": pb.ListJobsRequest(),
+    "DeleteModel": pb.DeleteModelRequest(model_id="robot-1"),
 }
-LIFECYCLE = ("UpdateClass", "RemoveClass", "RenameClass", "MergeClasses", "EraseSubject")
+LIFECYCLE = ("UpdateClass", "RemoveClass", "RenameClass", "MergeClasses", "EraseSubject", "DeleteModel")
 JOBS = ("GetJob", "ListJobs")  # what teaching jobs became: the teach role
 
 
