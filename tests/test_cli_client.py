@@ -347,3 +347,22 @@ def test_jobs_and_job_show_what_each_job_became(server, capsys):
     code, _, err = hagil(capsys, "client", "job", "x" * 100, "--target", server[0])
     assert code == 1
     assert_one_line(err, "INVALID_ARGUMENT", "GetJob needs the job_id")
+
+
+def test_one_unreadable_photo_names_the_file_and_skip_unreadable_teaches_the_rest(server, tmp_path, capsys):
+    target, _ = server
+    folder = tmp_path / "y"
+    folder.mkdir()
+    for p in photos("y", (1,), 4):
+        (folder / p.name).write_bytes(p.read_bytes())
+    good = sorted(folder.iterdir())[0].read_bytes()
+    (folder / "truncated.jpeg").write_bytes(good[: len(good) // 2])  # a copy cut off halfway
+    argv = ["client", "add-class", "--images", folder, "--name", "y", "--model", "skipper", "--create"]
+    code, out, err = hagil(capsys, *argv, "--quiet", "--target", target)
+    assert code == 1 and not out, err
+    assert_one_line(err, "INVALID_ARGUMENT", "'truncated.jpeg'", "--skip-unreadable")
+    code, out, err = hagil(capsys, *argv, "--skip-unreadable", "--quiet", "--target", target)
+    assert code == 0, err
+    skipped = [ln for ln in err.splitlines() if ln.startswith("skipped ")]
+    assert len(skipped) == 1 and "'truncated.jpeg'" in skipped[0] and "truncated or damaged" in skipped[0]
+    assert "Traceback" not in err and "model skipper version 1: y" in out

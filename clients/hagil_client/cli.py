@@ -49,6 +49,7 @@ FLAGS = {
     "max_forgetting_points": "--max-forgetting",
     "forgetting_rule": "--forgetting-rule",
     "validate_only": "--validate-only",
+    "skip_unreadable": "--skip-unreadable",
 }
 
 

@@ -333,13 +333,15 @@ class HagilClient:
         max_forgetting_points: float | None = None,
         validate_only: bool = False,
         forgetting_rule: str = "",
+        skip_unreadable: bool = False,
     ) -> Iterator[Progress]:
         """Teach new classes; yields progress, the last item (stage "committed") has ``version``.
 
         ``timeout`` 0 (the default) waits as long as training takes. ``subject`` tags the samples
         with the person they show (for erasure); ``max_forgetting_points`` gates the commit, as
         ``forgetting_rule`` says ("class" or "mean"; "" the model's config); ``validate_only``
-        trains and measures without committing (last stage "validated").
+        trains and measures without committing (last stage "validated"); ``skip_unreadable`` skips
+        images the server cannot decode (reported in ``Progress.skipped``) instead of failing.
         """
         req = pb.AddClassRequest(
             model_id=model_id,
@@ -348,6 +350,7 @@ class HagilClient:
             note=note,
             validate_only=validate_only,
             forgetting_rule=forgetting_rule,
+            skip_unreadable=skip_unreadable,
         )
         if holdout_fraction is not None:
             req.holdout_fraction = holdout_fraction

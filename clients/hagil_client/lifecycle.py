@@ -28,10 +28,15 @@ def update_class_stream(
     note: str = "",
     timeout: float | None = 0,
     forgetting_rule: str = "",
+    skip_unreadable: bool = False,
 ) -> Iterator[Progress]:
     """Teach an existing class more samples; progress as AddClass (last: committed or validated)."""
     req = pb.UpdateClassRequest(
-        model_id=model_id, note=note, validate_only=validate_only, forgetting_rule=forgetting_rule
+        model_id=model_id,
+        note=note,
+        validate_only=validate_only,
+        forgetting_rule=forgetting_rule,
+        skip_unreadable=skip_unreadable,
     )
     req.samples.name, req.samples.subject = name, subject
     _fill(req.samples, _samples(samples))

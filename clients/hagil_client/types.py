@@ -228,6 +228,7 @@ class Progress:
     forgetting: list[tuple[str, float, float]] = field(default_factory=list)  # (class, before, after)
     # class -> (held-out samples, how many the change's classes took): what the "class" rule judges
     taken: dict[str, tuple[int, int]] = field(default_factory=dict)
+    skipped: list[str] = field(default_factory=list)  # unreadable images skipped (skip_unreadable), why
 
     @classmethod
     def from_proto(cls, m: pb.AddClassProgress) -> Progress:
@@ -244,6 +245,7 @@ class Progress:
             version=VersionInfo.from_proto(m.version) if m.HasField("version") else None,
             forgetting=[(f.label, f.before, f.after) for f in m.forgetting],
             taken={f.label: (f.samples, f.taken) for f in m.forgetting},
+            skipped=[p.reason for p in m.images_skipped],
         )
 
 

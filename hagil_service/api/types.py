@@ -46,6 +46,7 @@ class AddClassSpec:
     max_forgetting_points: float | None = None  # the gate (None: the model's config default)
     forgetting_rule: str = ""  # the gate's rule: class | mean ("": the model's config)
     validate_only: bool = False
+    skip_unreadable: bool = False  # images that cannot be decoded are skipped (and reported), not fatal
     operation: str = "add"  # lineage: add | update | remove | rename | merge
     arguments: dict[str, Any] = field(default_factory=dict)  # of remove / rename / merge
 
@@ -130,3 +131,4 @@ class JobEvent:
     version: VersionRecord | None = None
     # (class, before, after, samples, taken): held-out accuracy and counts (hagil_service.learner.forgetting)
     forgetting: tuple[tuple[str, float, float, int, int], ...] = ()
+    skipped: tuple[tuple[int, str], ...] = ()  # (index in its class, why): unreadable images skipped

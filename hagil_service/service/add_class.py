@@ -29,7 +29,7 @@ from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import AccuracyFigures
 from hagil_service.service.cache import VersionCache
 from hagil_service.service.confusability import Confusable, check_confusable, confusable
-from hagil_service.service.decoding import extract_samples
+from hagil_service.service.decoding import extract_samples, report_skipped
 from hagil_service.service.evaluation import holdout_figures
 from hagil_service.service.gate import check_gate
 from hagil_service.service.jobs import Job
@@ -110,12 +110,18 @@ class AddClassWork:
         no_hand: dict[str, int] = {}
         job.deadline.check("extracting landmarks")  # the caller may have left while it was queued
         for c in spec.classes:
-            arr, missing = extract_samples(backend, c, dims, self.predictor.decoder, extracted, job.deadline)
+            bad: list[tuple[int, str]] | None = [] if spec.skip_unreadable else None
+            arr, missing = extract_samples(
+                backend, c, dims, self.predictor.decoder, extracted, job.deadline, bad
+            )
             if missing:
                 no_hand[c.name] = missing
+            if bad:
+                report_skipped(job, c.name, bad, done[0], images_total)
             if arr is None:
                 raise InvalidInputError(
                     f"class {c.name!r}: no hand found in any of its {len(c.images)} images"
+                    + (f" ({len(bad)} unreadable)" if bad else "")
                 )
             samples[c.name] = arr
 

@@ -89,6 +89,7 @@ def add_class_spec(req: pb.AddClassRequest) -> AddClassSpec:
         max_forgetting_points=req.max_forgetting_points if req.HasField("max_forgetting_points") else None,
         forgetting_rule=forgetting_rule_of(req.forgetting_rule),
         validate_only=req.validate_only,
+        skip_unreadable=req.skip_unreadable,
     )
 
 
@@ -114,6 +115,7 @@ def lifecycle_spec(req: Any) -> AddClassSpec:
             else None,
             forgetting_rule=forgetting_rule_of(req.forgetting_rule),
             validate_only=req.validate_only,
+            skip_unreadable=req.skip_unreadable,
             operation="update",
         )
     if isinstance(req, pb.RemoveClassRequest):
@@ -287,6 +289,8 @@ def event_to_proto(event: JobEvent, current: int = 0) -> pb.AddClassProgress:
     )
     for label, before, after, samples, taken in event.forgetting:
         msg.forgetting.add(label=label, before=before, after=after, samples=samples, taken=taken)
+    for index, reason in event.skipped:
+        msg.images_skipped.add(input_index=index, reason=reason)
     if event.version is not None:
         msg.version.CopyFrom(version_to_proto(event.version, event.version.version))
     return msg

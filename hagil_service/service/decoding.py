@@ -19,6 +19,8 @@ from hagil_service.features import validate_landmarks
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.service.decode_pool import ImageDecoder
 
+SKIP_FIELD = "AddClassRequest.skip_unreadable"  # the client's --skip-unreadable (hagil_client.cli.FLAGS)
+
 
 def decode(image: ImageData, index: int, limits: LimitsSettings) -> np.ndarray:
     """RGB pixels of ``image`` (the ``index``-th of its request), or INVALID_ARGUMENT naming it."""
@@ -37,10 +39,13 @@ def extract_samples(
     decoder: ImageDecoder,
     progress: Callable[[int], None] | None = None,
     deadline: CallDeadline = NO_DEADLINE,
+    unreadable: list[tuple[int, str]] | None = None,
 ) -> tuple[np.ndarray | None, int]:
     """One landmark array for a class (its rows, then one hand per image), and images with no hand.
 
-    Images go through ``decoder`` (decode pool, decoded-bytes budget, ``deadline`` checks)."""
+    Images go through ``decoder`` (decode pool, decoded-bytes budget, ``deadline`` checks). With
+    ``unreadable``, an image that cannot be decoded is listed there (index, why) and skipped;
+    without, it fails the call, naming the image and the request field that skips such images."""
     from hagil_service.landmarks.extract import pick_hand
 
     parts = []
@@ -55,9 +60,10 @@ def extract_samples(
         return hand
 
     try:
-        hands = decoder.map(sample.images, one_hand, deadline, f"class {sample.name!r}")
+        hands = decoder.map(sample.images, one_hand, deadline, f"class {sample.name!r}", unreadable)
     except InvalidInputError as exc:
-        raise InvalidInputError(f"class {sample.name!r}, {exc}") from None
+        hint = "" if unreadable is not None else f"; {SKIP_FIELD} skips images that cannot be read"
+        raise InvalidInputError(f"class {sample.name!r}, {exc}{hint}") from None
     for hand in hands:
         if hand is None:
             no_hand += 1
@@ -67,6 +73,17 @@ def extract_samples(
         return None, no_hand
     low = min(p.shape[2] for p in parts)
     return np.concatenate([p[:, :, :low] for p in parts]), no_hand
+
+
+def report_skipped(job: Any, name: str, bad: list[tuple[int, str]], done: int, total: int) -> None:
+    """Tell the caller which images of class ``name`` were skipped as unreadable, and why."""
+    job.emit(
+        "extracting",
+        images_done=done,
+        images_total=total,
+        skipped=tuple((i, f"class {name!r}, {why}") for i, why in bad),
+        message=f"class {name!r}: skipped {len(bad)} unreadable image(s)",
+    )
 
 
 def backend_name(backend: Any) -> str:

@@ -37,7 +37,7 @@ from hagil_service.registry.types import AccuracyFigures
 from hagil_service.service.add_class import heldout_accuracy
 from hagil_service.service.cache import VersionCache
 from hagil_service.service.deadline import NO_DEADLINE, CallDeadline
-from hagil_service.service.decoding import extract_samples
+from hagil_service.service.decoding import extract_samples, report_skipped
 from hagil_service.service.errors import UnavailableError
 from hagil_service.service.gate import GateRefusedError, check_gate
 from hagil_service.service.jobs import Job
@@ -194,7 +194,12 @@ class LifecycleWork:
             done[0] += n
             job.emit("extracting", images_done=done[0], images_total=len(c.images))
 
-        arr, _missing = extract_samples(backend, c, dims, self.predictor.decoder, extracted, job.deadline)
+        bad: list[tuple[int, str]] | None = [] if spec.skip_unreadable else None
+        arr, _missing = extract_samples(
+            backend, c, dims, self.predictor.decoder, extracted, job.deadline, bad
+        )
+        if bad:
+            report_skipped(job, c.name, bad, done[0], len(c.images))
         if arr is None:
             raise InvalidInputError(f"class {c.name!r}: no hand found in any of its {len(c.images)} images")
         fraction = (

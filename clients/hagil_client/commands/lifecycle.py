@@ -24,7 +24,7 @@ from hagil_client.commands.inputs import (
     npz_classes,
     positive_int,
 )
-from hagil_client.commands.output import emit, progress_printer, version_dict, version_line
+from hagil_client.commands.output import emit, progress_printer, skip_reporter, version_dict, version_line
 from hagil_client.types import Progress, VersionInfo
 
 
@@ -85,13 +85,13 @@ def dry_run(
 
 def cmd_update_class(client: HagilClient, args: argparse.Namespace) -> int:
     samples = _samples(args)
-    show, close = progress_printer(args)
+    printer, close = progress_printer(args)
+    show, _skipped = skip_reporter(args, printer)
     last: list[Progress] = []
 
     def seen(p: Progress) -> None:
         last[:] = [p]
-        if show is not None:
-            show(p)
+        show(p)
 
     try:
         version = lc.update_class(
@@ -107,6 +107,7 @@ def cmd_update_class(client: HagilClient, args: argparse.Namespace) -> int:
             note=args.note,
             on_progress=seen,
             timeout=args.timeout or 0,
+            skip_unreadable=args.skip_unreadable,
         )
     finally:
         close()
@@ -177,6 +178,14 @@ def cmd_delete_model(client: HagilClient, args: argparse.Namespace) -> int:
     return 0
 
 
+def skip_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--skip-unreadable",
+        action="store_true",
+        help="skip images the server cannot decode (each is reported, with why) instead of failing",
+    )
+
+
 def gate_arguments(p: argparse.ArgumentParser) -> None:
     """--subject, --max-forgetting, --forgetting-rule, --validate-only (add-class and update-class)."""
     p.add_argument("--subject", default="", help="the person the samples show (for erasure)")
@@ -205,6 +214,7 @@ def register(command: Any) -> None:
     p.add_argument("--glob", help="only image files whose name matches this pattern")
     p.add_argument("--holdout", type=fraction, help="share of samples held out to measure accuracy")
     gate_arguments(p)
+    skip_argument(p)
     p.add_argument("--note", default="")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p = command("remove-class", cmd_remove_class, "remove a class (a new version without it)")

@@ -120,6 +120,24 @@ def evaluation_dict(e: Evaluation) -> dict[str, Any]:
     }
 
 
+def skip_reporter(
+    args: argparse.Namespace, show: Callable[[Progress], None] | None
+) -> tuple[Callable[[Progress], None], list[str]]:
+    """Wrap ``show``: each image the server skipped as unreadable (--skip-unreadable) is printed on
+    stderr as it is reported (also with --quiet; with --json it goes in the output instead)."""
+    skipped: list[str] = []
+
+    def seen(p: Progress) -> None:
+        for why in p.skipped:
+            skipped.append(why)
+            if not args.json:
+                print(f"skipped {why}", file=sys.stderr, flush=True)
+        if show is not None:
+            show(p)
+
+    return seen, skipped
+
+
 def progress_printer(
     args: argparse.Namespace,
 ) -> tuple[Callable[[Progress], None] | None, Callable[[], None]]:

@@ -19,8 +19,15 @@ from hagil_client.commands.inputs import (
     npz_classes,
     positive_int,
 )
-from hagil_client.commands.lifecycle import dry_run, gate_arguments
-from hagil_client.commands.output import emit, evaluation_dict, progress_printer, version_dict, version_line
+from hagil_client.commands.lifecycle import dry_run, gate_arguments, skip_argument
+from hagil_client.commands.output import (
+    emit,
+    evaluation_dict,
+    progress_printer,
+    skip_reporter,
+    version_dict,
+    version_line,
+)
 from hagil_client.types import VersionInfo
 
 
@@ -69,7 +76,8 @@ def _classes(args: argparse.Namespace) -> dict[str, Samples]:
 def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
     classes = _classes(args)
     creating = require_model(client, args)
-    show, close = progress_printer(args)
+    printer, close = progress_printer(args)
+    show, skipped = skip_reporter(args, printer)
     if args.validate_only:  # a dry run: figures, no version
         stream = client.add_class_stream(
             classes,
@@ -83,6 +91,7 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
             max_forgetting_points=args.max_forgetting,
             forgetting_rule=args.forgetting_rule,
             validate_only=True,
+            skip_unreadable=args.skip_unreadable,
         )
         return dry_run(args, stream, show, close)
     try:
@@ -98,13 +107,14 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
             subject=args.subject,
             max_forgetting_points=args.max_forgetting,
             forgetting_rule=args.forgetting_rule,
+            skip_unreadable=args.skip_unreadable,
         )
     finally:
         close()
     text = version_line(version)
     if creating:
         text = f"{created_line(client, version)}\n{text}"
-    emit(args, {**version_dict(version), "created_model": creating}, text)
+    emit(args, {**version_dict(version), "created_model": creating, "skipped_images": skipped}, text)
     return 0
 
 
@@ -161,6 +171,7 @@ def register(command: Any) -> None:
     p.add_argument("--base-version", type=non_negative_int, default=0)
     p.add_argument("--note", default="")
     gate_arguments(p)
+    skip_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
     p = command("evaluate", cmd_evaluate, "accuracy on labelled images or landmarks")

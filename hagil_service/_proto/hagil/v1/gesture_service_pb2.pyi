@@ -186,7 +186,7 @@ class ClassSamples(_message.Message):
     def __init__(self, name: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., subject: _Optional[str] = ...) -> None: ...
 
 class AddClassRequest(_message.Message):
-    __slots__ = ("model_id", "classes", "base_model_id", "base_version", "holdout_fraction", "note", "max_forgetting_points", "validate_only", "forgetting_rule")
+    __slots__ = ("model_id", "classes", "base_model_id", "base_version", "holdout_fraction", "note", "max_forgetting_points", "validate_only", "forgetting_rule", "skip_unreadable")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     CLASSES_FIELD_NUMBER: _ClassVar[int]
     BASE_MODEL_ID_FIELD_NUMBER: _ClassVar[int]
@@ -196,6 +196,7 @@ class AddClassRequest(_message.Message):
     MAX_FORGETTING_POINTS_FIELD_NUMBER: _ClassVar[int]
     VALIDATE_ONLY_FIELD_NUMBER: _ClassVar[int]
     FORGETTING_RULE_FIELD_NUMBER: _ClassVar[int]
+    SKIP_UNREADABLE_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     classes: _containers.RepeatedCompositeFieldContainer[ClassSamples]
     base_model_id: str
@@ -205,7 +206,8 @@ class AddClassRequest(_message.Message):
     max_forgetting_points: float
     validate_only: bool
     forgetting_rule: str
-    def __init__(self, model_id: _Optional[str] = ..., classes: _Optional[_Iterable[_Union[ClassSamples, _Mapping]]] = ..., base_model_id: _Optional[str] = ..., base_version: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ..., forgetting_rule: _Optional[str] = ...) -> None: ...
+    skip_unreadable: bool
+    def __init__(self, model_id: _Optional[str] = ..., classes: _Optional[_Iterable[_Union[ClassSamples, _Mapping]]] = ..., base_model_id: _Optional[str] = ..., base_version: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ..., forgetting_rule: _Optional[str] = ..., skip_unreadable: _Optional[bool] = ...) -> None: ...
 
 class ClassForgetting(_message.Message):
     __slots__ = ("label", "before", "after", "samples", "taken")
@@ -222,7 +224,7 @@ class ClassForgetting(_message.Message):
     def __init__(self, label: _Optional[str] = ..., before: _Optional[float] = ..., after: _Optional[float] = ..., samples: _Optional[int] = ..., taken: _Optional[int] = ...) -> None: ...
 
 class AddClassProgress(_message.Message):
-    __slots__ = ("stage", "job_id", "queue_position", "images_done", "images_total", "epoch", "epochs", "loss", "message", "version", "forgetting")
+    __slots__ = ("stage", "job_id", "queue_position", "images_done", "images_total", "epoch", "epochs", "loss", "message", "version", "forgetting", "images_skipped")
     class Stage(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         STAGE_UNSPECIFIED: _ClassVar[AddClassProgress.Stage]
@@ -250,6 +252,7 @@ class AddClassProgress(_message.Message):
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     FORGETTING_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_SKIPPED_FIELD_NUMBER: _ClassVar[int]
     stage: AddClassProgress.Stage
     job_id: str
     queue_position: int
@@ -261,10 +264,11 @@ class AddClassProgress(_message.Message):
     message: str
     version: VersionInfo
     forgetting: _containers.RepeatedCompositeFieldContainer[ClassForgetting]
-    def __init__(self, stage: _Optional[_Union[AddClassProgress.Stage, str]] = ..., job_id: _Optional[str] = ..., queue_position: _Optional[int] = ..., images_done: _Optional[int] = ..., images_total: _Optional[int] = ..., epoch: _Optional[int] = ..., epochs: _Optional[int] = ..., loss: _Optional[float] = ..., message: _Optional[str] = ..., version: _Optional[_Union[VersionInfo, _Mapping]] = ..., forgetting: _Optional[_Iterable[_Union[ClassForgetting, _Mapping]]] = ...) -> None: ...
+    images_skipped: _containers.RepeatedCompositeFieldContainer[ImageProblem]
+    def __init__(self, stage: _Optional[_Union[AddClassProgress.Stage, str]] = ..., job_id: _Optional[str] = ..., queue_position: _Optional[int] = ..., images_done: _Optional[int] = ..., images_total: _Optional[int] = ..., epoch: _Optional[int] = ..., epochs: _Optional[int] = ..., loss: _Optional[float] = ..., message: _Optional[str] = ..., version: _Optional[_Union[VersionInfo, _Mapping]] = ..., forgetting: _Optional[_Iterable[_Union[ClassForgetting, _Mapping]]] = ..., images_skipped: _Optional[_Iterable[_Union[ImageProblem, _Mapping]]] = ...) -> None: ...
 
 class UpdateClassRequest(_message.Message):
-    __slots__ = ("model_id", "samples", "holdout_fraction", "note", "max_forgetting_points", "validate_only", "forgetting_rule")
+    __slots__ = ("model_id", "samples", "holdout_fraction", "note", "max_forgetting_points", "validate_only", "forgetting_rule", "skip_unreadable")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     HOLDOUT_FRACTION_FIELD_NUMBER: _ClassVar[int]
@@ -272,6 +276,7 @@ class UpdateClassRequest(_message.Message):
     MAX_FORGETTING_POINTS_FIELD_NUMBER: _ClassVar[int]
     VALIDATE_ONLY_FIELD_NUMBER: _ClassVar[int]
     FORGETTING_RULE_FIELD_NUMBER: _ClassVar[int]
+    SKIP_UNREADABLE_FIELD_NUMBER: _ClassVar[int]
     model_id: str
     samples: ClassSamples
     holdout_fraction: float
@@ -279,7 +284,8 @@ class UpdateClassRequest(_message.Message):
     max_forgetting_points: float
     validate_only: bool
     forgetting_rule: str
-    def __init__(self, model_id: _Optional[str] = ..., samples: _Optional[_Union[ClassSamples, _Mapping]] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ..., forgetting_rule: _Optional[str] = ...) -> None: ...
+    skip_unreadable: bool
+    def __init__(self, model_id: _Optional[str] = ..., samples: _Optional[_Union[ClassSamples, _Mapping]] = ..., holdout_fraction: _Optional[float] = ..., note: _Optional[str] = ..., max_forgetting_points: _Optional[float] = ..., validate_only: _Optional[bool] = ..., forgetting_rule: _Optional[str] = ..., skip_unreadable: _Optional[bool] = ...) -> None: ...
 
 class RemoveClassRequest(_message.Message):
     __slots__ = ("model_id", "class_name", "note")
