@@ -127,6 +127,18 @@ MISTAKES = [
     (["merge-classes", "a", "a"], 2, ["two or more different classes"]),
     (["erase-subject"], 2, ["required", "subject"]),
     (["erase-subject", "s", "--bogus"], 2, ["unrecognized arguments: --bogus"]),
+    # issue 24: abbreviations are off, a missing file is one line plus --help, the delete confirmation
+    (["models", "--token", "abc"], 2, ["--token abc", "$HAGIL_TOKEN", "--token-file"]),
+    (["versions", "--mod", "x"], 2, ["unrecognized arguments: --mod x", "did you mean --model?"]),
+    (["evaluate", "--globb", "x"], 2, ["--globb", "did you mean --glob?", "hagil client evaluate --help"]),
+    (["predict", "--image", "{missing}"], 2, ["no such file", "see `hagil client predict --help`"]),
+    (
+        ["predict", "--landmarks", "{npz}", "--unknown-threshold", "-1.21e+03", "--top-k", "-2"],
+        2,
+        ["--top-k"],
+    ),
+    (["delete-model"], 2, ["required", "MODEL"]),
+    (["delete-model", "default"], 2, ["'default'", "no undo", "--yes"]),
 ]
 SERVER_ERRORS = [
     (["predict", "--image", "{photo}", "--model", "nosuch"], "NOT_FOUND", ["nosuch"]),
@@ -174,6 +186,8 @@ VALID = [
     ["rename-class", "a", "aa"],
     ["merge-classes", "a", "b"],
     ["erase-subject", "someone"],
+    ["predict", "--landmarks", "{npz}", "--unknown-threshold", "-1.21e+03"],  # a negative number: a value
+    ["delete-model", "x", "--yes"],
 ]
 
 
@@ -187,6 +201,7 @@ def test_a_mistake_is_one_line_and_exit_2(server, files, capsys, argv, code, wor
     got, _, err = hagil(capsys, "client", *_fill(argv, files), "--target", target)
     assert got == code, err
     assert_one_line(err, "error:", *words)
+    assert len(err.strip().splitlines()) <= 2 and "usage:" not in err, err  # no usage block unasked
 
 
 @pytest.mark.parametrize(
@@ -207,10 +222,35 @@ def test_a_refused_connection_says_start_hagil_serve_or_check_target(files, caps
     assert_one_line(err, "UNAVAILABLE", target, "hagil serve", "--target")
 
 
-def test_a_flag_typo_shows_the_subcommand_usage(server, capsys):
+def test_a_flag_typo_names_the_subcommand_and_its_help_in_one_line(server, capsys):
     code, _, err = hagil(capsys, "client", "evaluate", "--globb", "x", "--target", server[0])
-    assert code == 2
-    assert "usage: hagil client evaluate" in err and "unrecognized arguments: --globb x" in err
+    assert code == 2 and "usage:" not in err and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("hagil client evaluate: error: unrecognized arguments: --globb x")
+    assert "see `hagil client evaluate --help`" in err
+
+
+def test_every_parser_refuses_abbreviations_and_the_server_cli_answers_in_one_line(capsys):
+    import argparse
+
+    from hagil_client.cli import main as client_main
+    from hagil_service.cli.main import build_parser
+
+    def parsers(p: argparse.ArgumentParser):
+        yield p
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for child in dict.fromkeys(a.choices.values()):
+                    yield from parsers(child)
+
+    every = list(parsers(build_parser()))
+    assert len(every) > 30 and [p.prog for p in every if p.allow_abbrev] == []
+    for argv in (["serve", "--portt", "5"], ["serve", "--data", "x"], ["bench", "core", "--bogus"]):
+        code, _, err = hagil(capsys, *argv)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "usage:" not in err, err
+        assert f"see `hagil {argv[0]}" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as info:  # the hagil-client entry point too
+        client_main(["models", "--token", "abc"])
+    assert info.value.code == 2 and "$HAGIL_TOKEN" in capsys.readouterr().err
 
 
 def test_broken_pipe_ends_quietly(server):

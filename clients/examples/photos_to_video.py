@@ -50,7 +50,7 @@ def write_video(photos: Sequence[Path], out: Path, size: int = 256, hold: int = 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=(__doc__ or "").splitlines()[0])
     p.add_argument("photos", nargs="+", type=Path, help="image files, in order")
     p.add_argument("--out", type=Path, required=True, help="video file to write (.mp4)")
     p.add_argument("--size", type=int, default=256, help="frame width and height (default 256)")

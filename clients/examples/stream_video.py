@@ -90,7 +90,7 @@ def frames(capture: cv2.VideoCapture, live: bool, max_frames: int) -> Iterator[t
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument("--target", default=None, help="HOST:PORT (default $HAGIL_TARGET or 127.0.0.1:50051)")
     p.add_argument("--model", default="default")
     src = p.add_mutually_exclusive_group()

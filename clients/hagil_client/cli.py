@@ -27,6 +27,7 @@ from pathlib import Path
 
 import grpc
 
+from hagil_client.argparsing import HagilArgumentParser
 from hagil_client.auth import bearer, tls_credentials, token_from
 from hagil_client.client import DEFAULT_MODEL, HagilClient
 from hagil_client.commands.inputs import UsageError, positive_float
@@ -177,11 +178,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="hagil-client", description=(__doc__ or "").split("\n\n")[0])
+    parser = HagilArgumentParser(prog="hagil-client", description=(__doc__ or "").split("\n\n")[0])
     add_arguments(parser)
     args, unknown = parser.parse_known_args(argv)
     if unknown:
-        getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
+        getattr(args, "parser", parser).unrecognized(unknown)
     return run(args)
 
 

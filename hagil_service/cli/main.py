@@ -14,6 +14,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from hagil_client.argparsing import HagilArgumentParser
 from hagil_service import __version__
 from hagil_service.errors import HagilError
 
@@ -22,7 +23,7 @@ ALIASES = {"strategies": "experiment"}  # commands registered by another command
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hagil", description="Continual learning of hand gestures (HAGIL).")
+    parser = HagilArgumentParser(prog="hagil", description="Continual learning of hand gestures (HAGIL).")
     parser.add_argument("--version", action="version", version=f"hagil-service {__version__}")
     parser.add_argument(
         "--verbose",
@@ -51,8 +52,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser(command)
     args, unknown = parser.parse_known_args(argv)
     args.argv = argv  # what a command that re-runs itself (serve --workers) passes on
-    if unknown:  # a typo'd flag: the usage of the command it was given to, not the top-level one
-        getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
+    if unknown:  # a typo'd flag: answered by the command it was given to, not the top-level one
+        command_parser = getattr(args, "parser", parser)
+        if isinstance(command_parser, HagilArgumentParser):
+            command_parser.unrecognized(unknown)
+        command_parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     if not args.verbose and str(getattr(args, "log_level", "") or "").upper() != "DEBUG":
         from hagil_service.landmarks.native_logs import filter_native_logs
 
