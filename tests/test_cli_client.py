@@ -406,3 +406,62 @@ def test_one_unreadable_photo_names_the_file_and_skip_unreadable_teaches_the_res
     skipped = [ln for ln in err.splitlines() if ln.startswith("skipped ")]
     assert len(skipped) == 1 and "'truncated.jpeg'" in skipped[0] and "truncated or damaged" in skipped[0]
     assert "Traceback" not in err and "model skipper version 1: y" in out
+
+
+def test_a_target_whose_name_does_not_resolve_says_so(capsys, monkeypatch):
+    code, _, err = hagil(capsys, "client", "models", "--target", "localhsot.invalid:50051")
+    assert code == 2, err
+    assert_one_line(err, "error:", "--target localhsot.invalid:50051", "'localhsot.invalid' does not resolve")
+    monkeypatch.setenv("HAGIL_TARGET", "nosuch.invalid:5")
+    code, _, err = hagil(capsys, "client", "versions")
+    assert code == 2 and "$HAGIL_TARGET nosuch.invalid:5" in err and "does not resolve" in err, err
+
+
+def test_unauthenticated_says_where_the_token_goes(tmp_path, capsys, monkeypatch):
+    from hardening_helpers import running, settings
+
+    tokens = [{"name": "t", "token": "right-token-0123456789abcdef", "roles": ["teach"]}]
+    with running(settings(tmp_path, security={"tokens": tokens})) as srv:
+        target = f"127.0.0.1:{srv.port}"
+        monkeypatch.delenv("HAGIL_TOKEN", raising=False)
+        code, _, err = hagil(capsys, "client", "models", "--target", target)
+        assert code == 1
+        assert_one_line(err, "UNAUTHENTICATED", "needs a token", "$HAGIL_TOKEN", "--token-file FILE")
+        wrong = tmp_path / "wrong-token"
+        wrong.write_text("wrong-token-0123456789abcdef")
+        code, _, err = hagil(capsys, "client", "models", "--target", target, "--token-file", wrong)
+        assert code == 1
+        assert_one_line(err, "UNAUTHENTICATED", f"the token in {wrong} was refused")
+        monkeypatch.setenv("HAGIL_TOKEN", "right-token-0123456789abcdef")
+        code, out, err = hagil(capsys, "client", "models", "--target", target)
+        assert code == 0 and not err, err
+
+
+def test_erasing_someone_with_nothing_left_says_so(server, capsys):
+    code, out, err = hagil(capsys, "client", "erase-subject", "nobody-here", "--target", server[0])
+    assert code == 0, err
+    assert out.strip() == "nothing of 'nobody-here' was left to erase in model 'default'; nothing changed"
+    assert "None" not in out
+
+
+def test_a_second_serve_on_a_busy_port_says_which_port_by_whom_and_which_flag(tmp_path):
+    import socket
+
+    holder = socket.socket()
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    holder.bind(("127.0.0.1", 0))
+    holder.listen()
+    port = holder.getsockname()[1]
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "hagil_service.cli.main", "serve", "--port", str(port),
+             "--data-dir", str(tmp_path / "data"), "--metrics-port", "off"],
+            capture_output=True, text=True, timeout=120, env={**os.environ},
+        )  # fmt: skip
+    finally:
+        holder.close()
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr  # no native gRPC line (E... add_port.cc), no GRPC_VERBOSITY advice
+    assert f"port {port} on 127.0.0.1 is already taken by pid {os.getpid()}" in lines[0]
+    assert "--port N" in lines[0] and "server.port" in lines[0]

@@ -20,6 +20,7 @@ import argparse
 import importlib
 import os
 import re
+import socket
 import sys
 import threading
 from collections.abc import Callable, Sequence
@@ -28,7 +29,7 @@ from pathlib import Path
 import grpc
 
 from hagil_client.argparsing import HagilArgumentParser
-from hagil_client.auth import bearer, tls_credentials, token_from
+from hagil_client.auth import TOKEN_ENV, bearer, tls_credentials, token_from
 from hagil_client.client import DEFAULT_MODEL, HagilClient
 from hagil_client.commands.inputs import UsageError, positive_float
 from hagil_client.errors import HagilRpcError, UnavailableError
@@ -132,6 +133,33 @@ def user_words(message: str) -> str:
     )
 
 
+def unresolvable_host(target: str) -> str | None:
+    """The host name of ``target`` ("HOST:PORT", "dns:///HOST:PORT") when it does not resolve."""
+    if target.startswith(("ipv4:", "ipv6:", "unix:")):
+        return None
+    address = target.removeprefix("dns:///").removeprefix("dns:")
+    host, _, port = address.rpartition(":")
+    host = host.strip("[]")
+    if not host:
+        return None
+    try:
+        socket.getaddrinfo(host, port or None, type=socket.SOCK_STREAM)
+    except socket.gaierror:
+        return host
+    except (UnicodeError, ValueError):
+        return host
+    return None
+
+
+def unauthenticated_hint(args: argparse.Namespace) -> str:
+    """What to do about UNAUTHENTICATED: where the token comes from, or where it came from."""
+    if args.token_file is not None:
+        return f"the token in {args.token_file} was refused: check the file, or use $HAGIL_TOKEN"
+    if os.environ.get(TOKEN_ENV, "").strip():
+        return f"the token in ${TOKEN_ENV} was refused: check it, or name a file with --token-file FILE"
+    return f"this server needs a token: set ${TOKEN_ENV}, or name a file holding it with --token-file FILE"
+
+
 def _client(args: argparse.Namespace) -> HagilClient:
     token = token_from(args.token_file)
     credentials = None
@@ -153,6 +181,19 @@ def run(args: argparse.Namespace) -> int:
     try:
         with _client(args) as client:
             if not reachable(client.channel, min(CONNECT_SECONDS, args.timeout or CONNECT_SECONDS)):
+                host = unresolvable_host(client.target)
+                if host is not None:
+                    where = (
+                        "--target"
+                        if args.target
+                        else "$HAGIL_TARGET"
+                        if os.environ.get("HAGIL_TARGET")
+                        else ""
+                    )
+                    raise UsageError(
+                        f"{where or 'the target'} {client.target}: the name {host!r} does not resolve "
+                        "(a typo? e.g. localhost or 127.0.0.1)"
+                    )
                 tls = " (and --tls-ca if it uses TLS)" if not args.tls_ca else ""
                 raise UnavailableError(
                     f"cannot connect to {client.target}: start the server there with `hagil serve`, "
@@ -160,7 +201,8 @@ def run(args: argparse.Namespace) -> int:
                 )
             return int(args.client_func(client, args))
     except HagilRpcError as exc:
-        print(f"{name}: {exc.code.name}: {user_words(exc.details)}", file=sys.stderr)
+        hint = f"; {unauthenticated_hint(args)}" if exc.code == grpc.StatusCode.UNAUTHENTICATED else ""
+        print(f"{name}: {exc.code.name}: {user_words(exc.details)}{hint}", file=sys.stderr)
         return 1
     except UsageError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)

@@ -3,6 +3,7 @@ behind a bearer token. Knows nothing of what the metrics are."""
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import logging
 import threading
@@ -72,6 +73,13 @@ class MetricsServer:
         except OSError as exc:
             from hagil_service.errors import FailedPreconditionError
 
+            if exc.errno == errno.EADDRINUSE:
+                from hagil_service.port_owner import port_taken_message
+
+                taken = port_taken_message(host, port, "--metrics-port", "observability.metrics_port")
+                raise FailedPreconditionError(
+                    f"cannot serve /metrics: {taken}, or --metrics-port off"
+                ) from None
             raise FailedPreconditionError(f"cannot serve /metrics on {host}:{port}: {exc}") from None
         self.host = host
         self.port = int(self._httpd.server_port)

@@ -24,6 +24,7 @@ from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError
 from hagil_service.observability.service import Observability
+from hagil_service.port_owner import port_in_use, port_taken_message
 from hagil_service.security.exposure import check_exposure
 from hagil_service.security.tls import server_credentials
 from hagil_service.service.interceptors import default_interceptors
@@ -99,6 +100,8 @@ class HagilServer:
             )
         check_exposure(s.host, self.settings.security)  # no unauthenticated non-loopback listener
         address = _address(s.host, s.port)
+        if s.port and s.workers <= 1 and port_in_use(s.host, s.port):  # say who, not gRPC's native error
+            raise FailedPreconditionError(port_taken_message(s.host, s.port, "--port", "server.port"))
         try:
             if self.credentials is not None:
                 port = server.add_secure_port(address, self.credentials)
