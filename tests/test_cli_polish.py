@@ -88,6 +88,34 @@ def test_extract_hides_native_log_lines_unless_verbose(tmp_path):
     assert loud.returncode == 0 and NATIVE.search(loud.stderr), loud.stderr
 
 
+_NATIVE_BIND_FAILURE = """
+import socket, sys
+import hagil_service.port_owner as ports
+ports.port_in_use = lambda host, port: False  # let gRPC's own bind fail (grpc not imported yet)
+holder = socket.socket(); holder.bind(("127.0.0.1", 0)); holder.listen()
+port = holder.getsockname()[1]
+from hagil_service.cli.main import main
+args = ["--port", str(port), "--data-dir", sys.argv[1], "--metrics-port", "off", *sys.argv[2:]]
+sys.exit(main(["serve", *args]))
+"""
+
+
+def test_native_grpc_lines_stay_hidden_unless_log_level_debug(tmp_path):
+    def serve(*extra: str) -> subprocess.CompletedProcess:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("GRPC_")}
+        env["HAGIL_NATIVE_LOGS"] = ""  # conftest turns native logs on for the suite
+        return subprocess.run(
+            [sys.executable, "-c", _NATIVE_BIND_FAILURE, str(tmp_path / "data"), *extra],
+            capture_output=True, text=True, timeout=120, env=env, cwd=ROOT,
+        )  # fmt: skip
+
+    quiet = serve()
+    assert quiet.returncode == 2 and "cannot listen on" in quiet.stderr, quiet.stderr
+    assert "add_port.cc" not in quiet.stderr and not re.search(r"^E\d{4} ", quiet.stderr, re.M), quiet.stderr
+    loud = serve("--log-level", "DEBUG")
+    assert loud.returncode == 2 and "add_port.cc" in loud.stderr, loud.stderr  # the switch still works
+
+
 def test_the_filter_drops_info_and_warning_lines_and_keeps_errors():
     from hagil_service.landmarks.native_logs import NOISE
 

@@ -14,7 +14,6 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from hagil_client.argparsing import HagilArgumentParser
 from hagil_service import __version__
 from hagil_service.errors import HagilError
 
@@ -23,6 +22,8 @@ ALIASES = {"strategies": "experiment"}  # commands registered by another command
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    from hagil_client.argparsing import HagilArgumentParser  # imports grpc: after quiet_native_libraries
+
     parser = HagilArgumentParser(prog="hagil", description="Continual learning of hand gestures (HAGIL).")
     parser.add_argument("--version", action="version", version=f"hagil-service {__version__}")
     parser.add_argument(
@@ -48,13 +49,17 @@ def _remember_parsers(parser: argparse.ArgumentParser) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    from hagil_service.landmarks.native_logs import quiet_native_libraries, wants_native_logs
+
+    if not wants_native_logs(argv):
+        quiet_native_libraries()  # before any command module imports grpc
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command)
     args, unknown = parser.parse_known_args(argv)
     args.argv = argv  # what a command that re-runs itself (serve --workers) passes on
     if unknown:  # a typo'd flag: answered by the command it was given to, not the top-level one
         command_parser = getattr(args, "parser", parser)
-        if isinstance(command_parser, HagilArgumentParser):
+        if hasattr(command_parser, "unrecognized"):  # a HagilArgumentParser
             command_parser.unrecognized(unknown)
         command_parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     if not args.verbose and str(getattr(args, "log_level", "") or "").upper() != "DEBUG":

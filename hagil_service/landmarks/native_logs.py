@@ -8,6 +8,11 @@ fd 2: Python keeps writing to the real stderr through a duplicate, and a thread 
 code writes through the pipe, dropping its INFO and WARNING lines and keeping its errors. Worker
 processes inherit the pipe, so they are filtered too. ``hagil --verbose`` (or HAGIL_NATIVE_LOGS=1)
 leaves fd 2 alone.
+
+gRPC's core logs its own errors to fd 2 as well (``E1221 ... add_port.cc:83] Failed to add port``,
+beside the Python exception that says the same): ``quiet_native_libraries`` sets GRPC_VERBOSITY=NONE
+before grpc is imported, unless ``--verbose`` or ``--log-level DEBUG`` asks for native output (a
+GRPC_VERBOSITY or GRPC_TRACE the user set is kept).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import os
 import re
 import sys
 import threading
+from collections.abc import Sequence
 
 # INFO: / WARNING: lines of LiteRT and TFLite; absl/glog I and W lines ("W0000 00:00:1797432775.000855
 # 23998 inference_runner_litert.cc:1433] ..."); E (error) and F (fatal) lines pass
@@ -35,6 +41,25 @@ def _copy(read_fd: int, out_fd: int) -> None:
                 os.write(out_fd, kept)
         if pending and not NOISE.match(pending):
             os.write(out_fd, pending)
+
+
+def wants_native_logs(argv: Sequence[str]) -> bool:
+    """``--verbose``, ``--log-level DEBUG`` (or HAGIL_LOG_LEVEL=DEBUG, HAGIL_NATIVE_LOGS=1) in ``argv``."""
+    if os.environ.get(ENV_VERBOSE, "") not in ("", "0") or "--verbose" in argv:
+        return True
+    levels = [os.environ.get("HAGIL_LOG_LEVEL", "")]
+    for i, arg in enumerate(argv):
+        if arg == "--log-level" and i + 1 < len(argv):
+            levels.append(argv[i + 1])
+        elif arg.startswith("--log-level="):
+            levels.append(arg.split("=", 1)[1])
+    return "DEBUG" in (level.strip().upper() for level in levels)
+
+
+def quiet_native_libraries() -> None:
+    """Before grpc is imported: no native gRPC log lines (its errors reach the caller as exceptions)."""
+    if not os.environ.get("GRPC_TRACE"):
+        os.environ.setdefault("GRPC_VERBOSITY", "NONE")
 
 
 def filter_native_logs() -> bool:

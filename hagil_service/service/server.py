@@ -107,8 +107,11 @@ class HagilServer:
                 port = server.add_secure_port(address, self.credentials)
             else:
                 port = server.add_insecure_port(address)
-        except RuntimeError as exc:
-            raise FailedPreconditionError(f"cannot listen on {address}: {exc}") from None
+        except RuntimeError as exc:  # gRPC's advice names its variable; ours is the log level
+            why = str(exc).replace(
+                "set GRPC_VERBOSITY=debug environment variable", "run with --log-level DEBUG"
+            )
+            raise FailedPreconditionError(f"cannot listen on {address}: {why}") from None
         if not port:
             raise FailedPreconditionError(f"cannot listen on {address} (in use, or not a local address)")
         self.port = port
