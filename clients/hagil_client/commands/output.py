@@ -150,7 +150,8 @@ def progress_printer(
 
     def show(p: Progress) -> None:
         if p.stage == "queued":
-            tqdm.write(f"queued (job {p.job_id}, {p.queue_position} ahead)", file=sys.stderr)
+            if p.queue_position:  # a job that starts at once needs no line (its id: `hagil client jobs`)
+                tqdm.write(f"queued (job {p.job_id}, {p.queue_position} ahead)", file=sys.stderr)
         elif p.stage == "extracting":
             b = bar.get("extract") or bar.setdefault(
                 "extract", tqdm(total=p.images_total, desc="landmarks", unit="img", file=sys.stderr)
