@@ -18,11 +18,17 @@ step() { STEP=$((STEP + 1)); printf '[%d/%d] %s\n' "$STEP" "$STEPS" "$*"; }
 HIDDEN="$(mktemp)"
 trap 'rm -f "$HIDDEN"' EXIT
 
-# pip with its progress on the terminal; the config's missing-location warnings only counted
+# pip with its progress on the terminal; the config's missing-location warnings only counted, and
+# setuptools' "Editable installation ... folders with the same name as your package" box dropped (the
+# repository root is on sys.path by design: `pip install -e .`)
 pip_install() {
   { "$VENV/bin/python" -m pip "$@" 2>&1 1>&3 3>&- |
-      awk -v out="$HIDDEN" '/^WARNING: Location .* is ignored/ {n++; next} {print > "/dev/stderr"; fflush("/dev/stderr")}
-                            END {print n + 0 >> out}'; } 3>&1
+      awk -v out="$HIDDEN" '
+        /^WARNING: Location .* is ignored/ {n++; next}
+        /BuildBackendWarning: Editable installation/ {box = 15; next}
+        box > 0 {box--; if ($0 ~ /with strategy, WheelFile/) box = 0; next}
+        {print > "/dev/stderr"; fflush("/dev/stderr")}
+        END {print n + 0 >> out}'; } 3>&1
 }
 
 # --test-tools: also the Debian tools the deploy tests use for real checks (promtool, docker-compose,

@@ -17,9 +17,11 @@ echo "$*" >> "$STUB_LOG"
 case "$*" in
   *"pip install"*)
     for i in 1 2 3; do
-      echo "WARNING: Location 'file:///opt/none/simple/p$i/' is ignored: it is neither a file nor a directory." >&2
+      echo "WARNING: Location 'file:///opt/none/simple/p$i/' is ignored: it is neither a file nor a dir." >&2
     done
     echo "Collecting something"
+    printf '  x/editable_wheel.py:354: BuildBackendWarning: Editable installation.\n  !!\n\n    ****\n' >&2
+    printf '    Please be careful with folders\n    ****\n\n  !!\n    with strategy, WheelFile(w) as w:\n' >&2
     echo "ERROR-LIKE line pip meant for the user" >&2 ;;
   *importlib.metadata*) echo "4.10.0.84" ;;
   *"import cv2, torch, mediapipe"*) echo "hagil-service env ok: stub" ;;
@@ -58,11 +60,14 @@ def test_install_shows_steps_hides_config_warnings_and_skips_apt_without_root(tm
     assert "kubernetes-client" in steps[0] and "sudo bash scripts/install.sh --test-tools" in out
     assert "Collecting something" in out  # pip's own progress reaches the user
     assert "is ignored" not in proc.stderr and "ERROR-LIKE line" in proc.stderr  # only the noise is dropped
+    assert "Editable installation" not in proc.stderr and "WheelFile" not in proc.stderr, proc.stderr
     assert "(hid 9 pip warnings about index locations" in out  # 3 pip installs x 3 warnings
     calls = log.read_text()
     assert "apt-get called" not in calls
     assert "-m pip install -c constraints.txt -e .[dev]" in calls
-    if os.geteuid() == 0:  # .ci/run's case: as root, apt-get is used (here the stub fails, so the script stops)
+    if (
+        os.geteuid() == 0
+    ):  # .ci/run's case: as root, apt-get is used (here the stub fails, so the script stops)
         _executable(tools / "id", "#!/bin/bash\necho 0\n")
         proc = subprocess.run(["bash", "scripts/install.sh", "--test-tools"], cwd=ROOT, env=env,
                               capture_output=True, text=True, timeout=60)  # fmt: skip
