@@ -157,6 +157,8 @@ SERVER_ERRORS = [
     (["merge-classes", "a", "b", "--into", "L"], "ALREADY_EXISTS", ["looks the same", "'l'"]),
     (["merge-classes", "a", "nosuch"], "NOT_FOUND", ["nosuch"]),
     (["erase-subject", "someone", "--model", "nosuch"], "NOT_FOUND", ["nosuch"]),
+    (["delete-model", "nosuch", "--yes"], "NOT_FOUND", ["'nosuch' does not exist"]),
+    (["delete-model", "Bad/Id", "--yes"], "INVALID_ARGUMENT", ["bad model id"]),
 ]
 # every subcommand with arguments that would be fine if a server were there
 VALID = [
