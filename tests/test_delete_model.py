@@ -18,7 +18,14 @@ import pytest
 from hardening_helpers import hands, running, settings
 from postgres_cluster import needs_postgres
 
-from hagil_client import NO_RETRY, HagilClient, NotFoundError, PermissionDeniedError, bearer
+from hagil_client import (
+    NO_RETRY,
+    HagilClient,
+    InvalidArgumentError,
+    NotFoundError,
+    PermissionDeniedError,
+    bearer,
+)
 from hagil_client.lifecycle import delete_model
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.cli.main import main
@@ -80,9 +87,11 @@ def test_delete_model_over_grpc_needs_the_teach_role_and_scope_and_leaves_no_byt
         assert found(before, every) > 0 and found(before, kept["k"]) > 0  # the search sees them
         assert catalogue_rows(data, "doomed")["versions"] == 3
 
-        request = pb.DeleteModelRequest(model_id="doomed")
+        request = pb.DeleteModelRequest(model_id="doomed", confirm="doomed")
         with client_for(srv.port, READ) as reader, pytest.raises(PermissionDeniedError, match="'teach' role"):
             reader._unary(reader.stub.DeleteModel, request, 10)
+        with client_for(srv.port, TEACH) as teacher, pytest.raises(InvalidArgumentError, match="repeat"):
+            teacher._unary(teacher.stub.DeleteModel, pb.DeleteModelRequest(model_id="doomed"), 10)
         with client_for(srv.port, ROBOT) as robot, pytest.raises(PermissionDeniedError, match="'doomed'"):
             delete_model(robot, "doomed")
         assert catalogue_rows(data, "doomed")["versions"] == 3  # refused calls changed nothing
@@ -119,7 +128,7 @@ def test_delete_model_over_grpc_needs_the_teach_role_and_scope_and_leaves_no_byt
 def srv_call_empty_id(port: int) -> grpc.StatusCode:
     with client_for(port, TEACH) as teacher:
         try:
-            teacher.stub.DeleteModel(pb.DeleteModelRequest(), timeout=10, metadata=bearer(TEACH))
+            teacher.stub.DeleteModel(pb.DeleteModelRequest(confirm=""), timeout=10, metadata=bearer(TEACH))
         except grpc.RpcError as exc:
             return exc.code()
     return grpc.StatusCode.OK
@@ -134,10 +143,10 @@ def test_delete_model_is_refused_while_a_job_of_it_is_open(tmp_path):
         from hagil_service.errors import FailedPreconditionError
 
         with pytest.raises(FailedPreconditionError, match=f"job {job.job_id}"):
-            manager.delete_model("busy")
+            manager.delete_model("busy", "busy")
         assert manager.registry.get_model("busy").current_version == 1
         manager.registry.catalogue.end_job(job.job_id, "failed", "test")
-        assert manager.delete_model("busy").deleted_versions == 1
+        assert manager.delete_model("busy", "busy").deleted_versions == 1
 
 
 def test_a_new_model_whose_first_job_fails_leaves_no_model(tmp_path):

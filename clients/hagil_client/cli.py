@@ -52,6 +52,7 @@ FLAGS = {
     "forgetting_rule": "--forgetting-rule",
     "validate_only": "--validate-only",
     "skip_unreadable": "--skip-unreadable",
+    "confirm": "--yes",
 }
 
 

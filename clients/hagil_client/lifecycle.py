@@ -144,5 +144,6 @@ def delete_model(client: HagilClient, model_id: str, *, timeout: float | None = 
     model: the id must be given."""
     if not model_id:
         raise ValueError("delete_model needs the id of the model to delete")
-    resp = client._unary(client.stub.DeleteModel, pb.DeleteModelRequest(model_id=model_id), timeout)
+    req = pb.DeleteModelRequest(model_id=model_id, confirm=model_id)
+    resp = client._unary(client.stub.DeleteModel, req, timeout)
     return ModelDeletion(resp.model_id, resp.deleted_versions, resp.deleted_files, resp.deleted_jobs)

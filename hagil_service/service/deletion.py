@@ -39,14 +39,19 @@ class ModelDeleter:
         self.settings, self.registry, self.cache = settings, registry, cache
         self.runner, self.state, self.follower = runner, state, follower
 
-    def delete(self, model_id: str) -> ModelDeletion:
-        """Delete ``model_id`` with every version, file and job row (NOT_FOUND if it has none)."""
+    def delete(self, model_id: str, confirm: str) -> ModelDeletion:
+        """Delete ``model_id`` with every version, file and job row (NOT_FOUND if it has none);
+        ``confirm`` must repeat the id, so no stray or mistyped request deletes a model."""
         self.state.require(READY)
         if self.state.draining:
             raise UnavailableError("server is draining: send DeleteModel to another replica")
         if not model_id:
             raise InvalidInputError("DeleteModelRequest.model_id must name the model to delete (no default)")
         validate_model_id(model_id)
+        if confirm != model_id:
+            raise InvalidInputError(
+                f"DeleteModelRequest.confirm must repeat the model id ({model_id!r}) to delete the model"
+            )
         self.registry.get_model(model_id)  # NOT_FOUND before any lock
         timeout = min(LOCK_SECONDS, self.settings.registry.lock_timeout or LOCK_SECONDS)
         # lock order as a job's: the model's training lock, then the slot's (runner.commit)

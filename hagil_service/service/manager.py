@@ -231,9 +231,10 @@ class ModelManager:
         """Queue an update / remove / rename / merge / erase (``spec.operation``) on its model."""
         return self.lifecycle.submit(spec, deadline)
 
-    def delete_model(self, model_id: str) -> ModelDeletion:
-        """Delete the model with every version, file and job row (service/deletion.py)."""
-        return self.deleter.delete(model_id)
+    def delete_model(self, model_id: str, confirm: str) -> ModelDeletion:
+        """Delete the model with every version, file and job row (service/deletion.py); ``confirm``
+        must repeat ``model_id``."""
+        return self.deleter.delete(model_id, confirm)
 
     def rollback(self, model_id: str, version: int, note: str = "") -> VersionRecord:
         """Make ``version`` current again (as a new version); loaded before anything is committed."""

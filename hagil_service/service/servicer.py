@@ -302,7 +302,7 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
     def DeleteModel(
         self, request: pb.DeleteModelRequest, context: grpc.ServicerContext
     ) -> pb.DeleteModelResponse:
-        report = self.manager.delete_model(request.model_id)  # no default: the id must be given
+        report = self.manager.delete_model(request.model_id, request.confirm)  # no default model id
         return pb.DeleteModelResponse(
             model_id=report.model_id,
             deleted_versions=report.deleted_versions,

@@ -348,10 +348,12 @@ class EraseSubjectResponse(_message.Message):
     def __init__(self, version: _Optional[_Union[VersionInfo, _Mapping]] = ..., exemplars_removed: _Optional[int] = ..., holdout_removed: _Optional[int] = ..., rewritten_versions: _Optional[_Iterable[int]] = ..., deleted_versions: _Optional[_Iterable[int]] = ..., deleted_files: _Optional[int] = ..., removed_classes: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class DeleteModelRequest(_message.Message):
-    __slots__ = ("model_id",)
+    __slots__ = ("model_id", "confirm")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    CONFIRM_FIELD_NUMBER: _ClassVar[int]
     model_id: str
-    def __init__(self, model_id: _Optional[str] = ...) -> None: ...
+    confirm: str
+    def __init__(self, model_id: _Optional[str] = ..., confirm: _Optional[str] = ...) -> None: ...
 
 class DeleteModelResponse(_message.Message):
     __slots__ = ("model_id", "deleted_versions", "deleted_files", "deleted_jobs")

@@ -265,7 +265,7 @@ class GestureServiceServicer:
         Delete a model: every version, every stored file only it used, and its job rows (no rollback can
         bring it back). Refused (FAILED_PRECONDITION) while a job of the model is queued or running on any
         replica. Other replicas stop serving it when their registry watcher sees it gone. The model id
-        must be given: an empty one is INVALID_ARGUMENT, never "default".
+        must be given (an empty one is INVALID_ARGUMENT, never "default"), and repeated in confirm.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
