@@ -110,7 +110,7 @@ def test_native_grpc_lines_stay_hidden_unless_log_level_debug(tmp_path):
         )  # fmt: skip
 
     quiet = serve()
-    assert quiet.returncode == 2 and "cannot listen on" in quiet.stderr, quiet.stderr
+    assert quiet.returncode == 2 and "cannot listen on" in quiet.stderr, quiet.stderr  # held by itself
     assert "add_port.cc" not in quiet.stderr and not re.search(r"^E\d{4} ", quiet.stderr, re.M), quiet.stderr
     loud = serve("--log-level", "DEBUG")
     assert loud.returncode == 2 and "add_port.cc" in loud.stderr, loud.stderr  # the switch still works

@@ -24,7 +24,7 @@ from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError
 from hagil_service.observability.service import Observability
-from hagil_service.port_owner import port_in_use, port_taken_message
+from hagil_service.port_owner import port_in_use, port_owner, port_taken_message
 from hagil_service.security.exposure import check_exposure
 from hagil_service.security.tls import server_credentials
 from hagil_service.service.interceptors import default_interceptors
@@ -108,6 +108,10 @@ class HagilServer:
             else:
                 port = server.add_insecure_port(address)
         except RuntimeError as exc:  # gRPC's advice names its variable; ours is the log level
+            if s.port and port_owner(s.port):  # taken after all (a dual-stack address, a race)
+                raise FailedPreconditionError(
+                    port_taken_message(s.host, s.port, "--port", "server.port")
+                ) from None
             why = str(exc).replace(
                 "set GRPC_VERBOSITY=debug environment variable", "run with --log-level DEBUG"
             )
