@@ -127,6 +127,18 @@ MISTAKES = [
     (["merge-classes", "a", "a"], 2, ["two or more different classes"]),
     (["erase-subject"], 2, ["required", "subject"]),
     (["erase-subject", "s", "--bogus"], 2, ["unrecognized arguments: --bogus"]),
+    # issue 24: abbreviations are off, a missing file is one line plus --help, the delete confirmation
+    (["models", "--token", "abc"], 2, ["--token abc", "$HAGIL_TOKEN", "--token-file"]),
+    (["versions", "--mod", "x"], 2, ["unrecognized arguments: --mod x", "did you mean --model?"]),
+    (["evaluate", "--globb", "x"], 2, ["--globb", "did you mean --glob?", "hagil client evaluate --help"]),
+    (["predict", "--image", "{missing}"], 2, ["no such file", "see `hagil client predict --help`"]),
+    (
+        ["predict", "--landmarks", "{npz}", "--unknown-threshold", "-1.21e+03", "--top-k", "-2"],
+        2,
+        ["--top-k"],
+    ),
+    (["delete-model"], 2, ["required", "MODEL"]),
+    (["delete-model", "default"], 2, ["'default'", "no undo", "--yes"]),
 ]
 SERVER_ERRORS = [
     (["predict", "--image", "{photo}", "--model", "nosuch"], "NOT_FOUND", ["nosuch"]),
@@ -145,6 +157,8 @@ SERVER_ERRORS = [
     (["merge-classes", "a", "b", "--into", "L"], "ALREADY_EXISTS", ["looks the same", "'l'"]),
     (["merge-classes", "a", "nosuch"], "NOT_FOUND", ["nosuch"]),
     (["erase-subject", "someone", "--model", "nosuch"], "NOT_FOUND", ["nosuch"]),
+    (["delete-model", "nosuch", "--yes"], "NOT_FOUND", ["'nosuch' does not exist"]),
+    (["delete-model", "Bad/Id", "--yes"], "INVALID_ARGUMENT", ["bad model id"]),
 ]
 # every subcommand with arguments that would be fine if a server were there
 VALID = [
@@ -174,6 +188,8 @@ VALID = [
     ["rename-class", "a", "aa"],
     ["merge-classes", "a", "b"],
     ["erase-subject", "someone"],
+    ["predict", "--landmarks", "{npz}", "--unknown-threshold", "-1.21e+03"],  # a negative number: a value
+    ["delete-model", "x", "--yes"],
 ]
 
 
@@ -187,6 +203,7 @@ def test_a_mistake_is_one_line_and_exit_2(server, files, capsys, argv, code, wor
     got, _, err = hagil(capsys, "client", *_fill(argv, files), "--target", target)
     assert got == code, err
     assert_one_line(err, "error:", *words)
+    assert len(err.strip().splitlines()) <= 2 and "usage:" not in err, err  # no usage block unasked
 
 
 @pytest.mark.parametrize(
@@ -207,10 +224,35 @@ def test_a_refused_connection_says_start_hagil_serve_or_check_target(files, caps
     assert_one_line(err, "UNAVAILABLE", target, "hagil serve", "--target")
 
 
-def test_a_flag_typo_shows_the_subcommand_usage(server, capsys):
+def test_a_flag_typo_names_the_subcommand_and_its_help_in_one_line(server, capsys):
     code, _, err = hagil(capsys, "client", "evaluate", "--globb", "x", "--target", server[0])
-    assert code == 2
-    assert "usage: hagil client evaluate" in err and "unrecognized arguments: --globb x" in err
+    assert code == 2 and "usage:" not in err and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("hagil client evaluate: error: unrecognized arguments: --globb x")
+    assert "see `hagil client evaluate --help`" in err
+
+
+def test_every_parser_refuses_abbreviations_and_the_server_cli_answers_in_one_line(capsys):
+    import argparse
+
+    from hagil_client.cli import main as client_main
+    from hagil_service.cli.main import build_parser
+
+    def parsers(p: argparse.ArgumentParser):
+        yield p
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for child in dict.fromkeys(a.choices.values()):
+                    yield from parsers(child)
+
+    every = list(parsers(build_parser()))
+    assert len(every) > 30 and [p.prog for p in every if p.allow_abbrev] == []
+    for argv in (["serve", "--portt", "5"], ["serve", "--data", "x"], ["bench", "core", "--bogus"]):
+        code, _, err = hagil(capsys, *argv)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "usage:" not in err, err
+        assert f"see `hagil {argv[0]}" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as info:  # the hagil-client entry point too
+        client_main(["models", "--token", "abc"])
+    assert info.value.code == 2 and "$HAGIL_TOKEN" in capsys.readouterr().err
 
 
 def test_broken_pipe_ends_quietly(server):
@@ -347,3 +389,81 @@ def test_jobs_and_job_show_what_each_job_became(server, capsys):
     code, _, err = hagil(capsys, "client", "job", "x" * 100, "--target", server[0])
     assert code == 1
     assert_one_line(err, "INVALID_ARGUMENT", "GetJob needs the job_id")
+
+
+def test_one_unreadable_photo_names_the_file_and_skip_unreadable_teaches_the_rest(server, tmp_path, capsys):
+    target, _ = server
+    folder = tmp_path / "y"
+    folder.mkdir()
+    for p in photos("y", (1,), 4):
+        (folder / p.name).write_bytes(p.read_bytes())
+    good = sorted(folder.iterdir())[0].read_bytes()
+    (folder / "truncated.jpeg").write_bytes(good[: len(good) // 2])  # a copy cut off halfway
+    argv = ["client", "add-class", "--images", folder, "--name", "y", "--model", "skipper", "--create"]
+    code, out, err = hagil(capsys, *argv, "--quiet", "--target", target)
+    assert code == 1 and not out, err
+    assert_one_line(err, "INVALID_ARGUMENT", "'truncated.jpeg'", "--skip-unreadable")
+    code, out, err = hagil(capsys, *argv, "--skip-unreadable", "--quiet", "--target", target)
+    assert code == 0, err
+    skipped = [ln for ln in err.splitlines() if ln.startswith("skipped ")]
+    assert len(skipped) == 1 and "'truncated.jpeg'" in skipped[0] and "truncated or damaged" in skipped[0]
+    assert "Traceback" not in err and "model skipper version 1: y" in out
+
+
+def test_a_target_whose_name_does_not_resolve_says_so(capsys, monkeypatch):
+    code, _, err = hagil(capsys, "client", "models", "--target", "localhsot.invalid:50051")
+    assert code == 2, err
+    assert_one_line(err, "error:", "--target localhsot.invalid:50051", "'localhsot.invalid' does not resolve")
+    monkeypatch.setenv("HAGIL_TARGET", "nosuch.invalid:5")
+    code, _, err = hagil(capsys, "client", "versions")
+    assert code == 2 and "$HAGIL_TARGET nosuch.invalid:5" in err and "does not resolve" in err, err
+
+
+def test_unauthenticated_says_where_the_token_goes(tmp_path, capsys, monkeypatch):
+    from hardening_helpers import running, settings
+
+    tokens = [{"name": "t", "token": "right-token-0123456789abcdef", "roles": ["teach"]}]
+    with running(settings(tmp_path, security={"tokens": tokens})) as srv:
+        target = f"127.0.0.1:{srv.port}"
+        monkeypatch.delenv("HAGIL_TOKEN", raising=False)
+        code, _, err = hagil(capsys, "client", "models", "--target", target)
+        assert code == 1
+        assert_one_line(err, "UNAUTHENTICATED", "needs a token", "$HAGIL_TOKEN", "--token-file FILE")
+        wrong = tmp_path / "wrong-token"
+        wrong.write_text("wrong-token-0123456789abcdef")
+        code, _, err = hagil(capsys, "client", "models", "--target", target, "--token-file", wrong)
+        assert code == 1
+        assert_one_line(err, "UNAUTHENTICATED", f"the token in {wrong} was refused")
+        monkeypatch.setenv("HAGIL_TOKEN", "right-token-0123456789abcdef")
+        code, out, err = hagil(capsys, "client", "models", "--target", target)
+        assert code == 0 and not err, err
+
+
+def test_erasing_someone_with_nothing_left_says_so(server, capsys):
+    code, out, err = hagil(capsys, "client", "erase-subject", "nobody-here", "--target", server[0])
+    assert code == 0, err
+    assert out.strip() == "nothing of 'nobody-here' was left to erase in model 'default'; nothing changed"
+    assert "None" not in out
+
+
+def test_a_second_serve_on_a_busy_port_says_which_port_by_whom_and_which_flag(tmp_path):
+    import socket
+
+    holder = socket.socket()
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    holder.bind(("127.0.0.1", 0))
+    holder.listen()
+    port = holder.getsockname()[1]
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "hagil_service.cli.main", "serve", "--port", str(port),
+             "--data-dir", str(tmp_path / "data"), "--metrics-port", "off"],
+            capture_output=True, text=True, timeout=120, env={**os.environ},
+        )  # fmt: skip
+    finally:
+        holder.close()
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr  # no native gRPC line (E... add_port.cc), no GRPC_VERBOSITY advice
+    assert f"port {port} on 127.0.0.1 is already taken by pid {os.getpid()}" in lines[0]
+    assert "--port N" in lines[0] and "server.port" in lines[0]

@@ -10,11 +10,13 @@ nothing unless the ``HAGIL_FAULTS`` environment variable (or ``set_faults``) con
 ``point=action[,point=action...]`` with ``action`` one of ``sleep:SECONDS``, ``enospc``, ``erofs``,
 ``eio``, ``emfile``, ``kill`` (SIGKILL this process: the crash tests). Points: ``blob.write``
 (before a file is written), ``commit.after_blobs`` (files written, catalogue not yet touched),
-``catalogue.commit`` (inside the catalogue transaction, just before COMMIT), an erasure's steps
-(``ERASE_POINTS``, lifecycle/erasure.py), ``jobs.turn`` (a job asks for its turn) and ``jobs.end``
-(a job's end is written). ``ACTION*N`` fires N times, then the point is quiet (a transient
-failure). A reached point prints ``hagil-fault: POINT ACTION`` on stderr, so a test driving a
-server process knows where it is. Never set ``HAGIL_FAULTS`` in production.
+``catalogue.commit`` (inside the catalogue transaction, just before COMMIT; also in a model
+deletion's), an erasure's steps (``ERASE_POINTS``, lifecycle/erasure.py), ``delete.after_journal``
+and ``delete.after_catalogue`` (a model deletion's journal written; its rows deleted, its files not
+yet), ``jobs.turn`` (a job asks for its turn) and ``jobs.end`` (a job's end is written).
+``ACTION*N`` fires N times, then the point is quiet (a transient failure). A reached point prints
+``hagil-fault: POINT ACTION`` on stderr, so a test driving a server process knows where it is.
+Never set ``HAGIL_FAULTS`` in production.
 """
 
 from __future__ import annotations
@@ -37,7 +39,14 @@ ERASE_POINTS: tuple[str, ...] = (
     "erase.committed",  # committed, no old file deleted yet
     "erase.deleting",  # committed, the first old file deleted
 )
-POINTS: tuple[str, ...] = ("blob.write", "commit.after_blobs", "catalogue.commit", *ERASE_POINTS)
+POINTS: tuple[str, ...] = (
+    "blob.write",
+    "commit.after_blobs",
+    "catalogue.commit",
+    "delete.after_journal",
+    "delete.after_catalogue",
+    *ERASE_POINTS,
+)
 _ERRNO = {"enospc": errno.ENOSPC, "erofs": errno.EROFS, "eio": errno.EIO}
 _FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
 _SQLITE_FULL = 13

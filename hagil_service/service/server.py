@@ -24,6 +24,7 @@ from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.config import HagilSettings
 from hagil_service.errors import FailedPreconditionError
 from hagil_service.observability.service import Observability
+from hagil_service.port_owner import port_in_use, port_owner, port_taken_message
 from hagil_service.security.exposure import check_exposure
 from hagil_service.security.tls import server_credentials
 from hagil_service.service.connections import connection_options
@@ -113,13 +114,22 @@ class HagilServer:
             )
         check_exposure(s.host, self.settings.security)  # no unauthenticated non-loopback listener
         address = _address(s.host, s.port)
+        if s.port and s.workers <= 1 and port_in_use(s.host, s.port):  # say who, not gRPC's native error
+            raise FailedPreconditionError(port_taken_message(s.host, s.port, "--port", "server.port"))
         try:
             if self.credentials is not None:
                 port = server.add_secure_port(address, self.credentials)
             else:
                 port = server.add_insecure_port(address)
-        except RuntimeError as exc:
-            raise FailedPreconditionError(f"cannot listen on {address}: {exc}") from None
+        except RuntimeError as exc:  # gRPC's advice names its variable; ours is the log level
+            if s.port and port_owner(s.port):  # taken after all (a dual-stack address, a race)
+                raise FailedPreconditionError(
+                    port_taken_message(s.host, s.port, "--port", "server.port")
+                ) from None
+            why = str(exc).replace(
+                "set GRPC_VERBOSITY=debug environment variable", "run with --log-level DEBUG"
+            )
+            raise FailedPreconditionError(f"cannot listen on {address}: {why}") from None
         if not port:
             raise FailedPreconditionError(f"cannot listen on {address} (in use, or not a local address)")
         self.port = port

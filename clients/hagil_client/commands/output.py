@@ -132,6 +132,24 @@ def evaluation_dict(e: Evaluation) -> dict[str, Any]:
     }
 
 
+def skip_reporter(
+    args: argparse.Namespace, show: Callable[[Progress], None] | None
+) -> tuple[Callable[[Progress], None], list[str]]:
+    """Wrap ``show``: each image the server skipped as unreadable (--skip-unreadable) is printed on
+    stderr as it is reported (also with --quiet; with --json it goes in the output instead)."""
+    skipped: list[str] = []
+
+    def seen(p: Progress) -> None:
+        for why in p.skipped:
+            skipped.append(why)
+            if not args.json:
+                print(f"skipped {why}", file=sys.stderr, flush=True)
+        if show is not None:
+            show(p)
+
+    return seen, skipped
+
+
 def progress_printer(
     args: argparse.Namespace,
 ) -> tuple[Callable[[Progress], None] | None, Callable[[], None]]:
@@ -144,7 +162,8 @@ def progress_printer(
 
     def show(p: Progress) -> None:
         if p.stage == "queued":
-            tqdm.write(f"queued (job {p.job_id}, {p.queue_position} ahead)", file=sys.stderr)
+            if p.queue_position:  # a job that starts at once needs no line (its id: `hagil client jobs`)
+                tqdm.write(f"queued (job {p.job_id}, {p.queue_position} ahead)", file=sys.stderr)
         elif p.stage == "extracting":
             b = bar.get("extract") or bar.setdefault(
                 "extract", tqdm(total=p.images_total, desc="landmarks", unit="img", file=sys.stderr)
