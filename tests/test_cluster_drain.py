@@ -89,6 +89,7 @@ def test_rolling_restart_of_one_replica_fails_no_predict(cluster):
     watcher_stop = threading.Event()
     watcher = threading.Thread(target=watch_health, args=(b.target, statuses, watcher_stop))
     workers = [threading.Thread(target=predict_forever) for _ in range(3)]
+
     def answered_more_than(count: int) -> None:  # a bounded poll, not a sleep: Predicts go on
         deadline = time.monotonic() + 60
         while ok <= count + 20 and not failed:

@@ -209,7 +209,7 @@ def test_a_deletion_killed_midway_is_consistent_and_finished_by_the_next_start(t
             for v in reg.list_versions("m"):
                 IncrementalLearner.from_bytes(reg.read_artifact(v, LEARNER))
         assert list((data / "blobs" / ".deleting").glob("*.json"))  # the journal says what to finish
-        reg.finish_deletions()  # what the next start (ModelManager.start) does
+        reg.finish_model_deletions()  # what the next start (ModelManager.start) does
         assert not list((data / "blobs" / ".deleting").glob("*"))
         left = files_bytes(data)
         assert (found(left, rows) == 0) == model_gone

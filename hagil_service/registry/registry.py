@@ -228,11 +228,12 @@ class ModelRegistry:
 
     def delete_model(self, model_id: str) -> ModelDeletion:
         """Remove the model: every version, the files only it used, and its job rows, crash-safe
-        (registry/deletion.py). Callers hold the model's lock (no job of it may run meanwhile)."""
+        (registry/deletion.py), under the model's write lock as every writer (the service also holds
+        the model's job lock: no job of it may run meanwhile)."""
         validate_model_id(model_id)
         self.get_model(model_id)  # NOT_FOUND
-        self.finish_deletions()
-        with self._gc_lock, storage_errors(f"deleting model {model_id!r}"):
+        self.finish_model_deletions()
+        with self.writing(model_id), self._gc_lock, storage_errors(f"deleting model {model_id!r}"):
             used = {d for v in self.catalogue.list_versions(model_id) for d in v.artifacts.values()}
             journal = write_journal(self.blobs, model_id, used)
             fault_point("delete.after_journal")
@@ -243,7 +244,7 @@ class ModelRegistry:
                 journal.unlink(missing_ok=True)
         return ModelDeletion(model_id, removal.versions, removal.jobs, len(removal.orphaned_blobs))
 
-    def finish_deletions(self) -> int:
+    def finish_model_deletions(self) -> int:
         """Remove the files of model deletions a crash interrupted; how many."""
         with self._gc_lock, storage_errors("finishing an interrupted model deletion"):
             return finish_deletions(self.catalogue, self.blobs)
@@ -291,7 +292,7 @@ class ModelRegistry:
         report = GcReport(dry_run=dry_run)
         now = self._clock()
         if not dry_run:  # an erasure's files that a crash left: no grace for those
-            report.deleted_blobs += self.finish_deletions()
+            report.deleted_blobs += self.finish_deletions() + self.finish_model_deletions()
         for model in self.catalogue.list_models():
             try:
                 lock: AbstractContextManager[None] = (

@@ -137,7 +137,7 @@ class ModelManager:
         self.state.value = LOADING
         for model_id in {DEFAULT_MODEL, *self.settings.models}:
             learner_config(self.settings, model_id)  # a bad strategy fails here, not at the first AddClass
-        self.registry.finish_deletions()  # files of a DeleteModel a crash interrupted
+        self.registry.finish_model_deletions()  # files of a DeleteModel a crash interrupted
         self.runner.start()
         self.follower.start()  # before loading: a commit made while loading is reported, not missed
         self.cache.load_all()
