@@ -15,6 +15,7 @@ SUITES = {
     "load": "hagil_service.cli.bench_load",
     "lifecycle": "hagil_service.bench.lifecycle",
     "openset": "hagil_service.cli.bench_openset",
+    "fewshot": "hagil_service.cli.bench_fewshot",
     "export": "hagil_service.cli.bench_export",
     "abuse": "hagil_service.cli.bench_abuse",
     "cluster": "hagil_service.cli.bench_cluster",
