@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from service_helpers import SHARED, LANDMARKS, requires_landmarks
+from service_helpers import LANDMARKS, SHARED, requires_landmarks
 
 from hagil_service.bench.fewshot import FIGURES, parse_variant, service_settings
 from hagil_service.bench.fewshot_methods import ServiceMethod
