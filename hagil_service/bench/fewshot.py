@@ -12,7 +12,7 @@ import json
 import re
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -95,10 +95,12 @@ def build_methods(variants: Sequence[Variant], mlp_epochs: int) -> list[Method]:
     return methods
 
 
-def figures(taught: Taught, hands: dict[str, np.ndarray], truth: np.ndarray) -> dict[str, float]:
-    """One method's figures on one run's test hands (``hands``: "plain" and each transform)."""
+def figures(
+    taught: Taught, hands: dict[str, np.ndarray], rows: np.ndarray, truth: np.ndarray
+) -> dict[str, float]:
+    """One method's figures on the test hands ``rows`` of one run's ``hands`` ("plain", each transform)."""
     known = truth >= 0
-    pred, score = taught.predict(hands["plain"])
+    pred, score = taught.predict(hands["plain"], rows)
     ok = pred[known] == truth[known]
     accept = score >= taught.threshold
     out = {
@@ -109,7 +111,7 @@ def figures(taught: Taught, hands: dict[str, np.ndarray], truth: np.ndarray) -> 
         "auroc": auroc(score[known], score[~known]),
     }
     for t in TRANSFORMS:
-        p, s = taught.predict(hands[t][known])
+        p, s = taught.predict(hands[t], rows[known])
         out[f"top1_{t}"] = 100 * (p == truth[known]).mean() if known.any() else np.nan
         out[f"drop_{t}"] = out["top1"] - out[f"top1_{t}"]
         out[f"accepted_{t}"] = 100 * (s >= taught.threshold).mean() if known.any() else np.nan
@@ -130,51 +132,56 @@ def _rng(seed: int, dataset: str, cell: Cell, run: int) -> np.random.Generator:
     )
 
 
-def run_cell(
-    fd: FewshotData,
-    cell: Cell,
-    methods: Sequence[Method],
-    hands: list[dict[str, np.ndarray]],
-    seed: int,
-    tick: Callable[[], None],
-) -> dict[str, Any]:
-    """Every run of one cell; ``hands[run]``: the whole data set, plain and transformed, for that run."""
-    entry: dict[str, Any] = {"people": cell.people, "vocab": cell.vocab or "all", "shots": cell.shots}
-    reason = fd.cannot(cell)
-    if reason:
-        for _ in hands:
-            tick()
-        return {**entry, "cannot": reason}
-    per: dict[str, list[dict[str, float]]] = {m.name: [] for m in methods}
-    calib: dict[str, list[dict[str, Any]]] = {m.name: [] for m in methods}
-    skipped: list[str] = []
-    teachers, test_hands = [], []
-    for run, run_hands in enumerate(hands):
-        split = fd.split(cell, _rng(seed, fd.name, cell, run))
-        tick()
-        if isinstance(split, str):
-            skipped.append(split)
-            continue
-        samples, subjects = _teaching(fd, split)
-        test = {k: v[split.test_rows] for k, v in run_hands.items()}
-        teachers.append(split.teachers)
-        test_hands.append(len(split.test_rows))
-        for m in methods:
-            taught = m.teach(samples, subjects)
-            per[m.name].append(figures(taught, test, split.truth))
-            calib[m.name].append(taught.calibration)
-    entry.update(runs=len(teachers), teachers=teachers, test_hands=test_hands)
-    if skipped:
-        entry["runs_not_drawn"] = sorted(set(skipped))
-    entry["methods"] = {
-        name: {
-            **{f: _stats([r[f] for r in rows]) for f in FIGURES},
-            "calibration": _calibration_summary(calib[name]),
+@dataclass
+class _CellRuns:
+    """What the runs of one cell gathered so far."""
+
+    cell: Cell
+    figures: dict[str, list[dict[str, float]]] = field(default_factory=dict)
+    calibration: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    teachers: list[list[int]] = field(default_factory=list)
+    test_hands: list[int] = field(default_factory=list)
+    not_drawn: set[str] = field(default_factory=set)
+
+    def summary(self, cannot: str | None) -> dict[str, Any]:
+        c = self.cell
+        entry: dict[str, Any] = {"people": c.people, "vocab": c.vocab or "all", "shots": c.shots}
+        if cannot:
+            return {**entry, "cannot": cannot}
+        entry.update(runs=len(self.teachers), teachers=self.teachers, test_hands=self.test_hands)
+        if self.not_drawn:
+            entry["runs_not_drawn"] = sorted(self.not_drawn)
+        entry["methods"] = {
+            name: {
+                **{f: _stats([r[f] for r in rows]) for f in FIGURES},
+                "calibration": _calibration_summary(self.calibration[name]),
+            }
+            for name, rows in self.figures.items()
+            if rows
         }
-        for name, rows in per.items()
-        if rows
-    }
-    return entry
+        return entry
+
+
+def run_once(
+    fd: FewshotData,
+    acc: _CellRuns,
+    methods: Sequence[Method],
+    hands: dict[str, np.ndarray],
+    seed: int,
+    run: int,
+) -> None:
+    """One run of one cell: draw the split, teach every method, test each on the same hands."""
+    split = fd.split(acc.cell, _rng(seed, fd.name, acc.cell, run))
+    if isinstance(split, str):
+        acc.not_drawn.add(split)
+        return
+    samples, subjects = _teaching(fd, split)
+    acc.teachers.append(split.teachers)
+    acc.test_hands.append(len(split.test_rows))
+    for m in methods:
+        taught = m.teach(samples, subjects)
+        acc.figures.setdefault(m.name, []).append(figures(taught, hands, split.test_rows, split.truth))
+        acc.calibration.setdefault(m.name, []).append(taught.calibration)
 
 
 def _teaching(fd: FewshotData, split: Split) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
@@ -207,13 +214,18 @@ def run_dataset(
     seed: int,
     tick: Callable[[], None],
 ) -> dict[str, Any]:
-    """Every cell on one data set; the transformed hands are drawn once per run (shared by cells)."""
-    hands = []
+    """Every cell on one data set, run by run: a run's transformed hands are drawn once for all cells."""
+    cannot = {c: fd.cannot(c) for c in cells}
+    acc = {c: _CellRuns(c) for c in cells}
     for run in range(runs):
         rng = np.random.default_rng([seed, zlib.crc32(fd.name.encode()), 999, run])
-        hands.append({"plain": fd.data.landmarks, **transformed(fd.data.landmarks, rng)})
+        hands = {"plain": fd.data.landmarks, **transformed(fd.data.landmarks, rng)}
+        for c in cells:
+            if not cannot[c]:
+                run_once(fd, acc[c], methods, hands, seed, run)
+            tick()
     out: dict[str, Any] = {"dataset": fd.name, **fd.describe()}
-    out["cells"] = [run_cell(fd, c, methods, hands, seed, tick) for c in cells]
+    out["cells"] = [acc[c].summary(cannot[c]) for c in cells]
     out["cannot"] = cannot_lines(out)
     return out
 

@@ -29,8 +29,9 @@ from hagil_service.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSp
 from hagil_service.heldout.calibration import calibrate_version
 from hagil_service.heldout.samples import split_holdout
 from hagil_service.learner import IncrementalLearner
-from hagil_service.openset import calibrate, fit_score, knownness
+from hagil_service.openset import calibrate, fit_score
 from hagil_service.openset.calibration import MIN_HELD_OUT
+from hagil_service.openset.scores import l2_normalize
 from hagil_service.service.add_class import learner_config
 from hagil_service.service.training import TrainRequest, train_task
 
@@ -44,7 +45,9 @@ Samples = dict[str, np.ndarray]
 class Taught:
     """A taught model: best class (position in the vocabulary) and known-ness per hand, its threshold."""
 
-    predict: Any  # Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+    predict: Any
+    """``predict(landmarks, rows=None)`` -> (class positions, known-ness) of ``landmarks[rows]``; the
+    whole array with ``rows`` lets a method reuse what it computed for that array (features)."""
     threshold: float
     calibration: dict[str, Any] = field(default_factory=dict)
 
@@ -90,8 +93,8 @@ class ServiceMethod:
         record = calibrate_version(learner, held, self.open_set)
         record["epochs"] = int(result.report["epochs"])
 
-        def predict(lm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            p = learner.predict(lm, open_set=True)
+        def predict(lm: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+            p = learner.predict(lm if rows is None else lm[rows], open_set=True)
             assert p.knownness is not None
             return p.labels, p.knownness
 
@@ -121,12 +124,23 @@ class NearestMeanBaseline(_Baseline):
 
     name = "ncm-raw"
 
+    CACHED = 4
+    """Whole-data-set feature arrays kept: one run's plain and transformed hands."""
+
     def __init__(self, settings: HagilSettings) -> None:
         super().__init__(settings)
         self.extractor = FeatureExtractor(FeatureSpec.parse(DEFAULT_FEATURES, 2, "none", "none"))
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def features(self, lm: np.ndarray) -> np.ndarray:
-        return self.extractor(np.ascontiguousarray(lm[:, :, :2]))
+    def features(self, lm: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """The raw features of ``lm[rows]``; those of a whole array given with ``rows`` are cached."""
+        if rows is None:
+            return self.extractor(np.ascontiguousarray(lm[:, :, :2]))
+        if id(lm) not in self._cache:  # the entry keeps ``lm`` alive, so its id is not reused
+            if len(self._cache) >= self.CACHED:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[id(lm)] = (lm, self.features(lm))
+        return self._cache[id(lm)][1][rows]
 
     def teach(self, samples: Samples, subjects: Mapping[str, np.ndarray]) -> Taught:
         train, held = self.split(samples)
@@ -134,12 +148,10 @@ class NearestMeanBaseline(_Baseline):
         y = np.concatenate([np.full(len(a), i) for i, a in enumerate(train)])
         state = fit_score("cosine", x, y)
 
-        def predict(lm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            f = self.features(lm)
-            from hagil_service.openset.scores import l2_normalize
-
+        def predict(lm: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+            f = self.features(lm, rows)
             sims = l2_normalize(f.astype(np.float64)) @ state["means"].T
-            return sims.argmax(axis=1), knownness("cosine", state, f, None)
+            return sims.argmax(axis=1), sims.max(axis=1)  # = openset knownness("cosine", state, f)
 
         held_lm = np.concatenate(held)
         held_s = predict(held_lm)[1] if len(held_lm) else np.zeros(0)
@@ -187,9 +199,10 @@ class KeypointMLPBaseline(_Baseline):
                     opt.step()
         net.eval()
 
-        def predict(lm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        def predict(lm: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+            x = torch.from_numpy(keypoint_input(lm if rows is None else lm[rows]))
             with torch.inference_mode():
-                p = torch.softmax(net(torch.from_numpy(keypoint_input(lm))), dim=1).numpy()
+                p = torch.softmax(net(x), dim=1).numpy()
             return p.argmax(axis=1), p.max(axis=1)
 
         held_lm = np.concatenate(held)
