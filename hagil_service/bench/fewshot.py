@@ -13,11 +13,13 @@ import re
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hagil_service.bench.fewshot_methods import (
+    MODEL_ID,
     KeypointMLPBaseline,
     Method,
     NearestMeanBaseline,
@@ -26,7 +28,7 @@ from hagil_service.bench.fewshot_methods import (
 )
 from hagil_service.bench.fewshot_report import cannot_lines
 from hagil_service.bench.fewshot_splits import TRANSFORMS, Cell, FewshotData, Split, transformed
-from hagil_service.config import HagilSettings
+from hagil_service.config import HagilSettings, load_settings
 from hagil_service.errors import InvalidInputError
 from hagil_service.openset import auroc
 
@@ -74,23 +76,22 @@ def parse_variant(text: str) -> Variant:
     return Variant(name.strip(), overrides)
 
 
-def service_settings(overrides: dict[str, Any] | None = None) -> HagilSettings:
-    """The service's defaults (no config file, no environment) with a variant's fields over them."""
+def service_settings(overrides: dict[str, Any] | None = None, config: Path | None = None) -> HagilSettings:
+    """The settings ``hagil serve`` would run with (``config``, else ``$HAGIL_CONFIG``, the HAGIL_
+    environment, the defaults) with a variant's fields over those of the bench's model."""
     model = dict(overrides or {})
     training = {k: model.pop(k) for k in list(model) if k in HOLDOUT_KEYS}
     training.update(model.pop("training", {}))
     try:
-        return HagilSettings.model_validate(
-            {"models": {"bench": model} if model else {}, "training": training}
-        )
-    except Exception as exc:  # a pydantic ValidationError naming the bad field
+        return load_settings(config, models={MODEL_ID: model} if model else None, training=training or None)
+    except InvalidInputError as exc:
         raise InvalidInputError(f"invalid variant settings {overrides}: {exc}") from None
 
 
-def build_methods(variants: Sequence[Variant], mlp_epochs: int) -> list[Method]:
-    defaults = service_settings()
+def build_methods(variants: Sequence[Variant], mlp_epochs: int, config: Path | None = None) -> list[Method]:
+    defaults = service_settings(None, config)
     methods: list[Method] = [ServiceMethod("hagil", defaults)]
-    methods += [ServiceMethod(v.name, service_settings(v.overrides)) for v in variants]
+    methods += [ServiceMethod(v.name, service_settings(v.overrides, config)) for v in variants]
     methods += [NearestMeanBaseline(defaults), KeypointMLPBaseline(defaults, mlp_epochs)]
     return methods
 

@@ -175,11 +175,12 @@ def keypoint_net(classes: int) -> nn.Sequential:
 
 
 class KeypointMLPBaseline(_Baseline):
-    """Kazuhito00's classifier: Adam (lr 1e-3, Keras' default), batches of 128, a fixed epoch count."""
+    """Kazuhito00's classifier: Adam (lr 1e-3, Keras' default), batches of 128, his 1000 epochs, no early
+    stopping (it needs a validation split the few photos cannot spare)."""
 
     name = "kazuhito-mlp"
 
-    def __init__(self, settings: HagilSettings, epochs: int = 300, seed: int = 0) -> None:
+    def __init__(self, settings: HagilSettings, epochs: int = 1000, seed: int = 0) -> None:
         super().__init__(settings)
         self.epochs, self.seed = epochs, seed
 

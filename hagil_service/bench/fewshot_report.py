@@ -54,25 +54,23 @@ def cannot_lines(result: dict[str, Any]) -> list[str]:
 
 
 def table(result: dict[str, Any], methods: Sequence[str], markdown: bool = False) -> str:
-    """The data set's cells as aligned text (or a markdown table)."""
+    """The data set's cells as aligned text (or markdown), with what it teaches, tests and cannot give."""
     header = ["people", "vocab", "shots", "runs"] + [label for _, label in COLUMNS]
     rows = _rows(result, methods)
+    about = [
+        f"teach: {result['teach']}",
+        f"test: {result['test']}",
+        f"each figure column: {' / '.join(methods)} (shares in %, drops in points of top-1)",
+    ]
+    cannot = [f"cannot give: {line}" for line in cannot_lines(result)]
     if markdown:
-        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        lines += ["| " + " | ".join(r) + " |" for r in rows]
-        return "\n".join(lines)
+        lines = [f"**{result['dataset']}**", ""] + [f"- {a}" for a in about + cannot] + [""]
+        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
     fmt = "  ".join(f"{{:>{w}}}" for w in widths)
-    lines = [
-        f"== {result['dataset']}",
-        f"   teach: {result['teach']}",
-        f"   test:  {result['test']}",
-        f"   each figure column: {' / '.join(methods)} (shares in %, drops in points)",
-        fmt.format(*header),
-    ]
-    lines += [fmt.format(*r) for r in rows]
-    lines += [f"   cannot give: {line}" for line in cannot_lines(result)]
-    return "\n".join(lines)
+    lines = [f"== {result['dataset']}"] + [f"   {a}" for a in about] + [fmt.format(*header)]
+    return "\n".join(lines + [fmt.format(*r) for r in rows] + [f"   {c}" for c in cannot])
 
 
 def plot(results: Sequence[dict[str, Any]], methods: Sequence[str], path: Path, vocab: int | str) -> Path:

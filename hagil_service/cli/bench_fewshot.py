@@ -23,6 +23,7 @@ import torch
 from tqdm import tqdm
 
 from hagil_service.bench.fewshot import build_methods, grid, parse_variant, run_dataset, service_settings
+from hagil_service.bench.fewshot_methods import KeypointMLPBaseline, ServiceMethod
 from hagil_service.bench.fewshot_report import plot, table
 from hagil_service.bench.fewshot_splits import load
 from hagil_service.cli.argtypes import int_at_least, positive_int
@@ -61,7 +62,7 @@ def _vocab(text: str) -> tuple[int | None, ...]:
 def _variant(text: str) -> Any:
     try:
         variant = parse_variant(text)
-        service_settings(variant.overrides)
+        service_settings(variant.overrides)  # checked again with --config once all options are read
     except (ValueError, InvalidInputError) as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return variant
@@ -91,19 +92,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "holdout_fraction goes to training), e.g. noinv:feature_invariance=none; repeatable",
     )
     p.add_argument(
-        "--mlp-epochs", type=int_at_least(1), default=300, help="epochs of the keypoint MLP baseline"
+        "--mlp-epochs",
+        type=int_at_least(1),
+        default=1000,
+        help="epochs of the keypoint MLP baseline (Kazuhito00: 1000, with early stopping)",
     )
     p.add_argument(
         "--plot", type=Path, default=None, metavar="FILE.png", help="top-1 and acceptance against shots"
     )
     p.add_argument("--plot-vocab", default="5", help="vocabulary size the plot shows (default 5)")
     p.add_argument("--markdown", action="store_true", help="print the tables as markdown")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="the service's config file whose model settings 'hagil' learns with (default: $HAGIL_CONFIG, "
+        "the HAGIL_ environment, the defaults: what `hagil serve` reads)",
+    )
     p.add_argument("--json", type=Path, default=None)
 
 
 def _dataset_path(name: str) -> Path:
     p = Path(name)
     return p if p.suffix == ".npz" or p.is_dir() else DATASETS_DIR / name
+
+
+def _described(method: Any) -> dict[str, Any]:
+    """What a method learns with: the service's learner config, hold-out share and open-set settings."""
+    if isinstance(method, ServiceMethod):
+        return {
+            "learner": method.config,
+            "holdout_fraction": method.settings.training.holdout_fraction,
+            "open_set": method.open_set.model_dump(),
+        }
+    out: dict[str, Any] = {"holdout_fraction": method.fraction, "open_set": method.open_set.model_dump()}
+    if isinstance(method, KeypointMLPBaseline):
+        out["epochs"] = method.epochs
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -115,15 +140,11 @@ def run(args: argparse.Namespace) -> int:
     runs: int = args.runs or (QUICK_RUNS if q else 5)
     cells = grid(shots, vocab, people)
     sets = [load(_dataset_path(n.strip())) for n in args.datasets.split(",") if n.strip()]
-    methods = build_methods(args.variant, args.mlp_epochs)
+    methods = build_methods(args.variant, args.mlp_epochs, args.config)
     names = [m.name for m in methods]
-    hagil = methods[0]
-    print(
-        f"hagil: the service's defaults as AddClass uses them: {json.dumps(getattr(hagil, 'config', {}))}; "
-        f"holdout_fraction {service_settings().training.holdout_fraction}; "
-        f"open_set {service_settings().model_defaults.open_set.model_dump()}",
-        file=sys.stderr,
-    )
+    settings = {m.name: _described(m) for m in methods}
+    for name, desc in settings.items():
+        print(f"{name}: {json.dumps(desc)}", file=sys.stderr)
     t0 = time.perf_counter()
     results = []
     with tqdm(total=len(sets) * len(cells) * runs, desc="few-shot", unit="run", file=sys.stderr) as bar:
@@ -132,9 +153,7 @@ def run(args: argparse.Namespace) -> int:
             results.append(run_dataset(fd, cells, methods, runs, args.seed, bar.update))
     seconds = time.perf_counter() - t0
     for res in results:
-        print(table(res, names, markdown=args.markdown) if not args.markdown else f"### {res['dataset']}\n")
-        if args.markdown:
-            print(table(res, names, markdown=True) + "\n")
+        print(table(res, names, markdown=args.markdown) + "\n")
     print(
         f"{len(results)} data set(s), {len(cells)} cells, {runs} runs, {len(names)} methods: {seconds:.0f} s"
     )
@@ -147,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
         "people": list(people),
         "methods": names,
         "variants": {v.name: v.overrides for v in args.variant},
-        "settings": {m.name: getattr(m, "config", None) for m in methods if hasattr(m, "config")},
+        "settings": settings,
         "mlp_epochs": args.mlp_epochs,
         "units": "shares of hands in %, drops in points of top-1, AUROC in 0-1",
         "seconds": seconds,
