@@ -170,6 +170,7 @@ def test_hagil_method_holds_out_and_calibrates_as_add_class_does():
 def test_quick_run_on_massey_writes_every_figure_in_plausible_ranges(tmp_path, capsys):
     out, png = tmp_path / "f.json", tmp_path / "f.png"
     argv = ["bench", "fewshot", "--quick", "--datasets", str(LANDMARKS), "--runs", "1", "--people", "1,5"]
+    argv += ["--mlp-epochs", "200"]  # the baseline, not the service: a shorter test
     argv += ["--variant", "inv:feature_invariance=all", "--json", str(out), "--plot", str(png)]
     assert main(argv) == 0
     printed = capsys.readouterr().out
@@ -211,7 +212,7 @@ def test_quick_run_on_massey_writes_every_figure_in_plausible_ranges(tmp_path, c
 def test_a_one_recorder_data_set_says_which_splits_it_cannot_give(tmp_path, capsys):
     out = tmp_path / "k.json"
     argv = ["bench", "fewshot", "--datasets", "kazuhito00_keypoints", "--shots", "3", "--vocab", "2,5,all"]
-    assert main([*argv, "--people", "1,2", "--runs", "1", "--json", str(out)]) == 0
+    assert main([*argv, "--people", "1,2", "--runs", "1", "--mlp-epochs", "50", "--json", str(out)]) == 0
     [ds] = json.loads(out.read_text())["datasets"]
     assert "no other person to test on" in ds["test"]
     why = "\n".join(ds["cannot"])
