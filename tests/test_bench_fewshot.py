@@ -206,6 +206,10 @@ def test_quick_run_on_massey_writes_every_figure_in_plausible_ranges(tmp_path, c
     # Mirror-invariant features lose (almost) nothing on mirrored hands; the paper's features do.
     big = next(c for c in cells if c["vocab"] == "all" and c["shots"] == 5)["methods"]
     assert big["inv"]["drop_mirrored"]["mean"] < big["hagil"]["drop_mirrored"]["mean"]
+    # The saved run prints again as markdown without running anything.
+    assert main(["bench", "fewshot", "--from-json", str(out), "--markdown"]) == 0
+    replay = capsys.readouterr().out
+    assert "| people | vocab | shots | runs | top-1 |" in replay and replay.count("\n| 1 |") == 4
 
 
 @pytest.mark.skipif(not (SHARED / "kazuhito00_keypoints").is_dir(), reason="needs kazuhito00_keypoints")

@@ -98,6 +98,7 @@ def plot(results: Sequence[dict[str, Any]], methods: Sequence[str], path: Path, 
                 if pts:
                     ax.plot(*zip(*pts, strict=True), marker="o", label=m)
             ax.set(xscale="log", xlabel="photos per class", ylabel=label, ylim=(0, 102))
+            ax.minorticks_off()
             ax.set_xticks([c["shots"] for c in cells], [str(c["shots"]) for c in cells])
             ax.set_title(f"{res['dataset']}: vocabulary {chosen}, 1 person teaching", fontsize=9)
             ax.grid(alpha=0.3)

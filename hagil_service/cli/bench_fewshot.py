@@ -110,6 +110,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the HAGIL_ environment, the defaults: what `hagil serve` reads)",
     )
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument(
+        "--from-json",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="run nothing: print the tables (and --plot) of an earlier run's --json",
+    )
 
 
 def _dataset_path(name: str) -> Path:
@@ -131,7 +138,27 @@ def _described(method: Any) -> dict[str, Any]:
     return out
 
 
+def _replay(args: argparse.Namespace) -> int:
+    try:
+        saved = json.loads(args.from_json.read_text())
+        results, names = saved["datasets"], saved["methods"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise InvalidInputError(f"--from-json {args.from_json}: not a bench fewshot report ({exc})") from None
+    print(f"{saved.get('command', '')} ({saved.get('seconds', 0):.0f} s)")
+    for res in results:
+        print(table(res, names, markdown=args.markdown) + "\n")
+    if args.plot:
+        plot(results, names, args.plot, _plot_vocab(args.plot_vocab))
+    return 0
+
+
+def _plot_vocab(text: str) -> int | str:
+    return int(text) if text.isdigit() else text
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.from_json:
+        return _replay(args)
     torch.set_num_threads(1)  # the service's training.torch_threads
     q = args.quick
     shots: tuple[int, ...] = args.shots or (QUICK_SHOTS if q else SHOTS)
@@ -174,8 +201,7 @@ def run(args: argparse.Namespace) -> int:
         "datasets": results,
     }
     if args.plot:
-        vocab_shown: int | str = int(args.plot_vocab) if args.plot_vocab.isdigit() else args.plot_vocab
-        out["plot"] = str(plot(results, names, args.plot, vocab_shown))
+        out["plot"] = str(plot(results, names, args.plot, _plot_vocab(args.plot_vocab)))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=1))
