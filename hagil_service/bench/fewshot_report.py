@@ -10,6 +10,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from hagil_service.bench.fewshot_splits import TRANSFORMS
+
 COLUMNS = (
     ("top1", "top-1"),
     ("accepted", "accepted"),
@@ -108,3 +110,54 @@ def plot(results: Sequence[dict[str, Any]], methods: Sequence[str], path: Path, 
     fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
+
+
+def _worst(cells: list[dict[str, Any]], method: str, value: Any, want_high: bool) -> tuple[float, str] | None:
+    """The worst cell's value (lowest when ``want_high``) and its name; None when no cell has one."""
+    pairs = []
+    for c in cells:
+        v = value(c["methods"]) if method in c["methods"] else None
+        if v is not None:
+            pairs.append((v, f"{c['vocab']}v/{c['shots']}s"))
+    if not pairs:
+        return None
+    return min(pairs) if want_high else max(pairs)
+
+
+def target_lines(result: dict[str, Any], method: str, baselines: Sequence[str]) -> list[str]:
+    """Issue 21's targets for ``method``, taught by one person: the worst cell of each, pass or not."""
+    cells = [c for c in result["cells"] if "methods" in c and c["people"] == 1]
+
+    def mean(ms: dict[str, Any], m: str, f: str) -> float | None:
+        return ms[m][f]["mean"] if m in ms else None
+
+    def diff(ms: dict[str, Any], f: str, against: Sequence[str]) -> float | None:
+        own, others = mean(ms, method, f), [mean(ms, b, f) for b in against]
+        if own is None or any(o is None for o in others) or not others:
+            return None
+        return own - max(o for o in others if o is not None)
+
+    checks: list[tuple[str, list[dict[str, Any]], Any, bool, float]] = [
+        ("known accepted, 3+ shots >= 90", [c for c in cells if c["shots"] >= 3],
+         lambda ms: mean(ms, method, "accepted"), True, 90.0),
+        *((f"top-1 drop {t}, 3+ shots <= 1", [c for c in cells if c["shots"] >= 3],
+           lambda ms, t=t: mean(ms, method, f"drop_{t}"), False, 1.0) for t in TRANSFORMS),
+        ("top-1 at 5 shots - best baseline >= 0", [c for c in cells if c["shots"] == 5],
+         lambda ms: diff(ms, "top1", baselines), True, 0.0),
+        ("unknown rejected at 5 shots >= 50", [c for c in cells if c["shots"] == 5],
+         lambda ms: mean(ms, method, "unknown_rejected"), True, 50.0),
+        ("unknown rejected at 20 shots >= 65", [c for c in cells if c["shots"] == 20],
+         lambda ms: mean(ms, method, "unknown_rejected"), True, 65.0),
+        (f"AUROC - {baselines[0]}'s >= 0", cells, lambda ms: diff(ms, "auroc", baselines[:1]), True, 0.0),
+    ]  # fmt: skip
+    lines = []
+    for label, chosen, value, high, bound in checks:
+        worst = _worst(chosen, method, value, high)
+        if worst is None:
+            lines.append(f"   {label}: no cell")
+            continue
+        v, where = worst
+        ok = v >= bound if high else v <= bound
+        shown = f"{v:+.3f}" if "AUROC" in label else f"{v:.1f}"
+        lines.append(f"   {'met    ' if ok else 'NOT met'} {label}: worst {shown} ({where})")
+    return [f"== {result['dataset']}: issue 21's targets for {method}, 1 person teaching"] + lines

@@ -23,8 +23,8 @@ import torch
 from tqdm import tqdm
 
 from hagil_service.bench.fewshot import build_methods, grid, parse_variant, run_dataset, service_settings
-from hagil_service.bench.fewshot_methods import KeypointMLPBaseline, ServiceMethod
-from hagil_service.bench.fewshot_report import plot, table
+from hagil_service.bench.fewshot_methods import KeypointMLPBaseline, NearestMeanBaseline, ServiceMethod
+from hagil_service.bench.fewshot_report import plot, table, target_lines
 from hagil_service.bench.fewshot_splits import load
 from hagil_service.cli.argtypes import int_at_least, positive_int
 from hagil_service.errors import InvalidInputError
@@ -32,6 +32,8 @@ from hagil_service.errors import InvalidInputError
 DATASETS_DIR = Path(__file__).resolve().parents[2].parent / "shared/datasets"
 DATASETS = ("massey_asl_mediapipe", "borisgraudt_asl_letters", "kazuhito00_keypoints")
 SHOTS, VOCAB, PEOPLE = (1, 3, 5, 10, 20), (2, 3, 5, 10, None), (1, 2)
+BASELINES = (NearestMeanBaseline.name, KeypointMLPBaseline.name)
+"""The baselines' method names; every other method is the service's learner (targets are checked for it)."""
 QUICK_SHOTS, QUICK_VOCAB, QUICK_PEOPLE, QUICK_RUNS = (1, 5), (3, None), (1,), 2
 
 
@@ -145,11 +147,20 @@ def _replay(args: argparse.Namespace) -> int:
     except (OSError, ValueError, KeyError) as exc:
         raise InvalidInputError(f"--from-json {args.from_json}: not a bench fewshot report ({exc})") from None
     print(f"{saved.get('command', '')} ({saved.get('seconds', 0):.0f} s)")
-    for res in results:
-        print(table(res, names, markdown=args.markdown) + "\n")
+    _print(results, names, args.markdown)
     if args.plot:
         plot(results, names, args.plot, _plot_vocab(args.plot_vocab))
     return 0
+
+
+def _print(results: list[dict[str, Any]], names: list[str], markdown: bool) -> None:
+    """The tables, then issue 21's targets for the service's learner and each variant."""
+    baselines = [n for n in BASELINES if n in names]
+    for res in results:
+        print(table(res, names, markdown=markdown) + "\n")
+    for res in results:
+        for name in (n for n in names if n not in BASELINES):
+            print("\n".join(target_lines(res, name, baselines)))
 
 
 def _plot_vocab(text: str) -> int | str:
