@@ -174,9 +174,11 @@ def test_quick_run_on_massey_writes_every_figure_in_plausible_ranges(tmp_path, c
     argv += ["--variant", "inv:feature_invariance=all", "--json", str(out), "--plot", str(png)]
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    assert (
-        "cannot give: 5 people: no other person to test on" in printed and "hagil / inv / ncm-raw" in printed
-    )
+    assert "cannot give: 5 people: no other person to test on" in printed
+    assert "hagil / inv / ncm-raw / kazuhito-mlp" in printed
+    for name in ("hagil", "inv"):  # the targets, checked for the learner and each variant
+        assert f"targets for {name}, 1 person teaching" in printed
+    assert "targets for ncm-raw" not in printed and "known accepted, 3+ shots >= 90: worst" in printed
     res = json.loads(out.read_text())
     assert res["methods"] == ["hagil", "inv", "ncm-raw", "kazuhito-mlp"]
     assert png.read_bytes()[:4] == b"\x89PNG"
