@@ -190,8 +190,7 @@ def run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(fd.name)
             results.append(run_dataset(fd, cells, methods, runs, args.seed, bar.update))
     seconds = time.perf_counter() - t0
-    for res in results:
-        print(table(res, names, markdown=args.markdown) + "\n")
+    _print(results, names, args.markdown)
     print(
         f"{len(results)} data set(s), {len(cells)} cells, {runs} runs, {len(names)} methods: {seconds:.0f} s"
     )
