@@ -115,9 +115,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--from-json",
         type=Path,
+        nargs="+",
         default=None,
         metavar="FILE",
-        help="run nothing: print the tables (and --plot) of an earlier run's --json",
+        help="run nothing: print the tables (and --plot) of earlier runs' --json files, data sets in order",
     )
 
 
@@ -141,12 +142,20 @@ def _described(method: Any) -> dict[str, Any]:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    try:
-        saved = json.loads(args.from_json.read_text())
-        results, names = saved["datasets"], saved["methods"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise InvalidInputError(f"--from-json {args.from_json}: not a bench fewshot report ({exc})") from None
-    print(f"{saved.get('command', '')} ({saved.get('seconds', 0):.0f} s)")
+    results: list[dict[str, Any]] = []
+    names: list[str] = []
+    for path in args.from_json:
+        try:
+            saved = json.loads(path.read_text())
+            results += saved["datasets"]
+            names = names or saved["methods"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise InvalidInputError(f"--from-json {path}: not a bench fewshot report ({exc})") from None
+        if saved["methods"] != names:
+            raise InvalidInputError(
+                f"--from-json {path}: methods {saved['methods']}, the first file's {names}"
+            )
+        print(f"{saved.get('command', '')} ({saved.get('seconds', 0):.0f} s)")
     _print(results, names, args.markdown)
     if args.plot:
         plot(results, names, args.plot, _plot_vocab(args.plot_vocab))
@@ -184,16 +193,7 @@ def run(args: argparse.Namespace) -> int:
     for name, desc in settings.items():
         print(f"{name}: {json.dumps(desc)}", file=sys.stderr)
     t0 = time.perf_counter()
-    results = []
-    with tqdm(total=len(sets) * len(cells) * runs, desc="few-shot", unit="run", file=sys.stderr) as bar:
-        for fd in sets:
-            bar.set_postfix_str(fd.name)
-            results.append(run_dataset(fd, cells, methods, runs, args.seed, bar.update))
-    seconds = time.perf_counter() - t0
-    _print(results, names, args.markdown)
-    print(
-        f"{len(results)} data set(s), {len(cells)} cells, {runs} runs, {len(names)} methods: {seconds:.0f} s"
-    )
+    results: list[dict[str, Any]] = []
     out: dict[str, Any] = {
         "command": "hagil " + " ".join(getattr(args, "argv", []) or sys.argv[1:]),
         "seed": args.seed,
@@ -206,13 +206,27 @@ def run(args: argparse.Namespace) -> int:
         "settings": settings,
         "mlp_epochs": args.mlp_epochs,
         "units": "shares of hands in %, drops in points of top-1, AUROC in 0-1",
-        "seconds": seconds,
         "machine": f"{platform.machine()}, {torch.get_num_threads()} torch thread(s)",
         "datasets": results,
     }
+    with tqdm(total=len(sets) * len(cells) * runs, desc="few-shot", unit="run", file=sys.stderr) as bar:
+        for fd in sets:
+            bar.set_postfix_str(fd.name)
+            t1 = time.perf_counter()
+            results.append(run_dataset(fd, cells, methods, runs, args.seed, bar.update))
+            results[-1]["seconds"] = time.perf_counter() - t1
+            out["seconds"] = time.perf_counter() - t0
+            out["complete"] = len(results) == len(sets)
+            if args.json:  # after each data set: a long run stopped midway keeps what it measured
+                args.json.parent.mkdir(parents=True, exist_ok=True)
+                args.json.write_text(json.dumps(out, indent=1))
+    _print(results, names, args.markdown)
+    print(
+        f"{len(results)} data set(s), {len(cells)} cells, {runs} runs, {len(names)} methods: "
+        f"{out['seconds']:.0f} s"
+    )
     if args.plot:
         out["plot"] = str(plot(results, names, args.plot, _plot_vocab(args.plot_vocab)))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=1))
+        if args.json:
+            args.json.write_text(json.dumps(out, indent=1))
     return 0
