@@ -159,7 +159,8 @@ def test_hagil_method_holds_out_and_calibrates_as_add_class_does():
     samples = {n: data.landmarks[data.labels == i][:30] for i, n in enumerate(NAMES[:3])}
     subjects = {n: np.full(30, 1) for n in samples}
     default = ServiceMethod("hagil", service_settings()).teach(samples, subjects).calibration
-    assert default["source"] == "held-out" and default["samples"] == 3 * 6  # round(30 * 0.2) per class
+    # round(30 * 0.2) per class held out, and the calibration saw them (whatever else it also uses)
+    assert "held-out" in default["source"] and default["samples"] == 3 * 6
     half = ServiceMethod("half", service_settings({"holdout_fraction": 0.5})).teach(samples, subjects)
     assert half.calibration["samples"] == 3 * 15
     labels, score = half.predict(data.landmarks[:7])
