@@ -172,16 +172,17 @@ def test_quick_run_on_massey_writes_every_figure_in_plausible_ranges(tmp_path, c
     out, png = tmp_path / "f.json", tmp_path / "f.png"
     argv = ["bench", "fewshot", "--quick", "--datasets", str(LANDMARKS), "--runs", "1", "--people", "1,5"]
     argv += ["--mlp-epochs", "200"]  # the baseline, not the service: a shorter test
-    argv += ["--variant", "inv:feature_invariance=all", "--json", str(out), "--plot", str(png)]
+    argv += ["--variant", "inv:feature_invariance=all", "--variant", "paper:feature_invariance=none"]
+    argv += ["--json", str(out), "--plot", str(png)]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "cannot give: 5 people: no other person to test on" in printed
-    assert "hagil / inv / ncm-raw / kazuhito-mlp" in printed
-    for name in ("hagil", "inv"):  # the targets, checked for the learner and each variant
+    assert "hagil / inv / paper / ncm-raw / kazuhito-mlp" in printed
+    for name in ("hagil", "inv", "paper"):  # the targets, checked for the learner and each variant
         assert f"targets for {name}, 1 person teaching" in printed
     assert "targets for ncm-raw" not in printed and "known accepted, 3+ shots >= 90: worst" in printed
     res = json.loads(out.read_text())
-    assert res["methods"] == ["hagil", "inv", "ncm-raw", "kazuhito-mlp"]
+    assert res["methods"] == ["hagil", "inv", "paper", "ncm-raw", "kazuhito-mlp"]
     assert png.read_bytes()[:4] == b"\x89PNG"
     [ds] = res["datasets"]
     cells = [c for c in ds["cells"] if "methods" in c]
@@ -208,7 +209,7 @@ def test_quick_run_on_massey_writes_every_figure_in_plausible_ranges(tmp_path, c
             assert c["methods"]["hagil"]["calibration"]["epochs"] == [50]  # the service's epochs, unshrunk
     # Mirror-invariant features lose (almost) nothing on mirrored hands; the paper's features do.
     big = next(c for c in cells if c["vocab"] == "all" and c["shots"] == 5)["methods"]
-    assert big["inv"]["drop_mirrored"]["mean"] < big["hagil"]["drop_mirrored"]["mean"]
+    assert big["inv"]["drop_mirrored"]["mean"] < big["paper"]["drop_mirrored"]["mean"]
     # The saved run prints again as markdown without running anything.
     assert main(["bench", "fewshot", "--from-json", str(out), "--markdown"]) == 0
     replay = capsys.readouterr().out
