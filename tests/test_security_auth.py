@@ -101,6 +101,7 @@ REQUESTS = {
     "ExportVersion": pb.ExportVersionRequest(),
     "GetJob": pb.GetJobRequest(job_id="0123456789ab"),
     "ListJobs": pb.ListJobsRequest(),
+    "DetectHands": pb.DetectHandsRequest(images=[pb.ImageInput(data=b"not an image")]),
 }
 LIFECYCLE = ("UpdateClass", "RemoveClass", "RenameClass", "MergeClasses", "EraseSubject")
 JOBS = ("GetJob", "ListJobs")  # what teaching jobs became: the teach role

@@ -60,4 +60,5 @@ def test_descriptor_matches_a_fresh_compile(tmp_path):
         "ExportVersion",
         "GetJob",
         "ListJobs",
+        "DetectHands",
     ]

@@ -72,6 +72,7 @@ RULES: dict[str, Rule] = {
     SERVICE + "ListVersions": Rule("predict", _model),
     SERVICE + "GetVersion": Rule("predict", _model),
     SERVICE + "ListClasses": Rule("predict", _model),
+    SERVICE + "DetectHands": Rule("predict", _model),
     SERVICE + "AddClass": Rule("teach", _add_class_models),
     SERVICE + "Rollback": Rule("teach", _model),
     **{

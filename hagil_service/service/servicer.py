@@ -327,3 +327,20 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
             content_hash=out.content_hash,
             class_names=list(out.class_names),
         )
+
+    # ----- detection -------------------------------------------------------------------------------
+    @_guarded
+    def DetectHands(
+        self, request: pb.DetectHandsRequest, context: grpc.ServicerContext
+    ) -> pb.DetectHandsResponse:
+        from hagil_service.service.detection import detect_hands
+
+        model_id = convert.model_id_of(request.model_id)
+        images = convert.images_from_proto(request.images)
+        found = detect_hands(self.manager.predictor, model_id, images, call_deadline(context))
+        resp = pb.DetectHandsResponse(images_without_hand=found.images_without_hand, backend=found.backend)
+        for hand in found.hands:
+            convert.hand_to_proto(hand, resp.hands.add())
+        for index, reason in found.images_unreadable:
+            resp.images_unreadable.add(input_index=index, reason=reason)
+        return resp

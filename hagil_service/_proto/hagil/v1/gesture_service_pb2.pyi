@@ -719,3 +719,23 @@ class ExportVersionResponse(_message.Message):
     content_hash: str
     class_names: _containers.RepeatedScalarFieldContainer[str]
     def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., format: _Optional[str] = ..., target: _Optional[str] = ..., model: _Optional[bytes] = ..., sha256: _Optional[str] = ..., content_hash: _Optional[str] = ..., class_names: _Optional[_Iterable[str]] = ...) -> None: ...
+
+class DetectHandsRequest(_message.Message):
+    __slots__ = ("model_id", "images")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    images: _containers.RepeatedCompositeFieldContainer[ImageInput]
+    def __init__(self, model_id: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImageInput, _Mapping]]] = ...) -> None: ...
+
+class DetectHandsResponse(_message.Message):
+    __slots__ = ("hands", "images_without_hand", "backend", "images_unreadable")
+    HANDS_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_WITHOUT_HAND_FIELD_NUMBER: _ClassVar[int]
+    BACKEND_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_UNREADABLE_FIELD_NUMBER: _ClassVar[int]
+    hands: _containers.RepeatedCompositeFieldContainer[HandPrediction]
+    images_without_hand: _containers.RepeatedScalarFieldContainer[int]
+    backend: str
+    images_unreadable: _containers.RepeatedCompositeFieldContainer[ImageProblem]
+    def __init__(self, hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ..., images_without_hand: _Optional[_Iterable[int]] = ..., backend: _Optional[str] = ..., images_unreadable: _Optional[_Iterable[_Union[ImageProblem, _Mapping]]] = ...) -> None: ...

@@ -119,6 +119,11 @@ class GestureServiceStub:
                 request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsRequest.SerializeToString,
                 response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsResponse.FromString,
                 _registered_method=True)
+        self.DetectHands = channel.unary_unary(
+                '/hagil.v1.GestureService/DetectHands',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsResponse.FromString,
+                _registered_method=True)
 
 
 class GestureServiceServicer:
@@ -255,6 +260,16 @@ class GestureServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def DetectHands(self, request, context):
+        """----- detection (role "predict") ------------------------------------------------------------------
+        The hands in images and their landmarks, with the landmark backend that the model uses (or would
+        use: the model need not exist yet), without classifying them. What a teaching client that has no
+        detector of its own (a browser, the web console) draws and picks its frames from.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GestureServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -342,6 +357,11 @@ def add_GestureServiceServicer_to_server(servicer, server):
                     servicer.ListJobs,
                     request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsRequest.FromString,
                     response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListJobsResponse.SerializeToString,
+            ),
+            'DetectHands': grpc.unary_unary_rpc_method_handler(
+                    servicer.DetectHands,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -803,6 +823,33 @@ class GestureService:
             '/hagil.v1.GestureService/ListJobs',
             hagil_dot_v1_dot_gesture__service__pb2.ListJobsRequest.SerializeToString,
             hagil_dot_v1_dot_gesture__service__pb2.ListJobsResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def DetectHands(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/DetectHands',
+            hagil_dot_v1_dot_gesture__service__pb2.DetectHandsRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.DetectHandsResponse.FromString,
             options,
             channel_credentials,
             insecure,
