@@ -63,6 +63,10 @@ class ServerSettings(_Section):
         "load balancers and readiness probes move traffic away first (counted within grace_seconds)",
     )
     reflection: bool = Field(True, description="serve grpc.reflection.v1alpha")
+    console_port: int | None = Field(
+        None, ge=0, le=65535, description="web console and HTTP/JSON API on this port (unset: off; 0: any)"
+    )
+    console_host: str | None = Field(None, description="address of the console (default: server.host)")
 
 
 class StorageSettings(_Section):

@@ -102,6 +102,7 @@ REQUESTS = {
     "GetJob": pb.GetJobRequest(job_id="0123456789ab"),
     "ListJobs": pb.ListJobsRequest(),
     "DetectHands": pb.DetectHandsRequest(images=[pb.ImageInput(data=b"not an image")]),
+    "ListExemplars": pb.ListExemplarsRequest(),
 }
 LIFECYCLE = ("UpdateClass", "RemoveClass", "RenameClass", "MergeClasses", "EraseSubject")
 JOBS = ("GetJob", "ListJobs")  # what teaching jobs became: the teach role
@@ -115,7 +116,7 @@ def test_every_rpc_has_a_rule_and_a_request_here():
     names = {m.name for m in pb.DESCRIPTOR.services_by_name["GestureService"].methods}
     assert {SERVICE + n for n in names} == set(RULES)
     assert names == set(REQUESTS)
-    teach_only = ("AddClass", "Rollback", "ExportVersion", *LIFECYCLE, *JOBS)
+    teach_only = ("AddClass", "Rollback", "ExportVersion", "ListExemplars", *LIFECYCLE, *JOBS)
     assert {r.role for n, r in RULES.items() if n.endswith(teach_only)} == {"teach"}
 
 

@@ -61,4 +61,5 @@ def test_descriptor_matches_a_fresh_compile(tmp_path):
         "GetJob",
         "ListJobs",
         "DetectHands",
+        "ListExemplars",
     ]

@@ -28,6 +28,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--port-file", type=Path, help="once serving, write {host, port, pid} as JSON here")
     p.add_argument("--log-level", help="DEBUG, INFO, WARNING (config: log_level)")
     p.add_argument(
+        "--console-port", type=int_at_least(0, 65535), metavar="PORT",
+        help="serve the web console and the HTTP/JSON API on this port, on the --host address (0: any "
+        "free port); off by default (config: server.console_port, server.console_host; docs/CONSOLE.md)",
+    )  # fmt: skip
+    p.add_argument(
         "--workers", type=int_at_least(1, 64), metavar="N",
         help="serving processes sharing the port (SO_REUSEPORT, Linux), for more cores: each loads the "
         "models and follows the registry; worker i serves /metrics on the metrics port + i "
@@ -62,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
 
     settings = load_settings(
         args.config,
-        server={"host": args.host, "port": args.port, "workers": args.workers},
+        server={
+            "host": args.host, "port": args.port, "workers": args.workers, "console_port": args.console_port
+        },
         storage={"data_dir": args.data_dir},
         log_level=args.log_level,
         observability={"metrics_port": args.metrics_port, "rerun": _rerun_overrides(args)},
@@ -89,13 +96,22 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     server = HagilServer(settings)
+    console = None
+    if settings.server.console_port is not None and not args.worker_index:  # worker 0 serves it
+        from hagil_service.console.service import ConsoleService
+
+        console = ConsoleService(server)
     try:
         port = server.start()
+        console_port = console.start() if console is not None else None
         if args.port_file:
-            _write_port_file(args.port_file, settings.server.host, port, server.observability.metrics_port)
+            metrics = server.observability.metrics_port
+            _write_port_file(args.port_file, settings.server.host, port, metrics, console_port)
         while not stop.wait(0.5):
             pass
     finally:
+        if console is not None:
+            console.stop()
         server.stop()
     return 0
 
@@ -125,10 +141,14 @@ def _rerun_overrides(args: argparse.Namespace) -> dict[str, object]:
     return out
 
 
-def _write_port_file(path: Path, host: str, port: int, metrics_port: int | None = None) -> None:
+def _write_port_file(
+    path: Path, host: str, port: int, metrics_port: int | None = None, console_port: int | None = None
+) -> None:
     tmp = path.with_name(path.name + ".tmp")
     info: dict[str, object] = {"host": host, "port": port, "pid": os.getpid()}
     if metrics_port is not None:
         info["metrics_port"] = metrics_port
+    if console_port is not None:
+        info["console_port"] = console_port
     tmp.write_text(json.dumps(info))
     os.replace(tmp, path)

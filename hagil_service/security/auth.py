@@ -83,6 +83,7 @@ RULES: dict[str, Rule] = {
     SERVICE + "ExportVersion": Rule("teach", _model),
     SERVICE + "GetJob": Rule("teach", _model),
     SERVICE + "ListJobs": Rule("teach", _model),
+    SERVICE + "ListExemplars": Rule("teach", _model),
 }
 """Role per GestureService method; 'teach' includes everything 'predict' allows."""
 

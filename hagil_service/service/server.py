@@ -69,6 +69,9 @@ class HagilServer:
             ),
         )
         self.port = 0
+        # an extra plaintext listener (e.g. "unix:/private/dir/sock") with the same interceptors: the
+        # web console's gateway forwards HTTP calls through it (hagil_service.console)
+        self.local_address: str | None = None
         self._server: grpc.Server | None = None
         self._stopped = threading.Event()
 
@@ -109,6 +112,8 @@ class HagilServer:
         if not port:
             raise FailedPreconditionError(f"cannot listen on {address} (in use, or not a local address)")
         self.port = port
+        if self.local_address and not server.add_insecure_port(self.local_address):
+            raise FailedPreconditionError(f"cannot listen on {self.local_address}")
         self.observability.start()  # /metrics before serving, so a port file can name both ports
         server.start()
         self._server = server

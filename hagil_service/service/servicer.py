@@ -344,3 +344,17 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         for index, reason in found.images_unreadable:
             resp.images_unreadable.add(input_index=index, reason=reason)
         return resp
+
+    @_guarded
+    def ListExemplars(
+        self, request: pb.ListExemplarsRequest, context: grpc.ServicerContext
+    ) -> pb.ListExemplarsResponse:
+        from hagil_service.service.exemplar_view import class_exemplars
+
+        loaded = self.manager.serving(convert.model_id_of(request.model_id), request.version)
+        resp = pb.ListExemplarsResponse(model_id=loaded.model_id, model_version=loaded.version)
+        for name, landmarks, total in class_exemplars(loaded, list(request.class_names), request.limit):
+            entry = resp.classes.add(name=name, total=total)
+            if len(landmarks):
+                convert.landmarks_to_proto(landmarks, entry.landmarks)
+        return resp

@@ -739,3 +739,35 @@ class DetectHandsResponse(_message.Message):
     backend: str
     images_unreadable: _containers.RepeatedCompositeFieldContainer[ImageProblem]
     def __init__(self, hands: _Optional[_Iterable[_Union[HandPrediction, _Mapping]]] = ..., images_without_hand: _Optional[_Iterable[int]] = ..., backend: _Optional[str] = ..., images_unreadable: _Optional[_Iterable[_Union[ImageProblem, _Mapping]]] = ...) -> None: ...
+
+class ListExemplarsRequest(_message.Message):
+    __slots__ = ("model_id", "version", "class_names", "limit")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    CLASS_NAMES_FIELD_NUMBER: _ClassVar[int]
+    LIMIT_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    version: int
+    class_names: _containers.RepeatedScalarFieldContainer[str]
+    limit: int
+    def __init__(self, model_id: _Optional[str] = ..., version: _Optional[int] = ..., class_names: _Optional[_Iterable[str]] = ..., limit: _Optional[int] = ...) -> None: ...
+
+class ClassExemplars(_message.Message):
+    __slots__ = ("name", "landmarks", "total")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    LANDMARKS_FIELD_NUMBER: _ClassVar[int]
+    TOTAL_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    landmarks: LandmarkArray
+    total: int
+    def __init__(self, name: _Optional[str] = ..., landmarks: _Optional[_Union[LandmarkArray, _Mapping]] = ..., total: _Optional[int] = ...) -> None: ...
+
+class ListExemplarsResponse(_message.Message):
+    __slots__ = ("model_id", "model_version", "classes")
+    MODEL_ID_FIELD_NUMBER: _ClassVar[int]
+    MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
+    CLASSES_FIELD_NUMBER: _ClassVar[int]
+    model_id: str
+    model_version: int
+    classes: _containers.RepeatedCompositeFieldContainer[ClassExemplars]
+    def __init__(self, model_id: _Optional[str] = ..., model_version: _Optional[int] = ..., classes: _Optional[_Iterable[_Union[ClassExemplars, _Mapping]]] = ...) -> None: ...

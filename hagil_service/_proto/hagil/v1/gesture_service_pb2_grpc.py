@@ -124,6 +124,11 @@ class GestureServiceStub:
                 request_serializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsRequest.SerializeToString,
                 response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsResponse.FromString,
                 _registered_method=True)
+        self.ListExemplars = channel.unary_unary(
+                '/hagil.v1.GestureService/ListExemplars',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsResponse.FromString,
+                _registered_method=True)
 
 
 class GestureServiceServicer:
@@ -270,6 +275,14 @@ class GestureServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ListExemplars(self, request, context):
+        """The stored exemplar hands of a version's classes (their landmarks), e.g. to draw them. Role
+        "teach": exemplars are samples of the people who taught the model.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GestureServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -362,6 +375,11 @@ def add_GestureServiceServicer_to_server(servicer, server):
                     servicer.DetectHands,
                     request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsRequest.FromString,
                     response_serializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsResponse.SerializeToString,
+            ),
+            'ListExemplars': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListExemplars,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -850,6 +868,33 @@ class GestureService:
             '/hagil.v1.GestureService/DetectHands',
             hagil_dot_v1_dot_gesture__service__pb2.DetectHandsRequest.SerializeToString,
             hagil_dot_v1_dot_gesture__service__pb2.DetectHandsResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListExemplars(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/ListExemplars',
+            hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsResponse.FromString,
             options,
             channel_credentials,
             insecure,

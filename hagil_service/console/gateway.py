@@ -1,0 +1,149 @@
+"""GestureService over HTTP/JSON: each call is forwarded to the running gRPC server.
+
+The HTTP handler turns ``POST /v1/<Method>`` with a body in protobuf's JSON mapping into the method's
+request message and calls the server over a loopback channel with the caller's ``Authorization``
+header as ``authorization`` metadata. Every interceptor (authentication, roles, model scopes,
+deadlines, limits, metrics) and every handler therefore runs unchanged: there is no second
+implementation to drift. A gRPC status comes back as an HTTP status and a ``google.rpc.Status``-shaped
+JSON body, as grpc-gateway maps them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import grpc
+from google.protobuf import json_format
+from google.protobuf.message import Message
+
+from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+
+SERVICE = pb.DESCRIPTOR.services_by_name["GestureService"]
+PREFIX = "/" + SERVICE.full_name + "/"
+# grpc-gateway's mapping of status codes to HTTP (runtime/errors.go HTTPStatusFromCode)
+HTTP_STATUS = {
+    grpc.StatusCode.OK: 200,
+    grpc.StatusCode.CANCELLED: 499,
+    grpc.StatusCode.UNKNOWN: 500,
+    grpc.StatusCode.INVALID_ARGUMENT: 400,
+    grpc.StatusCode.DEADLINE_EXCEEDED: 504,
+    grpc.StatusCode.NOT_FOUND: 404,
+    grpc.StatusCode.ALREADY_EXISTS: 409,
+    grpc.StatusCode.PERMISSION_DENIED: 403,
+    grpc.StatusCode.RESOURCE_EXHAUSTED: 429,
+    grpc.StatusCode.FAILED_PRECONDITION: 400,
+    grpc.StatusCode.ABORTED: 409,
+    grpc.StatusCode.OUT_OF_RANGE: 400,
+    grpc.StatusCode.UNIMPLEMENTED: 501,
+    grpc.StatusCode.INTERNAL: 500,
+    grpc.StatusCode.UNAVAILABLE: 503,
+    grpc.StatusCode.DATA_LOSS: 500,
+    grpc.StatusCode.UNAUTHENTICATED: 401,
+}
+
+
+class GatewayError(Exception):
+    """A call that ended with a non-OK status, before or at the server."""
+
+    def __init__(self, code: grpc.StatusCode, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+    @property
+    def http_status(self) -> int:
+        return HTTP_STATUS.get(self.code, 500)
+
+    def body(self) -> dict[str, Any]:
+        """``google.rpc.Status`` in JSON: numeric code, message, no details."""
+        return {"code": self.code.value[0], "message": self.message, "details": []}
+
+    @classmethod
+    def of(cls, exc: grpc.RpcError) -> GatewayError:
+        code = exc.code() if hasattr(exc, "code") else grpc.StatusCode.UNKNOWN
+        return cls(code or grpc.StatusCode.UNKNOWN, (exc.details() if hasattr(exc, "details") else "") or "")
+
+
+@dataclass(frozen=True)
+class MethodInfo:
+    name: str
+    request: type[Message]
+    response: type[Message]
+    client_streaming: bool
+    server_streaming: bool
+
+
+METHODS: dict[str, MethodInfo] = {
+    m.name: MethodInfo(
+        m.name,
+        getattr(pb, m.input_type.name),
+        getattr(pb, m.output_type.name),
+        m.client_streaming,
+        m.server_streaming,
+    )
+    for m in SERVICE.methods
+}
+
+
+def to_json(message: Message) -> dict[str, Any]:
+    """Protobuf's JSON mapping (lowerCamelCase names, 64-bit integers as strings, bytes as base64)."""
+    return json_format.MessageToDict(message)
+
+
+def parse(message_type: type[Message], body: bytes) -> Message:
+    """The request message of a JSON body (empty: the empty message); INVALID_ARGUMENT if malformed."""
+    message = message_type()
+    if not body.strip():
+        return message
+    try:
+        json_format.Parse(body.decode("utf-8"), message)
+    except (json_format.ParseError, UnicodeDecodeError, RecursionError) as exc:
+        raise GatewayError(
+            grpc.StatusCode.INVALID_ARGUMENT, f"request body is not a valid {message_type.__name__}: {exc}"
+        ) from None
+    return message
+
+
+def metadata_of(authorization: str | None) -> tuple[tuple[str, str], ...]:
+    return (("authorization", authorization),) if authorization else ()
+
+
+class Gateway:
+    """Callables for every GestureService method on one channel to the server."""
+
+    def __init__(self, target: str, max_message_bytes: int, timeout_s: float = 300.0) -> None:
+        self.channel = grpc.insecure_channel(
+            target,
+            options=[
+                ("grpc.max_receive_message_length", max_message_bytes),
+                ("grpc.max_send_message_length", max_message_bytes),
+            ],
+        )
+        self.timeout_s = timeout_s
+        self._calls: dict[str, Any] = {}
+        for info in METHODS.values():
+            path, ser, de = PREFIX + info.name, info.request.SerializeToString, info.response.FromString
+            if info.client_streaming:
+                self._calls[info.name] = self.channel.stream_stream(path, ser, de)
+            elif info.server_streaming:
+                self._calls[info.name] = self.channel.unary_stream(path, ser, de)
+            else:
+                self._calls[info.name] = self.channel.unary_unary(path, ser, de)
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def unary(self, method: str, request: Message, authorization: str | None) -> Message:
+        try:
+            return self._calls[method](request, timeout=self.timeout_s, metadata=metadata_of(authorization))
+        except grpc.RpcError as exc:
+            raise GatewayError.of(exc) from None
+
+    def server_stream(self, method: str, request: Message, authorization: str | None) -> Any:
+        """The call (an iterator of responses that ``cancel()`` ends)."""
+        return self._calls[method](request, timeout=self.timeout_s * 12, metadata=metadata_of(authorization))
+
+    def bidi(self, method: str, requests: Iterator[Message], authorization: str | None, timeout_s: float) -> Any:
+        return self._calls[method](requests, timeout=timeout_s, metadata=metadata_of(authorization))
