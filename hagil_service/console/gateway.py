@@ -10,6 +10,7 @@ JSON body, as grpc-gateway maps them.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -92,14 +93,56 @@ def to_json(message: Message) -> dict[str, Any]:
     return json_format.MessageToDict(message)
 
 
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not JSON (protobuf's JSON mapping spells it as a string, \"{name}\")")
+
+
+Step = tuple[str, int | None]
+
+
+def _take_floats(data: Any, desc: Any, path: tuple[Step, ...], out: list[Any]) -> None:
+    """Pop plain-number lists of repeated float fields out of ``data`` (recorded in ``out``).
+
+    json_format converts a repeated float element by element (about 7 us each): a request of 100k
+    landmark rows would cost minutes of CPU. Lists of plain numbers are set in one ``extend`` instead;
+    anything else (strings such as "NaN", a wrong type) is left to json_format and its messages."""
+    if not isinstance(data, dict):
+        return
+    for field in desc.fields:
+        key = field.json_name if field.json_name in data else field.name
+        if key not in data:
+            continue
+        value = data[key]
+        repeated = field.is_repeated
+        if field.message_type is not None and field.message_type.GetOptions().map_entry:
+            continue
+        if repeated and field.type in (field.TYPE_FLOAT, field.TYPE_DOUBLE) and isinstance(value, list):
+            if all(type(v) in (int, float) for v in value):
+                out.append((path, field.name, data.pop(key)))
+        elif field.message_type is not None and field.message_type.full_name.startswith("hagil."):
+            if repeated and isinstance(value, list):
+                for i, item in enumerate(value):
+                    _take_floats(item, field.message_type, (*path, (field.name, i)), out)
+            elif not repeated:
+                _take_floats(value, field.message_type, (*path, (field.name, None)), out)
+
+
 def parse(message_type: type[Message], body: bytes) -> Message:
     """The request message of a JSON body (empty: the empty message); INVALID_ARGUMENT if malformed."""
     message = message_type()
     if not body.strip():
         return message
     try:
-        json_format.Parse(body.decode("utf-8"), message)
-    except (json_format.ParseError, UnicodeDecodeError, RecursionError) as exc:
+        data = json.loads(body.decode("utf-8"), parse_constant=_reject_constant)
+        floats: list[Any] = []
+        _take_floats(data, message.DESCRIPTOR, (), floats)
+        json_format.ParseDict(data, message)
+        for path, name, values in floats:
+            target: Any = message
+            for step, index in path:
+                target = getattr(target, step) if index is None else getattr(target, step)[index]
+            getattr(target, name).extend(values)
+    except (json_format.ParseError, ValueError, TypeError, RecursionError) as exc:
         raise GatewayError(
             grpc.StatusCode.INVALID_ARGUMENT, f"request body is not a valid {message_type.__name__}: {exc}"
         ) from None

@@ -10,6 +10,7 @@ Host must be a loopback name (DNS rebinding); every response has a strict Conten
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import re
@@ -76,12 +77,10 @@ class ConsoleHTTPServer(ThreadingHTTPServer):
 
     def process_request(self, request: Any, client_address: Any) -> None:
         if not self._slots.acquire(blocking=False):  # every slot busy: answer 503 on this thread, close
-            try:
+            with contextlib.suppress(OSError):
                 request.sendall(
                     b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
                 )
-            except OSError:
-                pass
             self.shutdown_request(request)
             return
         super().process_request(request, client_address)
@@ -118,6 +117,11 @@ def make_handler(app: ConsoleApp) -> type[BaseHTTPRequestHandler]:
         server_version = "hagil-console"
         sys_version = ""
         timeout = 60  # seconds a connection may idle or trickle
+
+        def setup(self) -> None:
+            super().setup()
+            with contextlib.suppress(OSError):  # headers and body go out at once, not after an ACK wait
+                self.connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
         def log_message(self, format: str, *args: Any) -> None:
             log.debug("%s %s", self.address_string(), format % args)
@@ -241,6 +245,8 @@ def make_handler(app: ConsoleApp) -> type[BaseHTTPRequestHandler]:
                 self._json(200, to_json(app.gateway.unary(name, request, self._authorization())))
             except GatewayError as err:
                 self._error(err)
+            except (BrokenPipeError, ConnectionResetError):  # the caller left (a closed tab)
+                self.close_connection = True
 
         def _open_stream(self, body: bytes) -> None:
             from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
