@@ -24,6 +24,7 @@ from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.console.gateway import Gateway, GatewayError
 
 _END = object()
+ENDED_KEPT_S = 5.0
 
 
 def _owner(authorization: str | None) -> str:
@@ -111,7 +112,8 @@ class StreamSessions:
     def _sweep(self) -> None:
         now = time.monotonic()
         for sid, s in list(self._sessions.items()):
-            if not s.alive or now - s.last_used > self.idle_s:
+            ended = not s.alive and now - s.last_used > ENDED_KEPT_S  # its owner may still read why
+            if ended or now - s.last_used > self.idle_s:
                 s.close()
                 del self._sessions[sid]
 
