@@ -120,12 +120,13 @@ def require_browser() -> None:
     if missing:
         pytest.skip(
             f"browser tests need Debian's chromium and chromium-driver ({', '.join(missing)} missing): "
-            "bash scripts/install.sh --test-tools"
+            "bash scripts/install.sh --test-tools",
+            allow_module_level=True,
         )
     try:
         import selenium  # noqa: F401
     except ImportError:
-        pytest.skip("browser tests need selenium (the dev extra: pip install -e '.[dev]')")
+        pytest.skip("browser tests need selenium (the dev extra: pip install -e '.[dev]')", allow_module_level=True)
 
 
 def browser(video: Path | None, service: Any = None) -> Any:

@@ -47,7 +47,8 @@ def console(tmp_path_factory):
         server={"console_port": 0},
         security={"tokens": tokens},
         model_defaults={"strategy_params": {}},  # the real training defaults: a user's wait
-        models={"reload": {"strategy_params": {"epochs_first": 600}}},  # a job long enough to reload in
+        # an incremental job long enough to reload the page in (a first class alone trains nothing)
+        models={"reload": {"strategy_params": {"epochs_first": 3, "epochs_incremental": 1500}}},
     )
     with console_server(config) as (srv, port):
         yield srv, port, tmp
@@ -58,6 +59,12 @@ def video(tmp: Path, gesture: str, people: tuple[int, ...], limit: int = 10) -> 
     if not path.exists():
         write_y4m(path, photos(gesture, people, limit))
     return path
+
+
+def landmarks(cls: str) -> dict:
+    from hardening_helpers import hands
+
+    return {"dims": 3, "values": hands(cls).ravel().tolist()}
 
 
 def text(d, element_id: str) -> str:
@@ -80,7 +87,10 @@ def shot(d, name: str) -> None:
 
 def record(d, kept_at_least: int = 20, seconds: float = 12.0) -> str:
     """Hold the record button until enough frames are kept (or ``seconds`` pass); the summary."""
-    WebDriverWait(d, 60).until(lambda d: "frames/s" in text(d, "teach-fps"))  # frames flowing
+    try:
+        WebDriverWait(d, 60).until(lambda d: "frames/s" in text(d, "teach-fps"))  # frames flowing
+    except Exception:
+        raise AssertionError(f"no frames on the Teach page: {text(d, 'status')!r}") from None
     hold = d.find_element(By.ID, "teach-hold")
     ActionChains(d).click_and_hold(hold).perform()
     end = time.monotonic() + seconds
@@ -126,12 +136,10 @@ def test_teach_three_gestures_then_label_a_strangers_gesture(console):
             shot(d, "teach")
         finally:
             d.quit()
-    current = srv.manager.registry.current_version(model) if hasattr(srv.manager.registry, "current_version") else None
     status, versions, _ = http_call(port, "/v1/ListVersions", {"modelId": model}, bearer(TEACH))
     assert status == 200
     assert versions["versions"][-1]["classNames"] == list(GESTURES)
     assert int(versions["versions"][-1]["version"]) == version
-    del current
 
     stranger = GESTURES[0]
     d = browser(video(tmp, stranger, (STRANGER,), limit=10))
@@ -163,3 +171,65 @@ def test_teach_three_gestures_then_label_a_strangers_gesture(console):
     assert labels.count(stranger) / len(labels) >= 0.5, labels  # the stranger's gesture, on the page
     assert sum(user_seconds) <= 60, figures
     assert p50 <= 100, figures
+
+
+def test_a_wrong_token_is_refused_on_the_page(console):
+    srv, port, tmp = console
+    d = browser(None)
+    try:
+        sign_in(d, port, "not-a-token-0123456789abcdef", "robot-1", "models")
+        WebDriverWait(d, 30).until(lambda d: "401" in text(d, "status"))
+        assert "invalid token" in text(d, "status") and "check the token" in text(d, "status")
+        assert not d.find_elements(By.CSS_SELECTOR, "#models-list tbody tr")
+        # the token is kept for this tab only, in sessionStorage, never in the URL or a cookie
+        assert d.execute_script("return sessionStorage.getItem('hagil.token')") == "not-a-token-0123456789abcdef"
+        assert "not-a-token" not in d.current_url and not d.get_cookies()
+    finally:
+        d.quit()
+
+
+def test_a_predict_only_token_cannot_teach_from_the_page(console):
+    srv, port, tmp = console
+    before = [(m.model_id, m.num_versions) for m in srv.manager.registry.list_models()]
+    d = browser(video(tmp, "b", TEACHERS))
+    try:
+        sign_in(d, port, READ, "robot-2", "teach")
+        kept = record(d, kept_at_least=6)  # DetectHands is the predict role's: landmarks are drawn
+        assert int(kept.split(" ")[0]) >= 5, kept
+        d.find_element(By.ID, "teach-name").send_keys("b")
+        d.find_element(By.ID, "teach-submit").click()
+        WebDriverWait(d, 60).until(lambda d: "403" in text(d, "status"))
+        assert "'reader' may not call AddClass: it needs the 'teach' role" in text(d, "status")
+        assert not d.find_element(By.ID, "teach-result").get_attribute("data-version")
+    finally:
+        d.quit()
+    assert [(m.model_id, m.num_versions) for m in srv.manager.registry.list_models()] == before
+
+
+def test_a_reload_in_the_middle_of_a_job_follows_it_to_its_end(console):
+    srv, port, tmp = console
+    model = "reload"
+    body = {"modelId": model, "classes": [{"name": n, "landmarks": landmarks(n)} for n in ("x", "y")]}
+    assert http_call(port, "/v1/AddClass", body, bearer(TEACH))[0] == 200
+    d = browser(video(tmp, "l", TEACHERS))
+    try:
+        sign_in(d, port, TEACH, model, "teach")
+        record(d, kept_at_least=10)
+        d.find_element(By.ID, "teach-name").send_keys("l")
+        d.find_element(By.ID, "teach-submit").click()
+        WebDriverWait(d, 60, poll_frequency=0.05).until(
+            lambda d: d.find_element(By.ID, "teach-progress").get_attribute("data-stage") == "TRAINING"
+        )
+        d.refresh()
+        status, jobs, _ = http_call(port, "/v1/ListJobs", {"modelId": model}, bearer(TEACH))
+        assert jobs["jobs"][0]["state"] in ("QUEUED", "RUNNING"), jobs  # still running after the reload
+        WebDriverWait(d, 10).until(lambda d: "job " in text(d, "teach-progress"))  # followed with GetJob
+        version = WebDriverWait(d, 180, poll_frequency=0.2).until(
+            lambda d: d.find_element(By.ID, "teach-result").get_attribute("data-version")
+        )
+        shot(d, "teach-after-reload")
+    finally:
+        d.quit()
+    status, jobs, _ = http_call(port, "/v1/ListJobs", {"modelId": model}, bearer(TEACH))
+    assert [j["state"] for j in jobs["jobs"]] == ["COMMITTED"] * 2  # not dropped, not sent twice
+    assert jobs["jobs"][0]["version"] == version == "2"

@@ -104,6 +104,10 @@ async function teach() {
       ctx.report(`taught ${name}`, true);
     }
   } catch (err) {
+    if (!(err instanceof api.ApiError)) {  // the connection broke (a reload, a network hiccup): follow the job
+      setTimeout(follow, 500);
+      return;
+    }
     sessionStorage.removeItem(JOB_KEY);
     $("teach-progress").textContent = "failed";
     ctx.reportError(err);
