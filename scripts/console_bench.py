@@ -25,7 +25,6 @@ from pathlib import Path
 
 import cv2
 import grpc
-import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 PHOTOS = REPO.parent / "shared" / "datasets" / "massey_asl_photos"
@@ -36,7 +35,8 @@ def start_server(tmp: Path) -> tuple[subprocess.Popen[bytes], dict[str, int]]:
     port_file = tmp / "port.json"
     env = {**os.environ, "HAGIL_OBSERVABILITY__METRICS_PORT": "off", "HAGIL_NATIVE_LOGS": "1"}
     cmd = [sys.executable, "-m", "hagil_service.cli.main", "serve", "--port", "0", "--console-port", "0",
-           "--data-dir", str(tmp / "data"), "--port-file", str(port_file), "--log-level", "WARNING"]  # fmt: skip
+           "--data-dir", str(tmp / "data"), "--port-file", str(port_file),
+           "--log-level", "WARNING"]  # fmt: skip
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 180
     while not port_file.exists():
@@ -104,8 +104,12 @@ def main() -> int:
                     if i >= 10:  # warm-up
                         times["grpc"].append(g * 1000)
                         times["json"].append(j * 1000)
-                fig = {f"{t}_p{q}": round(percentile(v, q / 100), 2) for t, v in times.items() for q in (50, 90)}
-                fig["ratio_p50"] = round(statistics.median(times["json"]) / statistics.median(times["grpc"]), 2)
+                fig = {
+                    f"{t}_p{q}": round(percentile(v, q / 100), 2) for t, v in times.items() for q in (50, 90)
+                }
+                fig["ratio_p50"] = round(
+                    statistics.median(times["json"]) / statistics.median(times["grpc"]), 2
+                )
                 out[kind] = fig
                 print(f"Predict ({kind}), {args.rounds} rounds, ms:", json.dumps(fig))
             out["load_average"] = dict(zip(("1min", "5min", "15min"), os.getloadavg(), strict=True))

@@ -22,6 +22,9 @@ if [ "${1:-}" = "--test-tools" ]; then
   command -v kubectl >/dev/null || { apt-get update -qq; DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends kubernetes-client >/dev/null; }
   # PostgreSQL for the registry tests (they start a throw-away cluster; no service is enabled).
   ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || { apt-get update -qq; DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null; }
+  # Headless Chromium and its WebDriver for the web console's browser tests (tests/test_console_browser.py);
+  # Selenium drives it (dev extra); no browser is downloaded by any Python package.
+  { command -v chromium >/dev/null && command -v chromedriver >/dev/null; } || { apt-get update -qq; DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium chromium-driver >/dev/null; }
 fi
 PY="${PYTHON:-python3}"
 if [ ! -x "$VENV/bin/python" ]; then

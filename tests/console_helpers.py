@@ -126,7 +126,9 @@ def require_browser() -> None:
     try:
         import selenium  # noqa: F401
     except ImportError:
-        pytest.skip("browser tests need selenium (the dev extra: pip install -e '.[dev]')", allow_module_level=True)
+        pytest.skip(
+            "browser tests need selenium (the dev extra: pip install -e '.[dev]')", allow_module_level=True
+        )
 
 
 def browser(video: Path | None, service: Any = None) -> Any:

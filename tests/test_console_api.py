@@ -70,9 +70,13 @@ def console(tmp_path_factory):
         {"name": "robot-reader", "token": ROBOT_READ, "roles": ["predict"], "models": ["robot-1"]},
         {"name": "robot-teacher", "token": ROBOT_TEACH, "roles": ["teach"], "models": ["robot-*"]},
     ]
-    config = settings(tmp_path_factory.mktemp("console-api"), server={"console_port": 0}, security={"tokens": tokens})
+    config = settings(
+        tmp_path_factory.mktemp("console-api"), server={"console_port": 0}, security={"tokens": tokens}
+    )
     with console_server(config) as (srv, port):
-        with HagilClient(f"127.0.0.1:{srv.port}", retry=NO_RETRY, timeout=60, metadata=grpc_bearer(TEACH)) as c:
+        with HagilClient(
+            f"127.0.0.1:{srv.port}", retry=NO_RETRY, timeout=60, metadata=grpc_bearer(TEACH)
+        ) as c:
             c.add_class({"a": hands("a"), "b": hands("b")})
             c.add_class({"a": hands("a"), "b": hands("b")}, model_id="robot-1")
         yield srv, port
@@ -212,7 +216,9 @@ def test_malformed_and_oversized_bodies(console):
     assert status == 400 and "not a valid PredictRequest" in out["message"]
     status, out, _ = http_call(port, "/v1/Predict", {"bogus": 1}, bearer(READ))
     assert status == 400 and "bogus" in out["message"]
-    status, out, _ = http_call(port, "/v1/Predict", raw=b'{"landmarks": {"values": [NaN]}}', headers=bearer(READ))
+    status, out, _ = http_call(
+        port, "/v1/Predict", raw=b'{"landmarks": {"values": [NaN]}}', headers=bearer(READ)
+    )
     assert status == 400 and "NaN" in out["message"]
     status, out, _ = http_call(port, "/v1/NoSuchMethod", {}, bearer(READ))
     assert status == 404 and "NoSuchMethod" in out["message"]
@@ -235,23 +241,32 @@ def test_grpc_statuses_map_to_http_as_grpc_gateway(console):
 
 def test_add_class_streams_ndjson_and_predict_answers_in_the_json_mapping(console):
     srv, port = console
-    body = {"modelId": "ndjson", "classes": [{"name": "a", "landmarks": lm("a")}, {"name": "b", "landmarks": lm("b")}]}
+    body = {
+        "modelId": "ndjson",
+        "classes": [{"name": "a", "landmarks": lm("a")}, {"name": "b", "landmarks": lm("b")}],
+    }
     status, events, resp = http_call(port, "/v1/AddClass", body, bearer(TEACH))
     assert status == 200 and resp.getheader("Content-Type") == "application/x-ndjson"
     stages = [e["result"]["stage"] for e in events]
     assert stages[0] == "QUEUED" and stages[-1] == "COMMITTED"
     assert events[-1]["result"]["version"]["classNames"] == ["a", "b"]
-    status, out, _ = http_call(port, "/v1/Predict", {"modelId": "ndjson", "landmarks": lm("b", 1)}, bearer(READ))
+    status, out, _ = http_call(
+        port, "/v1/Predict", {"modelId": "ndjson", "landmarks": lm("b", 1)}, bearer(READ)
+    )
     assert status == 200 and out["modelVersion"] == "1" and out["hands"][0]["label"] == "b"
 
 
 def test_stream_sessions_keep_hysteresis_belong_to_their_token_and_are_bounded(console):
     srv, port = console
-    status, out, _ = http_call(port, "/v1/StreamPredict", {"modelId": "default", "holdFrames": 3}, bearer(READ))
+    status, out, _ = http_call(
+        port, "/v1/StreamPredict", {"modelId": "default", "holdFrames": 3}, bearer(READ)
+    )
     sid = out["streamId"]
     labels = []
     for cls in ("a", "a", "b", "b", "b"):
-        status, frame, _ = http_call(port, f"/v1/StreamPredict/{sid}", {"landmarks": lm(cls, 1)}, bearer(READ))
+        status, frame, _ = http_call(
+            port, f"/v1/StreamPredict/{sid}", {"landmarks": lm(cls, 1)}, bearer(READ)
+        )
         assert status == 200, frame
         labels.append(frame["hands"][0]["label"])
     assert labels == ["a", "a", "a", "a", "b"]  # b only once it has been the frame's label 3 times

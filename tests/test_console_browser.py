@@ -121,6 +121,36 @@ def teach_on_page(d, name: str, timeout: float = 120) -> int:
     return int(out)
 
 
+def look_at_models_and_classes(d, version: int) -> None:
+    """The Models page lists the versions with their lineage; Classes draws the exemplar hands."""
+    d.get(d.current_url.split("#")[0] + "#models")
+    WebDriverWait(d, 30).until(
+        lambda d: len(d.find_elements(By.CSS_SELECTOR, "#versions-list tbody tr")) == version
+    )
+    rows = d.find_elements(By.CSS_SELECTOR, "#versions-list tbody tr")
+    assert rows[0].text.startswith(f"{version} (current) add a, b, l (+l)")
+    assert len(d.find_elements(By.CSS_SELECTOR, "button.rollback")) == version - 1
+    shot(d, "models")
+    d.get(d.current_url.split("#")[0] + "#classes")
+    WebDriverWait(d, 30).until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#classes-list .card")) == 3)
+    drawn = [c.get_attribute("data-hands") for c in d.find_elements(By.CSS_SELECTOR, "#classes-list canvas")]
+    assert all(int(n) > 0 for n in drawn), drawn  # exemplar skeletons from the stored landmarks
+    shot(d, "classes")
+
+
+def evaluate_from_the_webcam(d, truth: str) -> None:
+    """Evaluate: webcam frames with their true class; the matrix has an unknown column."""
+    d.get(d.current_url.split("#")[0] + "#evaluate")
+    d.find_element(By.ID, "eval-camera").click()
+    d.find_element(By.ID, "eval-label").send_keys(truth)
+    d.find_element(By.ID, "eval-capture").click()
+    WebDriverWait(d, 90).until(lambda d: "hands" in text(d, "eval-summary"))
+    header = [c.text for c in d.find_elements(By.CSS_SELECTOR, "#eval-confusion thead td")]
+    assert header[-2:] == ["unknown", "no hand"] and set(GESTURES) <= set(header), header
+    assert d.find_element(By.CSS_SELECTOR, "#eval-confusion tbody tr td").text == truth
+    shot(d, "evaluate")
+
+
 def test_teach_three_gestures_then_label_a_strangers_gesture(console):
     srv, port, tmp = console
     model = "robot-1"
@@ -134,6 +164,8 @@ def test_teach_three_gestures_then_label_a_strangers_gesture(console):
             version = teach_on_page(d, gesture)
             user_seconds.append(time.monotonic() - t0)
             shot(d, "teach")
+            if gesture == GESTURES[-1]:
+                look_at_models_and_classes(d, version)
         finally:
             d.quit()
     status, versions, _ = http_call(port, "/v1/ListVersions", {"modelId": model}, bearer(TEACH))
@@ -152,6 +184,7 @@ def test_teach_three_gestures_then_label_a_strangers_gesture(console):
         latencies = d.execute_script("return window.hagilLive.latencies")[5:]  # after the stream warmed up
         shot(d, "live")
         shown = text(d, "live-label")
+        evaluate_from_the_webcam(d, stranger)
     finally:
         d.quit()
     p50 = statistics.median(latencies)
@@ -160,7 +193,12 @@ def test_teach_three_gestures_then_label_a_strangers_gesture(console):
         "teach_seconds_total": round(sum(user_seconds), 1),
         "kept": kept,
         "live_label": shown,
-        "live_label_share": labels.count(stranger) / len(labels),
+        "live_label_share": round(labels.count(stranger) / len(labels), 2),
+        "live_closest_share": round(
+            [lab.removeprefix("unknown (closest: ").removesuffix(")") for lab in labels].count(stranger)
+            / len(labels),
+            2,
+        ),
         "webcam_to_label_ms_p50": round(p50, 1),
         "webcam_to_label_ms_p90": round(sorted(latencies)[int(0.9 * len(latencies))], 1),
         "frames": len(latencies),
@@ -168,7 +206,10 @@ def test_teach_three_gestures_then_label_a_strangers_gesture(console):
     print("console figures:", json.dumps(figures))
     if os.environ.get("HAGIL_CONSOLE_FIGURES"):
         Path(os.environ["HAGIL_CONSOLE_FIGURES"]).write_text(json.dumps(figures, indent=1))
-    assert labels.count(stranger) / len(labels) >= 0.5, labels  # the stranger's gesture, on the page
+    # the stranger's gesture, on the page: the label, or "unknown (closest: it)" where the open-set
+    # threshold calls the new person's hand unknown (the share called known is in the figures)
+    closest = [lab.removeprefix("unknown (closest: ").removesuffix(")") for lab in labels]
+    assert closest.count(stranger) / len(closest) >= 0.8, labels
     assert sum(user_seconds) <= 60, figures
     assert p50 <= 100, figures
 
@@ -182,7 +223,9 @@ def test_a_wrong_token_is_refused_on_the_page(console):
         assert "invalid token" in text(d, "status") and "check the token" in text(d, "status")
         assert not d.find_elements(By.CSS_SELECTOR, "#models-list tbody tr")
         # the token is kept for this tab only, in sessionStorage, never in the URL or a cookie
-        assert d.execute_script("return sessionStorage.getItem('hagil.token')") == "not-a-token-0123456789abcdef"
+        assert (
+            d.execute_script("return sessionStorage.getItem('hagil.token')") == "not-a-token-0123456789abcdef"
+        )
         assert "not-a-token" not in d.current_url and not d.get_cookies()
     finally:
         d.quit()

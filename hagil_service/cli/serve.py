@@ -68,7 +68,10 @@ def run(args: argparse.Namespace) -> int:
     settings = load_settings(
         args.config,
         server={
-            "host": args.host, "port": args.port, "workers": args.workers, "console_port": args.console_port
+            "host": args.host,
+            "port": args.port,
+            "workers": args.workers,
+            "console_port": args.console_port,
         },
         storage={"data_dir": args.data_dir},
         log_level=args.log_level,

@@ -94,7 +94,7 @@ def to_json(message: Message) -> dict[str, Any]:
 
 
 def _reject_constant(name: str) -> float:
-    raise ValueError(f"{name} is not JSON (protobuf's JSON mapping spells it as a string, \"{name}\")")
+    raise ValueError(f'{name} is not JSON (protobuf\'s JSON mapping spells it as a string, "{name}")')
 
 
 Step = tuple[str, int | None]
@@ -188,5 +188,7 @@ class Gateway:
         """The call (an iterator of responses that ``cancel()`` ends)."""
         return self._calls[method](request, timeout=self.timeout_s * 12, metadata=metadata_of(authorization))
 
-    def bidi(self, method: str, requests: Iterator[Message], authorization: str | None, timeout_s: float) -> Any:
+    def bidi(
+        self, method: str, requests: Iterator[Message], authorization: str | None, timeout_s: float
+    ) -> Any:
         return self._calls[method](requests, timeout=timeout_s, metadata=metadata_of(authorization))

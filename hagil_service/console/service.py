@@ -65,7 +65,9 @@ class ConsoleService:
             httpd = ConsoleHTTPServer((self.host.strip("[]"), self.port), app, MAX_CONNECTIONS)
         except OSError as exc:
             gateway.close()
-            raise FailedPreconditionError(f"console: cannot listen on {self.host}:{self.port}: {exc}") from None
+            raise FailedPreconditionError(
+                f"console: cannot listen on {self.host}:{self.port}: {exc}"
+            ) from None
         ctx = tls_context(self.settings.security.tls)
         if ctx is not None:  # the handshake runs on the connection's own thread, not the accept loop
             httpd.socket = ctx.wrap_socket(httpd.socket, server_side=True, do_handshake_on_connect=False)

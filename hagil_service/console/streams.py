@@ -10,6 +10,7 @@ own stream limits (caps per caller, idle timeouts) apply to the call as to any g
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import queue
 import secrets
@@ -94,10 +95,8 @@ class StreamSession:
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            try:
+            with contextlib.suppress(queue.Full):
                 self._requests.put_nowait(_END)
-            except queue.Full:
-                pass
             self._call.cancel()
 
 

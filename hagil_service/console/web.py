@@ -167,14 +167,18 @@ def make_handler(app: ConsoleApp) -> type[BaseHTTPRequestHandler]:
                 raise GatewayError(grpc.StatusCode.PERMISSION_DENIED, f"cross-site request ({site})")
             origin = self.headers.get("Origin")
             if origin is not None and urlsplit(origin).netloc.lower() != self.headers.get("Host", "").lower():
-                raise GatewayError(grpc.StatusCode.PERMISSION_DENIED, f"Origin {origin!r} is not this console")
+                raise GatewayError(
+                    grpc.StatusCode.PERMISSION_DENIED, f"Origin {origin!r} is not this console"
+                )
 
         def _body(self) -> bytes:
             ctype = self.headers.get("Content-Type", "").split(";")[0].strip().lower()
             length_text = self.headers.get("Content-Length")
             if self.headers.get("Transfer-Encoding") or length_text is None:
                 self.close_connection = True
-                raise GatewayError(grpc.StatusCode.INVALID_ARGUMENT, "send a Content-Length (no chunked bodies)")
+                raise GatewayError(
+                    grpc.StatusCode.INVALID_ARGUMENT, "send a Content-Length (no chunked bodies)"
+                )
             try:
                 length = int(length_text)
             except ValueError:

@@ -29,9 +29,8 @@ def class_exemplars(
     wanted = [unicodedata.normalize("NFC", n) for n in class_names] or names
     missing = [n for n in wanted if n not in names]
     if missing:
-        raise NotFoundError(
-            f"no class {', '.join(map(repr, missing))} in version {loaded.version} of model {loaded.model_id!r}"
-        )
+        where = f"version {loaded.version} of model {loaded.model_id!r}"
+        raise NotFoundError(f"no class {', '.join(map(repr, missing))} in {where}")
     learner = loaded.learner
     out = []
     for name in wanted:

@@ -72,10 +72,11 @@ async function render() {
   head.insertCell().textContent = "true \\ predicted";
   for (const c of cols) head.insertCell().textContent = c;
   head.insertCell().textContent = "no hand";
+  const body = table.createTBody();
   let scored = 0;
   let correct = 0;
   for (const t of truths) {
-    const row = table.insertRow();
+    const row = body.insertRow();
     row.insertCell().textContent = t;
     const mine = results.filter((r) => r.truth === t);
     for (const c of cols) {
