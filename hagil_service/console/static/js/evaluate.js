@@ -130,7 +130,7 @@ function histogram(hands) {
   g.setLineDash([]);
   g.fillStyle = "#000";
   g.font = "12px sans-serif";
-  g.fillText(`threshold ${thr.toFixed(2)}: below = unknown`, Math.min(x + 4, w - 190), 14);
+  g.fillText(`threshold ${thr.toFixed(2)}: below = unknown`, Math.max(4, Math.min(x + 4, w - 240)), 14);
   g.fillText(`known-ness ${lo.toFixed(1)} .. ${hi.toFixed(1)}   green: closest class right, red: wrong`, pad, h - 4);
 }
 
