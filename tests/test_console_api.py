@@ -4,6 +4,7 @@ script, nothing from elsewhere); bounds (body size, connections, stream sessions
 
 from __future__ import annotations
 
+import http.client
 import json
 import re
 import socket
@@ -333,3 +334,46 @@ def test_console_is_off_by_default_and_follows_the_listen_policy(tmp_path):
     with pytest.raises(FailedPreconditionError, match="without authentication"):
         ConsoleService(HagilServer(config))
     assert json.dumps(CSRF)  # the header the page sends
+
+
+def test_hagil_serve_console_port_serves_the_console_and_names_it_in_the_port_file(tmp_path):
+    from service_helpers import ServerProcess, write_config
+
+    config = write_config(
+        tmp_path / "serve.yaml",
+        {"server": {"console_port": 0}, "storage": {"data_dir": str(tmp_path / "data")}},
+    )
+    srv = ServerProcess(config, tmp_path / "serve.log").start()
+    try:
+        port = json.loads(srv.port_file.read_text())["console_port"]
+        status, page, resp = http_call(port, "/", method="GET")
+        assert status == 200 and "<title>hagil console</title>" in page
+        status, out, _ = http_call(port, "/v1/ListModels", {})
+        assert status == 200 and out == {}  # no model yet, no auth on loopback
+    finally:
+        assert srv.stop() == 0
+
+
+def test_with_tls_the_console_speaks_https_and_asks_for_client_certificates(tmp_path):
+    import ssl
+
+    from hardening_helpers import make_pki
+
+    pki = make_pki(tmp_path / "pki")
+    tls = {"cert_file": pki.server_cert, "key_file": pki.server_key, "client_ca_file": pki.ca}
+    config = settings(tmp_path, server={"console_port": 0}, security={"tls": tls})
+    with console_server(config) as (_, port):
+        ctx = ssl.create_default_context(cafile=str(pki.ca))
+        ctx.load_cert_chain(str(pki.client_cert), str(pki.client_key))
+        conn = http.client.HTTPSConnection("localhost", port, context=ctx, timeout=30)
+        conn.request("POST", "/v1/ListModels", b"{}", {"Content-Type": "application/json", **CSRF})
+        resp = conn.getresponse()
+        assert resp.status == 200 and json.loads(resp.read()) == {}
+        conn.close()
+        no_cert = ssl.create_default_context(cafile=str(pki.ca))
+        with pytest.raises((ssl.SSLError, ConnectionError, OSError)):  # mutual TLS: no certificate, no call
+            conn = http.client.HTTPSConnection("localhost", port, context=no_cert, timeout=30)
+            conn.request("POST", "/v1/ListModels", b"{}", {"Content-Type": "application/json", **CSRF})
+            conn.getresponse().read()
+        with pytest.raises((http.client.HTTPException, ConnectionError, OSError)):  # no plaintext
+            http_call(port, "/v1/ListModels", {})
