@@ -190,6 +190,10 @@ def test_pages_are_static_with_a_strict_policy_and_nothing_from_elsewhere(consol
         assert resp.getheader("X-Content-Type-Options") == "nosniff"
         text = data.decode("utf-8")
         assert not re.search(r"https?://", text), f"{path} names another site"
+        if path.endswith(".js"):  # names from the server (class names) are text, never markup
+            assert not re.search(
+                r"innerHTML|outerHTML|insertAdjacentHTML|document\.write|\beval\(|new Function", text
+            )
         if path.endswith(".html"):
             assert not re.search(r"<script(?![^>]*\bsrc=)", text), "inline script"
             assert not re.search(r"\son[a-z]+\s*=", text), "inline event handler"
@@ -273,6 +277,15 @@ def test_stream_sessions_keep_hysteresis_belong_to_their_token_and_are_bounded(c
     assert labels == ["a", "a", "a", "a", "b"]  # b only once it has been the frame's label 3 times
     status, out, _ = http_call(port, f"/v1/StreamPredict/{sid}", {"landmarks": lm("a", 1)}, bearer(TEACH))
     assert status == 404  # another token's stream: not found
+    for who in (None, WRONG, TEACH):  # nor can another caller end it
+        status, out, _ = http_call(port, f"/v1/StreamPredict/{sid}", None, bearer(who), method="DELETE")
+        assert status == 404, out
+    status, out, _ = http_call(
+        port, f"/v1/StreamPredict/{sid}", None, {**bearer(READ), "X-Hagil-CSRF": ""}, method="DELETE"
+    )
+    assert status == 403 and "CSRF" in out["message"]
+    status, frame, _ = http_call(port, f"/v1/StreamPredict/{sid}", {"landmarks": lm("b", 1)}, bearer(READ))
+    assert status == 200 and frame["hands"][0]["label"] == "b"  # still open for its owner
     status, out, _ = http_call(port, f"/v1/StreamPredict/{sid}", None, bearer(READ), method="DELETE")
     assert status == 200
     status, out, _ = http_call(port, f"/v1/StreamPredict/{sid}", {"landmarks": lm("a", 1)}, bearer(READ))
