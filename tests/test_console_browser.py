@@ -276,3 +276,79 @@ def test_a_reload_in_the_middle_of_a_job_follows_it_to_its_end(console):
     status, jobs, _ = http_call(port, "/v1/ListJobs", {"modelId": model}, bearer(TEACH))
     assert [j["state"] for j in jobs["jobs"]] == ["COMMITTED"] * 2  # not dropped, not sent twice
     assert jobs["jobs"][0]["version"] == version == "2"
+
+
+def test_class_edits_and_rollback_from_the_pages(console):
+    srv, port, tmp = console
+    model = "edits"
+    body = {
+        "modelId": model,
+        "classes": [{"name": n, "landmarks": landmarks(n)} for n in ("x", "y", "z", "w")],
+    }
+    assert http_call(port, "/v1/AddClass", body, bearer(TEACH))[0] == 200
+    d = browser(None)
+    try:
+        sign_in(d, port, TEACH, model, "classes")
+
+        def card(name):
+            return d.find_element(By.CSS_SELECTOR, f'#classes-list .card[data-class="{name}"]')
+
+        def classes():
+            return [
+                c.get_attribute("data-class") for c in d.find_elements(By.CSS_SELECTOR, "#classes-list .card")
+            ]
+
+        WebDriverWait(d, 30).until(lambda d: classes() == ["x", "y", "z", "w"])
+        card("x").find_element(By.CLASS_NAME, "rename-to").send_keys("x2")
+        card("x").find_element(By.CLASS_NAME, "rename").click()
+        WebDriverWait(d, 30).until(lambda d: "x2" in classes())
+        card("y").find_element(By.CLASS_NAME, "merge-pick").click()
+        card("z").find_element(By.CLASS_NAME, "merge-pick").click()
+        d.find_element(By.ID, "merge-into").send_keys("yz")
+        d.find_element(By.ID, "merge-run").click()
+        WebDriverWait(d, 30).until(lambda d: "yz" in classes())
+        card("w").find_element(By.CLASS_NAME, "remove").click()
+        d.switch_to.alert.accept()  # "Remove class w?"
+        WebDriverWait(d, 30).until(lambda d: "w" not in classes())
+        assert sorted(classes()) == ["x2", "yz"]
+        d.get(f"http://127.0.0.1:{port}/#models")
+        WebDriverWait(d, 30).until(
+            lambda d: d.find_elements(By.CSS_SELECTOR, 'button.rollback[data-version="1"]')
+        )
+        d.find_element(By.CSS_SELECTOR, 'button.rollback[data-version="1"]').click()
+        WebDriverWait(d, 30).until(lambda d: "rolled back to 1" in text(d, "status"))
+    finally:
+        d.quit()
+    status, out, _ = http_call(port, "/v1/ListVersions", {"modelId": model}, bearer(TEACH))
+    ops = [v["operation"] for v in out["versions"]]
+    assert ops == ["add", "rename", "merge", "remove", "rollback"], ops
+    assert out["versions"][-1]["classNames"] == ["x", "y", "z", "w"] and out["versions"][-1]["current"]
+
+
+def test_the_pages_frame_selection_is_the_clients(console):
+    """js/hands.js keeps the same frames as hagil_client.teaching.FrameSelector."""
+    import numpy as np
+
+    from hagil_client.teaching import FrameSelector
+
+    _, port, _ = console
+    rng = np.random.default_rng(7)
+    base = rng.uniform(0.2, 0.8, (21, 3))
+    frames = []
+    for i in range(60):  # one hand moving by steps of various size, some frames with none or two
+        step = base + rng.normal(0, 0.001 * (1 + i % 5), (21, 3))
+        frames.append([] if i % 13 == 5 else [step, step + 0.1] if i % 17 == 3 else [step])
+    py = FrameSelector()
+    kept_py = [py.offer([type("H", (), {"landmarks": h})() for h in f]) for f in frames]
+    d = browser(None)
+    try:
+        d.get(f"http://127.0.0.1:{port}/#models")
+        kept_js = d.execute_async_script(
+            "const [frames, done] = arguments;"
+            "import('/static/js/hands.js').then((m) => { const s = new m.FrameSelector();"
+            " done(frames.map((f) => s.offer(f))); });",
+            [[h.tolist() for h in f] for f in frames],
+        )
+    finally:
+        d.quit()
+    assert kept_js == kept_py and py.stats.too_similar > 10 and py.stats.kept > 10
