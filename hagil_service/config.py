@@ -92,6 +92,10 @@ class ServerSettings(_Section):
         description="health says NOT_SERVING while a lock every model call needs stays held this long "
         "(model calls cannot make progress); SERVING again once it comes free",
     )
+    console_port: int | None = Field(
+        None, ge=0, le=65535, description="web console and HTTP/JSON API on this port (unset: off; 0: any)"
+    )
+    console_host: str | None = Field(None, description="address of the console (default: server.host)")
 
 
 class StorageSettings(_Section):

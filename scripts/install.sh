@@ -41,8 +41,10 @@ if [ "$TEST_TOOLS" = 1 ]; then
     APT+=(libgrpc++-dev libprotobuf-dev protobuf-compiler-grpc cmake make g++ pkg-config)
   command -v kubectl >/dev/null || APT+=(kubernetes-client)
   ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || APT+=(postgresql)
+  # headless Chromium and its WebDriver for the web console's browser tests (Selenium drives it)
+  { command -v chromium >/dev/null && command -v chromedriver >/dev/null; } || APT+=(chromium chromium-driver)
   if [ ${#APT[@]} -eq 0 ]; then
-    step "test tools: promtool, docker-compose, kubectl, PostgreSQL and C++ gRPC are already installed"
+    step "test tools: promtool, docker-compose, kubectl, PostgreSQL, C++ gRPC and Chromium are already installed"
   elif [ "$(id -u)" -eq 0 ]; then
     step "test tools: apt-get install ${APT[*]} (a minute or two)"
     apt-get update -qq

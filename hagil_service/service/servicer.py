@@ -377,3 +377,34 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
             content_hash=out.content_hash,
             class_names=list(out.class_names),
         )
+
+    # ----- detection -------------------------------------------------------------------------------
+    @_guarded
+    def DetectHands(
+        self, request: pb.DetectHandsRequest, context: grpc.ServicerContext
+    ) -> pb.DetectHandsResponse:
+        from hagil_service.service.detection import detect_hands
+
+        model_id = convert.model_id_of(request.model_id)
+        images = convert.images_from_proto(request.images)
+        found = detect_hands(self.manager.predictor, model_id, images, call_deadline(context))
+        resp = pb.DetectHandsResponse(images_without_hand=found.images_without_hand, backend=found.backend)
+        for hand in found.hands:
+            convert.hand_to_proto(hand, resp.hands.add())
+        for index, reason in found.images_unreadable:
+            resp.images_unreadable.add(input_index=index, reason=reason)
+        return resp
+
+    @_guarded
+    def ListExemplars(
+        self, request: pb.ListExemplarsRequest, context: grpc.ServicerContext
+    ) -> pb.ListExemplarsResponse:
+        from hagil_service.service.exemplar_view import class_exemplars
+
+        loaded = self.manager.serving(convert.model_id_of(request.model_id), request.version)
+        resp = pb.ListExemplarsResponse(model_id=loaded.model_id, model_version=loaded.version)
+        for name, landmarks, total in class_exemplars(loaded, list(request.class_names), request.limit):
+            entry = resp.classes.add(name=name, total=total)
+            if len(landmarks):
+                convert.landmarks_to_proto(landmarks, entry.landmarks)
+        return resp

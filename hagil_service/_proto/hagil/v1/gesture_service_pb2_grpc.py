@@ -124,6 +124,16 @@ class GestureServiceStub:
                 request_serializer=hagil_dot_v1_dot_gesture__service__pb2.DeleteModelRequest.SerializeToString,
                 response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DeleteModelResponse.FromString,
                 _registered_method=True)
+        self.DetectHands = channel.unary_unary(
+                '/hagil.v1.GestureService/DetectHands',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsResponse.FromString,
+                _registered_method=True)
+        self.ListExemplars = channel.unary_unary(
+                '/hagil.v1.GestureService/ListExemplars',
+                request_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsRequest.SerializeToString,
+                response_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsResponse.FromString,
+                _registered_method=True)
 
 
 class GestureServiceServicer:
@@ -271,6 +281,24 @@ class GestureServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def DetectHands(self, request, context):
+        """----- detection (role "predict") ------------------------------------------------------------------
+        The hands in images and their landmarks, with the landmark backend that the model uses (or would
+        use: the model need not exist yet), without classifying them. What a teaching client that has no
+        detector of its own (a browser, the web console) draws and picks its frames from.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ListExemplars(self, request, context):
+        """The stored exemplar hands of a version's classes (their landmarks), e.g. to draw them. Role
+        "teach": exemplars are samples of the people who taught the model.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GestureServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -363,6 +391,16 @@ def add_GestureServiceServicer_to_server(servicer, server):
                     servicer.DeleteModel,
                     request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DeleteModelRequest.FromString,
                     response_serializer=hagil_dot_v1_dot_gesture__service__pb2.DeleteModelResponse.SerializeToString,
+            ),
+            'DetectHands': grpc.unary_unary_rpc_method_handler(
+                    servicer.DetectHands,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.DetectHandsResponse.SerializeToString,
+            ),
+            'ListExemplars': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListExemplars,
+                    request_deserializer=hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsRequest.FromString,
+                    response_serializer=hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -851,6 +889,60 @@ class GestureService:
             '/hagil.v1.GestureService/DeleteModel',
             hagil_dot_v1_dot_gesture__service__pb2.DeleteModelRequest.SerializeToString,
             hagil_dot_v1_dot_gesture__service__pb2.DeleteModelResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def DetectHands(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/DetectHands',
+            hagil_dot_v1_dot_gesture__service__pb2.DetectHandsRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.DetectHandsResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListExemplars(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hagil.v1.GestureService/ListExemplars',
+            hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsRequest.SerializeToString,
+            hagil_dot_v1_dot_gesture__service__pb2.ListExemplarsResponse.FromString,
             options,
             channel_credentials,
             insecure,
