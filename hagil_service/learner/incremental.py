@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import torch
@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
 from hagil_service.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec, validate_landmarks
+from hagil_service.learner.embedding import check_embedding, embedding_input
 from hagil_service.learner.open_scoring import OpenScorer, build_open_scorer, solo_scorer
 from hagil_service.memory import ExemplarMemory, MemoryConfig
 from hagil_service.nn import HagilNet, NetConfig
@@ -62,6 +63,13 @@ class LearnerConfig(BaseModel):
     feature_normalization: str = Field("none", description="'none' (paper) or 'scale'")
     feature_invariance: str = Field(
         "none", description="'none' (paper), 'all' or '+'-joined mirror, rotation, scale (features.canonical)"
+    )
+    embedding: str | None = Field(
+        None, description="a pretrained embedding of the hagil.embeddings group (e.g. 'hand-v1'); None: none"
+    )
+    embedding_mode: Literal["frozen", "init"] = Field(
+        "frozen", description="'frozen': the embedding is the feature extractor; 'init': HagilNet's body "
+        "starts from its weights and is fine-tuned"
     )
     net: NetConfig = Field(default_factory=NetConfig)
     memory: MemoryConfig = Field(default_factory=MemoryConfig)
@@ -138,11 +146,17 @@ class IncrementalLearner:
         self.feature_spec = FeatureSpec.parse(
             cfg.features, cfg.feature_dims, cfg.feature_normalization, cfg.feature_invariance
         )
-        self.extractor = FeatureExtractor(self.feature_spec)
+        self.extractor: Callable[[np.ndarray], np.ndarray] = FeatureExtractor(self.feature_spec)
+        self.embedding = None
+        width = self.feature_spec.size
+        if cfg.embedding is not None:  # the embedding's own features, then (frozen) the embedding
+            self.embedding, self.feature_spec, self.extractor, width = embedding_input(cfg)
         self.strategy = load_strategy(cfg.strategy, cfg.strategy_params)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
-            self.net = HagilNet(self.feature_spec.size, 0, cfg.net)
+            self.net = HagilNet(width, 0, cfg.net)
+        if self.embedding is not None and cfg.embedding_mode == "init":
+            self.embedding.load_into(self.net)
         self.net.eval()
         self.memory = ExemplarMemory(cfg.memory)
         self.class_names: list[str] = []
@@ -439,6 +453,7 @@ class IncrementalLearner:
             "solo": None if self.solo is None else torch.from_numpy(np.ascontiguousarray(self.solo)),
             "solo_subjects": None if self.solo_subjects is None else list(self.solo_subjects),
             "open_set": None if self.open_set is None else self.open_set.to_dict(),
+            "embedding": None if self.embedding is None else self.embedding.identity,
         }
 
     @classmethod
@@ -446,6 +461,7 @@ class IncrementalLearner:
         if state.get("format") != STATE_FORMAT:
             raise InvalidInputError(f"unsupported learner state format {state.get('format')!r}")
         learner = cls(LearnerConfig.model_validate(state["config"]))
+        check_embedding(learner.embedding, state.get("embedding"))
         learner.class_names = list(state["class_names"])
         learner.tasks = [list(t) for t in state["tasks"]]
         solo = state.get("solo")

@@ -128,7 +128,7 @@ def _rehearse(learner: IncrementalLearner, operation: str, target: int, seed: in
     """A short rehearsal on the stored samples when the strategy asks for it after ``operation``."""
     if not learner.strategy.rehearses(operation):
         return False
-    width = learner.feature_spec.size
+    width = learner.net.in_features
     empty_lm = np.zeros((0, 21, learner.feature_spec.dims), np.float32)
     ctx = _context(
         learner, torch.zeros(0, width), torch.zeros(0, dtype=torch.long), empty_lm, [target], seed, None, None
@@ -176,7 +176,7 @@ def update_class(
         old_x, old_lm, old_tags = (
             learner.memory.pop_class(last)
             if last in learner.memory.features
-            else (np.zeros((0, learner.feature_spec.size), np.float32), arr[:0], [])
+            else (np.zeros((0, learner.net.in_features), np.float32), arr[:0], [])
         )
         d = min(arr.shape[2], old_lm.shape[2]) if len(old_lm) else arr.shape[2]
         lms = np.concatenate([arr[:, :, :d], old_lm[:, :, :d]]).astype(np.float32)
