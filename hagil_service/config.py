@@ -155,6 +155,14 @@ class ModelSettings(_Section):
         description="what the features ignore: 'none', 'all' or '+'-joined mirror (either hand), "
         "rotation (camera roll), scale (distance); features.canonical",
     )
+    embedding: str | None = Field(
+        None, description="a pretrained hand-shape embedding (hagil.embeddings, e.g. 'hand-v1'); unset: none"
+    )
+    embedding_mode: Literal["frozen", "init"] = Field(
+        "frozen",
+        description="'frozen': the embedding is the feature extractor under every strategy; "
+        "'init': HagilNet's body starts from its weights and is fine-tuned",
+    )
     net: dict[str, Any] = Field(default_factory=dict, description="HagilNet fields (hidden, dropout, ...)")
     memory: dict[str, Any] = Field(default_factory=dict, description="exemplar memory fields")
     seed: int = 0

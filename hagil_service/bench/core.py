@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--old-classes", type=int, default=25)
     p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for this MLP)")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument(
+        "--embedding", default="hand-v1", help="also time this pretrained embedding (frozen); '' to skip"
+    )
 
 
 def plain_torch_loop(x: torch.Tensor, y: torch.Tensor, net: HagilNet, epochs: int, batch: int) -> float:
@@ -96,5 +99,14 @@ def run(args: argparse.Namespace) -> int:
     hand = data.landmarks[data.labels == new[0]][0]
     res["predict_one_hand_icarl_us"] = median_us(lambda: icarl_learner.predict(hand), 2000)
     res["predict_batch1024_icarl_ms"] = median_us(lambda: icarl_learner.predict(batch), 100) / 1000
+    if args.embedding:
+        from hagil_service.bench.embedding_cost import embedding_figures
+
+        emb_res = embedding_figures(args.embedding, data, old, new, args.repeats, common)
+        emb_times = emb_res.pop("learn_times")
+        res.update(emb_res)
+        res["learn_new_class_frozen_embedding_over_icarl"] = float(
+            np.median(emb_times) / np.median(icarl_t)  # type: ignore[call-overload]
+        )
     emit(res, args.json)
     return 0

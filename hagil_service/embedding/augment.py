@@ -2,8 +2,10 @@
 
 Canonical pose removes mirror, in-plane rotation and scale exactly, so those three are applied for
 robustness at its edges (a palm axis bent by a noisy wrist, a hand seen edge-on). What it cannot
-remove is augmented for real: landmark jitter, stretch along one image axis (camera aspect, a hand
-tilted away) and fingertips dropped onto their last joint (occluded or guessed by MediaPipe).
+remove is augmented for real: the hand turned out of the image plane (yaw and pitch, using
+MediaPipe's z: an edge-on palm whose chirality, and so its canonical mirror, flips), landmark jitter,
+stretch along one image axis (camera aspect) and fingertips dropped onto their last joint (occluded
+or guessed by MediaPipe).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ FINGERTIPS = np.array([4, 8, 12, 16, 20])
 @dataclass(frozen=True)
 class Augment:
     mirror: float = 0.5  # probability
+    out_of_plane_deg: float = 30.0  # yaw and pitch about the wrist
     rotation_deg: float = 45.0
     scale: tuple[float, float] = (0.5, 2.0)
     stretch: float = 0.15  # x / y scaled by 1 +- this
@@ -28,9 +31,9 @@ class Augment:
 
 
 def augment(lm: np.ndarray, rng: np.random.Generator, a: Augment) -> np.ndarray:
-    """An augmented copy of N x 21 x 2 landmarks."""
+    """An augmented copy of N x 21 x 3 landmarks (z = 0 where a data set has none)."""
     n = len(lm)
-    out = np.array(lm, np.float32, copy=True)
+    out = _out_of_plane(np.array(lm, np.float32, copy=True), rng, a.out_of_plane_deg)
     flip = rng.random(n) < a.mirror
     out[flip] = mirror_image(out[flip])
     out = rotate_about_wrist(out, rng.uniform(-a.rotation_deg, a.rotation_deg, n))
@@ -47,3 +50,15 @@ def augment(lm: np.ndarray, rng: np.random.Generator, a: Augment) -> np.ndarray:
         tips = tips[: len(rows)]
         out[rows, tips] = out[rows, tips - 1]
     return out
+
+
+def _out_of_plane(lm: np.ndarray, rng: np.random.Generator, degrees: float) -> np.ndarray:
+    """Each hand turned about the wrist by a random yaw (about y) and pitch (about x), then seen
+    from the front again (its x, y; z kept)."""
+    n = len(lm)
+    yaw, pitch = (np.deg2rad(rng.uniform(-degrees, degrees, (2, n, 1)))).astype(np.float32)
+    c = lm - lm[:, :1]
+    x, y, z = c[:, :, 0], c[:, :, 1], c[:, :, 2]
+    x, z = np.cos(yaw) * x + np.sin(yaw) * z, -np.sin(yaw) * x + np.cos(yaw) * z
+    y, z = np.cos(pitch) * y - np.sin(pitch) * z, np.sin(pitch) * y + np.cos(pitch) * z
+    return (np.stack([x, y, z], axis=2) + lm[:, :1]).astype(np.float32)

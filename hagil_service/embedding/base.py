@@ -75,7 +75,8 @@ class Embedding:
         except RuntimeError as exc:
             raise InvalidInputError(
                 f"embedding {self.name!r} has body {list(self.net_config.hidden)} "
-                f"(batch_norm={self.net_config.batch_norm}); the net config must match to start from it: {exc}"
+                f"(batch_norm={self.net_config.batch_norm}); the net config must match to start from it: "
+                f"{exc}"
             ) from None
 
     def numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -129,7 +130,9 @@ class Embedding:
         )
         recorded = meta.get("weights_sha256")
         if recorded and recorded != emb.weights_hash:
-            raise InvalidInputError(f"{path}: weights hash {emb.weights_hash[:12]} != recorded {recorded[:12]}")
+            raise InvalidInputError(
+                f"{path}: weights hash {emb.weights_hash[:12]} != recorded {recorded[:12]}"
+            )
         return emb
 
 

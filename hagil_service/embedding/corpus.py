@@ -56,7 +56,7 @@ def excluded(dataset: str, class_name: str, held_out: set[str]) -> bool:
 
 @dataclass
 class Corpus:
-    """x, y landmarks (N x 21 x 2), shape labels (index into ``label_names``) and source data set."""
+    """x, y, z landmarks (N x 21 x 3), shape labels (index into ``label_names``) and source data set."""
 
     landmarks: np.ndarray
     labels: np.ndarray
@@ -96,7 +96,10 @@ def load_corpus(
             label = shape_label(ds, data.class_names[c])
             if label not in names:
                 names.append(label)
-        lms.append(data.landmarks[keep][:, :, :2])
+        lm = data.landmarks[keep]
+        if lm.shape[2] == 2:  # kazuhito00 has no z: a flat hand for the out-of-plane augmentation
+            lm = np.concatenate([lm, np.zeros_like(lm[:, :, :1])], axis=2)
+        lms.append(lm)
         labels.append(
             np.array([names.index(shape_label(ds, data.class_names[c])) for c in data.labels[keep]], np.int64)
         )

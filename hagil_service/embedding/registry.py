@@ -32,6 +32,12 @@ def available_embeddings() -> list[str]:
     return sorted(_factories())
 
 
+def register_embedding(emb: Embedding) -> None:
+    """Make an in-process embedding loadable by its name (benchmarks of embeddings trained on the fly)."""
+    with _lock:
+        _cache[emb.name] = emb
+
+
 def load_embedding(name: str) -> Embedding:
     """The embedding called ``name`` (loaded once per process; the weights are read-only)."""
     with _lock:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import platform
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -33,12 +34,11 @@ CODE_FILES = (
     "embedding/corpus.py",
     "embedding/augment.py",
     "embedding/losses.py",
-    "embedding/base.py",
     "features/spec.py",
     "features/canonical.py",
     "nn/hagilnet.py",
-    "data/dataset.py",
 )
+"""The sources whose change can change the weights (the file format and serving code are not here)."""
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,18 @@ def code_sha256() -> str:
     return h.hexdigest()
 
 
+def build_platform() -> str:
+    """What bit-for-bit reproduction depends on beyond code and data: machine and SIMD kernels."""
+    from threadpoolctl import threadpool_info
+
+    blas = sorted(
+        f"{i.get('internal_api')}-{i.get('architecture')}"
+        for i in threadpool_info()
+        if i.get("user_api") == "blas"
+    )
+    return f"{platform.machine()} torch-cpu-{torch.backends.cpu.get_cpu_capability()} numpy-{'/'.join(blas)}"
+
+
 def _weights(corpus: Corpus) -> np.ndarray:
     """Sampling weights: every label equally often, split equally among the data sets that have it."""
     w = np.zeros(len(corpus), np.float64)
@@ -93,6 +105,7 @@ def train(cfg: TrainConfig, root: Path = DEFAULT_ROOT, name: str = "hand-v1", lo
 
 
 def _train(cfg: TrainConfig, root: Path, name: str, log: bool, start: float) -> Embedding:
+    cpu_start = time.process_time()
     corpus = load_corpus(root, cfg.datasets, cfg.exclude_classes)
     spec = FeatureSpec.parse(invariance="all")
     ext = FeatureExtractor(spec)
@@ -129,10 +142,12 @@ def _train(cfg: TrainConfig, root: Path, name: str, log: bool, start: float) -> 
             loss.backward()
             opt.step()
             sched.step()
-            total += float(loss)
+            total += loss.item()
         losses.append(total / (cfg.samples_per_epoch // cfg.batch))
         if log:
-            print(f"epoch {epoch + 1}/{cfg.epochs} loss {losses[-1]:.4f} ({time.perf_counter() - start:.0f} s)")
+            print(
+                f"epoch {epoch + 1}/{cfg.epochs} loss {losses[-1]:.4f} ({time.perf_counter() - start:.0f} s)"
+            )
     net.eval()
     body = {k: v.detach().numpy().copy() for k, v in net.body.state_dict().items()}
     with torch.no_grad():
@@ -144,10 +159,12 @@ def _train(cfg: TrainConfig, root: Path, name: str, log: bool, start: float) -> 
         "code_sha256": code_sha256(),
         "torch_version": torch.__version__,
         "numpy_version": np.__version__,
+        "platform": build_platform(),
         "labels": corpus.label_names,
         "samples": len(corpus),
         "final_loss": losses[-1] if losses else None,
         "train_seconds": round(time.perf_counter() - start, 1),
+        "train_cpu_seconds": round(time.process_time() - cpu_start, 1),
     }
     return Embedding(name, spec, net_cfg, body, centre, meta)
 
@@ -155,7 +172,10 @@ def _train(cfg: TrainConfig, root: Path, name: str, log: bool, start: float) -> 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     exclude = tuple(c for c in (args.exclude or "").split(",") if c)
     return TrainConfig(
-        loss=args.loss, epochs=args.epochs, seed=args.seed, exclude_classes=exclude,
+        loss=args.loss,
+        epochs=args.epochs,
+        seed=args.seed,
+        exclude_classes=exclude,
         datasets=tuple(args.datasets.split(",")),
     )
 
@@ -173,8 +193,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     emb = train(config_from_args(args), args.root, args.name, log=True)
     emb.save(args.out)
-    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB) in {emb.meta['train_seconds']} s, "
-          f"weights sha256 {emb.weights_hash[:16]}")
+    print(
+        f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB) in {emb.meta['train_seconds']} s, "
+        f"weights sha256 {emb.weights_hash[:16]}"
+    )
     return 0
 
 

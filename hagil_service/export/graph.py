@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from onnx import NodeProto, TensorProto, helper, numpy_helper
 
+from hagil_service.export.canonical import canonical_graph
 from hagil_service.features import FeatureExtractor, FeatureSpec
 from hagil_service.features.spec import NUM_LANDMARKS, WRIST
 from hagil_service.nn import HagilNet
@@ -24,9 +25,16 @@ INPUT = "landmarks"
 class ScoreGraph:
     """Nodes and constants of one export, built in order; ``tensor`` names are returned by each op."""
 
-    def __init__(self, spec: FeatureSpec, net: HagilNet) -> None:
+    def __init__(
+        self,
+        spec: FeatureSpec,
+        net: HagilNet,
+        embedding_layers: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> None:
         self.spec = spec
         self.net = net
+        self.embedding_layers = embedding_layers or []
+        """A frozen embedding's folded layers (W^T, b; ReLU after each), between features and body."""
         self.nodes: list[NodeProto] = []
         self.initializers: list[TensorProto] = []
         self._count = 0
@@ -88,9 +96,13 @@ class ScoreGraph:
 
     # ----- shared parts --------------------------------------------------------------------------
     def features(self) -> str:
-        """N x spec.size input features: the feature spec as one matrix product plus grouped norms."""
+        """The body's input: the feature spec as one matrix product plus grouped norms (and, frozen, the
+        embedding's layers on top)."""
         if self._features is None:
-            self._features = self._build_features()
+            x = self._build_features()
+            for i, (weight_t, bias) in enumerate(self.embedding_layers):
+                x = self.op("Relu", self.linear(x, weight_t, bias, what=f"embedding{i}"))
+            self._features = x
         return self._features
 
     def penultimate(self) -> str:
@@ -112,7 +124,7 @@ class ScoreGraph:
 
     def _build_features(self) -> str:
         spec, d = self.spec, self.spec.dims
-        lm = self.slice(INPUT, 2, 0, d)
+        lm = canonical_graph(self, self.slice(INPUT, 2, 0, d), spec.invariance, d)
         if spec.normalization == "scale":
             wrist = self.slice(lm, 1, WRIST, WRIST + 1)
             centred = self.slice(self.op("Sub", lm, wrist), 1, 1, NUM_LANDMARKS)

@@ -60,7 +60,9 @@ def export_learner(
     tgt = TARGETS.get(target)
     if tgt is None:
         raise InvalidInputError(f"unknown export target {target!r}; known: {', '.join(TARGETS)}")
-    graph = ScoreGraph(learner.feature_spec, learner.net)
+    frozen = learner.embedding is not None and learner.config.embedding_mode == "frozen"
+    layers = learner.embedding.numpy_layers() if frozen and learner.embedding is not None else None
+    graph = ScoreGraph(learner.feature_spec, learner.net, layers)
     if learner.is_one_class:  # a detector: its one class scores 1, the known-ness says how sure
         n_by_1 = graph.op("Concat", graph.slice(graph.op("Shape", INPUT), 0, 0, 1), graph.const([1]), axis=0)
         scores = graph.op("ConstantOfShape", n_by_1, value=numpy_helper.from_array(np.ones(1, np.float32)))
@@ -118,6 +120,9 @@ def metadata(
         f"{META_PREFIX}strategy": cfg.strategy,
         f"{META_PREFIX}strategy_params": json.dumps(learner.strategy.params.model_dump(), sort_keys=True),
         f"{META_PREFIX}feature_spec": json.dumps(learner.feature_spec.to_dict(), sort_keys=True),
+        f"{META_PREFIX}embedding": json.dumps(
+            None if learner.embedding is None else {**learner.embedding.identity, "mode": cfg.embedding_mode}
+        ),
         f"{META_PREFIX}input": f"{INPUT}: N x 21 x 3 float32, MediaPipe image-normalised (x, y, z)",
         f"{META_PREFIX}target": target.name,
     }

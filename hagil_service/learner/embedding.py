@@ -23,9 +23,14 @@ if TYPE_CHECKING:
 
 
 def _feature_fields_agree(cfg: LearnerConfig, spec: FeatureSpec) -> bool:
-    mine = FeatureSpec.parse(cfg.features, cfg.feature_dims, cfg.feature_normalization, cfg.feature_invariance)
+    mine = FeatureSpec.parse(
+        cfg.features, cfg.feature_dims, cfg.feature_normalization, cfg.feature_invariance
+    )
     default = (cfg.features, cfg.feature_dims, cfg.feature_normalization, cfg.feature_invariance) == (
-        DEFAULT_FEATURES, 2, "none", "none"
+        DEFAULT_FEATURES,
+        2,
+        "none",
+        "none",
     )
     return default or mine == spec
 
@@ -44,7 +49,10 @@ def embedding_input(
         )
     if cfg.embedding_mode == "frozen":
         return emb, emb.spec, EmbeddedFeatures(emb), emb.dims
-    if tuple(cfg.net.hidden) != tuple(emb.net_config.hidden) or cfg.net.batch_norm != emb.net_config.batch_norm:
+    if (
+        tuple(cfg.net.hidden) != tuple(emb.net_config.hidden)
+        or cfg.net.batch_norm != emb.net_config.batch_norm
+    ):
         raise InvalidInputError(
             f"embedding_mode 'init' starts HagilNet's body from {cfg.embedding!r}, whose body is "
             f"{list(emb.net_config.hidden)} with batch_norm={emb.net_config.batch_norm}; "

@@ -68,8 +68,9 @@ class LearnerConfig(BaseModel):
         None, description="a pretrained embedding of the hagil.embeddings group (e.g. 'hand-v1'); None: none"
     )
     embedding_mode: Literal["frozen", "init"] = Field(
-        "frozen", description="'frozen': the embedding is the feature extractor; 'init': HagilNet's body "
-        "starts from its weights and is fine-tuned"
+        "frozen",
+        description="'frozen': the embedding is the feature extractor; 'init': HagilNet's body "
+        "starts from its weights and is fine-tuned",
     )
     net: NetConfig = Field(default_factory=NetConfig)
     memory: MemoryConfig = Field(default_factory=MemoryConfig)
