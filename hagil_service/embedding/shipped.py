@@ -11,5 +11,6 @@ HAND_V1 = WEIGHTS_DIR / "hand-v1.npz"
 
 
 def hand_v1() -> Embedding:
-    """hand-v1: SupCon-pretrained on Massey, borisgraudt and kazuhito00 (docs/RESULTS.md)."""
+    """hand-v1: pretrained (cross-entropy over a cosine head) on Massey, borisgraudt and kazuhito00
+    (docs/RESULTS.md section 14)."""
     return Embedding.load(HAND_V1, "hand-v1")

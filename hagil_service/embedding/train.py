@@ -43,7 +43,7 @@ CODE_FILES = (
 
 @dataclass(frozen=True)
 class TrainConfig:
-    loss: Literal["supcon", "cosine"] = "supcon"
+    loss: Literal["supcon", "cosine"] = "cosine"
     epochs: int = 40
     samples_per_epoch: int = 8192
     batch: int = 512
