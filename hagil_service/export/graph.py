@@ -25,9 +25,16 @@ INPUT = "landmarks"
 class ScoreGraph:
     """Nodes and constants of one export, built in order; ``tensor`` names are returned by each op."""
 
-    def __init__(self, spec: FeatureSpec, net: HagilNet) -> None:
+    def __init__(
+        self,
+        spec: FeatureSpec,
+        net: HagilNet,
+        embedding_layers: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> None:
         self.spec = spec
         self.net = net
+        self.embedding_layers = embedding_layers or []
+        """A frozen embedding's folded layers (W^T, b; ReLU after each), between features and body."""
         self.nodes: list[NodeProto] = []
         self.initializers: list[TensorProto] = []
         self._count = 0
@@ -89,9 +96,13 @@ class ScoreGraph:
 
     # ----- shared parts --------------------------------------------------------------------------
     def features(self) -> str:
-        """N x spec.size input features: the feature spec as one matrix product plus grouped norms."""
+        """The body's input: the feature spec as one matrix product plus grouped norms (and, frozen, the
+        embedding's layers on top)."""
         if self._features is None:
-            self._features = self._build_features()
+            x = self._build_features()
+            for i, (weight_t, bias) in enumerate(self.embedding_layers):
+                x = self.op("Relu", self.linear(x, weight_t, bias, what=f"embedding{i}"))
+            self._features = x
         return self._features
 
     def penultimate(self) -> str:

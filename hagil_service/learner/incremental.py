@@ -20,6 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
 from hagil_service.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec, validate_landmarks
+from hagil_service.embedding import EmbeddedFeatures
+from hagil_service.learner.embedding import check_embedding, embedding_input
 from hagil_service.learner.open_scoring import (
     OpenScorer,
     build_open_scorer,
@@ -79,6 +81,14 @@ class LearnerConfig(BaseModel):
         "strategy",
         description="known-ness: 'prior' (a fixed space whose threshold holds for new people, "
         "openset.prior) or 'strategy' (its own score; versions saved before 'prior' existed)",
+    )
+    embedding: str | None = Field(
+        None, description="a pretrained embedding of the hagil.embeddings group (e.g. 'hand-v1'); None: none"
+    )
+    embedding_mode: Literal["frozen", "init"] = Field(
+        "frozen",
+        description="'frozen': the embedding is the feature extractor; 'init': HagilNet's body "
+        "starts from its weights and is fine-tuned",
     )
     net: NetConfig = Field(default_factory=NetConfig)
     memory: MemoryConfig = Field(default_factory=MemoryConfig)
@@ -155,11 +165,17 @@ class IncrementalLearner:
         self.feature_spec = FeatureSpec.parse(
             cfg.features, cfg.feature_dims, cfg.feature_normalization, cfg.feature_invariance
         )
-        self.extractor = FeatureExtractor(self.feature_spec)
+        self.extractor: FeatureExtractor | EmbeddedFeatures = FeatureExtractor(self.feature_spec)
+        self.embedding = None
+        width = self.feature_spec.size
+        if cfg.embedding is not None:  # the embedding's own features, then (frozen) the embedding
+            self.embedding, self.feature_spec, self.extractor, width = embedding_input(cfg)
         self.strategy = load_strategy(cfg.strategy, cfg.strategy_params)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
-            self.net = HagilNet(self.feature_spec.size, 0, cfg.net)
+            self.net = HagilNet(width, 0, cfg.net)
+        if self.embedding is not None and cfg.embedding_mode == "init":
+            self.embedding.load_into(self.net)
         self.net.eval()
         self.memory = ExemplarMemory(cfg.memory)
         self.class_names: list[str] = []
@@ -386,7 +402,8 @@ class IncrementalLearner:
                 empty = np.zeros((0, 21, d), np.float32)
                 per_class = [self.memory.landmarks.get(c, empty) for c in range(self.num_classes)]
                 class_scores = self.strategy.numpy_scorer(self.net) or self._torch_scorer
-            return prior_scorer(class_scores, per_class, uses_prior_features(self.feature_spec))
+            shares = uses_prior_features(self.feature_spec) and not isinstance(self.extractor, EmbeddedFeatures)
+            return prior_scorer(class_scores, per_class, shares)
         if self.solo is not None:
             return solo_scorer(self.extractor(self.solo))
         return build_open_scorer(self.strategy, self.net, self.memory, self._torch_scorer)
@@ -538,6 +555,7 @@ class IncrementalLearner:
             "open_set": None if self.open_set is None else self.open_set.to_dict(),
             "temperature": float(self.temperature),
             "class_shots": {str(k): int(v) for k, v in self.class_shots.items()},
+            "embedding": None if self.embedding is None else self.embedding.identity,
         }
 
     @classmethod
@@ -545,6 +563,7 @@ class IncrementalLearner:
         if state.get("format") != STATE_FORMAT:
             raise InvalidInputError(f"unsupported learner state format {state.get('format')!r}")
         learner = cls(LearnerConfig.model_validate(state["config"]))
+        check_embedding(learner.embedding, state.get("embedding"))
         learner.class_names = list(state["class_names"])
         learner.tasks = [list(t) for t in state["tasks"]]
         solo = state.get("solo")
