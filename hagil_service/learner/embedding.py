@@ -9,10 +9,7 @@ embedding's name and weights hash, and never loads with other weights under that
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
-
-import numpy as np
 
 from hagil_service.embedding import EmbeddedFeatures, Embedding, load_embedding
 from hagil_service.errors import FailedPreconditionError, InvalidInputError

@@ -18,9 +18,9 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from hagil_service.embedding import EmbeddedFeatures
 from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
 from hagil_service.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec, validate_landmarks
-from hagil_service.embedding import EmbeddedFeatures
 from hagil_service.learner.embedding import check_embedding, embedding_input
 from hagil_service.learner.open_scoring import (
     OpenScorer,
@@ -402,7 +402,8 @@ class IncrementalLearner:
                 empty = np.zeros((0, 21, d), np.float32)
                 per_class = [self.memory.landmarks.get(c, empty) for c in range(self.num_classes)]
                 class_scores = self.strategy.numpy_scorer(self.net) or self._torch_scorer
-            shares = uses_prior_features(self.feature_spec) and not isinstance(self.extractor, EmbeddedFeatures)
+            frozen = isinstance(self.extractor, EmbeddedFeatures)  # x is the embedding, not features
+            shares = uses_prior_features(self.feature_spec) and not frozen
             return prior_scorer(class_scores, per_class, shares)
         if self.solo is not None:
             return solo_scorer(self.extractor(self.solo))
