@@ -54,12 +54,13 @@ def request_for(method: str, model: str) -> dict:
         "ListJobs": {"modelId": model},
         "DetectHands": {"modelId": model, "images": [{"data": "bm90IGFuIGltYWdl"}]},
         "ListExemplars": {"modelId": model},
+        "DeleteModel": {"modelId": model, "confirm": model},
     }[method]
 
 
 TEACH_ONLY = {n for n in METHODS if n in (
     "AddClass", "Rollback", "UpdateClass", "RemoveClass", "RenameClass", "MergeClasses", "EraseSubject",
-    "ExportVersion", "GetJob", "ListJobs", "ListExemplars",
+    "ExportVersion", "GetJob", "ListJobs", "ListExemplars", "DeleteModel",
 )}  # fmt: skip
 
 
@@ -141,8 +142,12 @@ def test_allowed_calls_pass_the_checks(console, method):
     own answer: success, or e.g. NOT_FOUND for the made-up job id)."""
     srv, port = console
     token, model = (ROBOT_TEACH, "robot-1") if method in TEACH_ONLY else (ROBOT_READ, "robot-1")
+    if method == "DeleteModel":  # in scope, but absent: the handler's NOT_FOUND, robot-1 stays for the rest
+        model = "robot-absent"
     got, out = api(port, method, request_for(method, model), token)
     assert got not in (401, 403), out
+    if method == "DeleteModel":
+        assert got == 404, out
 
 
 def test_token_in_the_url_is_not_a_credential(console):

@@ -18,6 +18,7 @@ from hagil_service.export.onnx_export import export_learner, export_version, rea
 from hagil_service.export.runtime import OnnxScorer
 from hagil_service.learner import IncrementalLearner
 from hagil_service.nn import HagilNet, NetConfig
+from hagil_service.openset.temperature import temper
 from hagil_service.registry import ModelRegistry
 from hagil_service.service.server import HagilServer
 from hagil_service.strategies import Strategy
@@ -106,7 +107,7 @@ def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, stra
     assert (
         meta["knownness_kind"]
         == calibration["kind"]
-        == ("energy" if strategy in ("lwf", "finetune", "joint") else "mahalanobis")
+        == ("energy" if strategy in ("lwf", "joint") else "prior-cosine")  # the service default
     )
     assert float(meta["unknown_threshold"]) == calibration["threshold"]
     known = learner.knownness(hands)
@@ -121,6 +122,7 @@ def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, stra
     # The strategy's own rule is what was exported, not a plain softmax of the head.
     with torch.no_grad():
         head = torch.softmax(learner.net(torch.from_numpy(learner.extractor(hands))), dim=1).numpy()
+    head = temper(head, learner.temperature)  # the version's fitted temperature, as Predict answers
     if strategy in ("icarl", "il2m"):
         assert np.abs(onnx_scores - head).max() > 1e-3
         if strategy == "il2m":  # rows whose top class is new get old-class scores rectified
@@ -171,6 +173,7 @@ def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_p
         "parts": ["AllEuclidean", "WristDiff", "AllDiff"],
         "dims": 2,
         "normalization": "none",
+        "invariance": {"mirror": True, "rotation": True, "scale": True},  # the service default
     }
     assert meta["strategy"] == "icarl" and meta["strategy_params"]["nem_temperature"] == 0.05
     model = onnx.load_from_string(out.read_bytes())
@@ -333,7 +336,8 @@ def test_an_extras_hook_adds_an_output_beside_the_scores_and_its_metadata():
     assert np.abs(out["max_logit"] - expected).max() <= PARITY
     assert np.abs(out["scores"] - learner.scores(query)).max() <= PARITY
     meta = read_metadata(blob)
-    assert meta["threshold"] == "1.5" and meta["outputs"] == ["scores", "labels", "knownness", "max_logit"]
+    assert meta["threshold"] == "1.5"
+    assert meta["outputs"] == ["scores", "labels", "knownness", "unknown", "max_logit"]
 
 
 def test_a_one_class_model_exports_as_a_detector():

@@ -76,9 +76,11 @@ def test_each_operation_is_a_version_with_its_lineage_and_rollback_crosses_them(
     versions = client.list_versions()
     assert [v.operation for v in versions] == ["add", "update", "remove", "rename", "merge"]
     # each operation refits the open-set threshold on its version's held-out samples, as AddClass does
-    thresholds = [v.open_set["threshold"] for v in versions]
-    assert all(v.open_set["source"] == "held-out" and v.open_set["samples"] > 0 for v in versions)
-    assert len(set(thresholds)) > 1  # not the first version's threshold carried along
+    # (the service default: the shipped prior's threshold, never above it, lowered where the version's
+    # own held-out hands would be rejected; openset.calibration.calibrate_prior)
+    assert all(v.open_set["source"] == "prior+held-out" and v.open_set["samples"] > 0 for v in versions)
+    assert all(v.open_set["threshold"] <= v.open_set["prior_threshold"] + 1e-6 for v in versions)
+    assert all(0.0 <= v.open_set.get("own_rejected", 0.0) <= 1.0 for v in versions)
     assert recorder.calls == [(op, "committed") for op in ("update", "remove", "rename", "merge")]
     back = client.rollback(2)  # to before remove / rename / merge
     assert back.operation == "rollback" and "l" in back.class_names and "a" in back.class_names

@@ -35,6 +35,7 @@ LIMITS = {
     "max_classes_per_request": 3,
     "max_classes_per_model": 5,
     "max_note_chars": 20,
+    "max_hands_per_frame": 64,  # above max_landmarks_per_request: the stream's row limit is what is tested
 }
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 

@@ -171,7 +171,8 @@ def test_add_class_streams_progress_and_lists(served):
     # a one-class model is a detector: no accuracy over one class, an acceptance threshold instead
     assert version.accuracy.samples == 0 and version.accuracy.overall is None
     assert version.open_set["threshold"] and 0 < version.open_set["accepted"] <= 1
-    assert version.open_set["score"] == "cosine-input" and version.open_set["samples"] > 0
+    # known-ness in the shipped prior space (the service default), also for a detector
+    assert version.open_set["score"] == "prior-cosine" and version.open_set["samples"] > 0
     assert version.current and version.strategy == "icarl"
     assert version.strategy_params["epochs_first"] == 8
     assert [m.model_id for m in client.list_models()] == ["default", "side"]

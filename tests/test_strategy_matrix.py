@@ -15,6 +15,7 @@ from service_helpers import landmarks, requires_landmarks
 
 from hagil_client import HagilClient
 from hagil_client.cli import main as client_main
+from hagil_client.errors import FailedPreconditionError
 from hagil_client.lifecycle import erase_subject, merge_classes, remove_class, rename_class, update_class
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.config import load_settings
@@ -93,8 +94,12 @@ def test_every_strategy_serves_every_rpc(server, strategy, capsys):
             remove_class(client, "bee", model_id=model),
         ):
             _threshold_is_honest(changed.open_set)
-        erased = erase_subject(client, "carol", model_id=model)
-        assert erased.version is None or set(erased.version.class_names) == {"a", "ly"}
+        if strategy == "joint":  # keeps untagged samples: erasure is refused, and nothing changes
+            with pytest.raises(FailedPreconditionError, match="erasure is not supported"):
+                erase_subject(client, "carol", model_id=model)
+        else:
+            erased = erase_subject(client, "carol", model_id=model)
+            assert erased.version is None or set(erased.version.class_names) == {"a", "ly"}
         final = client.get_version(model_id=model)
         _threshold_is_honest(final.open_set)
         assert set(final.class_names) == {"a", "ly"}

@@ -50,11 +50,13 @@ def open_set_words(v: VersionInfo) -> str:
     os_ = v.open_set
     if os_:
         off = "" if os_.get("enabled", False) else " (open set off for this model)"
-        if not os_.get("has_threshold", False):
+        # a server from before has_threshold and descriptions sends only a threshold (0.0: none)
+        old_server = not os_.get("description") and bool(os_.get("threshold", 0.0))
+        if not os_.get("has_threshold", False) and not old_server:
             words += f"; no unknown threshold: nothing is called unknown{off}"
         elif os_.get("description"):
             words += f"; {os_['description']}{off}"
-        else:  # a server from before descriptions
+        else:
             words += (
                 f", unknown below {os_.get('threshold', 0.0):.3g} ({os_.get('score', '')}; accepts "
                 f"{100 * os_.get('accepted', 0.0):.0f}% of {os_.get('samples', 0)} "
