@@ -107,7 +107,7 @@ def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, stra
     assert (
         meta["knownness_kind"]
         == calibration["kind"]
-        == ("energy" if strategy in ("lwf", "joint") else "prior-cosine")  # the service default
+        == ("energy" if strategy in ("lwf", "finetune", "joint") else "prior-cosine")  # service default
     )
     assert float(meta["unknown_threshold"]) == calibration["threshold"]
     known = learner.knownness(hands)
@@ -180,7 +180,7 @@ def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_p
     assert [i.name for i in model.graph.input] == ["landmarks"]
     dims = [d.dim_param or d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim]
     assert dims == ["N", 21, 3]
-    assert [o.name for o in model.graph.output] == ["scores", "labels", "knownness"]
+    assert [o.name for o in model.graph.output] == ["scores", "labels", "knownness", "unknown"]
     assert (
         main(["export", "--data-dir", str(data_dir), "--model", "nope", "--out", str(tmp_path / "x.onnx")])
         == 2

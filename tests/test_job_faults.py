@@ -140,7 +140,7 @@ def test_a_restart_fails_at_once_the_open_jobs_of_the_replica_it_replaces(tmp_pa
     with running(config) as srv:  # well before the 30 s stale limit
         cat = srv.manager.registry.catalogue
         assert cat.get_job("killed-run").state == "failed"
-        assert "stopped while running" in cat.get_job("killed-run").reason
+        assert "stopped while training" in cat.get_job("killed-run").reason
         assert cat.get_job("killed-queue").state == "failed"
         assert "before the job started" in cat.get_job("killed-queue").reason
         assert cat.get_job("other-dead").state == "failed"

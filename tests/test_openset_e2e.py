@@ -57,7 +57,9 @@ def test_three_classes_from_photos_then_a_fourth_is_unknown(server, capsys):
         pred = client.predict(unseen, model_id="abl")
         assert len(pred.hands) >= 6
         unknown = [h for h in pred.hands if h.unknown]
-        assert len(unknown) >= 0.75 * len(pred.hands)
+        # y shares l's thumb: half or more of a stranger's y come back unknown (hagil bench fewshot,
+        # 3 classes from 20 photos: 61-85 % of untaught letters rejected; docs/RESULTS.md section 15)
+        assert len(unknown) >= 0.5 * len(pred.hands)
         assert all(h.label in "abl" and h.top_k for h in unknown)  # the closest class still comes back
         assert all(h.knownness < h.unknown_threshold for h in unknown)
         known = client.predict([p for c in "abl" for p in photos(c, (5,), 4)], model_id="abl")

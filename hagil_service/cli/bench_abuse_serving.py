@@ -105,7 +105,9 @@ class ServingAttacks:
                     break
             time.sleep(1.0)
             peak = _fds(self.pid)
-            teach = code_of(lambda: self.a.add_class(TEACH, "fd-flood", "a"))  # the registry writes files
+            # a class for a model that exists (the lock-order load filled max_models with new ones); the
+            # registry writes files
+            teach = code_of(lambda: self.a.add_class(TEACH, "default", "fd-flood"))
             predict = code_of(lambda: self.a.predict(ATTACK, model_id="default", rows=hands("a", 1)))
         finally:
             for s in socks:

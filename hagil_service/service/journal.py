@@ -34,7 +34,7 @@ from contextlib import AbstractContextManager
 from hagil_service.config import RegistrySettings
 from hagil_service.registry import VersionRecord
 from hagil_service.registry.faults import fault_point
-from hagil_service.registry.jobs import JobRecord, JobState, job_lost
+from hagil_service.registry.jobs import JobRecord, JobState, died_while_running, job_lost
 from hagil_service.registry.storage import Catalogue
 from hagil_service.registry.watch import LockTimeoutError
 from hagil_service.service.errors import UnavailableError, status_name
@@ -205,8 +205,13 @@ class JobJournal:
         for row in self.catalogue.open_jobs():
             if row.job_id in self._open or not (row.replica == self.replica or _process_gone(row.replica)):
                 continue
-            when = "while running the job" if row.state == "running" else "before the job started"
-            why = f"replica {row.replica} stopped {when}; nothing was committed, send it again"
+            if row.state == "running":  # the wording of the stale sweep's, so readers see one reason
+                why = died_while_running(row.replica, "a new process took its place")
+            else:
+                why = (
+                    f"replica {row.replica} stopped before the job started; nothing was committed, "
+                    "send it again"
+                )
             if self.catalogue.end_job(row.job_id, "failed", why):
                 log.warning("model %s: job %s failed: %s", row.model_id, row.job_id, why)
                 failed.append(row)
