@@ -60,3 +60,17 @@ def test_invariance_round_trips_and_refuses_unknown_words() -> None:
     assert Invariance.parse("all") == Invariance(True, True, True)
     with pytest.raises(Exception, match="unknown invariance 'tilt'"):
         FeatureSpec.parse(invariance="tilt")
+
+
+@pytest.mark.parametrize("words", ["all", "mirror", "rotation", "scale", "mirror+rotation", "rotation+scale"])
+@pytest.mark.parametrize("dims", [2, 3])
+def test_one_hand_takes_the_same_pose_as_in_a_batch(words: str, dims: int) -> None:
+    """Predict's one-hand path (Python scalars, one matrix) is the batch's arithmetic."""
+    lm = _hands(24)[:, :, :dims]
+    lm[::3] = mirror_image(lm[::3])  # both chiralities
+    inv = Invariance.parse(words)
+    batch = canonicalize(lm, inv)
+    for i in range(len(lm)):
+        one = canonicalize(lm[i : i + 1], inv)
+        assert one.shape == (1, 21, dims) and one.dtype == batch.dtype
+        assert np.abs(one - batch[i : i + 1]).max() <= 1e-5

@@ -20,6 +20,7 @@ takes away (point left against point right, thumbs up against thumbs down) turns
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -90,6 +91,8 @@ def canonicalize(landmarks: np.ndarray, invariance: Invariance) -> np.ndarray:
     whole batch takes a couple of dozen array operations: this runs on every Predict."""
     if not invariance.any:
         return landmarks
+    if len(landmarks) == 1:
+        return _canonical_one(landmarks, invariance)
     c = landmarks - landmarks[:, WRIST : WRIST + 1]
     xy = c[:, :, :2]
     n = len(c)
@@ -115,6 +118,29 @@ def canonicalize(landmarks: np.ndarray, invariance: Invariance) -> np.ndarray:
         size = np.sqrt(np.einsum("npc,npc->np", rest, rest)).mean(axis=1)
         c *= (1.0 / np.maximum(size, _EPS))[:, None, None]
     return c.astype(landmarks.dtype, copy=False)
+
+
+def _canonical_one(landmarks: np.ndarray, invariance: Invariance) -> np.ndarray:
+    """``canonicalize`` of one hand (most Predict calls): the same arithmetic on Python floats, with
+    mirror, rotation and scale folded into one matrix, so a call costs a handful of NumPy ops."""
+    c = landmarks[0] - landmarks[0, WRIST]
+    pts = c[:, :2].tolist()
+    (ix, iy), (mx, my), (rx, ry), (px, py) = (pts[j] for j in PALM_BASE)
+    sign = -1.0 if invariance.mirror and ix * py - iy * px < 0 else 1.0
+    if invariance.rotation:
+        vx, vy = (ix + mx + rx + px) * sign, iy + my + ry + py
+        norm = max(math.sqrt(vx * vx + vy * vy), _EPS)
+        ux, uy = vx / norm, vy / norm
+        a, b, cc, d = -uy * sign, ux, -ux * sign, -uy  # as in canonicalize: R M
+    else:
+        a, b, cc, d = sign, 0.0, 0.0, 1.0
+    k = 1.0
+    if invariance.scale:  # rotation and mirror keep lengths: the size is the same before them
+        k = 1.0 / max(sum(map(math.hypot, *zip(*pts[1:]))) / (len(pts) - 1), _EPS)
+    m = [[a * k, b * k], [cc * k, d * k]]
+    if c.shape[1] > 2:
+        m = [[*m[0], 0.0], [*m[1], 0.0], [0.0, 0.0, k]]
+    return (c @ np.array(m, c.dtype).T)[None].astype(landmarks.dtype, copy=False)
 
 
 def mirror_image(landmarks: np.ndarray) -> np.ndarray:
