@@ -136,7 +136,7 @@ def _canonical_one(landmarks: np.ndarray, invariance: Invariance) -> np.ndarray:
         a, b, cc, d = sign, 0.0, 0.0, 1.0
     k = 1.0
     if invariance.scale:  # rotation and mirror keep lengths: the size is the same before them
-        k = 1.0 / max(sum(map(math.hypot, *zip(*pts[1:]))) / (len(pts) - 1), _EPS)
+        k = 1.0 / max(sum(map(math.hypot, *zip(*pts[1:], strict=True))) / (len(pts) - 1), _EPS)
     m = [[a * k, b * k], [cc * k, d * k]]
     if c.shape[1] > 2:
         m = [[*m[0], 0.0], [*m[1], 0.0], [0.0, 0.0, k]]
