@@ -320,10 +320,11 @@ class LimitsSettings(_Section):
         description="landmark rows (hands) in one StreamPredict frame (each keeps a smoothing history)",
     )
     max_answer_bytes_in_flight: int = Field(
-        256 * MiB,
+        64 * MiB,
         ge=1024,
         description="estimated Predict and StreamPredict answer bytes built at once by the whole server; "
-        "beyond, RESOURCE_EXHAUSTED at once",
+        "beyond, RESOURCE_EXHAUSTED at once. Building an answer holds the GIL: 64 MiB (one answer at the "
+        "send limit) kept other callers' p99 at 29 ms under hagil bench abuse, 256 MiB let it reach 87 ms",
     )
     stream_first_message_seconds: float = Field(
         10.0, gt=0, description="a stream that sends nothing this long after opening is cancelled"
