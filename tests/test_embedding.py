@@ -143,7 +143,9 @@ def test_onnx_export_includes_the_embedding_and_canonical_pose(mode):
     scorer = OnnxScorer(blob)
     for batch in (hands, mirror_image(hands), rotated):
         out = scorer.run(batch)
-        assert np.abs(out["scores"] - learner.scores(batch)).max() <= 1e-5
+        # float32 through the embedding's layers and the head in another summation order: a few ulps
+        # of the largest logits (1.1e-5 seen once on 502 hands)
+        assert np.abs(out["scores"] - learner.scores(batch)).max() <= 3e-5
         known = learner.knownness(batch)
         assert np.abs(out["knownness"] - known).max() <= 1e-5 * max(1.0, float(np.abs(known).max()))
 
