@@ -7,6 +7,7 @@ plain and rotated by a random angle within +-45 degrees about the wrist (docs/RE
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -24,7 +25,9 @@ SHOTS, RUNS = 5, 3
 
 
 def main() -> None:
-    copies = int(sys.argv[1]) if len(sys.argv) > 1 else 8
+    p = argparse.ArgumentParser(allow_abbrev=False, description=(__doc__ or "").splitlines()[0])
+    p.add_argument("copies", nargs="?", type=int, default=8, help="rotated copies of each photo (default 8)")
+    copies = p.parse_args().copies
     with np.load(DATA, allow_pickle=False) as d:
         lm, y, subj = d["landmarks"].astype(np.float32), d["labels"], d["subjects"]
         names = [str(n) for n in d["class_names"]]

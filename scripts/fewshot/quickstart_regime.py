@@ -10,6 +10,7 @@ letters' hands answered unknown. Writes docs/results/fewshot/quickstart_regime.j
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -29,6 +30,7 @@ TEACHERS, TESTED, LETTERS, RUNS = (1, 2), (3, 4, 5), "ably", 5
 
 
 def main() -> None:
+    argparse.ArgumentParser(allow_abbrev=False, description=(__doc__ or "").splitlines()[0]).parse_args()
     with np.load(DATA, allow_pickle=False) as d:
         lm, y, subj = d["landmarks"].astype(np.float32), d["labels"], d["subjects"]
         names = [str(n) for n in d["class_names"]]
