@@ -32,21 +32,11 @@ from hagil_service.embedding.methods import METHODS, NEEDS_EMBEDDING
 from hagil_service.embedding.registry import register_embedding
 from hagil_service.embedding.train import TrainConfig, code_sha256, train
 from hagil_service.features.canonical import mirror_image, rotate_about_wrist, scale_about_wrist
+from hagil_service.openset.metrics import auroc
 
 SHOTS = (1, 3, 5, 10, 20)
 FOLDS = 3
 AUROC_SHOTS = 5
-
-
-def auroc(pos: np.ndarray, neg: np.ndarray) -> float:
-    """P(score of a known hand > score of an unknown one), ties half (Mann-Whitney)."""
-    if not len(pos) or not len(neg):
-        return float("nan")
-    neg = np.sort(np.asarray(neg, np.float64))
-    pos = np.asarray(pos, np.float64)
-    below = np.searchsorted(neg, pos, side="left")
-    ties = np.searchsorted(neg, pos, side="right") - below
-    return float((below + 0.5 * ties).sum() / (len(pos) * len(neg)))
 
 
 def variants(lm: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
