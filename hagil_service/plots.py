@@ -19,7 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hagil_service.errors import InvalidInputError  # noqa: E402
+from hagil_service.common.errors import InvalidInputError  # noqa: E402
 
 
 def load_summaries(paths: Sequence[str | Path]) -> list[dict[str, Any]]:

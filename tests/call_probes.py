@@ -9,7 +9,7 @@ from typing import Any
 
 import grpc
 
-from hagil_service.rpc.wrapping import Behavior, WrappingInterceptor
+from hagil_service.common.wrapping import Behavior, WrappingInterceptor
 
 
 class CallsFinished(WrappingInterceptor):

@@ -24,8 +24,8 @@ CSRF = {"X-Hagil-CSRF": "1"}
 @contextlib.contextmanager
 def console_server(config: Any) -> Iterator[tuple[Any, int]]:
     """A started HagilServer with its console; yields (server, console port)."""
-    from hagil_service.console.service import ConsoleService
-    from hagil_service.service.server import HagilServer
+    from hagil_service.server.console.service import ConsoleService
+    from hagil_service.server.server import HagilServer
 
     server = HagilServer(config)
     console = ConsoleService(server)

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from hagil_service.heldout.samples import HOLDOUT, holdout_subjects_from_bytes, holdout_to_bytes
-from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.openset.heldout import HOLDOUT, holdout_subjects_from_bytes, holdout_to_bytes
 from hagil_service.registry import ModelRegistry, VersionMeta
 from hagil_service.registry.registry import LEARNER
 
@@ -126,7 +126,12 @@ LAUNCHER = textwrap.dedent(
 
 def run_operation(op: str, args: dict[str, Any]) -> Any:
     """One registry operation of the crash matrix (in a launcher's child)."""
-    from hagil_service.learner.lifecycle import merge_classes, remove_class, rename_class, update_class
+    from hagil_service.learning.learner.lifecycle import (
+        merge_classes,
+        remove_class,
+        rename_class,
+        update_class,
+    )
     from hagil_service.lifecycle.erasure import erase_subject_everywhere
 
     reg = open_registry(args["where"])

@@ -45,7 +45,7 @@ def settings(tmp_path: Path, **overrides: Any) -> HagilSettings:
 @contextlib.contextmanager
 def running(config: HagilSettings, **kwargs: Any) -> Iterator[Any]:
     """A started HagilServer (in this process), stopped on exit; yields it (``.port``)."""
-    from hagil_service.service.server import HagilServer
+    from hagil_service.server.server import HagilServer
 
     server = HagilServer(config, **kwargs)
     server.start()

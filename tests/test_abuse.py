@@ -31,17 +31,17 @@ from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.api.types import ImageData
 from hagil_service.cli.main import main
+from hagil_service.common.errors import AlreadyExistsError as CoreAlreadyExists
+from hagil_service.common.errors import InvalidInputError
+from hagil_service.common.errors import ResourceExhaustedError as CoreResourceExhausted
+from hagil_service.common.naming import validate_class_name, validate_class_names
 from hagil_service.config import LimitsSettings
-from hagil_service.errors import AlreadyExistsError as CoreAlreadyExists
-from hagil_service.errors import InvalidInputError
-from hagil_service.errors import ResourceExhaustedError as CoreResourceExhausted
-from hagil_service.naming import validate_class_name, validate_class_names
 from hagil_service.registry import ModelRegistry, VersionMeta, validate_model_id
 from hagil_service.registry.storage import LocalBlobStore
-from hagil_service.service.deadline import CallDeadline
-from hagil_service.service.decode_pool import ImageDecoder, MiB, decoded_bytes
-from hagil_service.service.errors import CancelledError, DeadlineExceededError
-from hagil_service.service.interceptors import default_interceptors
+from hagil_service.server.interceptors import default_interceptors
+from hagil_service.serving.errors import CancelledError, DeadlineExceededError
+from hagil_service.serving.input.decode_pool import ImageDecoder, MiB, decoded_bytes
+from hagil_service.serving.limits.deadline import CallDeadline
 
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 

@@ -9,8 +9,8 @@ import pytest
 from hardening_helpers import hands, running, settings
 
 from hagil_client import NO_RETRY, HagilClient, ResourceExhaustedError
-from hagil_service.errors import ResourceExhaustedError as CoreResourceExhausted
-from hagil_service.service.answer_budget import AnswerBudget
+from hagil_service.common.errors import ResourceExhaustedError as CoreResourceExhausted
+from hagil_service.serving.limits.answer_budget import AnswerBudget
 
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 NAMES = [f"{i:03d}" + "x" * 125 for i in range(10)]  # 128-character class names

@@ -1,4 +1,4 @@
-"""The package layers the guide asks for, read from the source: who may import whom.
+"""The package graph docs/ARCHITECTURE.md draws, read from the source: who may import whom.
 
 Every ``import`` counts, also those under ``TYPE_CHECKING`` and inside functions: a type-only
 edge still ties two packages together for whoever changes one of them.
@@ -7,24 +7,25 @@ edge still ties two packages together for whoever changes one of them.
 from __future__ import annotations
 
 import ast
+import re
 from collections import defaultdict
 from pathlib import Path
 
-import pytest
+REPO = Path(__file__).resolve().parents[1]
+ROOT = REPO / "hagil_service"
+GENERATED = {"_proto"}
 
-ROOT = Path(__file__).resolve().parents[1] / "hagil_service"
 
-
-def package_imports() -> dict[str, dict[str, set[str]]]:
-    """{package: {imported package: files}} over hagil_service's first-level packages and modules."""
+def package_imports(root: Path = ROOT) -> dict[str, dict[str, set[str]]]:
+    """{package: {imported package: files}} over hagil_service's first-level packages."""
     edges: dict[str, dict[str, set[str]]] = defaultdict(lambda: defaultdict(set))
-    for path in ROOT.rglob("*.py"):
-        rel = path.relative_to(ROOT)
-        if rel.parts[0] == "_proto":
-            continue
-        here = rel.parts[0].removesuffix(".py")
+    for path in root.rglob("*.py"):
+        rel = path.relative_to(root)
+        if rel.parts[0] in GENERATED or len(rel.parts) == 1:
+            continue  # the root's __init__ holds the version only
+        here = rel.parts[0]
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module:
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 names = [node.module]
             elif isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
@@ -32,37 +33,106 @@ def package_imports() -> dict[str, dict[str, set[str]]]:
                 continue
             for name in names:
                 parts = name.split(".")
-                if parts[0] == "hagil_service" and len(parts) > 1 and parts[1] != here:
+                if parts[0] == "hagil_service" and len(parts) > 1 and parts[1] not in (here, *GENERATED):
                     edges[here][parts[1]].add(str(rel))
     return edges
 
 
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one package (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in list(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def allowed_imports() -> dict[str, set[str]]:
+    """The table of docs/ARCHITECTURE.md: ``| package | may import |`` rows."""
+    text = (REPO / "docs" / "ARCHITECTURE.md").read_text()
+    table = text.split("<!-- allowed-imports -->")[1]
+    rows: dict[str, set[str]] = {}
+    for line in table.splitlines():
+        m = re.match(r"\|\s*`(\w+)/`\s*\|[^|]*\|\s*([^|]*)\|", line)
+        if m:
+            rows[m.group(1)] = set(re.findall(r"`(\w+)`", m.group(2)))
+    return rows
+
+
+def packages() -> set[str]:
+    return {p.name for p in ROOT.iterdir() if (p / "__init__.py").exists() and p.name not in GENERATED}
+
+
 def test_the_scanner_sees_known_edges():
     edges = package_imports()
-    assert "service/server.py" in edges["service"]["observability"]  # the server wires observability in
-    assert "service/limits.py" in edges["service"]["rpc"]
+    assert "server/server.py" in edges["server"]["observability"]  # the server wires observability in
+    assert "serving/limits/limits.py" in edges["serving"]["common"]
 
 
-@pytest.mark.parametrize(
-    "low, high",
-    [
-        ("observability", "service"),  # metrics must not import the manager (issue 13)
-        ("security", "service"),
-        ("rpc", "service"),
-        ("api", "service"),
-        ("export", "service"),
-        ("lifecycle", "service"),
-        ("heldout", "service"),
-        ("learner", "service"),
-        ("openset", "learner"),
-    ],
-)
-def test_lower_layers_do_not_import_higher_ones(low, high):
+def test_the_cycle_finder_finds_a_planted_cycle(tmp_path):
+    for pkg, other in (("a", "b"), ("b", "c"), ("c", "a"), ("d", "a")):
+        (tmp_path / pkg).mkdir()
+        (tmp_path / pkg / "__init__.py").write_text("")
+        (tmp_path / pkg / "m.py").write_text(
+            f"from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from hagil_service.{other} import x\n"
+        )
+    graph = {k: set(v) for k, v in package_imports(tmp_path).items()}
+    assert cycles(graph) == [["a", "b", "c"]]
+
+
+def test_no_import_cycle_between_packages():
+    graph = {k: set(v) for k, v in package_imports().items()}
+    assert cycles(graph) == []
+
+
+def test_every_package_has_a_row_in_the_architecture_doc():
+    assert packages() == set(allowed_imports())
+
+
+def test_each_package_imports_only_what_the_architecture_doc_allows():
+    allowed = allowed_imports()
+    wrong = {
+        f"{pkg} -> {dep}": sorted(files)
+        for pkg, deps in package_imports().items()
+        for dep, files in deps.items()
+        if dep not in allowed.get(pkg, set())
+    }
+    assert wrong == {}
+
+
+def test_the_layout_targets_of_issue_25():
+    assert len(packages()) <= 12
+    for pkg in ROOT.rglob("__init__.py"):
+        if GENERATED & set(pkg.relative_to(ROOT).parts):
+            continue
+        modules = [p for p in pkg.parent.glob("*.py") if p.name != "__init__.py"]
+        assert len(modules) <= 15, f"{pkg.parent.relative_to(ROOT)} holds {len(modules)} modules"
+
+
+def test_the_learning_core_needs_no_serving_part():
+    """Strategies, the net and the open set stay usable without the server (experiments, export)."""
     edges = package_imports()
-    assert not edges[low][high], f"{low}/ imports {high}/ in {sorted(edges[low][high])}"
-
-
-def test_rpc_and_api_need_nothing_of_the_project_but_errors_and_records():
-    edges = package_imports()
-    assert set(edges["rpc"]) <= set()
-    assert set(edges["api"]) <= {"registry"}
+    assert not set(edges["learning"]) & {"serving", "training", "lifecycle", "server", "cli", "observability"}

@@ -12,9 +12,9 @@ from hagil_service.bench.fewshot import FIGURES, parse_variant, service_settings
 from hagil_service.bench.fewshot_methods import ServiceMethod
 from hagil_service.bench.fewshot_splits import Cell, Split, prepare, transformed
 from hagil_service.cli.main import main
-from hagil_service.data import LandmarkDataset
-from hagil_service.errors import InvalidInputError
-from hagil_service.service.add_class import learner_config
+from hagil_service.common.errors import InvalidInputError
+from hagil_service.learning.data import LandmarkDataset
+from hagil_service.training.add_class import learner_config
 
 NAMES = ["0", "o", "a", "b", "c", "d"]
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hagil_service.features import FeatureExtractor, FeatureSpec
-from hagil_service.features.canonical import (
+from hagil_service.learning.features import FeatureExtractor, FeatureSpec
+from hagil_service.learning.features.canonical import (
     Invariance,
     canonicalize,
     chirality,

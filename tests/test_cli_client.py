@@ -18,7 +18,7 @@ from hagil_client.commands.inputs import UsageError, class_folders
 from hagil_service.bench.ports import free_port
 from hagil_service.cli.main import main
 from hagil_service.config import load_settings
-from hagil_service.service.server import HagilServer
+from hagil_service.server.server import HagilServer
 
 pytestmark = [requires_photos, requires_landmarks]
 CLASSES = ("a", "b", "l")

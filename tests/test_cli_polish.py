@@ -90,7 +90,7 @@ def test_extract_hides_native_log_lines_unless_verbose(tmp_path):
 
 _NATIVE_BIND_FAILURE = """
 import socket, sys
-import hagil_service.port_owner as ports
+import hagil_service.common.ports as ports
 ports.port_in_use = lambda host, port: False  # let gRPC's own bind fail (grpc not imported yet)
 holder = socket.socket(); holder.bind(("127.0.0.1", 0)); holder.listen()
 port = holder.getsockname()[1]

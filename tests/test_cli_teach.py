@@ -17,7 +17,7 @@ from hagil_client import HagilClient
 from hagil_client.teaching import FrameSelector, VideoFrames, normalised_pose, pose_distance
 from hagil_service.cli.main import main
 from hagil_service.config import load_settings
-from hagil_service.service.server import HagilServer
+from hagil_service.server.server import HagilServer
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "clients" / "examples"
 pytestmark = [requires_photos, requires_landmarks]

@@ -11,7 +11,7 @@ from service_helpers import landmarks, photos, requires_landmarks, requires_phot
 
 from hagil_client import HagilClient
 from hagil_service.config import load_settings
-from hagil_service.service.server import HagilServer
+from hagil_service.server.server import HagilServer
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "clients" / "examples" / "stream_video.py"
 pytestmark = [requires_photos, requires_landmarks]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hagil_service.confusion import confusion_matrix
+from hagil_service.common.confusion import confusion_matrix
 from hagil_service.experiments import confusion_matrix as experiments_confusion_matrix
 
 

@@ -19,7 +19,7 @@ from service_helpers import write_config
 
 from hagil_client import NO_RETRY, HagilClient
 from hagil_service.config import ServerSettings
-from hagil_service.service.connections import connection_cap, connection_options
+from hagil_service.serving.limits.connections import connection_cap, connection_options
 
 FD_LIMIT = 256
 SILENT = 400

@@ -17,8 +17,8 @@ from hardening_helpers import hands, settings
 
 from hagil_client import NO_RETRY, HagilClient
 from hagil_client import bearer as grpc_bearer
-from hagil_service.console.gateway import HTTP_STATUS, METHODS
-from hagil_service.console.web import load_assets
+from hagil_service.server.console.gateway import HTTP_STATUS, METHODS
+from hagil_service.server.console.web import load_assets
 
 READ = "api-read-0123456789abcdef"
 TEACH = "api-teach-0123456789abcdef"
@@ -214,7 +214,7 @@ def test_assets_ship_as_package_data():
 
     root = Path(__file__).resolve().parents[1]
     globs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
-    patterns = globs["hagil_service.console"]
+    patterns = globs["hagil_service.server.console"]
     static = root / "hagil_service" / "console"
     files = [p.relative_to(static) for p in (static / "static").rglob("*") if p.is_file()]
     assert files and all(any(f.match(p) for p in patterns) for f in files), (files, patterns)
@@ -317,7 +317,7 @@ def test_detect_hands_and_exemplars_over_json(console):
 
 
 def test_connections_beyond_the_cap_get_503(tmp_path):
-    from hagil_service.console import service
+    from hagil_service.server.console import service
 
     config = settings(tmp_path, server={"console_port": 0})
     cap = service.MAX_CONNECTIONS
@@ -342,10 +342,10 @@ def test_connections_beyond_the_cap_get_503(tmp_path):
 
 
 def test_console_is_off_by_default_and_follows_the_listen_policy(tmp_path):
+    from hagil_service.common.errors import FailedPreconditionError
     from hagil_service.config import load_settings
-    from hagil_service.console.service import ConsoleService
-    from hagil_service.errors import FailedPreconditionError
-    from hagil_service.service.server import HagilServer
+    from hagil_service.server.console.service import ConsoleService
+    from hagil_service.server.server import HagilServer
 
     assert load_settings(None).server.console_port is None
     config = settings(tmp_path, server={"console_port": 0, "console_host": "0.0.0.0"})

@@ -24,7 +24,7 @@ from service_helpers import (
 
 from hagil_client import HagilClient
 from hagil_service.cli.main import main
-from hagil_service.export.runtime import OnnxScorer
+from hagil_service.learning.export.runtime import OnnxScorer
 
 ROOT = Path(__file__).resolve().parents[1]
 CPP = ROOT / "clients" / "cpp"

@@ -29,7 +29,7 @@ from hagil_client import (
 from hagil_client.lifecycle import delete_model
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.cli.main import main
-from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 from hagil_service.registry import ModelRegistry, VersionMeta
 from hagil_service.registry.registry import LEARNER
 
@@ -140,7 +140,7 @@ def test_delete_model_is_refused_while_a_job_of_it_is_open(tmp_path):
         with HagilClient(f"127.0.0.1:{srv.port}", retry=NO_RETRY) as client:
             client.add_class({"a": hands("a"), "b": hands("b")}, model_id="busy")
         job = manager.registry.catalogue.add_job("0123456789ab", "busy", "add", "elsewhere/1")
-        from hagil_service.errors import FailedPreconditionError
+        from hagil_service.common.errors import FailedPreconditionError
 
         with pytest.raises(FailedPreconditionError, match=f"job {job.job_id}"):
             manager.delete_model("busy", "busy")
@@ -237,8 +237,8 @@ def two_registries(request, tmp_path):
 
 def test_a_replica_stops_serving_a_model_another_deleted(two_registries):
     from hagil_service.config import load_settings
-    from hagil_service.service.cache import VersionCache
-    from hagil_service.service.replication import RegistryFollower
+    from hagil_service.serving.cache import VersionCache
+    from hagil_service.serving.replication import RegistryFollower
 
     kind, (reg_a, reg_b) = two_registries
     _learner_versions(reg_a, "m", seed=3)
@@ -257,7 +257,7 @@ def test_a_replica_stops_serving_a_model_another_deleted(two_registries):
         while "m" in cache.slots() and time.monotonic() < deadline:
             time.sleep(0.05)
         assert "m" not in cache.slots(), "the replica still serves a model deleted elsewhere"
-        from hagil_service.errors import NotFoundError as CoreNotFound
+        from hagil_service.common.errors import NotFoundError as CoreNotFound
 
         with pytest.raises(CoreNotFound):
             cache.serving("m")

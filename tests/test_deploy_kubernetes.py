@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 import yaml
 
-from hagil_service.service.servicer import SERVICE_NAME
+from hagil_service.server.servicer import SERVICE_NAME
 
 REPO = Path(__file__).resolve().parents[1]
 K8S = REPO / "deploy" / "kubernetes"

@@ -10,18 +10,18 @@ import pytest
 import torch
 from service_helpers import LANDMARKS, SHARED, requires_landmarks
 
+from hagil_service.common.errors import FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.config import ModelSettings
-from hagil_service.embedding import Embedding, available_embeddings, load_embedding, registry
-from hagil_service.embedding.corpus import DATASETS, dataset_fingerprint, load_corpus, shapes_of
-from hagil_service.embedding.shipped import HAND_V1
-from hagil_service.embedding.train import TrainConfig, code_sha256, train
-from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
-from hagil_service.export.onnx_export import export_learner, read_metadata
-from hagil_service.export.runtime import OnnxScorer
-from hagil_service.features import FeatureSpec
-from hagil_service.features.canonical import mirror_image, rotate_about_wrist
-from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.nn import HagilNet, NetConfig
+from hagil_service.learning.embedding import Embedding, available_embeddings, load_embedding, registry
+from hagil_service.learning.embedding.corpus import DATASETS, dataset_fingerprint, load_corpus, shapes_of
+from hagil_service.learning.embedding.shipped import HAND_V1
+from hagil_service.learning.embedding.train import TrainConfig, code_sha256, train
+from hagil_service.learning.export.onnx_export import export_learner, read_metadata
+from hagil_service.learning.export.runtime import OnnxScorer
+from hagil_service.learning.features import FeatureSpec
+from hagil_service.learning.features.canonical import mirror_image, rotate_about_wrist
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.nn import HagilNet, NetConfig
 
 requires_corpus = pytest.mark.skipif(
     not all((SHARED / d / "landmarks.npz").is_file() for d in DATASETS), reason="needs ../shared/datasets"
@@ -189,7 +189,7 @@ def test_the_shipped_weights_record_todays_data_and_code():
     """The shipped file came from this code and these data (else re-run the script: docs/RESULTS.md)."""
     meta = load_embedding("hand-v1").meta
     assert meta["code_sha256"] == code_sha256(), (
-        "training code changed: re-run python -m hagil_service.embedding.train"
+        "training code changed: re-run python -m hagil_service.learning.embedding.train"
     )
     assert meta["data_fingerprint"] == {d: dataset_fingerprint(SHARED / d) for d in DATASETS}
     assert meta["train_config"]["seed"] == 0 and meta["train_config"]["exclude_classes"] == []

@@ -31,8 +31,8 @@ from erasure_helpers import (
     wait_for_faults,
 )
 
-from hagil_service.heldout.samples import HOLDOUT, holdout_from_bytes
-from hagil_service.learner import IncrementalLearner
+from hagil_service.learning.learner import IncrementalLearner
+from hagil_service.learning.openset.heldout import HOLDOUT, holdout_from_bytes
 from hagil_service.registry.registry import LEARNER
 
 ERASE_POINTS = [

@@ -16,7 +16,7 @@ from erasure_helpers import MODEL, build_model, open_registry, spawn, subjects_o
 from postgres_cluster import needs_postgres
 
 from hagil_service.config import load_settings
-from hagil_service.service.cache import VersionCache
+from hagil_service.serving.cache import VersionCache
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=needs_postgres)])

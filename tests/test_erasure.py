@@ -15,13 +15,13 @@ import pytest
 from postgres_cluster import needs_postgres
 
 from hagil_service.cli.main import main
-from hagil_service.heldout.samples import (
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.openset.heldout import (
     HOLDOUT,
     holdout_from_bytes,
     holdout_subjects_from_bytes,
     holdout_to_bytes,
 )
-from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.lifecycle.erasure import erase_subject_everywhere
 from hagil_service.registry import ModelRegistry, VersionMeta
 from hagil_service.registry.registry import LEARNER
@@ -138,7 +138,7 @@ def test_erase_leaves_no_byte_of_their_landmarks_in_any_version(where, capsys):
 
 
 def test_erase_refuses_a_joint_model_and_changes_nothing(tmp_path):
-    from hagil_service.errors import FailedPreconditionError
+    from hagil_service.common.errors import FailedPreconditionError
     from hagil_service.lifecycle.erasure import erase_subject_everywhere
 
     data = synthetic_gestures(2, 8, seed=2)
@@ -193,7 +193,7 @@ def test_erase_reaches_the_samples_of_a_one_class_first_task(where, capsys):
 
 
 def test_erase_refuses_a_one_class_model_of_that_subject_only(tmp_path):
-    from hagil_service.errors import FailedPreconditionError
+    from hagil_service.common.errors import FailedPreconditionError
     from hagil_service.lifecycle.erasure import erase_subject_everywhere
 
     data = synthetic_gestures(1, 8, seed=3)
@@ -215,8 +215,8 @@ def test_a_replica_drops_the_older_versions_an_erase_rewrote(where):
     catalogue's rewrite count reaches A (NOTIFY on PostgreSQL, re-check on SQLite), A drops what it
     held, and version 1 served again is the rewritten one."""
     from hagil_service.config import load_settings
-    from hagil_service.service.cache import VersionCache
-    from hagil_service.service.replication import RegistryFollower
+    from hagil_service.serving.cache import VersionCache
+    from hagil_service.serving.replication import RegistryFollower
 
     data = synthetic_gestures(3, 12, seed=4)
     train, tags, held, held_tags = _tagged(data, ["g0", "g1", "g2"])

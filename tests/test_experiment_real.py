@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from hagil_service.data import load_dataset
 from hagil_service.experiments import ExperimentConfig, SplitConfig, make_split, run_experiment
-from hagil_service.learner import LearnerConfig
+from hagil_service.learning.data import load_dataset
+from hagil_service.learning.learner import LearnerConfig
 
 from helpers_core import SHARED
 

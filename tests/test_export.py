@@ -12,16 +12,16 @@ from service_helpers import LANDMARKS, requires_landmarks
 
 from hagil_client import HagilClient
 from hagil_service.cli.main import main
+from hagil_service.common.errors import ExportNotSupportedError, FailedPreconditionError, InvalidInputError
 from hagil_service.config import load_settings
-from hagil_service.errors import ExportNotSupportedError, FailedPreconditionError, InvalidInputError
-from hagil_service.export.onnx_export import export_learner, export_version, read_metadata
-from hagil_service.export.runtime import OnnxScorer
-from hagil_service.learner import IncrementalLearner
-from hagil_service.nn import HagilNet, NetConfig
-from hagil_service.openset.temperature import temper
+from hagil_service.learning.export.onnx_export import export_learner, export_version, read_metadata
+from hagil_service.learning.export.runtime import OnnxScorer
+from hagil_service.learning.learner import IncrementalLearner
+from hagil_service.learning.nn import HagilNet, NetConfig
+from hagil_service.learning.openset.temperature import temper
+from hagil_service.learning.strategies import Strategy
 from hagil_service.registry import ModelRegistry
-from hagil_service.service.server import HagilServer
-from hagil_service.strategies import Strategy
+from hagil_service.server.server import HagilServer
 
 STRATEGIES = ("icarl", "il2m", "lwf", "joint", "finetune")
 FIRST, SECOND = [str(c) for c in "0123abcd"], ["e", "f", "g", "h"]

@@ -14,10 +14,10 @@ from erasure_helpers import MODEL, build_model, open_registry
 from hardening_helpers import settings
 
 from hagil_service.api.types import AddClassSpec
-from hagil_service.export.onnx_export import export_version, read_metadata
+from hagil_service.learning.export.onnx_export import export_version, read_metadata
 from hagil_service.lifecycle.erasure import erase_subject_everywhere
-from hagil_service.service.export import export_served_version
-from hagil_service.service.manager import ModelManager
+from hagil_service.server.export import export_served_version
+from hagil_service.server.manager import ModelManager
 
 
 @pytest.fixture

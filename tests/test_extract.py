@@ -10,9 +10,9 @@ import pytest
 from landmark_helpers import PHOTOS, make_image_dir, max_xy_error, reference, requires_massey, sample_files
 
 from hagil_service.cli.main import main
-from hagil_service.data import load_dataset
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.landmarks.extract import extract_images, read_subjects, scan_image_dir
+from hagil_service.learning.data import load_dataset
 
 SHARED_KEYS = {"landmarks", "labels", "class_names", "subjects", "files", "handedness", "handedness_score"}
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from hagil_service.errors import InvalidInputError
-from hagil_service.features import FeatureExtractor, FeatureSpec
+from hagil_service.common.errors import InvalidInputError
+from hagil_service.learning.features import FeatureExtractor, FeatureSpec
 
 
 def reference(lm: np.ndarray, part: str) -> np.ndarray:

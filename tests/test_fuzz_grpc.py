@@ -30,7 +30,7 @@ from hypothesis import strategies as st
 
 from hagil_client import NO_RETRY, HagilClient
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
-from hagil_service.security.auth import SERVICE
+from hagil_service.server.security.auth import SERVICE
 
 SCALE = float(os.environ.get("HAGIL_FUZZ_SCALE", "1"))
 FORBIDDEN = {

@@ -1,6 +1,6 @@
 import torch
 
-from hagil_service.nn import HagilNet, NetConfig
+from hagil_service.learning.nn import HagilNet, NetConfig
 
 
 def test_head_grows_and_keeps_old_weights():

@@ -16,10 +16,10 @@ import pytest
 from hardening_helpers import hands, running, settings
 
 from hagil_client import NO_RETRY, HagilClient, HagilRpcError
+from hagil_service.config.registry import open_registry
 from hagil_service.registry.faults import set_faults
-from hagil_service.registry.open import open_registry
-from hagil_service.service.manager import ModelManager
-from hagil_service.service.training import InlineExecutor
+from hagil_service.server.manager import ModelManager
+from hagil_service.training.workers import InlineExecutor
 
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 FAST_HEARTBEAT = {"job_heartbeat_seconds": 0.2, "job_stale_seconds": 60}

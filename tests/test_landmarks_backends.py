@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from hagil_service.errors import (
+from hagil_service.common.errors import (
     FailedPreconditionError,
     InvalidInputError,
     NotFoundError,

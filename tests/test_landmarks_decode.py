@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from landmark_helpers import PHOTOS, encode, requires_massey
 
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.landmarks import decode_image, read_image_file
 from hagil_service.landmarks.decode import probe_image
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from landmark_helpers import load_rgb, max_xy_error, reference, requires_massey, sample_files
 
-from hagil_service.errors import InvalidInputError, ResourceExhaustedError
+from hagil_service.common.errors import InvalidInputError, ResourceExhaustedError
 from hagil_service.landmarks import decode_image, load_backend
 
 pytestmark = requires_massey

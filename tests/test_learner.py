@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
-from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.strategies.base import mlp_np, softmax_np
+from hagil_service.common.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.strategies.base import mlp_np, softmax_np
 
 from helpers_core import synthetic_gestures
 

@@ -10,16 +10,21 @@ import numpy as np
 import pytest
 import torch
 
-from hagil_service.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError, NotFoundError
-from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learner.forgetting import (
+from hagil_service.common.errors import (
+    AlreadyExistsError,
+    FailedPreconditionError,
+    InvalidInputError,
+    NotFoundError,
+)
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.learner.forgetting import (
     GATE_RULES,
     ForgettingReport,
     family_z,
     forgetting,
     wilson_lower,
 )
-from hagil_service.learner.lifecycle import (
+from hagil_service.learning.learner.lifecycle import (
     erase_subject,
     merge_classes,
     remove_class,

@@ -21,7 +21,7 @@ from hagil_client import lifecycle as lc
 from hagil_client.client import NO_RETRY
 from hagil_service.config import load_settings
 from hagil_service.observability.hooks import ServiceObserver
-from hagil_service.service.server import HagilServer
+from hagil_service.server.server import HagilServer
 
 pytestmark = requires_landmarks
 
@@ -100,7 +100,7 @@ def test_lifecycle_errors_have_the_right_status(served):
         lc.merge_classes(client, ["a", "a"], "x")
     with pytest.raises(InvalidArgumentError):
         lc.rename_class(client, "a", "bad\nname")
-    with pytest.raises(InvalidArgumentError, match="invisible"):  # hagil_service.naming, as AddClass
+    with pytest.raises(InvalidArgumentError, match="invisible"):  # hagil_service.common.naming, as AddClass
         lc.rename_class(client, "a", "a\u200db")
     with pytest.raises(AlreadyExistsError, match="looks the same"):
         lc.rename_class(client, "a", "B")  # b stays: a look-alike of it

@@ -22,9 +22,9 @@ from hagil_client import (
     ResourceExhaustedError,
 )
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
-from hagil_service.service.limits import DeadlineInterceptor
-from hagil_service.service.manager import ModelManager
-from hagil_service.service.training import InlineExecutor
+from hagil_service.server.manager import ModelManager
+from hagil_service.serving.limits.limits import DeadlineInterceptor
+from hagil_service.training.workers import InlineExecutor
 
 LIMITS = {
     "max_message_bytes": 256 * 1024,

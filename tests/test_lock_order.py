@@ -1,4 +1,4 @@
-"""The service's locks are taken in one order (hagil_service/service/locks.py), so no mix of calls
+"""The service's locks are taken in one order (hagil_service/serving/locks.py), so no mix of calls
 can deadlock; and health stops saying SERVING when model calls cannot make progress.
 
 The mixed load is the one that froze every model RPC in round 3 of hardening: AddClass to new models
@@ -23,7 +23,7 @@ from hardening_helpers import hands, running, settings
 from hagil_client import NO_RETRY, HagilClient
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
-from hagil_service.service.locks import LockOrderError, RankedLock
+from hagil_service.serving.locks import LockOrderError, RankedLock
 
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 LOAD_SECONDS = 4.0
@@ -54,7 +54,7 @@ def _add_near_max_models(stub: pb_grpc.GestureServiceStub, n: int) -> None:
 
 
 def test_the_mixed_lock_order_load_never_stalls(tmp_path):
-    from hagil_service.service.server import HagilServer
+    from hagil_service.server.server import HagilServer
 
     config = settings(
         tmp_path, model_defaults=PRECOMPUTED, limits={"max_models": 1, "max_concurrent_rpcs": 64}

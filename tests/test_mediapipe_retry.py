@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from landmark_helpers import load_rgb, requires_massey
 
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.landmarks import load_backend
 
 pytest.importorskip("mediapipe")

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from hagil_service.memory import ExemplarMemory, MemoryConfig, herding_select, random_select
+from hagil_service.learning.memory import ExemplarMemory, MemoryConfig, herding_select, random_select
 
 
 def herding_reference(f: np.ndarray, m: int) -> list[int]:

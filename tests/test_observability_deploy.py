@@ -145,8 +145,8 @@ def _compose_env(token: str) -> dict[str, str]:
 
 def test_compose_environment_is_a_config_the_server_accepts(monkeypatch: pytest.MonkeyPatch) -> None:
     from hagil_service.config import load_settings
-    from hagil_service.security.auth import auth_interceptor
-    from hagil_service.security.exposure import check_exposure
+    from hagil_service.server.security.auth import auth_interceptor
+    from hagil_service.server.security.exposure import check_exposure
 
     for key, value in _compose_env("compose-test-token-0123456789").items():
         monkeypatch.setenv(key, value)

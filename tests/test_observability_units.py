@@ -19,8 +19,8 @@ from service_helpers import LANDMARKS, landmarks, requires_landmarks
 
 from hagil_service.api.types import HandResult, ImageData, PredictResult
 from hagil_service.cli.main import main
-from hagil_service.errors import InvalidInputError
-from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.common.errors import InvalidInputError
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 from hagil_service.observability import rerun_log
 from hagil_service.observability.metrics import MetricsInterceptor, MetricsServer, timed_scorer
 from hagil_service.plots import accuracy_per_task_plot, confusion_matrix_plot, load_summaries

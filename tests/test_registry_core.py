@@ -12,7 +12,7 @@ import psycopg
 import pytest
 from postgres_cluster import needs_postgres
 
-from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
+from hagil_service.common.errors import FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.registry import (
     IntegrityError,
     ModelRegistry,

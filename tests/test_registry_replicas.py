@@ -20,7 +20,7 @@ import psycopg
 import pytest
 from postgres_cluster import needs_postgres
 
-from hagil_service.errors import FailedPreconditionError
+from hagil_service.common.errors import FailedPreconditionError
 from hagil_service.registry import ModelRegistry, VersionConflictError, VersionMeta
 from hagil_service.registry.postgres import SCHEMA_VERSION, PostgresCatalogue
 from hagil_service.registry.watch import LockTimeoutError

@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hagil_service.data import LandmarkDataset
+from hagil_service.learning.data import LandmarkDataset
+from hagil_service.learning.strategies.base import SCHEDULE_DEFAULT
 from hagil_service.reproduce import EXPERIMENTS, Settings, run_suite
 from hagil_service.reproduce.base import MASSEY, Variant, incremental, learner
 from hagil_service.reproduce.report import pm, table
@@ -22,7 +23,6 @@ from hagil_service.reproduce.runner import (
     result_to_json,
     run_variants,
 )
-from hagil_service.strategies.base import SCHEDULE_DEFAULT
 
 from helpers_core import SHARED, synthetic_gestures
 

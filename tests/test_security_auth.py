@@ -22,10 +22,10 @@ from hagil_client import (
     bearer,
 )
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
-from hagil_service.errors import FailedPreconditionError, InvalidInputError
-from hagil_service.security.auth import RULES, SERVICE, TokenTable, bearer_token
-from hagil_service.security.exposure import check_exposure, is_loopback, split_target
-from hagil_service.security.settings import SecuritySettings, TokenSettings
+from hagil_service.common.errors import FailedPreconditionError, InvalidInputError
+from hagil_service.config.security import SecuritySettings, TokenSettings
+from hagil_service.server.security.auth import RULES, SERVICE, TokenTable, bearer_token
+from hagil_service.server.security.exposure import check_exposure, is_loopback, split_target
 
 READ = "read-token-0123456789abcdef"
 TEACH = "teach-token-0123456789abcdef"

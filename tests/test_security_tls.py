@@ -14,10 +14,10 @@ from hagil_client import (
     bearer,
     tls_credentials,
 )
-from hagil_service.errors import InvalidInputError
-from hagil_service.security.exposure import check_exposure
-from hagil_service.security.settings import SecuritySettings, TlsSettings
-from hagil_service.security.tls import server_credentials
+from hagil_service.common.errors import InvalidInputError
+from hagil_service.config.security import SecuritySettings, TlsSettings
+from hagil_service.server.security.exposure import check_exposure
+from hagil_service.server.security.tls import server_credentials
 
 TOKEN = "tls-teach-token-0123456789"
 

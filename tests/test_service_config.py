@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.config import load_settings
-from hagil_service.errors import InvalidInputError
 
 
 def test_defaults_need_no_file(monkeypatch):

@@ -14,20 +14,20 @@ import pytest
 from service_helpers import landmarks, requires_landmarks
 
 from hagil_service.api.types import AddClassSpec, SampleSet
-from hagil_service.config import load_settings
-from hagil_service.errors import (
+from hagil_service.common.errors import (
     AlreadyExistsError,
     FailedPreconditionError,
     InvalidInputError,
     NotFoundError,
     ResourceExhaustedError,
 )
+from hagil_service.config import load_settings
 from hagil_service.registry import VersionConflictError
-from hagil_service.service.errors import UnavailableError
-from hagil_service.service.limits import check_rows
-from hagil_service.service.manager import ModelManager
-from hagil_service.service.models import CombiningPredictor
-from hagil_service.service.training import InlineExecutor
+from hagil_service.server.manager import ModelManager
+from hagil_service.serving.errors import UnavailableError
+from hagil_service.serving.limits.limits import check_rows
+from hagil_service.serving.models import CombiningPredictor
+from hagil_service.training.workers import InlineExecutor
 
 pytestmark = requires_landmarks
 

@@ -26,8 +26,8 @@ from hagil_client import (
 from hagil_client.client import NO_RETRY
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.config import load_settings
-from hagil_service.service.server import HagilServer
-from hagil_service.service.servicer import SERVICE_NAME, GestureServicer
+from hagil_service.server.server import HagilServer
+from hagil_service.server.servicer import SERVICE_NAME, GestureServicer
 
 pytestmark = requires_landmarks
 

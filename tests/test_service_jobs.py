@@ -10,9 +10,9 @@ import pytest
 from service_helpers import requires_landmarks
 from test_service_core import GatedExecutor, settings, spec
 
-from hagil_service.errors import InvalidInputError, NotFoundError
+from hagil_service.common.errors import InvalidInputError, NotFoundError
 from hagil_service.registry import ModelRegistry
-from hagil_service.service.manager import ModelManager
+from hagil_service.server.manager import ModelManager
 
 pytestmark = requires_landmarks
 

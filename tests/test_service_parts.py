@@ -12,17 +12,17 @@ import pytest
 from service_helpers import landmarks, requires_landmarks
 
 from hagil_service.api.types import AddClassSpec, ImageData, SampleSet
+from hagil_service.common.errors import InvalidInputError, ResourceExhaustedError
 from hagil_service.config import load_settings
-from hagil_service.errors import InvalidInputError, ResourceExhaustedError
 from hagil_service.registry import ModelRegistry, VersionRecord
-from hagil_service.service.cache import VersionCache
-from hagil_service.service.decoding import decode
-from hagil_service.service.errors import UnavailableError
-from hagil_service.service.jobs import Job
-from hagil_service.service.manager import ModelManager
-from hagil_service.service.runner import JobRunner
-from hagil_service.service.state import LOADING, READY, STOPPING, ServiceState
-from hagil_service.service.training import InlineExecutor
+from hagil_service.server.manager import ModelManager
+from hagil_service.serving.cache import VersionCache
+from hagil_service.serving.errors import UnavailableError
+from hagil_service.serving.input.decoding import decode
+from hagil_service.serving.state import LOADING, READY, STOPPING, ServiceState
+from hagil_service.training.jobs import Job
+from hagil_service.training.runner import JobRunner
+from hagil_service.training.workers import InlineExecutor
 
 
 def settings(tmp_path, **limits):

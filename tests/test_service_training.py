@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from service_helpers import landmarks, requires_landmarks
 
-from hagil_service.errors import InvalidInputError
-from hagil_service.learner import IncrementalLearner
-from hagil_service.service.errors import AbortedError, UnavailableError
-from hagil_service.service.training import ProcessExecutor, TrainRequest
+from hagil_service.common.errors import InvalidInputError
+from hagil_service.learning.learner import IncrementalLearner
+from hagil_service.serving.errors import AbortedError, UnavailableError
+from hagil_service.training.workers import ProcessExecutor, TrainRequest
 
 pytestmark = requires_landmarks
 
@@ -93,7 +93,7 @@ def test_close_stops_a_job_that_runs_past_the_grace(executor):
 
 
 def test_progress_is_throttled_but_keeps_first_and_last_epoch(monkeypatch):
-    from hagil_service.service import training
+    from hagil_service.training import workers as training
 
     clock = iter(np.arange(0, 100, 0.03))  # an epoch every 30 ms
     monkeypatch.setattr(training.time, "monotonic", lambda: float(next(clock)))
@@ -108,7 +108,7 @@ def test_progress_is_throttled_but_keeps_first_and_last_epoch(monkeypatch):
 
 
 def test_workers_run_at_idle_priority_pinned_to_the_training_cpus():
-    from hagil_service.service.training import training_cpus
+    from hagil_service.training.workers import training_cpus
 
     allowed = sorted(os.sched_getaffinity(0))
     auto = training_cpus("auto")

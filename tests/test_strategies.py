@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from hagil_service.errors import InvalidInputError, NotFoundError
-from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.strategies import available_strategies, load_strategy
+from hagil_service.common.errors import InvalidInputError, NotFoundError
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.strategies import available_strategies, load_strategy
 
 from helpers_core import synthetic_gestures
 
@@ -36,7 +36,7 @@ def test_third_party_strategy_registers_without_touching_this_repo(tmp_path, mon
         textwrap.dedent(
             '''
             from pydantic import Field
-            from hagil_service.strategies import Strategy, StrategyParams
+            from hagil_service.learning.strategies import Strategy, StrategyParams
 
             class NearestParams(StrategyParams):
                 label_smoothing: float = Field(0.1, description="test-only parameter")
@@ -114,7 +114,7 @@ def test_icarl_ablation_switches_change_the_classifier():
 
 
 def test_entry_points_are_read_once_per_sys_path(tmp_path, monkeypatch):
-    from hagil_service.entrypoints import group_entry_points
+    from hagil_service.common.plugins import group_entry_points
 
     first = group_entry_points("hagil.strategies")
     assert group_entry_points("hagil.strategies") is first  # no second scan of the distributions

@@ -18,10 +18,10 @@ from hagil_client.cli import main as client_main
 from hagil_client.errors import FailedPreconditionError
 from hagil_client.lifecycle import erase_subject, merge_classes, remove_class, rename_class, update_class
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+from hagil_service.common.plugins import group_entry_points
 from hagil_service.config import load_settings
-from hagil_service.entrypoints import group_entry_points
-from hagil_service.export.runtime import OnnxScorer
-from hagil_service.service.server import HagilServer
+from hagil_service.learning.export.runtime import OnnxScorer
+from hagil_service.server.server import HagilServer
 
 pytestmark = [requires_landmarks, pytest.mark.slow]
 STRATEGIES = sorted({ep.name for ep in group_entry_points("hagil.strategies")})

@@ -129,6 +129,6 @@ class JobEvent:
     loss: float = 0.0
     message: str = ""
     version: VersionRecord | None = None
-    # (class, before, after, samples, taken): held-out accuracy and counts (hagil_service.learner.forgetting)
+    # (class, before, after, samples, taken): held-out accuracy and counts (learning.learner.forgetting)
     forgetting: tuple[tuple[str, float, float, int, int], ...] = ()
     skipped: tuple[tuple[int, str], ...] = ()  # (index in its class, why): unreadable images skipped

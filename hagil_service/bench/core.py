@@ -16,10 +16,10 @@ import torch
 import torch.nn.functional as F
 
 from hagil_service.bench.timer import median_us
-from hagil_service.data import load_dataset
-from hagil_service.features import FeatureExtractor, FeatureSpec
-from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.nn import HagilNet
+from hagil_service.learning.data import load_dataset
+from hagil_service.learning.features import FeatureExtractor, FeatureSpec
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.nn import HagilNet
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/borisgraudt_asl_letters"
 

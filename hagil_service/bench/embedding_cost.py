@@ -8,9 +8,9 @@ import time
 import numpy as np
 
 from hagil_service.bench.timer import median_us
-from hagil_service.data import LandmarkDataset
-from hagil_service.embedding import load_embedding
-from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.data import LandmarkDataset
+from hagil_service.learning.embedding import load_embedding
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 
 
 def embedding_figures(

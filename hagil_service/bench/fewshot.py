@@ -28,9 +28,9 @@ from hagil_service.bench.fewshot_methods import (
 )
 from hagil_service.bench.fewshot_report import cannot_lines
 from hagil_service.bench.fewshot_splits import TRANSFORMS, Cell, FewshotData, Split, transformed
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.config import HagilSettings, load_settings
-from hagil_service.errors import InvalidInputError
-from hagil_service.openset import auroc
+from hagil_service.learning.openset import auroc
 
 FIGURES = (
     "top1",

@@ -25,15 +25,15 @@ import torch
 from torch import nn
 
 from hagil_service.config import HagilSettings, OpenSetSettings
-from hagil_service.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec
-from hagil_service.heldout.calibration import calibrate_version
-from hagil_service.heldout.samples import split_holdout
-from hagil_service.learner import IncrementalLearner
-from hagil_service.openset import calibrate, fit_score
-from hagil_service.openset.calibration import MIN_HELD_OUT
-from hagil_service.openset.scores import l2_normalize
-from hagil_service.service.add_class import learner_config
-from hagil_service.service.training import TrainRequest, train_task
+from hagil_service.learning.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec
+from hagil_service.learning.learner import IncrementalLearner
+from hagil_service.learning.openset import calibrate, fit_score
+from hagil_service.learning.openset.calibration import MIN_HELD_OUT
+from hagil_service.learning.openset.heldout import split_holdout
+from hagil_service.learning.openset.record import calibrate_version
+from hagil_service.learning.openset.scores import l2_normalize
+from hagil_service.training.add_class import learner_config
+from hagil_service.training.workers import TrainRequest, train_task
 
 MODEL_ID = "bench"
 FIRST_VERSION_SEED = 0

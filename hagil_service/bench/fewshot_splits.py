@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hagil_service.data import LandmarkDataset, load_dataset
-from hagil_service.features.canonical import mirror_image, rotate_about_wrist, scale_about_wrist
+from hagil_service.learning.data import LandmarkDataset, load_dataset
+from hagil_service.learning.features.canonical import mirror_image, rotate_about_wrist, scale_about_wrist
 
 SAME_SHAPE = (("0", "o"), ("2", "v"), ("6", "w"))
 """ASL pairs that are one hand shape under two names (Massey): counted known when either is taught."""

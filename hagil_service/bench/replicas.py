@@ -24,7 +24,7 @@ LAUNCHER = textwrap.dedent(
     """
     import json, os, sys
     import hagil_service.cli.main as cli
-    import hagil_service.service.server  # noqa: F401 - torch, grpc: imported once, before forking
+    import hagil_service.server.server  # noqa: F401 - torch, grpc: imported once, before forking
     for line in sys.stdin:
         cmd, arg = line.split(" ", 1)
         if cmd == "start":

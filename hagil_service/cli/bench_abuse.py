@@ -204,7 +204,7 @@ def _setup(target: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from hagil_service.cli.bench import emit
     from hagil_service.cli.bench_load import _server_pid
-    from hagil_service.security.exposure import split_target
+    from hagil_service.server.security.exposure import split_target
 
     server = None if args.target else _Server()
     target = args.target or server.target  # type: ignore[union-attr]

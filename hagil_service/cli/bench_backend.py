@@ -31,7 +31,7 @@ import numpy as np
 from hagil_service.bench.detection_retry import retry_figures
 from hagil_service.cli.argtypes import positive_int
 from hagil_service.cli.extract import parse_backend_params
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.landmarks import apply_transform, decode_image, load_backend
 from hagil_service.landmarks.extract import ImageSet, extract_images, scan_image_dir
 

@@ -5,7 +5,7 @@
 
 Figures (medians in µs, measured back to back in one process on this machine):
 - ``numpy_*``: ``IncrementalLearner.scores`` (the server's scoring path, features included);
-- ``onnx_*``: the exported model in onnxruntime with ``hagil_service.export.runtime`` session
+- ``onnx_*``: the exported model in onnxruntime with ``hagil_service.learning.export.runtime`` session
   options (1 intra-op thread, sequential, all graph optimisations), and with onnxruntime's
   defaults beside it; target ``onnx_one_vs_numpy_one`` <= 1;
 - ``grpc_python_p50_us``: one-hand Predict over loopback from the Python client (prepared request);
@@ -71,9 +71,9 @@ def run(args: argparse.Namespace) -> int:
     from hagil_client import HagilClient
     from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
     from hagil_service.cli.bench import emit
-    from hagil_service.export.onnx_export import export_version
-    from hagil_service.export.runtime import session_options
-    from hagil_service.learner import IncrementalLearner
+    from hagil_service.learning.export.onnx_export import export_version
+    from hagil_service.learning.export.runtime import session_options
+    from hagil_service.learning.learner import IncrementalLearner
     from hagil_service.registry import ModelRegistry
 
     with np.load(args.landmarks, allow_pickle=False) as z:

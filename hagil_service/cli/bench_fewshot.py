@@ -27,7 +27,7 @@ from hagil_service.bench.fewshot_methods import KeypointMLPBaseline, NearestMean
 from hagil_service.bench.fewshot_report import plot, table, target_lines
 from hagil_service.bench.fewshot_splits import load
 from hagil_service.cli.argtypes import int_at_least, positive_int
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 
 DATASETS_DIR = Path(__file__).resolve().parents[2].parent / "shared/datasets"
 DATASETS = ("massey_asl_mediapipe", "borisgraudt_asl_letters", "kazuhito00_keypoints")

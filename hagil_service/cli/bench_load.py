@@ -264,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
     from hagil_client import NO_RETRY, HagilClient
     from hagil_client.auth import bearer, token_from
     from hagil_service.cli.bench import emit
-    from hagil_service.security.exposure import is_loopback, split_target
+    from hagil_service.server.security.exposure import is_loopback, split_target
 
     if args.clients < 1 or args.duration <= 0:
         print("hagil bench load: --clients must be >= 1 and --duration > 0", file=sys.stderr)

@@ -3,7 +3,7 @@
 Each run learns a random share of the classes with the paper's protocol (2 classes, then 1 per
 task); the test hands of the other classes are the unknowns. It reports the AUROC and FPR at 95 %
 TPR of the model's score beside MSP (Hendrycks & Gimpel 2017) and every other candidate of
-``hagil_service.openset.scores`` in the same runs, the operating point at the threshold calibrated
+``hagil_service.learning.openset.scores`` in the same runs, the operating point at the threshold calibrated
 on held-out samples as the service does, and one-class detectors for each class.
 """
 
@@ -19,11 +19,11 @@ from tqdm import tqdm
 
 from hagil_service.cli.argtypes import int_at_least, positive_int
 from hagil_service.cli.experiment import int_list
-from hagil_service.data import LandmarkDataset, load_dataset
 from hagil_service.experiments.protocol import SplitConfig, make_split, make_tasks
-from hagil_service.learner import IncrementalLearner, LearnerConfig
-from hagil_service.openset import SCORE_KINDS, auroc, fit_score, fpr_at_tpr, knownness, roc_curve
-from hagil_service.strategies.base import mlp_np
+from hagil_service.learning.data import LandmarkDataset, load_dataset
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.openset import SCORE_KINDS, auroc, fit_score, fpr_at_tpr, knownness, roc_curve
+from hagil_service.learning.strategies.base import mlp_np
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/massey_asl_mediapipe"
 HOLDOUT = 0.2  # the service's training.holdout_fraction default

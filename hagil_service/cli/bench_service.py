@@ -346,9 +346,9 @@ def _batch_scoring(probe: np.ndarray) -> dict[str, float]:
     learner like the served one (same network, 10 classes; BLAS at one thread, as served)."""
     from threadpoolctl import threadpool_limits
 
-    from hagil_service.learner import IncrementalLearner
+    from hagil_service.learning.learner import IncrementalLearner
     from hagil_service.registry.types import VersionRecord
-    from hagil_service.service.models import LoadedVersion
+    from hagil_service.serving.models import LoadedVersion
 
     learner = IncrementalLearner.from_bytes(_bench_learner_bytes(probe))
     record = VersionRecord(model_id="bench", version=1, created_at=0.0, content_hash="", size_bytes=0)
@@ -370,7 +370,7 @@ def _batch_scoring(probe: np.ndarray) -> dict[str, float]:
 
 
 def _bench_learner_bytes(probe: np.ndarray) -> bytes:
-    from hagil_service.learner import IncrementalLearner, LearnerConfig
+    from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 
     learner = IncrementalLearner(LearnerConfig(strategy_params={"epochs_first": 3}))
     per = len(probe) // len(CLASSES)

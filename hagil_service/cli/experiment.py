@@ -12,15 +12,15 @@ from typing import Any, Literal
 
 from tqdm import tqdm
 
-from hagil_service.data import load_dataset
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.experiments import ExperimentConfig, SplitConfig, run_experiment
 from hagil_service.experiments.runner import count_tasks
-from hagil_service.learner import LearnerConfig
-from hagil_service.memory import MemoryConfig
-from hagil_service.nn import NetConfig
-from hagil_service.strategies import available_strategies
-from hagil_service.strategies.registry import strategy_class
+from hagil_service.learning.data import load_dataset
+from hagil_service.learning.learner import LearnerConfig
+from hagil_service.learning.memory import MemoryConfig
+from hagil_service.learning.nn import NetConfig
+from hagil_service.learning.strategies import available_strategies
+from hagil_service.learning.strategies.registry import strategy_class
 
 
 def parse_params(items: list[str]) -> dict[str, Any]:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from hagil_service.export.targets import DEFAULT_TARGET, TARGETS
+    from hagil_service.learning.export.targets import DEFAULT_TARGET, TARGETS
 
     p = subparsers.add_parser("export", help="write a model version as an ONNX model (landmarks -> scores)")
     p.add_argument("--config", type=Path, help="YAML or TOML config (default: $HAGIL_CONFIG)")
@@ -33,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hagil_service.config import load_settings
-    from hagil_service.export.onnx_export import export_version, read_metadata
+    from hagil_service.learning.export.onnx_export import export_version, read_metadata
     from hagil_service.registry import ModelRegistry
 
     settings = load_settings(args.config, storage={"data_dir": args.data_dir})

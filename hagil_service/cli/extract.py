@@ -12,7 +12,7 @@ from typing import Any
 from tqdm import tqdm
 
 from hagil_service.cli.argtypes import positive_int
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.landmarks import backend_params
 from hagil_service.landmarks.extract import extract_images, save_dataset, scan_image_dir
 

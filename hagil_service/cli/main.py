@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 from hagil_service import __version__
-from hagil_service.errors import HagilError
+from hagil_service.common.errors import HagilError
 
 COMMANDS = ("experiment", "bench", "extract", "serve", "registry", "client", "reproduce", "export")
 ALIASES = {"strategies": "experiment"}  # commands registered by another command's module

@@ -79,7 +79,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _open(args: argparse.Namespace, read_only: bool = False) -> Any:
     """The registry; ``read_only`` for commands that write nothing, so they work on a full disk."""
     from hagil_service.config import load_settings
-    from hagil_service.registry.open import open_registry
+    from hagil_service.config.registry import open_registry
 
     settings = load_settings(args.config, storage={"data_dir": args.data_dir}, registry={"url": args.url})
     args.settings = settings

@@ -7,7 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.reproduce import DEFAULT_DATASETS_DIR, EXPERIMENTS, Settings, run_suite
 from hagil_service.reproduce.base import DATASET_DIRS
 

@@ -81,8 +81,8 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
-    from hagil_service.security.exposure import check_exposure
-    from hagil_service.service.server import HagilServer
+    from hagil_service.server.security.exposure import check_exposure
+    from hagil_service.server.server import HagilServer
 
     check_exposure(settings.server.host, settings.security)  # refuse before the registry is created
     if settings.server.workers > 1 and args.worker_index is None:
@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     server = HagilServer(settings)
     console = None
     if settings.server.console_port is not None and not args.worker_index:  # worker 0 serves it
-        from hagil_service.console.service import ConsoleService
+        from hagil_service.server.console.service import ConsoleService
 
         console = ConsoleService(server)
     try:

@@ -39,8 +39,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from hagil_service.common.errors import FailedPreconditionError
 from hagil_service.config import HagilSettings
-from hagil_service.errors import FailedPreconditionError
 
 log = logging.getLogger("hagil.server")
 START_TIMEOUT_S = 300.0

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from hagil_service.confusion import confusion_matrix as confusion_matrix  # re-exported
+from hagil_service.common.confusion import confusion_matrix as confusion_matrix  # re-exported
 
 
 @dataclass

@@ -8,8 +8,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from hagil_service.data import LandmarkDataset
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
+from hagil_service.learning.data import LandmarkDataset
 
 SplitKind = Literal["auto", "subjects", "frame-blocks", "random"]
 

@@ -16,10 +16,10 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from hagil_service.data import LandmarkDataset
 from hagil_service.experiments.metrics import summarize_matrix, task_metrics
 from hagil_service.experiments.protocol import Split, SplitConfig, make_split, make_tasks
-from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.data import LandmarkDataset
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 
 
 class ExperimentConfig(BaseModel):

@@ -8,7 +8,7 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.landmarks.types import HandDetection
 
 

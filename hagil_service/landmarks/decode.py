@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 
 DEFAULT_MAX_BYTES = 32 * 1024 * 1024
 DEFAULT_MAX_PIXELS = 50_000_000  # a 48-megapixel phone photo still fits

@@ -3,7 +3,7 @@
 The folder follows MediaPipe Model Maker's convention, ``<class>/<image files>``, with an optional
 ``subjects.csv`` (columns ``file,subject``; ``file`` relative to the folder) beside the class
 folders. The output has the arrays of the datasets in ``shared/datasets`` and loads with
-``hagil_service.data.load_dataset``. One row per image that shows a hand: when a backend finds
+``hagil_service.learning.data.load_dataset``. One row per image that shows a hand: when a backend finds
 several, the largest (by bounding box) is kept, as the gesture is made by the prominent hand.
 
 Processes rather than threads: MediaPipe holds the GIL while it converts results, and one
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from hagil_service.errors import FailedPreconditionError, HagilError, InvalidInputError
+from hagil_service.common.errors import FailedPreconditionError, HagilError, InvalidInputError
 from hagil_service.landmarks.decode import IMAGE_SUFFIXES, read_image_file
 from hagil_service.landmarks.registry import backend_params, load_backend
 from hagil_service.landmarks.types import HandDetection

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 
 
 def validate_rgb_image(image: np.ndarray, max_pixels: int | None = None) -> np.ndarray:

@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Generic, TypeVar
 
-from hagil_service.errors import FailedPreconditionError, ResourceExhaustedError
+from hagil_service.common.errors import FailedPreconditionError, ResourceExhaustedError
 
 T = TypeVar("T")
 

@@ -6,8 +6,8 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from hagil_service.entrypoints import group_entry_points
-from hagil_service.errors import InvalidInputError, NotFoundError
+from hagil_service.common.errors import InvalidInputError, NotFoundError
+from hagil_service.common.plugins import group_entry_points
 from hagil_service.landmarks.backend import BackendParams, LandmarkBackend
 
 BACKEND_GROUP = "hagil.landmark_backends"

@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 
 NUM_LANDMARKS = 21
 HANDEDNESS_VALUES = ("Left", "Right", "")

@@ -22,18 +22,18 @@ from typing import Any
 
 import numpy as np
 
+from hagil_service.common.errors import FailedPreconditionError
 from hagil_service.config import OpenSetSettings
-from hagil_service.errors import FailedPreconditionError
-from hagil_service.heldout.calibration import calibrate_version
-from hagil_service.heldout.samples import (
+from hagil_service.learning.learner import IncrementalLearner
+from hagil_service.learning.learner.lifecycle import erase_subject
+from hagil_service.learning.openset.heldout import (
     HOLDOUT,
     HoldoutSet,
     holdout_from_bytes,
     holdout_subjects_from_bytes,
     holdout_to_bytes,
 )
-from hagil_service.learner import IncrementalLearner
-from hagil_service.learner.lifecycle import erase_subject
+from hagil_service.learning.openset.record import calibrate_version
 from hagil_service.registry import ModelRegistry
 from hagil_service.registry.faults import fault_point, storage_errors
 from hagil_service.registry.registry import ERASE_JOURNAL, LEARNER

@@ -71,10 +71,10 @@ class MetricsServer:
         try:
             self._httpd, self._thread = _serve_wsgi(host, port, bearer_guard(app, token) if token else app)
         except OSError as exc:
-            from hagil_service.errors import FailedPreconditionError
+            from hagil_service.common.errors import FailedPreconditionError
 
             if exc.errno == errno.EADDRINUSE:
-                from hagil_service.port_owner import port_taken_message
+                from hagil_service.common.ports import port_taken_message
 
                 taken = port_taken_message(host, port, "--metrics-port", "observability.metrics_port")
                 raise FailedPreconditionError(

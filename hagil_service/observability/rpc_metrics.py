@@ -10,7 +10,7 @@ from typing import Any
 import grpc
 from prometheus_client import Counter, Gauge, Histogram, disable_created_metrics
 
-from hagil_service.rpc.wrapping import Behavior, WrappingInterceptor
+from hagil_service.common.wrapping import Behavior, WrappingInterceptor
 
 disable_created_metrics()  # no *_created series: half the output, and Prometheus does not need them
 

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Protocol
 if TYPE_CHECKING:
     from hagil_service.api.types import ModelSummary
     from hagil_service.config import HagilSettings
-    from hagil_service.learner import IncrementalLearner
+    from hagil_service.learning.learner import IncrementalLearner
     from hagil_service.observability.hooks import ServiceObserver
     from hagil_service.registry.types import VersionRecord
 

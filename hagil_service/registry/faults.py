@@ -30,7 +30,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from hagil_service.errors import FailedPreconditionError, InvalidInputError, ResourceExhaustedError
+from hagil_service.common.errors import FailedPreconditionError, InvalidInputError, ResourceExhaustedError
 
 ERASE_POINTS: tuple[str, ...] = (
     "erase.planned",  # the rewritten versions' files written, nothing else touched

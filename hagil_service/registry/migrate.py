@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from hagil_service.errors import FailedPreconditionError
+from hagil_service.common.errors import FailedPreconditionError
 from hagil_service.registry.registry import ModelRegistry
 from hagil_service.registry.storage import IntegrityError
 from hagil_service.registry.types import VersionRecord

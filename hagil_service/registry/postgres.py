@@ -41,7 +41,7 @@ from psycopg.rows import dict_row
 from psycopg.types.json import Jsonb
 from psycopg_pool import ConnectionPool, PoolTimeout
 
-from hagil_service.errors import FailedPreconditionError, NotFoundError
+from hagil_service.common.errors import FailedPreconditionError, NotFoundError
 from hagil_service.registry.deletion import ModelRemoval
 from hagil_service.registry.faults import StorageUnavailableError, fault_point
 from hagil_service.registry.jobs import (

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
-from hagil_service.errors import FailedPreconditionError, InvalidInputError, NotFoundError
+from hagil_service.common.errors import FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.registry.deletion import (
     ModelDeletion,
     delete_unreferenced,

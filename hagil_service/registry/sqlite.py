@@ -10,7 +10,7 @@ from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 from typing import Any
 
-from hagil_service.errors import FailedPreconditionError, NotFoundError
+from hagil_service.common.errors import FailedPreconditionError, NotFoundError
 from hagil_service.registry.deletion import ModelRemoval
 from hagil_service.registry.faults import fault_point, storage_errors
 from hagil_service.registry.jobs import SQLJobTable, job_lost

@@ -19,7 +19,7 @@ from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hagil_service.errors import FailedPreconditionError, HagilError, NotFoundError
+from hagil_service.common.errors import FailedPreconditionError, HagilError, NotFoundError
 from hagil_service.registry.faults import fault_point
 from hagil_service.registry.types import ModelRecord, VersionMeta, VersionRecord
 from hagil_service.registry.watch import CatalogueWatcher, LockTimeoutError, OnChange, OnDelete

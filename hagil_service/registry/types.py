@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 
 # Used with fullmatch: re.match with "$" would also accept a final "\n".
 _MODEL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")

@@ -23,7 +23,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from hagil_service.errors import FailedPreconditionError
+from hagil_service.common.errors import FailedPreconditionError
 
 log = logging.getLogger("hagil.registry.watch")
 OnChange = Callable[[str, int], object]

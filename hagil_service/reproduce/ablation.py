@@ -7,6 +7,7 @@ as FACIL runs it.
 
 from __future__ import annotations
 
+from hagil_service.learning.strategies.base import SCHEDULE_DEFAULT
 from hagil_service.reproduce.base import (
     MASSEY,
     DatasetInfo,
@@ -20,7 +21,6 @@ from hagil_service.reproduce.base import (
 )
 from hagil_service.reproduce.common import final_headline, incremental_rows, write_outputs
 from hagil_service.reproduce.report import accuracy_per_task_figure
-from hagil_service.strategies.base import SCHEDULE_DEFAULT
 
 OTHER_SCHEDULE = "plateau" if SCHEDULE_DEFAULT == "facil" else "facil"
 

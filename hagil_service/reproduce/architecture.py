@@ -6,7 +6,7 @@ and, because the default serves a continual learner, also with HAGIL's increment
 
 from __future__ import annotations
 
-from hagil_service.nn import NetConfig
+from hagil_service.learning.nn import NetConfig
 from hagil_service.reproduce.base import (
     MASSEY,
     DatasetInfo,
@@ -112,8 +112,8 @@ class Architecture(Experiment):
 
 
 def _parameters(ctx: RenderContext, v: Variant) -> int:
-    from hagil_service.features import FeatureSpec
-    from hagil_service.nn import HagilNet
+    from hagil_service.learning.features import FeatureSpec
+    from hagil_service.learning.nn import HagilNet
 
     lc = v.config.learner
     spec = FeatureSpec.parse(lc.features, lc.feature_dims, lc.feature_normalization)

@@ -18,10 +18,10 @@ from typing import Any, ClassVar
 
 from hagil_service.experiments import ExperimentConfig, SplitConfig
 from hagil_service.experiments.runner import ExperimentResult
-from hagil_service.features import DEFAULT_FEATURES
-from hagil_service.learner import LearnerConfig
-from hagil_service.memory import MemoryConfig
-from hagil_service.nn import NetConfig
+from hagil_service.learning.features import DEFAULT_FEATURES
+from hagil_service.learning.learner import LearnerConfig
+from hagil_service.learning.memory import MemoryConfig
+from hagil_service.learning.nn import NetConfig
 
 MASSEY = "massey"
 """Role of the few-samples, multi-signer set that stands in for UniPd+HandGest."""

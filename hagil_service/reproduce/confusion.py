@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from hagil_service.confusion import confusion_matrix
-from hagil_service.data import load_dataset
+from hagil_service.common.confusion import confusion_matrix
 from hagil_service.experiments import SplitConfig
 from hagil_service.experiments.protocol import make_split
-from hagil_service.learner import IncrementalLearner
+from hagil_service.learning.data import load_dataset
+from hagil_service.learning.learner import IncrementalLearner
 from hagil_service.reproduce.base import (
     EPOCHS_FIRST,
     MASSEY,

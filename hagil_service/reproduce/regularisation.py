@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hagil_service.nn import NetConfig
+from hagil_service.learning.nn import NetConfig
 from hagil_service.reproduce.base import (
     MASSEY,
     DatasetInfo,

@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from hagil_service.data import LandmarkDataset
 from hagil_service.experiments import Split, make_split, run_single, summarize_matrix
 from hagil_service.experiments.runner import ExperimentResult, RunResult, count_tasks
+from hagil_service.learning.data import LandmarkDataset
 from hagil_service.reproduce.base import Progress, Variant
 
 _queue: Any = None

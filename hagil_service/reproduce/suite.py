@@ -15,9 +15,9 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from hagil_service.data import LandmarkDataset, load_dataset
-from hagil_service.errors import InvalidInputError
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.experiments.runner import ExperimentResult
+from hagil_service.learning.data import LandmarkDataset, load_dataset
 from hagil_service.reproduce.ablation import Ablation
 from hagil_service.reproduce.architecture import Architecture
 from hagil_service.reproduce.asl import AslAlphabet

@@ -16,11 +16,11 @@ import numpy as np
 import torch
 
 from hagil_service.bench.timer import median_us
-from hagil_service.data import load_dataset
-from hagil_service.errors import HagilError
+from hagil_service.common.errors import HagilError
 from hagil_service.experiments import SplitConfig, make_split
-from hagil_service.features import FeatureExtractor, FeatureSpec
-from hagil_service.learner import IncrementalLearner, LearnerConfig
+from hagil_service.learning.data import load_dataset
+from hagil_service.learning.features import FeatureExtractor, FeatureSpec
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 from hagil_service.reproduce.base import (
     ASL,
     PHOTOS,

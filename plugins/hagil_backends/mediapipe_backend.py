@@ -33,7 +33,7 @@ import numpy as np
 from mediapipe.tasks.python import BaseOptions, vision
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from hagil_service.errors import FailedPreconditionError, InvalidInputError, ResourceExhaustedError
+from hagil_service.common.errors import FailedPreconditionError, InvalidInputError, ResourceExhaustedError
 from hagil_service.landmarks import (
     BackendParams,
     HandDetection,

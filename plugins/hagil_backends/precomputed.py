@@ -11,9 +11,9 @@ from typing import ClassVar
 import numpy as np
 from pydantic import Field
 
-from hagil_service.errors import InvalidInputError
-from hagil_service.features import validate_landmarks
+from hagil_service.common.errors import InvalidInputError
 from hagil_service.landmarks import BackendParams, HandDetection, LandmarkBackend, bbox_of, mirror_left_hands
+from hagil_service.learning.features import validate_landmarks
 
 
 class PrecomputedParams(BackendParams):

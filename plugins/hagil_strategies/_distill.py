@@ -7,7 +7,7 @@ import copy
 import torch
 import torch.nn.functional as F
 
-from hagil_service.nn import HagilNet
+from hagil_service.learning.nn import HagilNet
 
 
 def frozen_copy(net: HagilNet) -> HagilNet:

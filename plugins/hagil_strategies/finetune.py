@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hagil_service.strategies import Strategy, StrategyParams
+from hagil_service.learning.strategies import Strategy, StrategyParams
 
 
 class FinetuneParams(StrategyParams):

@@ -10,15 +10,15 @@ import torch
 import torch.nn.functional as F
 from pydantic import Field
 
-from hagil_service.memory import ExemplarMemory
-from hagil_service.nn import HagilNet
-from hagil_service.strategies import Strategy, StrategyParams, TaskContext
-from hagil_service.strategies.base import NumpyScorer, head_softmax_scorer, mlp_np, softmax_np
-from hagil_service.strategies.relabel import first_sources
+from hagil_service.learning.memory import ExemplarMemory
+from hagil_service.learning.nn import HagilNet
+from hagil_service.learning.strategies import Strategy, StrategyParams, TaskContext
+from hagil_service.learning.strategies.base import NumpyScorer, head_softmax_scorer, mlp_np, softmax_np
+from hagil_service.learning.strategies.relabel import first_sources
 from hagil_strategies._distill import bce_distillation, frozen_copy, kd_distillation
 
 if TYPE_CHECKING:
-    from hagil_service.export.graph import ScoreGraph
+    from hagil_service.learning.export.graph import ScoreGraph
 
 
 class ICaRLParams(StrategyParams):

@@ -20,16 +20,16 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from hagil_service.nn import HagilNet
-from hagil_service.strategies import Strategy, StrategyParams, TaskContext
-from hagil_service.strategies.base import NumpyScorer, mlp_np, softmax_np
-from hagil_service.strategies.relabel import first_sources
+from hagil_service.learning.nn import HagilNet
+from hagil_service.learning.strategies import Strategy, StrategyParams, TaskContext
+from hagil_service.learning.strategies.base import NumpyScorer, mlp_np, softmax_np
+from hagil_service.learning.strategies.relabel import first_sources
 
 IL2M_SCORES_DEFAULT: Literal["logits", "softmax"] = "softmax"
 """Chosen by the comparison in docs/RESULTS.md ('IL2M on logits or softmax')."""
 
 if TYPE_CHECKING:
-    from hagil_service.export.graph import ScoreGraph
+    from hagil_service.learning.export.graph import ScoreGraph
 
 
 class IL2MParams(StrategyParams):

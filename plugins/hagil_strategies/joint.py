@@ -14,8 +14,8 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from hagil_service.errors import FailedPreconditionError
-from hagil_service.strategies import Strategy, StrategyParams, TaskContext
+from hagil_service.common.errors import FailedPreconditionError
+from hagil_service.learning.strategies import Strategy, StrategyParams, TaskContext
 
 
 class JointParams(StrategyParams):

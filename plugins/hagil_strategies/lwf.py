@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from pydantic import Field
 
-from hagil_service.strategies import Strategy, StrategyParams, TaskContext
+from hagil_service.learning.strategies import Strategy, StrategyParams, TaskContext
 from hagil_strategies._distill import facil_distillation, frozen_copy, kd_distillation
 
 

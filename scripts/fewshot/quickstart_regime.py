@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from hagil_service.bench.fewshot_methods import ServiceMethod  # noqa: E402
 from hagil_service.config import HagilSettings  # noqa: E402
-from hagil_service.features.canonical import mirror_image  # noqa: E402
+from hagil_service.learning.features.canonical import mirror_image  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "datasets" / "massey_asl_mediapipe" / "landmarks.npz"
 OUT = ROOT / "docs" / "results" / "fewshot" / "quickstart_regime.json"

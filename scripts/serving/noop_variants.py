@@ -19,7 +19,7 @@ import numpy as np
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 from hagil_service.config import load_settings
-from hagil_service.service.interceptors import default_interceptors
+from hagil_service.server.interceptors import default_interceptors
 
 
 def serve(variant, port_file):

@@ -1,5 +1,0 @@
-"""Exemplar memory and the selection rules that fill it."""
-
-from hagil_service.memory.exemplars import ExemplarMemory, MemoryConfig, herding_select, random_select
-
-__all__ = ["ExemplarMemory", "MemoryConfig", "herding_select", "random_select"]
