@@ -34,6 +34,7 @@ from hagil_service.learning.openset.heldout import (
     holdout_to_bytes,
 )
 from hagil_service.learning.openset.record import calibrate_version
+from hagil_service.learning.strategies import capabilities
 from hagil_service.registry import ModelRegistry
 from hagil_service.registry.faults import fault_point, storage_errors
 from hagil_service.registry.registry import ERASE_JOURNAL, LEARNER
@@ -61,7 +62,7 @@ def _erase_artifacts(
     """The artifacts without ``subject`` (None when they hold nothing of theirs), and the open-set
     calibration refitted on the remaining held-out samples (the exemplars it may fall back on changed)."""
     learner = IncrementalLearner.from_bytes(artifacts[LEARNER])
-    learner.strategy.forget_subject(subject)  # raises where samples are kept untagged (Joint)
+    capabilities.forget_subject(learner.strategy, subject)  # raises where samples are kept untagged (Joint)
     has_exemplars = subject in (learner.solo_subjects or ()) or any(
         subject in learner.memory.subjects_of(c) for c in learner.memory.classes
     )

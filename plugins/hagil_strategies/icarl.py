@@ -12,7 +12,7 @@ from pydantic import Field
 
 from hagil_service.learning.memory import ExemplarMemory
 from hagil_service.learning.nn import HagilNet
-from hagil_service.learning.strategies import Strategy, StrategyParams, TaskContext
+from hagil_service.learning.strategies import Strategy, StrategyParams, TaskContext, capabilities
 from hagil_service.learning.strategies.base import NumpyScorer, head_softmax_scorer, mlp_np, softmax_np
 from hagil_service.learning.strategies.relabel import first_sources
 from hagil_strategies._distill import bce_distillation, frozen_copy, kd_distillation
@@ -141,7 +141,7 @@ class ICaRL(Strategy):
 
     def rehearses(self, operation: str) -> bool:
         # NEM: the classifier is the exemplar means, recomputed in ``refresh``; no training needed.
-        return False if self.params.nem else super().rehearses(operation)
+        return False if self.params.nem else capabilities.default_rehearses(self, operation)
 
     @torch.no_grad()
     def refresh(self, net: HagilNet, memory: ExemplarMemory, num_classes: int) -> None:

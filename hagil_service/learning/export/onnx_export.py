@@ -29,6 +29,7 @@ from hagil_service.learning.export.targets import DEFAULT_TARGET, TARGETS, Targe
 from hagil_service.learning.features.spec import NUM_LANDMARKS
 from hagil_service.learning.learner import IncrementalLearner
 from hagil_service.learning.openset.export import UNKNOWN, knownness_extras
+from hagil_service.learning.strategies import capabilities
 from hagil_service.registry import ModelRegistry, VersionRecord
 
 SCORES = "scores"
@@ -104,7 +105,7 @@ def _export(
         n_by_1 = graph.op("Concat", graph.slice(graph.op("Shape", INPUT), 0, 0, 1), graph.const([1]), axis=0)
         scores = graph.op("ConstantOfShape", n_by_1, value=numpy_helper.from_array(np.ones(1, np.float32)))
     else:
-        scores = learner.strategy.export_scores(graph)
+        scores = capabilities.export_scores(learner.strategy, graph)
         if learner.temperature != 1.0:  # openset.temperature: p ** (1 / T), renormalised
             log_p = graph.op("Log", graph.op("Max", scores, graph.const(np.float32(1e-30))))
             scores = graph.softmax(graph.op("Div", log_p, graph.const(np.float32(learner.temperature))))

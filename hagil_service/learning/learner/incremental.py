@@ -40,7 +40,7 @@ from hagil_service.learning.openset.scoring import (
     uses_prior_features,
 )
 from hagil_service.learning.openset.temperature import fit_temperature, temper
-from hagil_service.learning.strategies import TaskContext
+from hagil_service.learning.strategies import TaskContext, capabilities
 from hagil_service.learning.strategies.base import ProgressFn
 from hagil_service.learning.strategies.registry import load_strategy
 
@@ -395,7 +395,7 @@ class IncrementalLearner:
             return PRIOR_KIND
         if self.solo is not None:
             return "cosine-input"
-        return self.strategy.open_set_fit(self.net, self.memory)[0]
+        return capabilities.open_set_fit(self.strategy, self.net, self.memory)[0]
 
     def _build_open_scorer(self) -> OpenScorer:
         if self.open_set_kind == PRIOR_KIND:

@@ -3,9 +3,9 @@
 Each operation is transactional like ``IncrementalLearner.learn``: inputs are checked first and
 any failure puts the previous state back. Class indices stay dense: an operation is a relabelling
 ``mapping`` (old index -> new index, -1 removed) applied to the head, the exemplar memory, the
-strategy's per-class state (``Strategy.relabel_classes``) and the class names.
+strategy's per-class state (``capabilities.relabel_classes``) and the class names.
 
-What each strategy does is decided by its hooks (``Strategy.rehearses``, ``refresh``,
+What each strategy does is decided by its hooks (``capabilities``: ``rehearses``, ``refresh``,
 ``forget_subject``): iCaRL with NEM never trains except on update; head-scored strategies drop a
 removed class's row and rehearse on their exemplars after a merge.
 """
@@ -28,7 +28,7 @@ from hagil_service.common.naming import validate_class_name
 from hagil_service.learning.features import validate_landmarks
 from hagil_service.learning.learner.incremental import IncrementalLearner, TaskReport
 from hagil_service.learning.memory import herding_select, random_select
-from hagil_service.learning.strategies import TaskContext
+from hagil_service.learning.strategies import TaskContext, capabilities
 from hagil_service.learning.strategies.base import ProgressFn
 from hagil_service.learning.strategies.relabel import first_sources
 
@@ -91,7 +91,7 @@ def _relabel(learner: IncrementalLearner, mapping: np.ndarray, names: list[str])
         new_head.bias.copy_(head.bias[idx])
     learner.net.head = new_head
     learner.memory.relabel(mapping)
-    learner.strategy.relabel_classes(mapping, count)
+    capabilities.relabel_classes(learner.strategy, mapping, count)
     learner.class_names = list(names)
 
 
@@ -126,7 +126,7 @@ def _context(
 
 def _rehearse(learner: IncrementalLearner, operation: str, target: int, seed: int) -> bool:
     """A short rehearsal on the stored samples when the strategy asks for it after ``operation``."""
-    if not learner.strategy.rehearses(operation):
+    if not capabilities.rehearses(learner.strategy, operation):
         return False
     width = learner.net.in_features
     empty_lm = np.zeros((0, 21, learner.feature_spec.dims), np.float32)
@@ -244,7 +244,7 @@ def remove_class(learner: IncrementalLearner, name: str) -> OperationReport:
         dropped = _drop(learner, [name])
         rehearsed = _rehearse(learner, "remove", 0, _seed(learner, "remove", name))
         if rehearsed:  # otherwise the other classes' derived state was only reindexed, not changed
-            learner.strategy.refresh(learner.net, learner.memory, learner.num_classes)
+            capabilities.refresh(learner.strategy, learner.net, learner.memory, learner.num_classes)
         return OperationReport(
             "remove",
             {"class": name},
@@ -337,7 +337,7 @@ def merge_classes(learner: IncrementalLearner, names: Sequence[str], into: str) 
         _reherd(learner, merged, seed)
         learner.memory.shrink_to_budget()
         rehearsed = _rehearse(learner, "merge", merged, seed)
-        learner.strategy.refresh(learner.net, learner.memory, learner.num_classes)
+        capabilities.refresh(learner.strategy, learner.net, learner.memory, learner.num_classes)
         return OperationReport(
             "merge",
             {"classes": names, "into": into},
@@ -384,10 +384,10 @@ def erase_subject(learner: IncrementalLearner, subject: str, remove_orphans: boo
                 f"classes {orphans} have exemplars of subject {subject!r} only; remove them (or pass "
                 "remove_orphans) or update them with another person's samples first"
             )
-        removed += learner.strategy.forget_subject(subject)
+        removed += capabilities.forget_subject(learner.strategy, subject)
         if orphans:
             _drop(learner, orphans)
-        learner.strategy.refresh(learner.net, learner.memory, learner.num_classes)
+        capabilities.refresh(learner.strategy, learner.net, learner.memory, learner.num_classes)
         return OperationReport(
             "erase",
             {"subject": subject},

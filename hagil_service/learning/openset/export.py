@@ -16,6 +16,7 @@ import numpy as np
 from hagil_service.learning.export.graph import ScoreGraph
 from hagil_service.learning.openset.prior import PRIOR_KIND, PRIOR_SPEC, prior_space
 from hagil_service.learning.openset.scores import l2_normalize
+from hagil_service.learning.strategies import capabilities
 
 if TYPE_CHECKING:
     from hagil_service.learning.learner import IncrementalLearner
@@ -56,7 +57,7 @@ def knownness_tensor(g: ScoreGraph, learner: IncrementalLearner) -> tuple[str, s
         centred = g.op("Sub", g.features_of(PRIOR_SPEC), g.const(space.centre, "prior_centre"))
         sims = g.op("MatMul", g.l2_normalize(centred), g.const(means_t, "prior_means"))
         return PRIOR_KIND, _max_over_classes(g, sims)
-    kind, state = learner.strategy.open_set_fit(learner.net, learner.memory)
+    kind, state = capabilities.open_set_fit(learner.strategy, learner.net, learner.memory)
     if kind == "msp":
         z = g.logits()
         denom = g.op("ReduceSum", g.op("Exp", g.op("Sub", z, g.op("ReduceMax", z, axes=[1], keepdims=1))),

@@ -7,7 +7,7 @@ sources:
   canonical hand's centred features), means taken over what the model keeps of each class (its
   exemplars, or a one-class model's samples); its threshold comes from the shipped prior, so it
   holds for new people from one photo up.
-- ``strategy``: the strategy's own score (``Strategy.open_set_fit``) on the penultimate features;
+- ``strategy``: the strategy's own score (``capabilities.open_set_fit``) on the penultimate features;
   through ``numpy_feature_scorer`` the class scores come from the same pass where they can.
 """
 
@@ -22,7 +22,7 @@ from hagil_service.learning.nn import HagilNet
 from hagil_service.learning.openset import knownness
 from hagil_service.learning.openset.prior import PRIOR_SPEC, prior_space
 from hagil_service.learning.openset.scores import l2_normalize
-from hagil_service.learning.strategies import Strategy
+from hagil_service.learning.strategies import Strategy, capabilities
 from hagil_service.learning.strategies.base import mlp_np
 
 OpenScorer = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -74,10 +74,10 @@ def build_open_scorer(
     torch_scorer: Callable[[np.ndarray], np.ndarray],
 ) -> OpenScorer:
     """The strategy's class scores and its known-ness score, fitted on what it keeps."""
-    kind, state = strategy.open_set_fit(net, memory)
+    kind, state = capabilities.open_set_fit(strategy, net, memory)
     body, head = net.numpy_layers()
     assert head is not None
-    tail = strategy.numpy_feature_scorer(net)
+    tail = capabilities.numpy_feature_scorer(strategy, net)
     if tail is not None:
 
         def fused(x: np.ndarray, _lm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -21,13 +21,12 @@ import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 
-from hagil_service.common.errors import ExportNotSupportedError
 from hagil_service.learning.memory import ExemplarMemory, herding_select, random_select
 from hagil_service.learning.nn import HagilNet
-from hagil_service.learning.openset.scores import OpenState, fit_score
+from hagil_service.learning.strategies.capabilities import check_strategy_class
 
 if TYPE_CHECKING:
-    from hagil_service.learning.export.graph import ScoreGraph
+    pass
 
 ProgressFn = Callable[[int, int, float], None]
 """Called after each epoch with (epoch, epochs, mean loss)."""
@@ -137,6 +136,10 @@ class Strategy:
     Params: ClassVar[type[StrategyParams]] = StrategyParams
     uses_memory: ClassVar[bool] = True
     """Whether the learner keeps exemplars for this strategy."""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        check_strategy_class(cls)
 
     def __init__(self, params: StrategyParams | None = None) -> None:
         self.params = params if params is not None else self.Params()
@@ -361,69 +364,3 @@ class Strategy:
                 }
             )
         return out
-
-    # ----- open set: known-ness (see hagil_service/learning/openset) -------------------------------------
-    def open_set_fit(self, net: HagilNet, memory: ExemplarMemory) -> tuple[str, OpenState]:
-        """Which known-ness score this strategy answers with, fitted on what it keeps.
-
-        With exemplars: Mahalanobis distance to the nearest class mean of their penultimate
-        features, one tied and shrunk covariance (Lee et al. 2018), chosen over cosine (NEM space),
-        kNN, energy and MSP by ``hagil bench openset`` (docs/RESULTS.md): as good as cosine on
-        Massey, far better on borisgraudt. Without exemplars (LwF, finetune) there is nothing to
-        take a mean of, so the fallback is the energy of the logits (Liu et al. 2020), no fit.
-        """
-        if not self.uses_memory or len(memory) == 0:
-            return "energy", {}
-        mx, my = memory.arrays()
-        with torch.inference_mode():
-            feats = net.features(torch.from_numpy(mx)).numpy()
-        return "mahalanobis", fit_score("mahalanobis", feats, my)
-
-    def numpy_feature_scorer(self, net: HagilNet) -> Callable[[np.ndarray], np.ndarray] | None:
-        """Class scores from penultimate features (the tail of ``numpy_scorer``), or None.
-
-        Lets the learner run the body once and compute class scores and known-ness from the same
-        features. None when the strategy's rule is not written this way (it then costs 2 passes).
-        """
-        if type(self).scores is not Strategy.scores or type(self).numpy_scorer is not Strategy.numpy_scorer:
-            return None
-        _, head = net.numpy_layers()
-        assert head is not None
-        return lambda f: softmax_np(f @ head[0] + head[1])
-
-    # ----- export (hagil export: one ONNX graph per version) ----------------------------------
-    def export_scores(self, graph: ScoreGraph) -> str:
-        """Write ``scores`` into an exported graph and return the name of its N x C output.
-
-        ``graph`` offers the shared parts (``features()``, ``penultimate()``, ``logits()``) and a few
-        ops; the default is the base rule, softmax of the head. A strategy that changes ``scores``
-        must override this too, or its models cannot be exported.
-        """
-        if type(self).scores is not Strategy.scores:
-            raise ExportNotSupportedError(
-                f"strategy {self.name!r} ({type(self).__module__}.{type(self).__qualname__}) has its own "
-                "scoring rule but does not declare how it exports: implement Strategy.export_scores"
-            )
-        return graph.softmax(graph.logits())
-
-    # ----- class lifecycle hooks (update / remove / rename / merge / erase; learner/lifecycle.py) ----
-    def relabel_classes(self, mapping: np.ndarray, num_classes: int) -> None:
-        """Class ``i`` is now ``mapping[i]`` (-1: removed; equal targets: merged, the first one's
-        state is kept). Reindex any per-class state. The base keeps none."""
-
-    def rehearses(self, operation: str) -> bool:
-        """Whether ``operation`` ("remove", "merge", "erase") ends with a short rehearsal
-        (``epochs_incremental`` epochs on the stored samples).
-
-        Removing a class needs none: softmax over the remaining head rows is exactly the
-        distribution conditioned on "not that class". A merge keeps the first class's head row, so
-        a head-scored strategy with exemplars rehearses to teach that row the other class's samples.
-        """
-        return operation == "merge" and self.uses_memory
-
-    def refresh(self, net: HagilNet, memory: ExemplarMemory, num_classes: int) -> None:
-        """Recompute what is derived from the exemplars after they changed (merge, erase)."""
-
-    def forget_subject(self, subject: str) -> int:
-        """Drop samples of ``subject`` kept outside the exemplar memory; returns how many."""
-        return 0
