@@ -21,7 +21,7 @@ from hagil_service.api.types import HandResult, ImageData, PredictResult
 from hagil_service.cli.main import main
 from hagil_service.common.errors import InvalidInputError
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_service.observability import rerun_log
+from hagil_service.observability import rerun_log, rerun_service
 from hagil_service.observability.metrics import MetricsInterceptor, MetricsServer, timed_scorer
 from hagil_service.plots import accuracy_per_task_plot, confusion_matrix_plot, load_summaries
 
@@ -209,7 +209,8 @@ def test_rerun_logger_samples_every_nth_and_drops_when_full(tmp_path: Path) -> N
     import cv2
 
     path = tmp_path / "sampled.rrd"
-    logger = rerun_log.RerunLogger(rerun_log.open_recording("save", path=path), sample_every=3, queue_size=2)
+    recording = rerun_log.open_recording("save", path=path)
+    logger = rerun_service.RerunLogger(recording, sample_every=3, queue_size=2)
     gate, started = threading.Event(), threading.Event()
     real = logger._log_predict
 

@@ -174,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
 
         print(f"plot: {accuracy_per_task_plot([summary, *others], args.plot)}")
     if args.rerun:
-        from hagil_service.observability.rerun_log import save_experiment
+        from hagil_service.observability.rerun_experiment import save_experiment
 
         path = save_experiment(args.rerun, [summary, *others])
         print(f"rerun recording: {path} (open with `rerun {path}`)")

@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from hagil_service.config import HagilSettings
     from hagil_service.observability.exposition import MetricsServer
     from hagil_service.observability.metrics import ManagerCollector
-    from hagil_service.observability.rerun_log import RerunLogger
+    from hagil_service.observability.rerun_service import RerunLogger
     from hagil_service.observability.source import ModelSource
     from hagil_service.registry.types import VersionRecord
 
@@ -69,7 +69,8 @@ class Observability:
             )
         rr_cfg = obs.rerun
         if rr_cfg.mode != "off":
-            from hagil_service.observability.rerun_log import RerunLogger, open_recording
+            from hagil_service.observability.rerun_log import open_recording
+            from hagil_service.observability.rerun_service import RerunLogger
 
             rec = open_recording(
                 rr_cfg.mode,
