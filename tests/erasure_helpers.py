@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learning.openset.heldout import HOLDOUT, holdout_subjects_from_bytes, holdout_to_bytes
+from hagil_service.learning.openset.calibration import HOLDOUT, holdout_subjects_from_bytes, holdout_to_bytes
 from hagil_service.registry import ModelRegistry, VersionMeta
 from hagil_service.registry.registry import LEARNER
 

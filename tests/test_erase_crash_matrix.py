@@ -32,7 +32,7 @@ from erasure_helpers import (
 )
 
 from hagil_service.learning.learner import IncrementalLearner
-from hagil_service.learning.openset.heldout import HOLDOUT, holdout_from_bytes
+from hagil_service.learning.openset.calibration import HOLDOUT, holdout_from_bytes
 from hagil_service.registry.registry import LEARNER
 
 ERASE_POINTS = [

@@ -16,7 +16,7 @@ from postgres_cluster import needs_postgres
 
 from hagil_service.cli.main import main
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learning.openset.heldout import (
+from hagil_service.learning.openset.calibration import (
     HOLDOUT,
     holdout_from_bytes,
     holdout_subjects_from_bytes,

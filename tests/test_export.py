@@ -18,7 +18,7 @@ from hagil_service.learning.export.onnx_export import export_learner, export_ver
 from hagil_service.learning.export.runtime import OnnxScorer
 from hagil_service.learning.learner import IncrementalLearner
 from hagil_service.learning.nn import HagilNet, NetConfig
-from hagil_service.learning.openset.temperature import temper
+from hagil_service.learning.openset.scores import temper
 from hagil_service.learning.strategies import Strategy
 from hagil_service.registry import ModelRegistry
 from hagil_service.server.server import HagilServer

@@ -128,8 +128,8 @@ def test_numpy_fast_path_matches_the_torch_scores(strategy, params):
     learner.learn({"g2": data["g2"]})
     x = np.concatenate(list(data.values()))
     assert learner.strategy.numpy_scorer(learner.net) is not None
-    np.testing.assert_allclose(learner.scores(x), learner._torch_scorer(learner.extractor(x)), atol=1e-5)
-    assert np.array_equal(learner.scores(x).argmax(1), learner._torch_scorer(learner.extractor(x)).argmax(1))
+    np.testing.assert_allclose(learner.scores(x), learner.torch_scores(learner.extractor(x)), atol=1e-5)
+    assert np.array_equal(learner.scores(x).argmax(1), learner.torch_scores(learner.extractor(x)).argmax(1))
 
 
 def test_il2m_numpy_path_rectifies_old_classes_when_a_new_class_wins():

@@ -18,7 +18,7 @@ from hagil_service.learning.openset import (
     knownness,
     threshold_at_tpr,
 )
-from hagil_service.learning.openset.metrics import roc_curve
+from hagil_service.learning.openset.scores import roc_curve
 
 
 def test_auroc_counts_pairs_and_half_ties():

@@ -14,7 +14,7 @@ from hardening_helpers import hands, running, settings
 
 from hagil_client import NO_RETRY, HagilClient, InvalidArgumentError
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
-from hagil_service.learning.openset.heldout import holdout_subjects_from_bytes, holdout_to_bytes
+from hagil_service.learning.openset.calibration import holdout_subjects_from_bytes, holdout_to_bytes
 
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 

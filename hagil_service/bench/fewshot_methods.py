@@ -28,9 +28,7 @@ from hagil_service.config import HagilSettings, OpenSetSettings
 from hagil_service.learning.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec
 from hagil_service.learning.learner import IncrementalLearner
 from hagil_service.learning.openset import calibrate, fit_score
-from hagil_service.learning.openset.calibration import MIN_HELD_OUT
-from hagil_service.learning.openset.heldout import split_holdout
-from hagil_service.learning.openset.record import calibrate_version
+from hagil_service.learning.openset.calibration import MIN_HELD_OUT, calibrate_version, split_holdout
 from hagil_service.learning.openset.scores import l2_normalize
 from hagil_service.training.add_class import learner_config
 from hagil_service.training.workers import TrainRequest, train_task

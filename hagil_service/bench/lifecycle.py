@@ -33,7 +33,7 @@ from hagil_service.learning.data import LandmarkDataset, load_dataset
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 from hagil_service.learning.learner.forgetting import ForgettingReport, forgetting
 from hagil_service.learning.learner.lifecycle import merge_classes, remove_class, update_class
-from hagil_service.learning.openset.heldout import split_holdout
+from hagil_service.learning.openset.calibration import split_holdout
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/massey_asl_mediapipe"
 PAIRS = (("0", "o"), ("2", "v"), ("6", "w"))

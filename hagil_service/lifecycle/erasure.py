@@ -26,14 +26,14 @@ from hagil_service.common.errors import FailedPreconditionError
 from hagil_service.config import OpenSetSettings
 from hagil_service.learning.learner import IncrementalLearner
 from hagil_service.learning.learner.lifecycle import erase_subject
-from hagil_service.learning.openset.heldout import (
+from hagil_service.learning.openset.calibration import (
     HOLDOUT,
     HoldoutSet,
+    calibrate_version,
     holdout_from_bytes,
     holdout_subjects_from_bytes,
     holdout_to_bytes,
 )
-from hagil_service.learning.openset.record import calibrate_version
 from hagil_service.learning.strategies import capabilities
 from hagil_service.registry import ModelRegistry
 from hagil_service.registry.faults import fault_point, storage_errors

@@ -22,15 +22,15 @@ from hagil_service.common.naming import validate_class_name
 from hagil_service.config import HagilSettings
 from hagil_service.learning.learner import IncrementalLearner
 from hagil_service.learning.learner.lifecycle import merge_classes, remove_class, rename_class
-from hagil_service.learning.openset.heldout import (
+from hagil_service.learning.openset.calibration import (
     HOLDOUT,
     HoldoutSet,
+    calibrate_version,
     holdout_from_bytes,
     holdout_subjects_from_bytes,
     holdout_to_bytes,
     split_holdout,
 )
-from hagil_service.learning.openset.record import calibrate_version
 from hagil_service.registry import VersionMeta, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import AccuracyFigures

@@ -15,15 +15,15 @@ import numpy as np
 from hagil_service.common.errors import AlreadyExistsError, InvalidInputError
 from hagil_service.config import HagilSettings
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learning.openset.heldout import (
+from hagil_service.learning.openset.calibration import (
     HOLDOUT,
     HoldoutSet,
+    calibrate_version,
     holdout_from_bytes,
     holdout_subjects_from_bytes,
     holdout_to_bytes,
     split_holdout,
 )
-from hagil_service.learning.openset.record import calibrate_version
 from hagil_service.registry import VersionMeta, VersionRecord
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import AccuracyFigures

@@ -16,7 +16,7 @@ from hagil_service.common.errors import FailedPreconditionError
 from hagil_service.config import HagilSettings
 from hagil_service.learning.learner import IncrementalLearner
 from hagil_service.learning.learner.forgetting import forgetting
-from hagil_service.learning.openset.heldout import HoldoutSet
+from hagil_service.learning.openset.calibration import HoldoutSet
 from hagil_service.training.jobs import Job
 
 

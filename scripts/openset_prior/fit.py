@@ -1,4 +1,4 @@
-"""Fit the shipped open-set prior (hagil_service/learning/openset/prior.json) from ../shared/datasets.
+"""Fit the shipped open-set prior (hagil_service/learning/openset/scores.json) from ../shared/datasets.
 
 Two derived statistics, nothing else, go into the package:
 
@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 
 from hagil_service.learning.data import LandmarkDataset, load_dataset  # noqa: E402
 from hagil_service.learning.features.canonical import Invariance, canonicalize  # noqa: E402
-from hagil_service.learning.openset.prior import PRIOR_PATH, PriorSpace  # noqa: E402
+from hagil_service.learning.openset.scores import PRIOR_PATH, PriorSpace  # noqa: E402
 
 DATASETS = ROOT.parent / "shared" / "datasets"
 TPRS = [round(x, 2) for x in np.arange(0.05, 1.0, 0.05)] + [0.97, 0.98, 0.99]
@@ -103,8 +103,8 @@ def fit_temperature(massey: LandmarkDataset, strategy: str) -> float:
     """Least-NLL temperature of the service default model's probabilities on new people's hands."""
     from hagil_service.config import ModelSettings
     from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-    from hagil_service.learning.openset import temperature
-    from hagil_service.learning.openset.heldout import split_holdout
+    from hagil_service.learning.openset import scores as temperature
+    from hagil_service.learning.openset.calibration import split_holdout
 
     logps, ys = [], []
     for vocab, shots in ((3, 1), (3, 5), (5, 3), (5, 5), (10, 5), (10, 20)):

@@ -32,7 +32,7 @@ from hagil_service.learning.embedding.methods import METHODS, NEEDS_EMBEDDING
 from hagil_service.learning.embedding.registry import register_embedding
 from hagil_service.learning.embedding.train import TrainConfig, code_sha256, train
 from hagil_service.learning.features.canonical import mirror_image, rotate_about_wrist, scale_about_wrist
-from hagil_service.learning.openset.metrics import auroc
+from hagil_service.learning.openset.scores import auroc
 
 SHOTS = (1, 3, 5, 10, 20)
 FOLDS = 3

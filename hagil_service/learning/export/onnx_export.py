@@ -28,7 +28,7 @@ from hagil_service.learning.export.graph import INPUT, ScoreGraph
 from hagil_service.learning.export.targets import DEFAULT_TARGET, TARGETS, Target
 from hagil_service.learning.features.spec import NUM_LANDMARKS
 from hagil_service.learning.learner import IncrementalLearner
-from hagil_service.learning.openset.export import UNKNOWN, knownness_extras
+from hagil_service.learning.openset.scoring import UNKNOWN, knownness_extras
 from hagil_service.learning.strategies import capabilities
 from hagil_service.registry import ModelRegistry, VersionRecord
 

@@ -16,7 +16,7 @@ from hagil_service.learning.embedding import EmbeddedFeatures, Embedding, load_e
 from hagil_service.learning.features import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec
 
 if TYPE_CHECKING:
-    from hagil_service.learning.learner.incremental import LearnerConfig
+    from hagil_service.learning.learner.records import LearnerConfig
 
 
 def _feature_fields_agree(cfg: LearnerConfig, spec: FeatureSpec) -> bool:

@@ -10,46 +10,44 @@ import copy
 import io
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 
 from hagil_service.common.errors import AlreadyExistsError, FailedPreconditionError, InvalidInputError
 from hagil_service.learning.embedding import EmbeddedFeatures
 from hagil_service.learning.features import (
-    DEFAULT_FEATURES,
     FeatureExtractor,
     FeatureSpec,
     validate_landmarks,
 )
-from hagil_service.learning.learner.embedding import check_embedding, embedding_input
-from hagil_service.learning.memory import ExemplarMemory, MemoryConfig
-from hagil_service.learning.nn import HagilNet, NetConfig
-from hagil_service.learning.openset import OpenSetCalibration, calibrate
-from hagil_service.learning.openset.calibration import DEFAULT_SPREAD, MIN_HELD_OUT, calibrate_prior
-from hagil_service.learning.openset.prior import PRIOR_KIND, prior_temperature
+from hagil_service.learning.learner.embedding import embedding_input
+from hagil_service.learning.learner.records import (
+    LearnerConfig,
+    Prediction,
+    TaskReport,
+    subject_tags,
+)
+from hagil_service.learning.learner.state import learner_from_state, learner_state, restore, snapshot
+from hagil_service.learning.memory import ExemplarMemory
+from hagil_service.learning.nn import HagilNet
+from hagil_service.learning.openset import OpenSetCalibration
+from hagil_service.learning.openset.calibration import (
+    calibrate_learner,
+)
+from hagil_service.learning.openset.scores import temper
 from hagil_service.learning.openset.scoring import (
     OpenScorer,
-    build_open_scorer,
-    prior_scorer,
-    solo_scorer,
-    uses_prior_features,
+    open_scorer_for,
+    open_set_kind,
 )
-from hagil_service.learning.openset.temperature import fit_temperature, temper
-from hagil_service.learning.strategies import TaskContext, capabilities
+from hagil_service.learning.strategies import TaskContext
 from hagil_service.learning.strategies.base import ProgressFn
 from hagil_service.learning.strategies.registry import load_strategy
 
-STATE_FORMAT = 1
 T = TypeVar("T")
-
-
-def _one_class(x: np.ndarray) -> np.ndarray:
-    return np.ones((len(x), 1), np.float32)
 
 
 def _staged(
@@ -67,97 +65,6 @@ def _staged(
     out = scorer(x)
     on_stages(t1 - t0, time.perf_counter() - t1)
     return out
-
-
-class LearnerConfig(BaseModel):
-    """Everything that defines a learner before it has seen data."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    strategy: str = Field("icarl", description="entry-point name in the hagil.strategies group")
-    strategy_params: dict[str, Any] = Field(default_factory=dict)
-    features: str = Field(DEFAULT_FEATURES, description="'+'-joined feature representations")
-    feature_dims: int = Field(2, description="2: x, y (paper); 3: x, y, z")
-    feature_normalization: str = Field("none", description="'none' (paper) or 'scale'")
-    feature_invariance: str = Field(
-        "none", description="'none' (paper), 'all' or '+'-joined mirror, rotation, scale (features.canonical)"
-    )
-    open_set_score: Literal["strategy", "prior"] = Field(
-        "strategy",
-        description="known-ness: 'prior' (a fixed space whose threshold holds for new people, "
-        "openset.prior) or 'strategy' (its own score; versions saved before 'prior' existed)",
-    )
-    embedding: str | None = Field(
-        None, description="a pretrained embedding of the hagil.embeddings group (e.g. 'hand-v1'); None: none"
-    )
-    embedding_mode: Literal["frozen", "init"] = Field(
-        "frozen",
-        description="'frozen': the embedding is the feature extractor; 'init': HagilNet's body "
-        "starts from its weights and is fine-tuned",
-    )
-    net: NetConfig = Field(default_factory=NetConfig)
-    memory: MemoryConfig = Field(default_factory=MemoryConfig)
-    seed: int = 0
-
-
-@dataclass
-class TaskReport:
-    task_index: int
-    new_classes: list[str]
-    samples: int
-    epochs: int
-    train_seconds: float
-    total_seconds: float
-    final_loss: float
-
-
-@dataclass
-class Prediction:
-    labels: np.ndarray  # N class indices
-    names: list[str]
-    scores: np.ndarray  # N x C, rows sum to 1
-    knownness: np.ndarray | None = None  # N, higher = more like the taught classes
-    threshold: float | None = None  # knownness below it is "unknown"; None = open set off
-
-    @property
-    def unknown(self) -> np.ndarray:
-        if self.knownness is None or self.threshold is None:
-            return np.zeros(len(self.labels), dtype=bool)
-        return self.knownness < self.threshold
-
-
-def subject_tags(
-    names: Sequence[str], arrays: Mapping[str, np.ndarray], subjects: Mapping[str, Sequence[str]] | None
-) -> np.ndarray | None:
-    """One subject tag per sample, in the order of ``names`` ("" where none was given)."""
-    if not subjects:
-        return None
-    out: list[str] = []
-    for n in names:
-        tags = list(subjects.get(n, ())) or [""] * len(arrays[n])
-        if len(tags) != len(arrays[n]):
-            raise InvalidInputError(f"class {n!r} has {len(arrays[n])} samples but {len(tags)} subject tags")
-        out.extend(str(t) for t in tags)
-    return np.asarray(out, dtype=object)
-
-
-def _to_storable(obj: Any) -> Any:
-    """numpy -> torch so the state loads with torch.load(weights_only=True)."""
-    if isinstance(obj, np.ndarray):
-        return torch.from_numpy(np.ascontiguousarray(obj))
-    if isinstance(obj, dict):
-        return {k: _to_storable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_to_storable(v) for v in obj]
-    return obj
-
-
-def _to_numpy(obj: Any) -> Any:
-    if isinstance(obj, torch.Tensor):
-        return obj.numpy()
-    if isinstance(obj, dict):
-        return {k: _to_numpy(v) for k, v in obj.items()}
-    return obj
 
 
 class IncrementalLearner:
@@ -365,7 +272,7 @@ class IncrementalLearner:
             return self._scores_and_knownness(landmarks, on_stages)[0]
         scorer = self._scorer
         if scorer is None:
-            scorer = self._scorer = self.strategy.numpy_scorer(self.net) or self._torch_scorer
+            scorer = self._scorer = self.strategy.numpy_scorer(self.net) or self.torch_scores
         return _staged(self.extractor, scorer, landmarks, on_stages)
 
     def _tempered(self, p: np.ndarray) -> np.ndarray:
@@ -390,29 +297,11 @@ class IncrementalLearner:
 
     @property
     def open_set_kind(self) -> str:
-        """The known-ness score this model answers with (``hagil_service.learning.openset``)."""
-        if self.config.open_set_score == "prior" and (self.solo is not None or len(self.memory)):
-            return PRIOR_KIND
-        if self.solo is not None:
-            return "cosine-input"
-        return capabilities.open_set_fit(self.strategy, self.net, self.memory)[0]
+        """The known-ness score this model answers with (``learning.openset.scoring``)."""
+        return open_set_kind(self)
 
     def _build_open_scorer(self) -> OpenScorer:
-        if self.open_set_kind == PRIOR_KIND:
-            if self.solo is not None:
-                per_class = [self.solo]
-                class_scores: Callable[[np.ndarray], np.ndarray] = _one_class
-            else:
-                d = self.feature_spec.dims
-                empty = np.zeros((0, 21, d), np.float32)
-                per_class = [self.memory.landmarks.get(c, empty) for c in range(self.num_classes)]
-                class_scores = self.strategy.numpy_scorer(self.net) or self._torch_scorer
-            frozen = isinstance(self.extractor, EmbeddedFeatures)  # x is the embedding, not features
-            shares = uses_prior_features(self.feature_spec) and not frozen
-            return prior_scorer(class_scores, per_class, shares)
-        if self.solo is not None:
-            return solo_scorer(self.extractor(self.solo))
-        return build_open_scorer(self.strategy, self.net, self.memory, self._torch_scorer)
+        return open_scorer_for(self)
 
     def scores_open(
         self, landmarks: np.ndarray, on_stages: Callable[[float, float], None] | None = None
@@ -432,58 +321,8 @@ class IncrementalLearner:
     def calibrate_open_set(
         self, held_out: Mapping[str, np.ndarray], target_tpr: float = 0.95, spread: float | None = None
     ) -> OpenSetCalibration:
-        """Fit the unknown threshold on held-out hands of known classes (see openset.calibration).
-
-        Fewer than ``MIN_HELD_OUT`` held-out hands, and it uses what the model keeps (exemplars, or
-        a one-class model's samples) instead. Either way those hands come from the training people,
-        so their known-ness is optimistic for new people: ``spread`` (default ``DEFAULT_SPREAD``)
-        widens the threshold around their median (see ``hagil_service.learning.openset.calibration``).
-        """
-        dims = self.feature_spec.dims
-        rows = [  # held-out sets of different classes may have 2 or 3 coordinates: use the model's
-            validate_landmarks(a, dims)[:, :, :dims] for n, a in held_out.items() if n in self.class_names
-        ]
-        rows = [r for r in rows if len(r)]
-        lms = np.concatenate(rows) if rows else np.zeros((0, 21, dims), np.float32)
-        if spread is None:
-            spread = DEFAULT_SPREAD
-        kind = self.open_set_kind
-        self.temperature = self._fit_temperature(held_out)
-        if kind == PRIOR_KIND:  # the shipped prior; the teachers' own hands only lower it
-            own = self.knownness(lms) if len(lms) else np.zeros(0)
-            self.open_set = calibrate_prior(own, target_tpr, spread, self.fewest_shots)
-            self.open_set.temperature = self.temperature
-            return self.open_set
-        source = "held-out"
-        if len(lms) < MIN_HELD_OUT:
-            source = "training"
-            lms = self.solo if self.solo is not None else self.memory_landmarks()
-        scores = self.knownness(lms[:, :, :dims]) if len(lms) else np.zeros(0)
-        self.open_set = calibrate(kind, scores, target_tpr, spread, source)
-        self.open_set.temperature = self.temperature
-        return self.open_set
-
-    def _fit_temperature(self, held_out: Mapping[str, np.ndarray]) -> float:
-        """The shipped prior's temperature for this strategy (fitted on new people's hands), else
-        the least-NLL one on ``held_out`` (its teachers' hands: at least ``MIN_HELD_OUT``), else 1."""
-        self.temperature = 1.0
-        if self.solo is not None:
-            return 1.0
-        if self.config.open_set_score == "prior":
-            prior = prior_temperature(self.config.strategy)
-            if prior is not None:
-                return prior
-        dims = self.feature_spec.dims
-        index = {n: i for i, n in enumerate(self.class_names)}
-        parts = [
-            (index[n], validate_landmarks(a, dims)[:, :, :dims]) for n, a in held_out.items() if n in index
-        ]
-        parts = [(i, a) for i, a in parts if len(a)]
-        if sum(len(a) for _, a in parts) < MIN_HELD_OUT:
-            return 1.0
-        lms = np.concatenate([a for _, a in parts])
-        y = np.concatenate([np.full(len(a), i) for i, a in parts])
-        return fit_temperature(np.log(np.maximum(self.raw_scores(lms), 1e-30)), y)
+        """Fit the unknown threshold and the temperature (``learning.openset.calibration``)."""
+        return calibrate_learner(self, held_out, target_tpr, spread)
 
     @property
     def fewest_shots(self) -> int | None:
@@ -498,7 +337,7 @@ class IncrementalLearner:
         ]
         return np.concatenate(parts) if parts else np.zeros((0, 21, self.feature_spec.dims), np.float32)
 
-    def _torch_scorer(self, x: np.ndarray) -> np.ndarray:
+    def torch_scores(self, x: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             return self.strategy.scores(self.net, torch.from_numpy(x)).numpy()
 
@@ -519,25 +358,10 @@ class IncrementalLearner:
 
     # ----- state ---------------------------------------------------------------------------------
     def _snapshot(self) -> dict[str, Any]:
-        return {
-            "net": copy.deepcopy(self.net),
-            "memory": copy.deepcopy(self.memory),
-            "strategy": copy.deepcopy(self.strategy),
-            "class_names": list(self.class_names),
-            "tasks": copy.deepcopy(self.tasks),
-            "reports": list(self.reports),
-            "solo": self.solo,
-            "solo_subjects": self.solo_subjects,
-            "open_set": self.open_set,
-            "temperature": self.temperature,
-            "class_shots": dict(self.class_shots),
-        }
+        return snapshot(self)
 
     def _restore(self, snap: dict[str, Any]) -> None:
-        self.net, self.memory, self.strategy = snap["net"], snap["memory"], snap["strategy"]
-        self.class_names, self.tasks, self.reports = snap["class_names"], snap["tasks"], snap["reports"]
-        self.solo, self.solo_subjects, self.open_set = snap["solo"], snap["solo_subjects"], snap["open_set"]
-        self.temperature, self.class_shots = snap["temperature"], snap["class_shots"]
+        restore(self, snap)
 
     def clone(self) -> IncrementalLearner:
         """An independent copy (the service trains a clone while the original keeps serving)."""
@@ -547,47 +371,11 @@ class IncrementalLearner:
         return twin
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "format": STATE_FORMAT,
-            "config": self.config.model_dump(mode="json"),
-            "class_names": list(self.class_names),
-            "tasks": [list(t) for t in self.tasks],
-            "net": self.net.state_dict(),
-            "memory": _to_storable(self.memory.state_dict()),
-            "strategy": _to_storable(self.strategy.state_dict()),
-            "reports": [asdict(r) for r in self.reports],  # what each task cost, for the history
-            "solo": None if self.solo is None else torch.from_numpy(np.ascontiguousarray(self.solo)),
-            "solo_subjects": None if self.solo_subjects is None else list(self.solo_subjects),
-            "open_set": None if self.open_set is None else self.open_set.to_dict(),
-            "temperature": float(self.temperature),
-            "class_shots": {str(k): int(v) for k, v in self.class_shots.items()},
-            "embedding": None if self.embedding is None else self.embedding.identity,
-        }
+        return learner_state(self)
 
     @classmethod
     def from_state_dict(cls, state: dict[str, Any]) -> IncrementalLearner:
-        if state.get("format") != STATE_FORMAT:
-            raise InvalidInputError(f"unsupported learner state format {state.get('format')!r}")
-        learner = cls(LearnerConfig.model_validate(state["config"]))
-        check_embedding(learner.embedding, state.get("embedding"))
-        learner.class_names = list(state["class_names"])
-        learner.tasks = [list(t) for t in state["tasks"]]
-        solo = state.get("solo")
-        learner.solo = None if solo is None else solo.numpy()
-        tags = state.get("solo_subjects")  # absent in versions saved before one-class models kept tags
-        learner.solo_subjects = None if tags is None else [str(t) for t in tags]
-        if learner.class_names and learner.solo is None:
-            learner.net.add_classes(len(learner.class_names))
-        learner.net.load_state_dict(state["net"])
-        learner.net.eval()
-        learner.memory = ExemplarMemory.from_state_dict(_to_numpy(state["memory"]))
-        learner.strategy.load_state_dict(state["strategy"])
-        learner.reports = [TaskReport(**r) for r in state.get("reports", [])]  # absent in older states
-        if state.get("open_set"):
-            learner.open_set = OpenSetCalibration.from_dict(state["open_set"])
-        learner.temperature = float(state.get("temperature", 1.0))  # absent: saved before it existed
-        learner.class_shots = {str(k): int(v) for k, v in (state.get("class_shots") or {}).items()}
-        return learner
+        return learner_from_state(cls, state)
 
     def to_bytes(self) -> bytes:
         buf = io.BytesIO()

@@ -1,8 +1,16 @@
 """Open-set recognition: known-ness scores, their calibration, and the figures that judge them."""
 
 from hagil_service.learning.openset.calibration import OpenSetCalibration, calibrate
-from hagil_service.learning.openset.metrics import auroc, fpr_at_tpr, roc_curve, threshold_at_tpr
-from hagil_service.learning.openset.scores import SCORE_KINDS, OpenState, fit_score, knownness
+from hagil_service.learning.openset.scores import (
+    SCORE_KINDS,
+    OpenState,
+    auroc,
+    fit_score,
+    fpr_at_tpr,
+    knownness,
+    roc_curve,
+    threshold_at_tpr,
+)
 
 __all__ = [
     "SCORE_KINDS",
