@@ -126,13 +126,13 @@ LAUNCHER = textwrap.dedent(
 
 def run_operation(op: str, args: dict[str, Any]) -> Any:
     """One registry operation of the crash matrix (in a launcher's child)."""
-    from hagil_service.learning.learner.lifecycle import (
+    from hagil_service.lifecycle.erasure import erase_subject_everywhere
+    from hagil_service.lifecycle.operations import (
         merge_classes,
         remove_class,
         rename_class,
         update_class,
     )
-    from hagil_service.lifecycle.erasure import erase_subject_everywhere
 
     reg = open_registry(args["where"])
     try:

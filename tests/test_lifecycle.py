@@ -17,19 +17,19 @@ from hagil_service.common.errors import (
     NotFoundError,
 )
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learning.learner.forgetting import (
-    GATE_RULES,
-    ForgettingReport,
-    family_z,
-    forgetting,
-    wilson_lower,
-)
-from hagil_service.learning.learner.lifecycle import (
+from hagil_service.lifecycle.operations import (
     erase_subject,
     merge_classes,
     remove_class,
     rename_class,
     update_class,
+)
+from hagil_service.training.gate import (
+    GATE_RULES,
+    ForgettingReport,
+    family_z,
+    forgetting,
+    wilson_lower,
 )
 
 from helpers_core import synthetic_gestures

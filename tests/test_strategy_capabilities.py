@@ -12,8 +12,8 @@ import torch.nn.functional as F
 from hagil_service.learning.export.onnx_export import export_learner
 from hagil_service.learning.export.runtime import OnnxScorer
 from hagil_service.learning.learner import IncrementalLearner
-from hagil_service.learning.learner.lifecycle import erase_subject, remove_class
 from hagil_service.learning.strategies import Strategy, TaskContext, capabilities
+from hagil_service.lifecycle.operations import erase_subject, remove_class
 
 
 class OnlyLoss(Strategy):

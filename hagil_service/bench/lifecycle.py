@@ -12,7 +12,7 @@ shuffled order) and then measures, on that model:
 - gate: every ordinary increment of the run and three harmful ones (an old class's samples
   taught under a new name) scored by the forgetting gate at ``--gate`` points, on held-out
   samples as the service keeps them (20% of each class's taught samples, not trained on), with
-  both rules (``hagil_service.learning.learner.forgetting``: ``mean`` and ``class``). Ordinary increments
+  both rules (``hagil_service.training.gate``: ``mean`` and ``class``). Ordinary increments
   that teach the identical twin of a class the model knows (0/o, 2/v, 6/w: the same hand shape)
   are counted apart too: for the model they are the harmful case.
 """
@@ -31,9 +31,9 @@ import torch
 
 from hagil_service.learning.data import LandmarkDataset, load_dataset
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learning.learner.forgetting import ForgettingReport, forgetting
-from hagil_service.learning.learner.lifecycle import merge_classes, remove_class, update_class
 from hagil_service.learning.openset.calibration import split_holdout
+from hagil_service.lifecycle.operations import merge_classes, remove_class, update_class
+from hagil_service.training.gate import ForgettingReport, forgetting
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared/datasets/massey_asl_mediapipe"
 PAIRS = (("0", "o"), ("2", "v"), ("6", "w"))

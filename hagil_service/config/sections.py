@@ -157,7 +157,7 @@ class TeachingSettings(_Section):
 
 ForgettingRule = Literal["class", "mean"]
 FORGETTING_RULES: tuple[str, ...] = get_args(ForgettingRule)
-"""The forgetting gate's rules (hagil_service.learning.learner.forgetting.GATE_RULES)."""
+"""The forgetting gate's rules (hagil_service.training.gate.GATE_RULES)."""
 
 
 class ModelSettings(_Section):

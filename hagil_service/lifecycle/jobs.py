@@ -21,7 +21,6 @@ from hagil_service.common.errors import FailedPreconditionError, InvalidInputErr
 from hagil_service.common.naming import validate_class_name
 from hagil_service.config import HagilSettings
 from hagil_service.learning.learner import IncrementalLearner
-from hagil_service.learning.learner.lifecycle import merge_classes, remove_class, rename_class
 from hagil_service.learning.openset.calibration import (
     HOLDOUT,
     HoldoutSet,
@@ -31,6 +30,7 @@ from hagil_service.learning.openset.calibration import (
     holdout_to_bytes,
     split_holdout,
 )
+from hagil_service.lifecycle.operations import merge_classes, remove_class, rename_class, update_class
 from hagil_service.registry import VersionMeta, VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import AccuracyFigures
@@ -213,7 +213,7 @@ class LifecycleWork:
         job.deadline.check("training")  # the last step a caller who left can still save
         job.emit("training", epoch=0, epochs=0)
         result = self.runner.train(
-            TrainRequest(base_bytes, {}, train, subjects=subjects, operation="update"),
+            TrainRequest(base_bytes, {}, train, subjects=subjects, operation="update", run=update_class),
             progress=lambda e, n, loss: job.emit("training", epoch=e, epochs=n, loss=loss),
         )
         learner = IncrementalLearner.from_bytes(result.learner)

@@ -34,7 +34,7 @@ from hagil_service.api.types import (
 from hagil_service.common.errors import InvalidInputError, NotFoundError
 from hagil_service.config import BackendSettings, HagilSettings
 from hagil_service.config.registry import open_registry
-from hagil_service.lifecycle.deletion import ModelDeleter
+from hagil_service.lifecycle.erasure import ModelDeleter
 from hagil_service.lifecycle.jobs import LifecycleFront, LifecycleWork
 from hagil_service.observability.hooks import ServiceObserver
 from hagil_service.registry import ModelRegistry, VersionRecord, validate_model_id

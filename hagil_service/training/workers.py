@@ -61,7 +61,10 @@ class TrainRequest:
     learner_config: dict[str, Any]
     samples: dict[str, np.ndarray]
     subjects: dict[str, list[str]] | None = None  # per class, one tag per sample
-    operation: str = "add"  # or "update" (learner/lifecycle.py): the one sample set's class
+    operation: str = "add"  # or what ``run`` does (e.g. "update"): recorded, not dispatched on
+    run: Callable[[Any, str, np.ndarray, ProgressFn | None, list[str] | None], Any] | None = None
+    """A class operation on the one sample set (``lifecycle.operations.update_class``); it travels to
+    the worker by reference (pickled by name), so training needs no import of lifecycle."""
 
 
 @dataclass
@@ -78,12 +81,10 @@ def train_task(request: TrainRequest, progress: ProgressFn | None = None) -> Tra
         learner = IncrementalLearner.from_bytes(request.base)
     else:
         learner = IncrementalLearner(LearnerConfig.model_validate(request.learner_config))
-    if request.operation == "update":
-        from hagil_service.learning.learner.lifecycle import update_class
-
+    if request.run is not None:
         [(name, rows)] = request.samples.items()
         tags = (request.subjects or {}).get(name)
-        op = update_class(learner, name, rows, throttled(progress), tags)
+        op = request.run(learner, name, rows, throttled(progress), tags)
         assert op.train is not None
         return TrainResult(learner.to_bytes(), asdict(op.train))
     report = learner.learn(request.samples, progress=throttled(progress), subjects=request.subjects)

@@ -4,7 +4,7 @@ its state is made storable (torch tensors only, so it loads with ``weights_only=
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -108,3 +108,18 @@ def _to_numpy(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: _to_numpy(v) for k, v in obj.items()}
     return obj
+
+
+@dataclass
+class OperationReport:
+    """What one lifecycle operation did (the service stores ``operation`` and ``arguments`` as lineage)."""
+
+    operation: str
+    arguments: dict[str, Any]
+    classes_before: int
+    classes_after: int
+    seconds: float
+    exemplars_removed: int = 0
+    removed_classes: list[str] = field(default_factory=list)
+    train: TaskReport | None = None
+    rehearsed: bool = False

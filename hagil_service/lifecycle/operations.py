@@ -1,13 +1,10 @@
 """Class lifecycle on a learner: update a class, remove, rename or merge classes, erase a person.
 
-Each operation is transactional like ``IncrementalLearner.learn``: inputs are checked first and
-any failure puts the previous state back. Class indices stay dense: an operation is a relabelling
+Each operation is transactional like ``IncrementalLearner.learn``: inputs are checked first and any
+failure puts the previous state back. Class indices stay dense: an operation is a relabelling
 ``mapping`` (old index -> new index, -1 removed) applied to the head, the exemplar memory, the
-strategy's per-class state (``capabilities.relabel_classes``) and the class names.
-
-What each strategy does is decided by its hooks (``capabilities``: ``rehearses``, ``refresh``,
-``forget_subject``): iCaRL with NEM never trains except on update; head-scored strategies drop a
-removed class's row and rehearse on their exemplars after a merge.
+strategy's per-class state and the class names. The strategy's capabilities (``rehearses``,
+``refresh``, ``forget_subject``) decide the rest: iCaRL with NEM never trains except on update.
 """
 
 from __future__ import annotations
@@ -15,7 +12,6 @@ from __future__ import annotations
 import time
 import zlib
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -26,26 +22,12 @@ from torch import nn
 from hagil_service.common.errors import FailedPreconditionError, InvalidInputError, NotFoundError
 from hagil_service.common.naming import validate_class_name
 from hagil_service.learning.features import validate_landmarks
-from hagil_service.learning.learner.incremental import IncrementalLearner, TaskReport
+from hagil_service.learning.learner.incremental import IncrementalLearner
+from hagil_service.learning.learner.records import OperationReport, TaskReport
 from hagil_service.learning.memory import herding_select, random_select
 from hagil_service.learning.strategies import TaskContext, capabilities
 from hagil_service.learning.strategies.base import ProgressFn
 from hagil_service.learning.strategies.relabel import first_sources
-
-
-@dataclass
-class OperationReport:
-    """What one lifecycle operation did (the service stores ``operation`` and ``arguments`` as lineage)."""
-
-    operation: str
-    arguments: dict[str, Any]
-    classes_before: int
-    classes_after: int
-    seconds: float
-    exemplars_removed: int = 0
-    removed_classes: list[str] = field(default_factory=list)
-    train: TaskReport | None = None
-    rehearsed: bool = False
 
 
 def _index(learner: IncrementalLearner, name: str) -> int:
@@ -143,7 +125,6 @@ def _rehearse(learner: IncrementalLearner, operation: str, target: int, seed: in
     return True
 
 
-# ----- update ------------------------------------------------------------------------------------
 def update_class(
     learner: IncrementalLearner,
     name: str,
@@ -217,7 +198,6 @@ def update_class(
     return result
 
 
-# ----- remove / rename ---------------------------------------------------------------------------
 def _drop(learner: IncrementalLearner, drop: Sequence[str]) -> int:
     """Remove classes by name (head rows, exemplars, strategy state); returns exemplars dropped."""
     gone = {_index(learner, n) for n in drop}
@@ -275,7 +255,6 @@ def rename_class(learner: IncrementalLearner, name: str, new_name: str) -> Opera
     )
 
 
-# ----- merge -------------------------------------------------------------------------------------
 def _reherd(learner: IncrementalLearner, label: int, seed: int) -> None:
     """Re-select ``label``'s exemplars (joined from several classes) down to the memory budget."""
     mem = learner.memory
@@ -352,7 +331,6 @@ def merge_classes(learner: IncrementalLearner, names: Sequence[str], into: str) 
     return result
 
 
-# ----- erase -------------------------------------------------------------------------------------
 def erase_subject(learner: IncrementalLearner, subject: str, remove_orphans: bool = False) -> OperationReport:
     """Drop every stored sample tagged ``subject``. A class left with no exemplar is refused unless
     ``remove_orphans`` (then the class is removed too: its mean would be a function of theirs only)."""
