@@ -2,7 +2,7 @@
 
 Each test gets an empty database of its own (``postgres_url``), so no test sees another's state.
 ``HAGIL_TEST_POSTGRES_URL`` points the tests at an existing server instead (a superuser URL).
-The cluster itself: hagil_service/bench/pgcluster.py.
+The cluster itself: tests/pgcluster.py.
 """
 
 from __future__ import annotations
@@ -11,8 +11,7 @@ import os
 from collections.abc import Iterator
 
 import pytest
-
-from hagil_service.bench.pgcluster import PG_BIN, Cluster, throwaway_postgres
+from pgcluster import PG_BIN, Cluster, throwaway_postgres
 
 HAVE_POSTGRES = PG_BIN is not None or bool(os.environ.get("HAGIL_TEST_POSTGRES_URL"))
 needs_postgres = pytest.mark.skipif(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from hagil_service.cli import bench_abuse
+from hagil_tools.cli import bench_abuse
 
 
 def test_short_abuse_run(tmp_path, capsys):

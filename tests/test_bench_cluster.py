@@ -43,7 +43,7 @@ def test_a_picked_port_is_free_and_below_the_ephemeral_range() -> None:
     """A client socket can never take it between the pick and the server's bind."""
     import socket
 
-    from hagil_service.bench.ports import RANGE_FILE, free_port
+    from hagil_tools.bench.ports import RANGE_FILE, free_port
 
     low = int(RANGE_FILE.read_text().split()[0])
     ports = {free_port() for _ in range(20)}

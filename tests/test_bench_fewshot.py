@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from service_helpers import LANDMARKS, SHARED, requires_landmarks
 
-from hagil_service.bench.fewshot import FIGURES, parse_variant, service_settings
-from hagil_service.bench.fewshot_methods import ServiceMethod
-from hagil_service.bench.fewshot_splits import Cell, Split, prepare, transformed
 from hagil_service.cli.main import main
 from hagil_service.data import LandmarkDataset
 from hagil_service.errors import InvalidInputError
 from hagil_service.service.add_class import learner_config
+from hagil_tools.bench.fewshot import FIGURES, parse_variant, service_settings
+from hagil_tools.bench.fewshot_methods import ServiceMethod
+from hagil_tools.bench.fewshot_splits import Cell, Split, prepare, transformed
 
 NAMES = ["0", "o", "a", "b", "c", "d"]
 

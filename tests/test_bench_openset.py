@@ -7,9 +7,9 @@ import json
 import numpy as np
 from service_helpers import LANDMARKS, requires_landmarks
 
-from hagil_service.cli.bench_openset import _pairs, _twin_known
 from hagil_service.cli.main import main
 from hagil_service.data import load_dataset
+from hagil_tools.cli.bench_openset import _pairs, _twin_known
 
 
 @requires_landmarks

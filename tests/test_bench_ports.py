@@ -8,8 +8,8 @@ import contextlib
 import errno
 import socket
 
-from hagil_service.bench.server import BenchServer
 from hagil_service.config import DEFAULT_METRICS_PORT
+from hagil_tools.bench.server import BenchServer
 
 
 @contextlib.contextmanager

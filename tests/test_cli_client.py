@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from port_helpers import free_port
 from service_helpers import landmarks, photo_tree, photos, requires_landmarks, requires_photos
 
 from hagil_client.cli import user_words
 from hagil_client.commands.inputs import UsageError, class_folders
-from hagil_service.bench.ports import free_port
 from hagil_service.cli.main import main
 from hagil_service.config import load_settings
 from hagil_service.service.server import HagilServer

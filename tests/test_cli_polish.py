@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 from service_helpers import landmarks, photo_tree, requires_landmarks, requires_photos
 
-from hagil_service.cli.experiment import forgetting_words, type_words
 from hagil_service.cli.main import main
+from hagil_service.cli.strategies import type_words
 from hagil_service.config import load_settings
-from hagil_service.experiments.protocol import _blocks_in_words
+from hagil_tools.cli.experiment import forgetting_words
+from hagil_tools.experiments.protocol import _blocks_in_words
 
 ROOT = Path(__file__).resolve().parents[1]
 NATIVE = re.compile(r"^(INFO: \[|W0000 |WARNING: Logging before)", re.M)

@@ -20,7 +20,7 @@ from postgres_cluster import needs_postgres
 from service_helpers import write_config
 
 from hagil_client import NO_RETRY, HagilClient, HagilRpcError
-from hagil_service.bench.replicas import Launcher
+from hagil_tools.bench.replicas import Launcher
 
 pytestmark = needs_postgres
 

@@ -14,8 +14,8 @@ from postgres_cluster import needs_postgres
 from service_helpers import write_config
 
 from hagil_client import NO_RETRY, HagilClient, HagilRpcError
-from hagil_service.bench.replicas import Launcher
 from hagil_service.registry import ModelRegistry
+from hagil_tools.bench.replicas import Launcher
 
 pytestmark = needs_postgres
 SLOW_TRAINING = {"strategy_params": {"epochs_first": 6, "epochs_incremental": 400}}

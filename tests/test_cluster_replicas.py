@@ -13,8 +13,8 @@ from postgres_cluster import needs_postgres
 from test_cluster_drain import replica_config
 
 from hagil_client import NO_RETRY, HagilClient, HagilRpcError
-from hagil_service.bench.replicas import Launcher
 from hagil_service.registry import ModelRegistry
+from hagil_tools.bench.replicas import Launcher
 
 pytestmark = needs_postgres
 

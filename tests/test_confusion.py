@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from hagil_service.confusion import confusion_matrix
-from hagil_service.experiments import confusion_matrix as experiments_confusion_matrix
+from hagil_tools.experiments import confusion_matrix as experiments_confusion_matrix
 
 
 def test_rows_are_true_classes_and_columns_predictions():

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from hagil_service.data import load_dataset
-from hagil_service.experiments import ExperimentConfig, SplitConfig, make_split, run_experiment
 from hagil_service.learner import LearnerConfig
+from hagil_tools.experiments import ExperimentConfig, SplitConfig, make_split, run_experiment
 
 from helpers_core import SHARED
 

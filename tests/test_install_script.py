@@ -64,7 +64,7 @@ def test_install_shows_steps_hides_config_warnings_and_skips_apt_without_root(tm
     assert "(hid 9 pip warnings about index locations" in out  # 3 pip installs x 3 warnings
     calls = log.read_text()
     assert "apt-get called" not in calls
-    assert "-m pip install -c constraints.txt -e .[dev]" in calls
+    assert "-m pip install -c constraints.txt -e .[dev] -e tools/" in calls  # hagil-tools too, editable
     if (
         os.geteuid() == 0
     ):  # .ci/run's case: as root, apt-get is used (here the stub fails, so the script stops)

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from hagil_service.experiments.metrics import summarize_matrix, task_metrics
 from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.memory import ExemplarMemory, MemoryConfig
 from hagil_service.nn import HagilNet, NetConfig
 from hagil_service.strategies import TaskContext, load_strategy
 from hagil_strategies._distill import bce_distillation, facil_distillation, kd_distillation
+from hagil_tools.experiments.metrics import summarize_matrix, task_metrics
 
 from helpers_core import synthetic_gestures
 

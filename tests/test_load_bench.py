@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 
-from hagil_service.cli import bench_load
+from hagil_tools.cli import bench_load
 
 
 def args_for(**overrides) -> argparse.Namespace:

@@ -23,7 +23,8 @@ from hagil_service.errors import InvalidInputError
 from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.observability import rerun_log
 from hagil_service.observability.metrics import MetricsInterceptor, MetricsServer, timed_scorer
-from hagil_service.plots import accuracy_per_task_plot, confusion_matrix_plot, load_summaries
+from hagil_service.plots import confusion_matrix_plot
+from hagil_tools.plots import accuracy_per_task_plot, load_summaries
 
 
 def sample(name: str, **labels: str) -> float:

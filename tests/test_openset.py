@@ -8,10 +8,10 @@ import pytest
 from service_helpers import LANDMARKS, requires_landmarks
 
 from hagil_service.data import load_dataset
-from hagil_service.experiments.protocol import SplitConfig, make_split
 from hagil_service.learner import IncrementalLearner
 from hagil_service.openset import auroc, calibrate, fit_score, fpr_at_tpr, knownness, threshold_at_tpr
 from hagil_service.openset.metrics import roc_curve
+from hagil_tools.experiments.protocol import SplitConfig, make_split
 
 
 def test_auroc_counts_pairs_and_half_ties():

@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 
 from hagil_service.data import LandmarkDataset
-from hagil_service.reproduce import EXPERIMENTS, Settings, run_suite
-from hagil_service.reproduce.base import MASSEY, Variant, incremental, learner
-from hagil_service.reproduce.report import pm, table
-from hagil_service.reproduce.runner import (
+from hagil_service.strategies.base import SCHEDULE_DEFAULT
+from hagil_tools.reproduce import EXPERIMENTS, Settings, run_suite
+from hagil_tools.reproduce.base import MASSEY, Variant, incremental, learner
+from hagil_tools.reproduce.report import pm, table
+from hagil_tools.reproduce.runner import (
     compact_summary,
     estimated_cost,
     result_from_json,
     result_to_json,
     run_variants,
 )
-from hagil_service.strategies.base import SCHEDULE_DEFAULT
 
 from helpers_core import SHARED, synthetic_gestures
 
@@ -175,7 +175,7 @@ def test_confusion_analysis_counts_every_test_hand_and_merging_only_helps(quick)
 
 
 def test_merged_accuracy_counts_a_pair_as_one_class():
-    from hagil_service.reproduce.confusion import IDENTICAL, confusion_counts, merged_accuracy
+    from hagil_tools.reproduce.confusion import IDENTICAL, confusion_counts, merged_accuracy
 
     true = np.array(["0", "o", "v", "a"])
     pred = np.array(["o", "o", "2", "b"])
@@ -223,7 +223,7 @@ def test_runner_trains_a_shared_configuration_once_and_orders_joint_first():
     assert compact_summary(more[v1.key], 2)["per_run_final_accuracy"] == summary["per_run_final_accuracy"]
     back = result_from_json(json.loads(json.dumps(result_to_json(more[v1.key]))))
     assert compact_summary(back) == compact_summary(more[v1.key])
-    from hagil_service.experiments import SplitConfig, make_split
+    from hagil_tools.experiments import SplitConfig, make_split
 
     split = make_split(data, SplitConfig())
     assert estimated_cost(vj, split) > estimated_cost(v1, split)
@@ -243,13 +243,13 @@ def test_cli_rejects_an_unknown_experiment():
 
 
 def test_default_datasets_are_the_shared_ones():
-    from hagil_service.reproduce import DEFAULT_DATASETS_DIR
+    from hagil_tools.reproduce import DEFAULT_DATASETS_DIR
 
     assert DEFAULT_DATASETS_DIR.resolve() == SHARED.resolve()
 
 
 def test_resume_never_reuses_runs_of_other_learning_code(quick, monkeypatch):
-    import hagil_service.reproduce.suite as suite
+    import hagil_tools.reproduce.suite as suite
 
     monkeypatch.setattr(suite, "learning_code_fingerprint", lambda: "other-code")
     res = run_suite(Settings.make(quick=True), only=["features"], out=quick, resume=True, show_progress=False)
@@ -258,7 +258,7 @@ def test_resume_never_reuses_runs_of_other_learning_code(quick, monkeypatch):
 
 
 def test_the_fingerprint_follows_the_learning_code(tmp_path, monkeypatch):
-    from hagil_service.reproduce import fingerprint
+    from hagil_tools.reproduce import fingerprint
 
     src = tmp_path / "loop.py"
     src.write_text("LR = 1e-3\n")

@@ -20,9 +20,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from hagil_service.bench.fewshot_methods import ServiceMethod  # noqa: E402
 from hagil_service.config import HagilSettings  # noqa: E402
 from hagil_service.features.canonical import mirror_image  # noqa: E402
+from hagil_tools.bench.fewshot_methods import ServiceMethod  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "datasets" / "massey_asl_mediapipe" / "landmarks.npz"
 OUT = ROOT / "docs" / "results" / "fewshot" / "quickstart_regime.json"

@@ -11,12 +11,12 @@ import sys
 import numpy as np
 import torch
 
-from hagil_service.cli import bench_openset as B
 from hagil_service.data import load_dataset
-from hagil_service.experiments.protocol import SplitConfig, make_split, make_tasks
 from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.openset import auroc, fit_score, fpr_at_tpr, knownness
 from hagil_service.strategies.base import mlp_np
+from hagil_tools.cli import bench_openset as B
+from hagil_tools.experiments.protocol import SplitConfig, make_split, make_tasks
 
 torch.set_num_threads(1)
 data = load_dataset(B.DEFAULT_DATASET)

@@ -10,11 +10,11 @@ import sys
 import numpy as np
 import torch
 
-from hagil_service.cli import bench_openset as B
 from hagil_service.data import load_dataset
-from hagil_service.experiments.protocol import SplitConfig, make_split, make_tasks
 from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.openset import auroc, fpr_at_tpr
+from hagil_tools.cli import bench_openset as B
+from hagil_tools.experiments.protocol import SplitConfig, make_split, make_tasks
 
 torch.set_num_threads(1)
 ds = sys.argv[1] if len(sys.argv) > 1 else None

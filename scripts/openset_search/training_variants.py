@@ -14,13 +14,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hagil_service.cli import bench_openset as B
 from hagil_service.data import load_dataset
-from hagil_service.experiments.protocol import SplitConfig, make_split, make_tasks
 from hagil_service.learner import IncrementalLearner, LearnerConfig
 from hagil_service.openset import auroc, fit_score, fpr_at_tpr, knownness
 from hagil_service.strategies.base import mlp_np
 from hagil_strategies.icarl import ICaRL
+from hagil_tools.cli import bench_openset as B
+from hagil_tools.experiments.protocol import SplitConfig, make_split, make_tasks
 
 torch.set_num_threads(1)
 FINGERS = [[1, 2, 3, 4], [5, 6, 7, 8], [9, 10, 11, 12], [13, 14, 15, 16], [17, 18, 19, 20]]

@@ -63,7 +63,7 @@ def main():
     import subprocess
     import tempfile
 
-    from hagil_service.cli import bench_service as BS
+    from hagil_tools.cli import bench_service as BS
 
     z = np.load("../shared/datasets/massey_asl_mediapipe/landmarks.npz")
     lm = z["landmarks"][:200]

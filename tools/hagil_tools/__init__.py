@@ -1,0 +1,1 @@
+"""HAGIL's benchmarks and the paper's reproduction (`hagil bench`, `hagil reproduce`, `hagil experiment`)."""
