@@ -15,6 +15,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))  # hagil_tools, from a checkout without `pip install -e tools/`
 
 from hagil_service.config import HagilSettings  # noqa: E402
 from hagil_service.features.canonical import rotate_about_wrist  # noqa: E402
