@@ -329,7 +329,7 @@ def evaluation_row(
 
 # ----- hagil experiment --rerun --------------------------------------------------------------------
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75))
-"""matplotlib's tab10 (as ``hagil_service.plots``): strategy i has the same colour in both."""
+"""matplotlib's tab10 (as the accuracy-per-task plot of hagil_tools): strategy i has one colour in both."""
 
 
 def log_experiment(rec: rr.RecordingStream, summary: Mapping[str, Any], index: int = 0) -> None:
