@@ -136,3 +136,20 @@ def test_the_learning_core_needs_no_serving_part():
     """Strategies, the net and the open set stay usable without the server (experiments, export)."""
     edges = package_imports()
     assert not set(edges["learning"]) & {"serving", "training", "lifecycle", "server", "cli", "observability"}
+
+
+def test_the_service_never_imports_the_tools_or_the_tests():
+    """hagil-tools depends on the service, never the reverse; so do the tests."""
+    offenders = set()
+    for path in [*ROOT.rglob("*.py"), *(REPO / "plugins").rglob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = (
+                [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else []
+            )
+            if any(n.split(".")[0] in {"hagil_tools", "tests", "conftest"} for n in names):
+                offenders.add(str(path.relative_to(REPO)))
+    assert offenders == set()

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from service_helpers import LANDMARKS, requires_landmarks
 
-from hagil_service.experiments.protocol import SplitConfig, make_split
 from hagil_service.learning.data import load_dataset
 from hagil_service.learning.learner import IncrementalLearner
 from hagil_service.learning.openset import (
@@ -19,6 +18,7 @@ from hagil_service.learning.openset import (
     threshold_at_tpr,
 )
 from hagil_service.learning.openset.scores import roc_curve
+from hagil_tools.experiments.protocol import SplitConfig, make_split
 
 
 def test_auroc_counts_pairs_and_half_ties():

@@ -15,10 +15,11 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))  # hagil_tools, from a checkout without `pip install -e tools/`
 
-from hagil_service.bench.fewshot_methods import ServiceMethod  # noqa: E402
 from hagil_service.config import HagilSettings  # noqa: E402
 from hagil_service.learning.features.canonical import rotate_about_wrist  # noqa: E402
+from hagil_tools.bench.fewshot_methods import ServiceMethod  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "datasets" / "massey_asl_mediapipe" / "landmarks.npz"
 SHOTS, RUNS = 5, 3

@@ -116,10 +116,14 @@ def rewrite_text(text: str) -> str:
 
 
 def files() -> list[Path]:
-    out = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, text=True,
-                         capture_output=True, check=True).stdout.split()
-    return [ROOT / f for f in out if Path(f).suffix in TEXT and not (set(Path(f).parts) & SKIP)
-            and f != "scripts/layout/moves.py"]
+    out = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, text=True, capture_output=True, check=True
+    ).stdout.split()
+    return [
+        ROOT / f
+        for f in out
+        if Path(f).suffix in TEXT and not (set(Path(f).parts) & SKIP) and f != "scripts/layout/moves.py"
+    ]
 
 
 def rewrite() -> int:
