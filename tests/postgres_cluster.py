@@ -11,7 +11,8 @@ import os
 from collections.abc import Iterator
 
 import pytest
-from pgcluster import PG_BIN, Cluster, throwaway_postgres
+
+from hagil_tools.bench.pgcluster import PG_BIN, Cluster, throwaway_postgres
 
 HAVE_POSTGRES = PG_BIN is not None or bool(os.environ.get("HAGIL_TEST_POSTGRES_URL"))
 needs_postgres = pytest.mark.skipif(

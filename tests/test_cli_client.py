@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from port_helpers import free_port
 from service_helpers import landmarks, photo_tree, photos, requires_landmarks, requires_photos
 
 from hagil_client.cli import user_words
@@ -19,6 +18,7 @@ from hagil_client.commands.inputs import UsageError, class_folders
 from hagil_service.cli.main import main
 from hagil_service.config import load_settings
 from hagil_service.server.server import HagilServer
+from hagil_tools.bench.ports import free_port
 
 pytestmark = [requires_photos, requires_landmarks]
 CLASSES = ("a", "b", "l")

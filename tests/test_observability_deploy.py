@@ -22,7 +22,6 @@ from typing import Any
 
 import pytest
 import yaml
-from port_helpers import free_port as _free_port
 from prometheus_client import REGISTRY, generate_latest
 from prometheus_client.core import CollectorRegistry
 from service_helpers import ServerProcess, landmarks, requires_landmarks, write_config
@@ -30,6 +29,7 @@ from service_helpers import ServerProcess, landmarks, requires_landmarks, write_
 from hagil_service.api.types import ModelSummary
 from hagil_service.observability import metrics
 from hagil_service.observability.metrics import ManagerCollector
+from hagil_tools.bench.ports import free_port as _free_port
 
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE = REPO / "docker-compose.yml"

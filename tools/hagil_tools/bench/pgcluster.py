@@ -1,6 +1,6 @@
 """A real, throw-away PostgreSQL (`hagil bench cluster`): initdb + pg_ctl in a temp dir.
 
-The tests have their own copy, tests/pgcluster.py.
+The tests use it too (tests/postgres_cluster.py): one fixture, in the tools, not in the service.
 
 ``initdb`` + ``pg_ctl start`` in a temporary directory, listening on a free loopback port only.
 PostgreSQL refuses to run as root, so as root the directory is handed to the ``postgres`` user and
