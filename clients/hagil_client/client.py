@@ -23,9 +23,10 @@ import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from hagil_client.errors import HagilRpcError, UnavailableError, from_grpc
-from hagil_client.teaching import DEFAULT_MIN_CHANGE, FrameStats, local_detector, select_frames
+from hagil_client.teaching import DEFAULT_MIN_CHANGE, FrameStats, frame_detector, select_frames
 from hagil_client.types import (
     ClassInfo,
+    Detection,
     Evaluation,
     FramePrediction,
     JobInfo,
@@ -34,8 +35,8 @@ from hagil_client.types import (
     Progress,
     VersionInfo,
 )
-from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
-from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
+from hagil_proto.hagil.v1 import gesture_service_pb2 as pb
+from hagil_proto.hagil.v1 import gesture_service_pb2_grpc as pb_grpc
 
 DEFAULT_TARGET = "127.0.0.1:50051"
 DEFAULT_MODEL = "default"
@@ -266,6 +267,21 @@ class HagilClient:
             req.landmarks.CopyFrom(_landmark_array(landmarks))
         return Prediction.from_proto(self._unary(self.stub.Predict, req, timeout))
 
+    def detect_hands(
+        self,
+        images: Sequence[ImageLike] | ImageLike,
+        model_id: str = DEFAULT_MODEL,
+        *,
+        timeout: float | None = None,
+    ) -> Detection:
+        """The hands in images (files or encoded bytes) and their landmarks, found by the server with
+        the landmark backend of ``model_id`` (which need not exist yet), without classifying them."""
+        if isinstance(images, bytes | str | os.PathLike):
+            images = [images]
+        req = pb.DetectHandsRequest(model_id=model_id)
+        req.images.extend(_image_input(img, i) for i, img in enumerate(images))
+        return Detection.from_proto(self._unary(self.stub.DetectHands, req, timeout))
+
     def predict_raw(self, request: pb.PredictRequest, timeout: float | None = None) -> pb.PredictResponse:
         """Predict with a prepared request (benchmarks: no conversion on the hot path)."""
         return self._unary(self.stub.Predict, request, timeout)
@@ -393,12 +409,13 @@ class HagilClient:
         on_progress: Callable[[Progress], None] | None = None,
         **add_class_kwargs: Any,
     ) -> tuple[VersionInfo, FrameStats]:
-        """Teach class ``name`` from RGB frames (a camera, a video): landmarks are found here with
-        ``detector`` (default: the MediaPipe backend), frames with exactly one hand and a pose
-        different enough from the ones kept (``min_change``, see ``hagil_client.teaching``) are sent
-        with AddClass. Returns the new version and what became of the frames."""
+        """Teach class ``name`` from RGB frames (a camera, a video): landmarks are found with
+        ``detector`` (default: the MediaPipe backend here when it is installed, else the server's
+        DetectHands, see ``hagil_client.teaching.frame_detector``), frames with exactly one hand and
+        a pose different enough from the ones kept (``min_change``, see ``hagil_client.teaching``)
+        are sent with AddClass. Returns the new version and what became of the frames."""
         own = detector is None
-        det = local_detector() if own else detector
+        det = frame_detector(self, None, add_class_kwargs.get("model_id", DEFAULT_MODEL)) if own else detector
         try:
             detect = det.detect if hasattr(det, "detect") else det
             chosen = select_frames(

@@ -12,7 +12,7 @@ from typing import Any
 
 from hagil_client.client import DEFAULT_MODEL, HagilClient, SamplesLike, _fill, _samples
 from hagil_client.types import Progress, VersionInfo
-from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+from hagil_proto.hagil.v1 import gesture_service_pb2 as pb
 
 
 def update_class_stream(

@@ -6,10 +6,16 @@ landmarks are made translation- and scale-free (wrist at the origin, divided by 
 knuckle distance, the length the HAGIL features are also relative to) and a frame is new when its
 mean landmark distance to each kept one is at least ``min_change``.
 
-Detection runs here, in the client, with the same landmark backend plugin the server uses
-(MediaPipe by default), and only the landmarks are sent with AddClass: a model that does not exist
-yet can be taught (the server can only run its detector through a model's Predict), the frames
-never leave the machine that has the camera, and 21 x 3 floats travel instead of each JPEG.
+Where the hands are found:
+
+- here, in the client, when a landmark backend plugin (entry point group ``hagil.landmark_backends``,
+  MediaPipe by default) is installed in this environment, as it is with the service: only the
+  landmarks are sent with AddClass, the frames never leave the machine that has the camera, and
+  21 x 3 floats travel instead of each JPEG;
+- otherwise by the server (``ServerDetector``): each frame goes as a JPEG to DetectHands, which runs
+  the landmark backend the model uses (the model need not exist yet) and answers the landmarks; the
+  selection and AddClass are the same. This is what the stand-alone client (``hagil-client``
+  without the service) does, with no detector of its own to install.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -98,11 +105,85 @@ class FrameSelector:
 Detector = Callable[[np.ndarray], list[Any]]
 
 
-def local_detector(backend: str = "mediapipe", params: dict[str, Any] | None = None) -> Any:
-    """A landmark backend plugin in this process (``detect(rgb) -> hands``; close() when done)."""
-    from hagil_service.landmarks import load_backend
+BACKEND_GROUP = "hagil.landmark_backends"  # the service's group (hagil_service.landmarks.BACKEND_GROUP)
+DEFAULT_BACKEND = "mediapipe"
+SERVER = "server"  # --backend server: the server finds the hands (DetectHands)
 
-    return load_backend(backend, params)
+
+class NoLocalBackendError(LookupError):
+    """The landmark backend plugin is not installed here (or cannot be loaded); the message says which."""
+
+
+def local_backends() -> list[str]:
+    """Names of the landmark backend plugins installed in this environment."""
+    return sorted({ep.name for ep in entry_points(group=BACKEND_GROUP)})
+
+
+def local_detector(backend: str = DEFAULT_BACKEND, params: dict[str, Any] | None = None) -> Any:
+    """A landmark backend plugin in this process (``detect(rgb) -> hands``; close() when done).
+
+    Plugins are found by entry point, as the service finds them; none ships with the stand-alone
+    client. ``NoLocalBackendError`` when ``backend`` is not installed or cannot be imported.
+    """
+    found = [ep for ep in entry_points(group=BACKEND_GROUP) if ep.name == backend]
+    if not found:
+        installed = ", ".join(local_backends()) or "none"
+        raise NoLocalBackendError(
+            f"no landmark backend {backend!r} is installed here (installed: {installed}); "
+            f"use --backend {SERVER} to let the server find the hands"
+        )
+    try:
+        cls = found[0].load()
+    except (ImportError, AttributeError) as exc:
+        raise NoLocalBackendError(
+            f"landmark backend {backend!r} cannot be loaded ({found[0].value}): {exc}"
+        ) from None
+    params_type = getattr(cls, "Params", None)
+    return cls(params_type(**(params or {}))) if params_type is not None else cls()
+
+
+@dataclass
+class ServerDetector:
+    """Finds hands with the server's DetectHands: each RGB frame travels as a JPEG, the landmarks
+    come back (the landmark backend and settings of ``model_id``, which need not exist yet)."""
+
+    client: Any  # HagilClient
+    model_id: str = "default"
+    jpeg_quality: int = 90
+    timeout: float | None = None
+    name: str = SERVER
+
+    def detect(self, rgb: np.ndarray) -> list[Any]:
+        """The hands of one frame (objects with ``landmarks``, 21 x 3), as the server found them."""
+        jpeg = encode_jpeg(rgb, self.jpeg_quality)
+        return self.client.detect_hands([jpeg], self.model_id, timeout=self.timeout).hands
+
+    def close(self) -> None:
+        """Nothing to release: the channel is the client's."""
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
+    """An RGB uint8 frame as JPEG bytes (OpenCV)."""
+    cv2 = _cv2()
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])  # fmt: skip
+    if not ok:
+        raise ValueError(f"cannot encode a {np.shape(rgb)} frame as JPEG")
+    return bytes(buf)
+
+
+def frame_detector(client: Any, backend: str | None = None, model_id: str = "default") -> Any:
+    """The detector teaching uses: ``backend`` None picks the local MediaPipe plugin when it is
+    installed and else the server's DetectHands; ``"server"`` always the server; any other name that
+    local plugin (``NoLocalBackendError`` when it is missing)."""
+    if backend == SERVER:
+        return ServerDetector(client, model_id)
+    if backend is not None:
+        return local_detector(backend)
+    try:
+        return local_detector(DEFAULT_BACKEND)
+    except NoLocalBackendError:
+        return ServerDetector(client, model_id)
 
 
 def select_frames(

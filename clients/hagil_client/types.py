@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
+from hagil_proto.hagil.v1 import gesture_service_pb2 as pb
 
 STAGE_NAMES = {v: k.lower() for k, v in pb.AddClassProgress.Stage.items()}
 
@@ -92,6 +92,25 @@ class Prediction:
         return cls(
             m.model_id,
             m.model_version,
+            [Hand.from_proto(h) for h in m.hands],
+            list(m.images_without_hand),
+            m.backend,
+            [(u.input_index, u.reason) for u in m.images_unreadable],
+        )
+
+
+@dataclass
+class Detection:
+    """DetectHands: the hands in images with their landmarks, unclassified (label and scores empty)."""
+
+    hands: list[Hand]
+    images_without_hand: list[int] = field(default_factory=list)
+    backend: str = ""  # "name version" of the landmark backend that read the images
+    images_unreadable: list[tuple[int, str]] = field(default_factory=list)
+
+    @classmethod
+    def from_proto(cls, m: pb.DetectHandsResponse) -> Detection:
+        return cls(
             [Hand.from_proto(h) for h in m.hands],
             list(m.images_without_hand),
             m.backend,

@@ -12,19 +12,23 @@ from hagil_client.commands.output import emit, progress_printer, version_dict, v
 from hagil_client.commands.train import created_line, require_model
 from hagil_client.teaching import (
     DEFAULT_MIN_CHANGE,
+    SERVER,
     FrameSourceError,
     FrameStats,
+    NoLocalBackendError,
     VideoFrames,
-    local_detector,
+    frame_detector,
 )
 
 CAMERA_SECONDS = 5.0
 HELP = (
     "teach class NAME from a camera or a video file: keeps the frames with exactly one hand whose pose "
-    "differs from the frames kept so far, then AddClass with their landmarks. Landmarks are found here, "
-    "with the same backend plugin as the server (MediaPipe), and only they are sent: this works for a "
-    "model that does not exist yet, the frames never leave this machine, and 21 x 3 numbers travel per "
-    "frame instead of an image."
+    "differs from the frames kept so far, then AddClass with their landmarks. Landmarks are found here "
+    "when the backend plugin the server uses (MediaPipe) is installed here too, and only they are sent: "
+    "the frames never leave this machine, and 21 x 3 numbers travel per frame instead of an image. "
+    f"Without it (the stand-alone client), or with --backend {SERVER}, each frame goes to the server as "
+    "a JPEG (DetectHands, with the model's backend) and the landmarks come back. Both work for a model "
+    "that does not exist yet."
 )
 
 
@@ -41,6 +45,10 @@ def cmd_teach(client: HagilClient, args: argparse.Namespace) -> int:
     except FrameSourceError as exc:
         raise UsageError(str(exc)) from None
     creating = require_model(client, args)
+    try:
+        detector = frame_detector(client, args.backend, args.model)
+    except NoLocalBackendError as exc:
+        raise UsageError(str(exc)) from None
     from tqdm import tqdm
 
     quiet = args.json or args.quiet
@@ -64,7 +72,6 @@ def cmd_teach(client: HagilClient, args: argparse.Namespace) -> int:
         if show_training is not None:
             show_training(progress)
 
-    detector = local_detector(args.backend)
     try:
         version, stats = client.teach_from_frames(
             args.name,
@@ -114,7 +121,11 @@ def register(command: Any) -> None:
         f"knuckle lengths (default {DEFAULT_MIN_CHANGE})",
     )
     p.add_argument("--min-frames", type=positive_int, default=5, help="fail with fewer usable frames")
-    p.add_argument("--backend", default="mediapipe", help="landmark backend plugin (default: mediapipe)")
+    p.add_argument(
+        "--backend",
+        help="landmark backend plugin to find the hands here, or 'server' to send the frames to the server "
+        "(default: mediapipe when it is installed here, else the server)",
+    )
     p.add_argument("--create", action="store_true", help="create --model if the server has none of that name")
     p.add_argument("--note", default="")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -121,6 +121,13 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
 def cmd_evaluate(client: HagilClient, args: argparse.Namespace) -> int:
     if bool(args.images) == bool(args.landmarks):
         raise UsageError("give --images ROOT or --landmarks F.npz")
+    if args.plot or args.histogram:  # before the call: no figure after a long Evaluate for nothing
+        from hagil_client.plots import PlotUnavailableError, require_matplotlib
+
+        try:
+            require_matplotlib()
+        except PlotUnavailableError as exc:
+            raise UsageError(str(exc)) from None
     if args.images:
         folders = class_folders(args.images, args.name or None, args.glob)
         samples: dict[str, Any] = {n: image_files(d, args.limit, args.glob) for n, d in folders.items()}
@@ -143,10 +150,7 @@ def cmd_evaluate(client: HagilClient, args: argparse.Namespace) -> int:
     if result.images_without_hand:
         lines.append(f"  {result.images_without_hand} image(s) without a hand were not scored")
     if args.plot or args.histogram:
-        from hagil_service.plots import (
-            confusion_matrix_plot,
-            knownness_histogram_plot,
-        )  # matplotlib when asked
+        from hagil_client.plots import confusion_matrix_plot, knownness_histogram_plot
 
         title = f"{result.model_id} v{result.model_version}: {100 * result.accuracy:.1f}% on {result.samples}"
         if args.plot:
