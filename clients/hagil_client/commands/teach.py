@@ -95,7 +95,12 @@ def cmd_teach(client: HagilClient, args: argparse.Namespace) -> int:
     lines = [stats.summary(), version_line(version)]
     if creating:
         lines.insert(1, created_line(client, version))
-    data = {**version_dict(version), "created_model": creating, "frames": stats.__dict__}
+    data = {
+        **version_dict(version),
+        "created_model": creating,
+        "frames": stats.__dict__,
+        "detector": getattr(detector, "name", args.backend),  # "mediapipe" (here) or "server"
+    }
     emit(args, data, "\n".join(lines))
     return 0
 

@@ -1,0 +1,185 @@
+"""The client stands alone: ``hagil-client`` (clients/pyproject.toml) in a fresh virtual environment
+without the service, against a real server of this environment.
+
+The fresh environment gets the client's wheel and its declared dependencies only (pinned to the
+versions installed here, so pip takes them from its cache): no hagil_service, no torch, no MediaPipe.
+There it predicts photos, teaches a gesture from a video (no landmark backend is installed there, so
+the frames go to the server's DetectHands) and one from a folder of photos, and the answers are real:
+the versions created, the frames kept, the labels of photos it was not taught on.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import importlib.util
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+from service_helpers import photo_tree, photos, requires_photos
+
+from hagil_service.config import load_settings
+from hagil_service.service.server import HagilServer
+
+ROOT = Path(__file__).resolve().parents[1]
+CLIENTS = ROOT / "clients"
+pytestmark = [requires_photos, pytest.mark.timeout(600)]
+HOLD = 3  # frames per photo in the test video
+SOURCES = ("pyproject.toml", "README.md", "hagil_client", "hagil_proto")  # the distribution's files
+
+
+def _requirements(dist: str) -> list[str]:
+    """The names of ``dist``'s declared dependencies (no extras)."""
+    reqs = importlib.metadata.requires(dist) or []
+    return [re.split(r"[\s;<>=!~\[]", r, maxsplit=1)[0] for r in reqs if "extra ==" not in r]
+
+
+def _pins(names: list[str]) -> str:
+    """name==version of each, as installed here, and of what they pull in (pip's cache has them)."""
+    seen: dict[str, str] = {}
+    todo = list(names)
+    while todo:
+        name = todo.pop()
+        key = name.lower().replace("_", "-")
+        if key in seen:
+            continue
+        try:
+            seen[key] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+        todo += _requirements(name)
+    return "".join(f"{k}=={v}\n" for k, v in sorted(seen.items()))
+
+
+def _run(cmd: list[str], cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
+    env["PIP_DISABLE_PIP_VERSION_CHECK"] = "1"
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def client_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A fresh venv with the hagil-client wheel and its dependencies, nothing else."""
+    root = tmp_path_factory.mktemp("client-venv")
+    wheels = root / "wheels"
+    # the wheel, built with this environment's setuptools (no isolated build to fetch), from a copy of
+    # the distribution's files, so that no build/ or egg-info is left in the work tree
+    source = root / "source"
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "build", "*.egg-info")
+    for name in SOURCES:
+        if (CLIENTS / name).is_dir():
+            shutil.copytree(CLIENTS / name, source / name, ignore=ignore)
+        else:
+            source.mkdir(exist_ok=True)
+            shutil.copy2(CLIENTS / name, source / name)
+    built = _run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
+         "-w", str(wheels), str(source)],
+        cwd=root,
+    )  # fmt: skip
+    assert built.returncode == 0, built.stderr
+    (wheel,) = wheels.glob("hagil_client-*.whl")
+    venv = root / "venv"
+    made = _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=root)
+    assert made.returncode == 0, made.stderr
+    python = venv / "bin" / "python"
+    pins = root / "pins.txt"
+    pins.write_text(_pins(_requirements_of_wheel(wheel)))
+    # this environment's pip installs into the new one (--python): no ensurepip, no second pip
+    installed = _run(
+        [sys.executable, "-m", "pip", "--python", str(python), "install", "-q", "-c", str(pins), str(wheel)],
+        cwd=root,
+    )
+    assert installed.returncode == 0, installed.stderr
+    return venv
+
+
+def _requirements_of_wheel(wheel: Path) -> list[str]:
+    with zipfile.ZipFile(wheel) as z:
+        meta = next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))
+        lines = z.read(meta).decode().splitlines()
+    reqs = [line.split(":", 1)[1].strip() for line in lines if line.startswith("Requires-Dist:")]
+    return [re.split(r"[\s;<>=!~\[(]", r, maxsplit=1)[0] for r in reqs if "extra ==" not in r]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory):
+    settings = load_settings(
+        None,
+        server={"port": 0},
+        storage={"data_dir": tmp_path_factory.mktemp("standalone") / "data"},
+        training={"isolation": "thread"},
+        model_defaults={"strategy_params": {"epochs_first": 30, "epochs_incremental": 15}},
+    )
+    srv = HagilServer(settings)
+    port = srv.start()
+    yield f"127.0.0.1:{port}"
+    srv.stop(1)
+
+
+def _client(venv: Path, cwd: Path, target: str, *argv: str) -> dict:
+    done = _run([str(venv / "bin" / "hagil-client"), "--target", target, "--json", *argv], cwd=cwd)
+    assert done.returncode == 0, f"hagil-client {' '.join(argv)}: {done.stderr}"
+    return json.loads(done.stdout)
+
+
+def test_the_client_alone_predicts_and_teaches_from_a_video_and_photos(client_venv, server, tmp_path):
+    started = time.monotonic()
+    python = str(client_venv / "bin" / "python")
+    # only the client is there: not the service, nor torch, nor a landmark backend plugin
+    probe = _run(
+        [python, "-c", "import importlib.metadata as m, hagil_client, hagil_proto; "
+         "print(hagil_client.__file__); print(sorted(e.name for e in m.entry_points("
+         "group='hagil.landmark_backends')))"],
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert probe.returncode == 0, probe.stderr
+    where, backends = probe.stdout.splitlines()
+    assert Path(where).is_relative_to(client_venv) and backends == "[]"
+    for absent in ("hagil_service", "torch", "mediapipe", "hagil_backends", "matplotlib"):
+        gone = _run([python, "-c", f"import {absent}"], cwd=tmp_path)
+        assert gone.returncode != 0 and "ModuleNotFoundError" in gone.stderr, absent
+
+    # teach "a" from a short video: each photo held for HOLD frames, as a person holding a pose
+    example = CLIENTS / "examples" / "photos_to_video.py"
+    spec = importlib.util.spec_from_file_location("photos_to_video", example)
+    assert spec is not None and spec.loader is not None
+    make = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make)
+    shots = photos("a", (1, 2), 12)
+    video = tmp_path / "a.mp4"
+    assert make.write_video(shots, video, size=256, hold=HOLD) == HOLD * len(shots)
+    taught = _client(client_venv, tmp_path, server, "--model", "alone",
+                     "teach", "--name", "a", "--video", str(video), "--create")  # fmt: skip
+    assert taught["detector"] == "server"  # no local backend: the server found the hands
+    assert taught["created_model"] is True and taught["version"] == 1 and taught["new_classes"] == ["a"]
+    frames = taught["frames"]
+    assert frames["read"] == HOLD * len(shots) and 5 <= frames["kept"] <= len(shots)
+    assert frames["too_similar"] >= (HOLD - 1) * frames["kept"]
+
+    # teach "y" and "b" from folders of photos (the server reads them)
+    tree = photo_tree(tmp_path / "photos", ["y", "b"], (1, 2), 12)
+    added = _client(client_venv, tmp_path, server, "--model", "alone", "add-class", "--images", str(tree))
+    assert added["version"] == 2 and sorted(added["new_classes"]) == ["b", "y"]
+    assert added["class_names"] == ["a", "b", "y"]
+
+    # predict photos of another person: the labels come back
+    unseen = [photos(c, (5,), 1)[0] for c in ("a", "b", "y")]
+    argv = [arg for p in unseen for arg in ("--image", str(p))]
+    answer = _client(client_venv, tmp_path, server, "--model", "alone", "predict", *argv)
+    assert answer["model_version"] == 2
+    assert [h["label"] for h in answer["hands"]] == ["a", "b", "y"]
+
+    # the figures of evaluate need the plot extra: a one-line reason, not a traceback
+    cli = str(client_venv / "bin" / "hagil-client")
+    argv = ["--target", server, "--model", "alone", "evaluate", "--images", str(tree), "--plot", "cm.png"]
+    plot = _run([cli, *argv], cwd=tmp_path)
+    assert plot.returncode == 2 and "hagil-client[plot]" in plot.stderr and "Traceback" not in plot.stderr
+    print(f"client alone: {time.monotonic() - started:.1f} s after the venv")
