@@ -151,3 +151,33 @@ def test_teach_from_frames_in_the_library(server):
     assert version.version == 2 and version.new_classes == ["l"] and version.class_names == ["a", "b", "l"]
     with HagilClient(server) as client, pytest.raises(ValueError, match="usable frame"):
         client.teach_from_frames("i", frames[:2], model_id="lib", min_frames=3)
+
+
+def test_teach_with_the_servers_detector_when_asked_or_when_none_is_installed_here(
+    server, videos, capsys, monkeypatch
+):
+    path, shots = videos["y"]
+    argv = ["client", "--target", server, "teach", "--name", "y", "--video", str(path), "--json",
+            "--model", "remote", "--create", "--backend", "server"]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["detector"] == "server" and report["version"] == 1 and report["new_classes"] == ["y"]
+    assert report["frames"]["read"] == HOLD * shots and 5 <= report["frames"]["kept"] <= shots
+    assert report["frames"]["too_similar"] >= (HOLD - 1) * report["frames"]["kept"]
+
+    import hagil_client.teaching as teaching
+
+    with HagilClient(server) as client:
+        assert teaching.frame_detector(client).name == "mediapipe"  # installed here: found here
+        monkeypatch.setattr(teaching, "entry_points", lambda group: [])  # as in the stand-alone client
+        det = teaching.frame_detector(client, model_id="remote")
+        assert isinstance(det, teaching.ServerDetector) and det.model_id == "remote"
+        frame = cv2.cvtColor(cv2.imread(str(photos("y", (5,), 1)[0])), cv2.COLOR_BGR2RGB)
+        (found,) = det.detect(frame)
+        assert found.landmarks.shape == (21, 3) and found.label == ""
+        assert client.predict(landmarks=found.landmarks, model_id="remote").hands[0].label == "y"
+        with pytest.raises(teaching.NoLocalBackendError, match="use --backend server"):
+            teaching.frame_detector(client, "mediapipe")
+    code = main(["client", "--target", server, "teach", "--name", "y", "--video", str(path), "--model",
+                 "remote", "--backend", "mediapipe"])  # fmt: skip
+    assert code == 2 and "no landmark backend 'mediapipe' is installed here" in capsys.readouterr().err

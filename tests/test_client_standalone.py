@@ -10,6 +10,7 @@ the versions created, the frames kept, the labels of photos it was not taught on
 
 from __future__ import annotations
 
+import ast
 import importlib.metadata
 import importlib.util
 import json
@@ -30,7 +31,6 @@ from hagil_service.service.server import HagilServer
 
 ROOT = Path(__file__).resolve().parents[1]
 CLIENTS = ROOT / "clients"
-pytestmark = [requires_photos, pytest.mark.timeout(600)]
 HOLD = 3  # frames per photo in the test video
 SOURCES = ("pyproject.toml", "README.md", "hagil_client", "hagil_proto")  # the distribution's files
 
@@ -130,6 +130,8 @@ def _client(venv: Path, cwd: Path, target: str, *argv: str) -> dict:
     return json.loads(done.stdout)
 
 
+@requires_photos
+@pytest.mark.timeout(600)
 def test_the_client_alone_predicts_and_teaches_from_a_video_and_photos(client_venv, server, tmp_path):
     started = time.monotonic()
     python = str(client_venv / "bin" / "python")
@@ -183,3 +185,40 @@ def test_the_client_alone_predicts_and_teaches_from_a_video_and_photos(client_ve
     plot = _run([cli, *argv], cwd=tmp_path)
     assert plot.returncode == 2 and "hagil-client[plot]" in plot.stderr and "Traceback" not in plot.stderr
     print(f"client alone: {time.monotonic() - started:.1f} s after the venv")
+
+
+# ----- fast checks, in this environment ----------------------------------------------------------
+def test_no_module_of_the_client_distribution_imports_the_service():
+    """Also imports inside functions and under TYPE_CHECKING: the fresh venv above would only find
+    the ones its test happens to run."""
+    offending = []
+    for package in ("hagil_client", "hagil_proto"):
+        for path in sorted((CLIENTS / package).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.module:
+                    names = [node.module]
+                elif isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                else:
+                    continue
+                top = {n.split(".")[0] for n in names}
+                if top & {"hagil_service", "hagil_backends", "hagil_strategies", "torch"}:
+                    offending.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert offending == []
+
+
+def test_one_generated_copy_serves_both_names():
+    from hagil_proto.hagil.v1 import gesture_service_pb2, gesture_service_pb2_grpc
+    from hagil_service._proto.hagil.v1 import gesture_service_pb2 as service_pb2
+    from hagil_service._proto.hagil.v1 import gesture_service_pb2_grpc as service_pb2_grpc
+
+    assert service_pb2 is gesture_service_pb2 and service_pb2_grpc is gesture_service_pb2_grpc
+    assert service_pb2.PredictRequest is gesture_service_pb2.PredictRequest
+
+
+def test_the_plot_says_how_to_get_matplotlib_when_it_is_missing(monkeypatch):
+    from hagil_client import plots
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    with pytest.raises(plots.PlotUnavailableError, match=r"pip install 'hagil-client\[plot\]'"):
+        plots.require_matplotlib()
