@@ -124,10 +124,11 @@ def server(tmp_path_factory: pytest.TempPathFactory):
     srv.stop(1)
 
 
-def _client(venv: Path, cwd: Path, target: str, *argv: str) -> dict:
+def _client(venv: Path, cwd: Path, target: str, *argv: str) -> tuple[dict, str]:
+    """``hagil-client --json ...`` there: its answer, and what it said on stderr."""
     done = _run([str(venv / "bin" / "hagil-client"), "--target", target, "--json", *argv], cwd=cwd)
     assert done.returncode == 0, f"hagil-client {' '.join(argv)}: {done.stderr}"
-    return json.loads(done.stdout)
+    return json.loads(done.stdout), done.stderr
 
 
 @requires_photos
@@ -158,9 +159,10 @@ def test_the_client_alone_predicts_and_teaches_from_a_video_and_photos(client_ve
     shots = photos("a", (1, 2), 12)
     video = tmp_path / "a.mp4"
     assert make.write_video(shots, video, size=256, hold=HOLD) == HOLD * len(shots)
-    taught = _client(client_venv, tmp_path, server, "--model", "alone",
+    taught, said = _client(client_venv, tmp_path, server, "--model", "alone",
                      "teach", "--name", "a", "--video", str(video), "--create")  # fmt: skip
     assert taught["detector"] == "server"  # no local backend: the server found the hands
+    assert "no landmark backend is installed here: the frames go to" in said
     assert taught["created_model"] is True and taught["version"] == 1 and taught["new_classes"] == ["a"]
     frames = taught["frames"]
     assert frames["read"] == HOLD * len(shots) and 5 <= frames["kept"] <= len(shots)
@@ -168,14 +170,14 @@ def test_the_client_alone_predicts_and_teaches_from_a_video_and_photos(client_ve
 
     # teach "y" and "b" from folders of photos (the server reads them)
     tree = photo_tree(tmp_path / "photos", ["y", "b"], (1, 2), 12)
-    added = _client(client_venv, tmp_path, server, "--model", "alone", "add-class", "--images", str(tree))
+    added, _ = _client(client_venv, tmp_path, server, "--model", "alone", "add-class", "--images", str(tree))
     assert added["version"] == 2 and sorted(added["new_classes"]) == ["b", "y"]
     assert added["class_names"] == ["a", "b", "y"]
 
     # predict photos of another person: the labels come back
     unseen = [photos(c, (5,), 1)[0] for c in ("a", "b", "y")]
     argv = [arg for p in unseen for arg in ("--image", str(p))]
-    answer = _client(client_venv, tmp_path, server, "--model", "alone", "predict", *argv)
+    answer, _ = _client(client_venv, tmp_path, server, "--model", "alone", "predict", *argv)
     assert answer["model_version"] == 2
     assert [h["label"] for h in answer["hands"]] == ["a", "b", "y"]
 

@@ -16,6 +16,7 @@ from hagil_client.teaching import (
     FrameSourceError,
     FrameStats,
     NoLocalBackendError,
+    ServerDetector,
     VideoFrames,
     frame_detector,
 )
@@ -49,6 +50,12 @@ def cmd_teach(client: HagilClient, args: argparse.Namespace) -> int:
         detector = frame_detector(client, args.backend, args.model)
     except NoLocalBackendError as exc:
         raise UsageError(str(exc)) from None
+    if args.backend is None and isinstance(detector, ServerDetector) and not args.quiet:
+        print(
+            f"no landmark backend is installed here: the frames go to {client.target} as JPEG "
+            f"(DetectHands), which finds the hands (--backend {SERVER} says so and hides this line)",
+            file=sys.stderr,
+        )
     from tqdm import tqdm
 
     quiet = args.json or args.quiet
