@@ -65,16 +65,14 @@ else
 fi
 step "upgrading pip"
 pip_install install -q --upgrade pip
-# the root project is everything a developer needs, editable: the service, its plugins, and the client
-# with the generated gRPC code (hagil_client, hagil_proto; `hagil-client` alone: pip install ./clients)
-step "installing hagil-service, hagil-client and their dependencies (torch CPU, mediapipe, grpc, ...; a few minutes the first time)"
+step "installing hagil-service and its dependencies (torch CPU, mediapipe, grpc, ...; a few minutes the first time)"
 pip_install install -c constraints.txt -e '.[dev]'
 step "keeping one OpenCV (opencv-python-headless)"
 "$VENV/bin/python" -m pip uninstall -q -y opencv-contrib-python opencv-python >/dev/null 2>&1 || true
 pip_install install -q --force-reinstall --no-deps \
   "opencv-python-headless==$("$VENV/bin/python" -c 'import importlib.metadata as m; print(m.version("opencv-python-headless"))')"
 step "checking the environment"
-"$VENV/bin/python" -c "import cv2, torch, mediapipe, hagil_client, hagil_proto; print('hagil-service env ok: torch', torch.__version__, 'cv2', cv2.__version__, 'mediapipe', mediapipe.__version__)"
+"$VENV/bin/python" -c "import cv2, torch, mediapipe; print('hagil-service env ok: torch', torch.__version__, 'cv2', cv2.__version__, 'mediapipe', mediapipe.__version__)"
 hidden=$(awk '{n += $1} END {print n + 0}' "$HIDDEN")
 if [ "$hidden" -gt 0 ]; then
   echo "(hid $hidden pip warnings about index locations in this machine's pip config that do not exist; see \`$VENV/bin/python -m pip config list\`)"
