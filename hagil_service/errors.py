@@ -1,28 +1,31 @@
-"""Exception types the core raises; the transport maps each to a status code."""
+"""Exception types the core raises; the transport maps each to a status code.
 
+The base ``HagilError`` and the errors the landmark code raises too are defined in the small
+``hagil_landmarks`` package (shared with the stand-alone client) and are the same classes here.
+"""
 
-class HagilError(Exception):
-    """Base of every error the core raises on purpose."""
+from hagil_landmarks.errors import (
+    FailedPreconditionError,
+    HagilError,
+    InvalidInputError,
+    NotFoundError,
+    ResourceExhaustedError,
+)
 
-
-class InvalidInputError(HagilError, ValueError):
-    """The caller sent something malformed (shape, NaN, empty task, bad parameter)."""
+__all__ = [
+    "AlreadyExistsError",
+    "ExportNotSupportedError",
+    "FailedPreconditionError",
+    "HagilError",
+    "InvalidInputError",
+    "NotFoundError",
+    "PermissionDeniedError",
+    "ResourceExhaustedError",
+]
 
 
 class AlreadyExistsError(HagilError):
     """A class, model or version with that name already exists."""
-
-
-class NotFoundError(HagilError, LookupError):
-    """A model, version, class or plugin that does not exist."""
-
-
-class FailedPreconditionError(HagilError):
-    """The request is valid but the object is not in a state to serve it (e.g. untrained model)."""
-
-
-class ResourceExhaustedError(HagilError):
-    """A configured limit was hit (queue full, too many classes)."""
 
 
 class ExportNotSupportedError(FailedPreconditionError):

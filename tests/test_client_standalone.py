@@ -32,7 +32,8 @@ from hagil_service.service.server import HagilServer
 ROOT = Path(__file__).resolve().parents[1]
 CLIENTS = ROOT / "clients"
 HOLD = 3  # frames per photo in the test video
-SOURCES = ("pyproject.toml", "README.md", "hagil_client", "hagil_proto")  # the distribution's files
+# the distribution's files
+SOURCES = ("pyproject.toml", "README.md", "hagil_client", "hagil_proto", "hagil_landmarks")
 
 
 def _requirements(dist: str) -> list[str]:
@@ -136,17 +137,21 @@ def _client(venv: Path, cwd: Path, target: str, *argv: str) -> tuple[dict, str]:
 def test_the_client_alone_predicts_and_teaches_from_a_video_and_photos(client_venv, server, tmp_path):
     started = time.monotonic()
     python = str(client_venv / "bin" / "python")
-    # only the client is there: not the service, nor torch, nor a landmark backend plugin
+    # only the client is there: not the service, nor torch, nor the local extra's MediaPipe
     probe = _run(
         [python, "-c", "import importlib.metadata as m, hagil_client, hagil_proto; "
          "print(hagil_client.__file__); print(sorted(e.name for e in m.entry_points("
-         "group='hagil.landmark_backends')))"],
+         "group='hagil.landmark_backends')))\n"
+         "from hagil_client.teaching import NoLocalBackendError, local_detector\n"
+         "try:\n    local_detector()\nexcept NoLocalBackendError as exc:\n    print(exc)"],
         cwd=tmp_path,
     )  # fmt: skip
     assert probe.returncode == 0, probe.stderr
-    where, backends = probe.stdout.splitlines()
-    assert Path(where).is_relative_to(client_venv) and backends == "[]"
-    for absent in ("hagil_service", "torch", "mediapipe", "hagil_backends", "matplotlib"):
+    where, backends, why = probe.stdout.splitlines()
+    assert Path(where).is_relative_to(client_venv)
+    assert backends == "['mediapipe']"  # hagil_landmarks' entry point, which needs the local extra
+    assert why.startswith("landmark backend 'mediapipe' cannot be loaded") and "use --backend server" in why
+    for absent in ("hagil_service", "torch", "mediapipe", "pydantic", "hagil_backends", "matplotlib"):
         gone = _run([python, "-c", f"import {absent}"], cwd=tmp_path)
         assert gone.returncode != 0 and "ModuleNotFoundError" in gone.stderr, absent
 
@@ -194,7 +199,7 @@ def test_no_module_of_the_client_distribution_imports_the_service():
     """Also imports inside functions and under TYPE_CHECKING: the fresh venv above would only find
     the ones its test happens to run."""
     offending = []
-    for package in ("hagil_client", "hagil_proto"):
+    for package in ("hagil_client", "hagil_proto", "hagil_landmarks"):
         for path in sorted((CLIENTS / package).rglob("*.py")):
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.ImportFrom) and node.module:
@@ -216,6 +221,31 @@ def test_one_generated_copy_serves_both_names():
 
     assert service_pb2 is gesture_service_pb2 and service_pb2_grpc is gesture_service_pb2_grpc
     assert service_pb2.PredictRequest is gesture_service_pb2.PredictRequest
+
+
+@requires_photos
+def test_the_local_extra_finds_hands_without_the_service(tmp_path):
+    """What ``hagil-client[local]`` runs (hagil_landmarks' MediaPipe backend, found by entry point)
+    needs no part of the service: here, with hagil_service and torch made unimportable."""
+    script = f"""
+import importlib.abc, sys
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("hagil_service", "torch"):
+            raise ImportError(f"{{name}} is blocked")
+sys.meta_path.insert(0, Block())
+import cv2
+from hagil_client.teaching import local_detector
+with local_detector("mediapipe") as backend:
+    rgb = cv2.cvtColor(cv2.imread({str(photos("y", (5,), 1)[0])!r}), cv2.COLOR_BGR2RGB)
+    hands = backend.detect(rgb)
+print(type(backend).__module__, len(hands), hands[0].landmarks.shape)
+print(sorted(m for m in sys.modules if m.split(".")[0] in ("hagil_service", "torch")))
+"""
+    done = _run([sys.executable, "-c", script], cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    found, loaded = done.stdout.splitlines()[-2:]
+    assert found == "hagil_landmarks.mediapipe_backend 1 (21, 3)" and loaded == "[]"
 
 
 def test_the_plot_says_how_to_get_matplotlib_when_it_is_missing(monkeypatch):

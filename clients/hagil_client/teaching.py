@@ -136,7 +136,8 @@ def local_detector(backend: str = DEFAULT_BACKEND, params: dict[str, Any] | None
         cls = found[0].load()
     except (ImportError, AttributeError) as exc:
         raise NoLocalBackendError(
-            f"landmark backend {backend!r} cannot be loaded ({found[0].value}): {exc}"
+            f"landmark backend {backend!r} cannot be loaded ({found[0].value}): {exc}; install the "
+            f"client's local extra (pip install 'hagil-client[local]') or use --backend {SERVER}"
         ) from None
     params_type = getattr(cls, "Params", None)
     return cls(params_type(**(params or {}))) if params_type is not None else cls()
