@@ -9,13 +9,14 @@ mean landmark distance to each kept one is at least ``min_change``.
 Where the hands are found:
 
 - here, in the client, when a landmark backend plugin (entry point group ``hagil.landmark_backends``,
-  MediaPipe by default) is installed in this environment, as it is with the service: only the
+  MediaPipe by default: ``hagil_landmarks.mediapipe_backend``, the server's own code) can be loaded
+  in this environment, as with the service or the client's ``local`` extra: only the
   landmarks are sent with AddClass, the frames never leave the machine that has the camera, and
   21 x 3 floats travel instead of each JPEG;
 - otherwise by the server (``ServerDetector``): each frame goes as a JPEG to DetectHands, which runs
   the landmark backend the model uses (the model need not exist yet) and answers the landmarks; the
   selection and AddClass are the same. This is what the stand-alone client (``hagil-client``
-  without the service) does, with no detector of its own to install.
+  without the service) does without its ``local`` extra, with no detector to install.
 """
 
 from __future__ import annotations
@@ -122,8 +123,9 @@ def local_backends() -> list[str]:
 def local_detector(backend: str = DEFAULT_BACKEND, params: dict[str, Any] | None = None) -> Any:
     """A landmark backend plugin in this process (``detect(rgb) -> hands``; close() when done).
 
-    Plugins are found by entry point, as the service finds them; none ships with the stand-alone
-    client. ``NoLocalBackendError`` when ``backend`` is not installed or cannot be imported.
+    Plugins are found by entry point, as the service finds them (the stand-alone client registers
+    MediaPipe's, which loads only with its ``local`` extra installed). ``NoLocalBackendError`` when
+    ``backend`` is not installed or cannot be imported.
     """
     found = [ep for ep in entry_points(group=BACKEND_GROUP) if ep.name == backend]
     if not found:

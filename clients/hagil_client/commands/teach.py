@@ -27,9 +27,9 @@ HELP = (
     "differs from the frames kept so far, then AddClass with their landmarks. Landmarks are found here "
     "when the backend plugin the server uses (MediaPipe) is installed here too, and only they are sent: "
     "the frames never leave this machine, and 21 x 3 numbers travel per frame instead of an image. "
-    f"Without it (the stand-alone client), or with --backend {SERVER}, each frame goes to the server as "
-    "a JPEG (DetectHands, with the model's backend) and the landmarks come back. Both work for a model "
-    "that does not exist yet."
+    f"Without it (the stand-alone client without its local extra), or with --backend {SERVER}, each frame "
+    "goes to the server as a JPEG (DetectHands, with the model's backend) and the landmarks come back. "
+    "Both work for a model that does not exist yet."
 )
 
 
