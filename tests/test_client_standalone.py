@@ -254,3 +254,38 @@ def test_the_plot_says_how_to_get_matplotlib_when_it_is_missing(monkeypatch):
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
     with pytest.raises(plots.PlotUnavailableError, match=r"pip install 'hagil-client\[plot\]'"):
         plots.require_matplotlib()
+
+
+def _declared(extra: str | None) -> set[str]:
+    """Distribution names clients/pyproject.toml declares: the base dependencies, or one extra's."""
+    import tomllib
+
+    project = tomllib.loads((CLIENTS / "pyproject.toml").read_text())["project"]
+    reqs = project["dependencies"] if extra is None else project["optional-dependencies"][extra]
+    return {re.split(r"[\s;<>=!~\[(]", r, maxsplit=1)[0].lower() for r in reqs}
+
+
+def _undeclared(package: str, declared: set[str]) -> set[str]:
+    """Modules that ``package`` imports (anywhere in it) or reads resources of, and that no declared
+    distribution provides (a module several installed distributions provide, like cv2, needs one)."""
+    own = {"hagil_client", "hagil_proto", "hagil_landmarks"}
+    names: set[str] = set()
+    for path in sorted((CLIENTS / package).rglob("*.py")):
+        text = path.read_text()
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                names.add(node.module.split(".")[0])
+            elif isinstance(node, ast.Import):
+                names.update(a.name.split(".")[0] for a in node.names)
+        names.update(re.findall(r"importlib\.resources\.files\(\"(\w+)\"\)", text))
+    names -= own | set(sys.stdlib_module_names)
+    dists = importlib.metadata.packages_distributions()
+    return {n for n in names if not {d.lower() for d in dists.get(n, [])} & declared}
+
+
+def test_the_client_distribution_declares_what_its_packages_import():
+    base = _declared(None)
+    assert _undeclared("hagil_proto", base) == set()
+    assert _undeclared("hagil_client", base | _declared("plot")) == set()  # matplotlib: the figures only
+    assert _undeclared("hagil_landmarks", base | _declared("local")) == set()
+    assert _undeclared("hagil_landmarks", base) == {"mediapipe", "hand_tracking", "pydantic"}
