@@ -1,4 +1,10 @@
-"""Images -> hand landmarks: the backend interface, plugins by entry point, decoding and geometry."""
+"""Images -> hand landmarks: the backend interface, plugins by entry point, decoding and geometry.
+
+The backend interface, its result type, the geometry and the instance pool (``backend``, ``types``,
+``geometry``, ``pool``) live in the small ``hagil_landmarks`` package, shared with the stand-alone
+client; the modules of those names here are the very same modules. Decoding, extraction and the
+plugin registry are the service's own.
+"""
 
 from hagil_service.landmarks.backend import BackendParams, LandmarkBackend
 from hagil_service.landmarks.decode import (
