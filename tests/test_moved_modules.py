@@ -27,9 +27,9 @@ def test_every_new_path_exists():
 
 
 def test_the_longest_old_prefix_wins():
-    assert new_name("hagil_service.server.servicer") == "hagil_service.server.servicer"
-    assert new_name("hagil_service.serving.cache") == "hagil_service.serving.cache"
-    assert new_name("hagil_service.learning.strategies.base") == "hagil_service.learning.strategies.base"
+    assert new_name("hagil_service.service.servicer") == "hagil_service.server.servicer"
+    assert new_name("hagil_service.service.cache") == "hagil_service.serving.cache"
+    assert new_name("hagil_service.strategies.base") == "hagil_service.learning.strategies.base"
     assert new_name("hagil_service.registry.types") is None
     assert new_name("hagil_servicex.errors") is None
 
@@ -37,9 +37,9 @@ def test_the_longest_old_prefix_wins():
 def test_a_plugin_written_against_the_old_paths_runs_and_is_told_where_to_import_from():
     code = (
         "import warnings; warnings.simplefilter('always')\n"
-        "from hagil_service.learning.strategies.base import Strategy\n"
+        "from hagil_service.strategies.base import Strategy\n"
         "from hagil_service.learning.strategies.base import Strategy as New\n"
-        "from hagil_service.server.servicer import GestureServicer\n"
+        "from hagil_service.service.servicer import GestureServicer\n"
         "import hagil_service.server.servicer as s\n"
         "assert Strategy is New and GestureServicer is s.GestureServicer\n"
         "class Mine(Strategy):\n    name = 'mine'\n"
@@ -48,10 +48,10 @@ def test_a_plugin_written_against_the_old_paths_runs_and_is_told_where_to_import
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "ok"
-    assert "hagil_service.learning.strategies moved to hagil_service.learning.strategies" in run.stderr
-    assert "hagil_service.server.servicer moved to hagil_service.server.servicer" in run.stderr
+    assert "hagil_service.strategies moved to hagil_service.learning.strategies" in run.stderr
+    assert "hagil_service.service.servicer moved to hagil_service.server.servicer" in run.stderr
 
 
 def test_an_unknown_module_is_still_not_found():
     with pytest.raises(ModuleNotFoundError):
-        importlib.import_module("hagil_service.serving.nope")
+        importlib.import_module("hagil_service.service.nope")

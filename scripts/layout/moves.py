@@ -32,7 +32,12 @@ MOVES: dict[str, str] = {
     "serving.export": "server.export",
 }
 TEXT = {".py", ".pyi", ".toml", ".md", ".sh", ".cfg", ".ini", ".yaml", ".yml", ".txt", ".json", ".cpp", ".js"}
-KEEP_OLD_PATHS = {"scripts/layout/moves.py", "hagil_service/common/moved.py", "tests/test_moved_modules.py"}
+KEEP_OLD_PATHS = {
+    "scripts/layout/moves.py",
+    "hagil_service/common/moved.py",
+    "tests/test_moved_modules.py",
+    "docs/ARCHITECTURE.md",
+}
 """Files that name the old paths on purpose."""
 SKIP = {".git", ".venv", "node_modules", "_proto", "__pycache__"}
 
@@ -70,7 +75,7 @@ def files() -> list[Path]:
     return [
         ROOT / f
         for f in out
-        if Path(f).suffix in TEXT and not (set(Path(f).parts) & SKIP) and f != "scripts/layout/moves.py"
+        if Path(f).suffix in TEXT and not (set(Path(f).parts) & SKIP) and f not in KEEP_OLD_PATHS
     ]
 
 
