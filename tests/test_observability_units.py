@@ -17,13 +17,13 @@ import pytest
 from prometheus_client import REGISTRY
 from service_helpers import LANDMARKS, landmarks, requires_landmarks
 
+from hagil_client.plots import confusion_matrix_plot
 from hagil_service.api.types import HandResult, ImageData, PredictResult
 from hagil_service.cli.main import main
 from hagil_service.common.errors import InvalidInputError
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 from hagil_service.observability import rerun_log, rerun_service
 from hagil_service.observability.metrics import MetricsInterceptor, MetricsServer, timed_scorer
-from hagil_service.plots import confusion_matrix_plot
 from hagil_tools.plots import accuracy_per_task_plot, load_summaries
 
 

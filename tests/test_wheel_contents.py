@@ -53,7 +53,7 @@ def _modules(wheel: zipfile.ZipFile) -> list[str]:
 def test_the_service_wheel_has_no_benchmark_reproduction_experiment_or_test_fixture(wheels):
     names = wheels["service"].namelist()
     modules = _modules(wheels["service"])
-    assert "hagil_service/cli/main.py" in modules and "hagil_service/plots.py" in modules  # it is the service
+    assert "hagil_service/cli/main.py" in modules  # it is the service
     assert "hagil_client/commands/train.py" in modules  # and its client
     shipped = [n for n in names if set(n.removesuffix(".py").split("/")) & set(MOVED)]
     assert not shipped

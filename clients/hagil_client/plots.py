@@ -2,8 +2,8 @@
 
 ``hagil client evaluate --plot / --histogram`` draws them. Matplotlib is optional (the ``plot``
 extra: ``pip install 'hagil-client[plot]'``); without it only these figures are missing, with a
-message that says how to get them. It runs on the Agg backend: no display needed. The figures look
-like the service's own (``hagil_service.plots``), which the client does not import.
+message that says how to get them. It runs on the Agg backend: no display needed. The tools'
+reproduction draws its confusion matrices with the same function.
 """
 
 from __future__ import annotations

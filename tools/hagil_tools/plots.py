@@ -3,7 +3,7 @@
 The figure is the one ``hagil reproduce`` draws (``reproduce.report``), so the paper's figures,
 ``hagil experiment --plot`` and anything else share one look; this module adds the single-panel,
 several-strategies entry point and reads ``hagil experiment --json`` reports. The confusion matrix
-and known-ness histograms of Evaluate are the service's (``hagil_service.plots``).
+and known-ness histograms of Evaluate are the client's (``hagil_client.plots``).
 Matplotlib runs on the Agg backend: no display needed.
 """
 

@@ -129,7 +129,7 @@ class ConfusionAnalysis(Experiment):
         }
 
     def render(self, ctx: RenderContext, variants: list[Any]) -> ExperimentOutput:
-        from hagil_service.plots import confusion_matrix_plot
+        from hagil_client.plots import confusion_matrix_plot
 
         m = ctx.measured
         runs = m["runs"]
