@@ -15,7 +15,7 @@
 # is that token, with the predict and teach roles.
 # Grafana opens the provisioned "hagil-service" dashboard anonymously (admin password: $GRAFANA_ADMIN_PASSWORD,
 # default "admin"). See docs/OBSERVABILITY.md and docs/DEPLOY.md. Not run in this repository's CI: it has no
-# Docker engine (tests/test_observability_deploy.py checks the file statically).
+# Docker engine (tests/observability/test_observability_deploy.py checks the file statically).
 x-hagil: &hagil
   build: .
   image: hagil-service:latest

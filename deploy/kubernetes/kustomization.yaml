@@ -3,7 +3,7 @@
 #     --from-literal=registry-url='postgresql://hagil:PASSWORD@postgres.example:5432/hagil' \
 #     --from-literal=token="$(openssl rand -hex 16)"     # or edit secret.yaml
 #   kubectl apply -k deploy/kubernetes/
-# Not applied in this repository's CI (no cluster): tests/test_deploy_kubernetes.py checks the files.
+# Not applied in this repository's CI (no cluster): tests/project/test_deploy_kubernetes.py checks the files.
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 # commonLabels (not the newer `labels:`) so that Debian's kubectl 1.20 (kubernetes-client, kustomize v2),

@@ -1,4 +1,4 @@
-# Alerts on hagil-service's metrics (checked by `promtool check rules` in tests/test_observability_deploy.py).
+# Alerts on hagil-service's metrics (checked by `promtool check rules` in tests/observability/test_observability_deploy.py).
 groups:
   - name: hagil-service
     rules:

@@ -35,7 +35,7 @@ TEXT = {".py", ".pyi", ".toml", ".md", ".sh", ".cfg", ".ini", ".yaml", ".yml", "
 KEEP_OLD_PATHS = {
     "scripts/layout/moves.py",
     "hagil_service/common/moved.py",
-    "tests/test_moved_modules.py",
+    "tests/common/test_moved_modules.py",
     "docs/ARCHITECTURE.md",
 }
 """Files that name the old paths on purpose."""

@@ -26,7 +26,7 @@ from hagil_client import HagilClient
 from hagil_service.cli.main import main
 from hagil_service.learning.export.runtime import OnnxScorer
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CPP = ROOT / "clients" / "cpp"
 BUILD = CPP / "build"
 TEACH_TOKEN = "cpp-teach-token-123"

@@ -29,7 +29,7 @@ from service_helpers import photo_tree, photos, requires_photos
 from hagil_service.config import load_settings
 from hagil_service.server.server import HagilServer
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CLIENTS = ROOT / "clients"
 HOLD = 3  # frames per photo in the test video
 # the distribution's files

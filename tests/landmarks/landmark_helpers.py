@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
+SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
 PHOTOS = SHARED / "massey_asl_photos"
 REFERENCE = SHARED / "massey_asl_mediapipe" / "landmarks.npz"
 

@@ -106,7 +106,7 @@ def test_icarl_ablation_switches_change_the_classifier():
         torch.testing.assert_close(
             torch.from_numpy(head.scores(data["g2"])), torch.softmax(head.net(x), 1), atol=1e-6, rtol=1e-5
         )
-    # the NEM learner ranks by class means, not by its head (tests/test_learning_core.py pins the means)
+    # the NEM learner ranks by class means, not by its head (learning/test_learning_core.py pins the means)
     x_nem = torch.from_numpy(nem.extractor(data["g2"]))
     with torch.no_grad():
         head_scores = torch.softmax(nem.net(x_nem), 1).numpy()

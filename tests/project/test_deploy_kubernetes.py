@@ -20,7 +20,7 @@ import yaml
 
 from hagil_service.server.servicer import SERVICE_NAME
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 K8S = REPO / "deploy" / "kubernetes"
 
 

@@ -212,10 +212,10 @@ def test_assets_ship_as_package_data():
     import tomllib
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     globs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
     patterns = globs["hagil_service.server.console"]
-    static = root / "hagil_service" / "console"
+    static = root / "hagil_service" / "server" / "console"
     files = [p.relative_to(static) for p in (static / "static").rglob("*") if p.is_file()]
     assert files and all(any(f.match(p) for p in patterns) for f in files), (files, patterns)
 

@@ -31,7 +31,7 @@ from hagil_service.observability import metrics
 from hagil_service.observability.metrics import ManagerCollector
 from hagil_tools.bench.ports import free_port as _free_port
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 COMPOSE = REPO / "docker-compose.yml"
 DOCKERFILE = REPO / "Dockerfile"
 PROMETHEUS_YML = REPO / "deploy" / "prometheus" / "prometheus.yml"

@@ -11,7 +11,7 @@ import stat
 import subprocess
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 STUB_PYTHON = """#!/bin/bash
 echo "$*" >> "$STUB_LOG"
 case "$*" in

@@ -8,7 +8,7 @@ from pathlib import Path
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.server.security.auth import RULES, SERVICE
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "SECURITY.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "SECURITY.md"
 # Rows for RPCs another branch adds (the cli helper's DeleteModel); the lead empties this at merge.
 PENDING = {"DeleteModel"}
 

@@ -13,7 +13,7 @@ from hagil_client import HagilClient
 from hagil_service.config import load_settings
 from hagil_service.server.server import HagilServer
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "clients" / "examples" / "stream_video.py"
+EXAMPLE = Path(__file__).resolve().parents[2] / "clients" / "examples" / "stream_video.py"
 pytestmark = [requires_photos, requires_landmarks]
 
 

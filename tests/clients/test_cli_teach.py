@@ -19,7 +19,7 @@ from hagil_service.cli.main import main
 from hagil_service.config import load_settings
 from hagil_service.server.server import HagilServer
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "clients" / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "clients" / "examples"
 pytestmark = [requires_photos, requires_landmarks]
 HOLD = 3  # frames per photo in the test videos: a person holding a pose
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MOVED = ("bench", "reproduce", "experiments", "pgcluster", "port_helpers")
 """Names no module of the service's wheel may carry (a package, a module or a path part)."""
 IGNORED = shutil.ignore_patterns(

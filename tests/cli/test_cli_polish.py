@@ -20,7 +20,7 @@ from hagil_service.config import load_settings
 from hagil_tools.cli.experiment import forgetting_words
 from hagil_tools.experiments.protocol import _blocks_in_words
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NATIVE = re.compile(r"^(INFO: \[|W0000 |WARNING: Logging before)", re.M)
 
 

@@ -11,7 +11,7 @@ import re
 from collections import defaultdict
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ROOT = REPO / "hagil_service"
 GENERATED = {"_proto"}
 

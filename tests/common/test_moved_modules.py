@@ -11,7 +11,7 @@ import pytest
 
 from hagil_service.common.moved import MOVED, ROOT, new_name
 
-PACKAGE = Path(__file__).resolve().parents[1] / "hagil_service"
+PACKAGE = Path(__file__).resolve().parents[2] / "hagil_service"
 
 
 def test_no_old_path_is_a_real_module_any_more():

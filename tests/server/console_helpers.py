@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PHOTOS = REPO.parent / "shared" / "datasets" / "massey_asl_photos"
 WIDTH, HEIGHT = 320, 240
 CSRF = {"X-Hagil-CSRF": "1"}
