@@ -111,9 +111,13 @@ def _sql(reg, sql: str, args: tuple = ()) -> None:
     """Raw SQL behind the registry's back (what a buggy tool or a person with psql might do)."""
     if isinstance(reg.catalogue, SQLiteCatalogue):
         reg.catalogue._db.execute(sql.replace("%s", "?").replace("hagil_", ""), args)
-    else:
-        with reg.catalogue.pool.connection() as conn:
-            conn.execute(sql, args)
+    else:  # the driver's own connection, so its errors arrive as psycopg raises them
+        raw = reg.catalogue.engine.raw_connection()
+        try:
+            raw.driver_connection.execute(sql, args)
+            raw.commit()
+        finally:
+            raw.close()
 
 
 def _tamper_blob(reg, digest: str, data: bytes | None) -> None:

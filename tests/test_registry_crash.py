@@ -32,15 +32,11 @@ CHILD = textwrap.dedent(
             os._exit(17)
         reg.catalogue.insert_version = die
     elif point == "mid-transaction":  # the version row is written, the commit not yet done
-        real = reg.catalogue._db
-        class Dying:
-            def __init__(self, db): self.db = db
-            def execute(self, sql, *args):
-                if sql.startswith("UPDATE models"):
-                    os._exit(17)
-                return self.db.execute(sql, *args)
-            def executemany(self, *a): return self.db.executemany(*a)
-        reg.catalogue._db = Dying(real)
+        from sqlalchemy import event
+        def dying(conn, cursor, sql, *args):
+            if sql.startswith("UPDATE models"):
+                os._exit(17)
+        event.listen(reg.catalogue.engine, "before_cursor_execute", dying)
     reg.commit("m", VersionMeta(class_names=["a", "b", "c"], new_classes=["c"]), {"learner": b"v2" * 1000})
     os._exit(0)
     """
@@ -75,14 +71,15 @@ PG_CHILD = textwrap.dedent(
     """
     import os, sys
     from hagil_service.registry import ModelRegistry, VersionMeta
-    from hagil_service.registry import postgres, registry
+    from hagil_service.registry import postgres, registry, sqlcatalogue
 
     point = sys.argv[2]
     def die_at(name):
         if name == point:
             os._exit(17)
     registry.fault_point = die_at  # commit.after_blobs: blobs stored, catalogue not yet touched
-    postgres.fault_point = die_at  # catalogue.commit: rows written and NOTIFY sent, COMMIT not yet
+    postgres.fault_point = die_at  # blob.write: the blob's row not yet inserted
+    sqlcatalogue.fault_point = die_at  # catalogue.commit: rows written and NOTIFY sent, COMMIT not yet
     reg = ModelRegistry.connect(sys.argv[1])
     reg.commit("m", VersionMeta(class_names=["a", "b", "c"], new_classes=["c"]), {"learner": b"v2" * 1000})
     os._exit(0)

@@ -1,9 +1,9 @@
 """Storage failures of the registry's write path: clear errors, and fault points to test them.
 
-``storage_errors`` turns what the OS or SQLite raise while a commit writes (disk full, read-only or
-vanished data directory, I/O errors) into errors with a status code and a message saying that
-nothing was committed: RESOURCE_EXHAUSTED when the disk is full, FAILED_PRECONDITION otherwise.
-The version that was current stays current and keeps serving.
+``storage_errors`` turns what the OS or SQLite (also through SQLAlchemy) raise while a commit
+writes (disk full, read-only or vanished data directory, I/O errors) into errors with a status
+code and a message saying that nothing was committed: RESOURCE_EXHAUSTED when the disk is full,
+FAILED_PRECONDITION otherwise. The version that was current stays current and keeps serving.
 
 ``fault_point`` marks places on the write path where tests inject failures or delays. It does
 nothing unless the ``HAGIL_FAULTS`` environment variable (or ``set_faults``) configures it, as
@@ -29,6 +29,8 @@ import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+
+from sqlalchemy import exc as sa_exc
 
 from hagil_service.errors import FailedPreconditionError, InvalidInputError, ResourceExhaustedError
 
@@ -133,8 +135,10 @@ def storage_errors(action: str) -> Iterator[None]:
     """Re-raise storage failures inside the block as StorageFullError / StorageUnavailableError."""
     try:
         yield
-    except (OSError, sqlite3.OperationalError) as exc:
-        full, what = _describe(exc)
+    except (OSError, sqlite3.OperationalError, sa_exc.OperationalError) as exc:
+        if isinstance(exc, sa_exc.OperationalError) and not isinstance(exc.orig, sqlite3.OperationalError):
+            raise  # not SQLite's (PostgreSQL's connection errors are the catalogue's db_errors)
+        full, what = _describe(exc.orig if isinstance(exc, sa_exc.OperationalError) else exc)
         cls = StorageFullError if full else StorageUnavailableError
         kind = "the registry's storage is full" if full else "the registry's storage cannot be written"
         raise cls(f"{action} failed, nothing was committed: {kind}: {what}") from exc

@@ -25,10 +25,13 @@ and sends them again (docs/DEPLOY.md).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict
+from sqlalchemy import Connection, Executable, Integer, delete, func, literal, select, update
 
+from hagil_service.registry.schema import Tables, db_now
 from hagil_service.registry.storage import VersionConflictError
 
 JobState = Literal["queued", "running", "committed", "validated", "failed", "cancelled"]
@@ -97,40 +100,66 @@ def _stale_suffix(seconds: float) -> str:
 
 
 class SQLJobTable:
-    """The job table's statements, shared by the SQLite and PostgreSQL catalogues.
+    """The job table's statements (SQLAlchemy Core), one code path for SQLite and PostgreSQL.
 
-    Written with ``?`` placeholders and ``{t}`` / ``{now}`` for the table and the database's clock;
-    a catalogue supplies ``_job_rows`` (run one statement, in a transaction when it writes, and
-    return its rows as dicts) and, for its commit, ``_commit_job``.
+    A catalogue supplies ``t`` (its tables) and ``_run_jobs`` (run one statement, in a transaction
+    when it writes, and return its rows as mappings); its commit calls ``_commit_job``.
     """
 
-    _JOBS_TABLE = "jobs"
-    _NOW = "0"
+    t: Tables
 
-    def _job_rows(self, sql: str, args: tuple[Any, ...] = (), *, write: bool = False) -> list[dict[str, Any]]:
+    def _run_jobs(
+        self,
+        stmt: Executable,
+        *,
+        write: bool = False,
+        prepare: Callable[[Connection], object] | None = None,
+    ) -> list[Mapping[str, Any]]:
         raise NotImplementedError
 
-    def _sql(self, sql: str) -> str:
-        return sql.format(t=self._JOBS_TABLE, now=self._NOW)
-
     @staticmethod
-    def job_of(row: dict[str, Any]) -> JobRecord:
+    def job_of(row: Mapping[str, Any]) -> JobRecord:
         return JobRecord(**{k: v for k, v in row.items() if k in JobRecord.model_fields})
 
-    def _jobs(self, sql: str, args: tuple[object, ...] = (), *, write: bool = False) -> list[JobRecord]:
-        return [self.job_of(r) for r in self._job_rows(self._sql(sql), args, write=write)]
+    def _jobs(self, stmt: Executable, *, write: bool = False, **kw: Any) -> list[JobRecord]:
+        return [self.job_of(r) for r in self._run_jobs(stmt, write=write, **kw)]
+
+    def _commit_job(self, conn: Connection, job_id: str, version: int) -> None:
+        """Inside the commit's transaction: the job ``running`` -> ``committed`` with its version."""
+        j = self.t.jobs
+        done = conn.execute(
+            update(j)
+            .where(j.c.job_id == job_id, j.c.state == "running")
+            .values(state="committed", version=version, finished_at=db_now())
+        )
+        if done.rowcount != 1:
+            row = conn.execute(select(j).where(j.c.job_id == job_id)).mappings().first()
+            raise job_lost(job_id, self.job_of(row) if row else None)
+
+    def _before_add_job(self, conn: Connection, model_id: str) -> None:
+        """In ``add_job``'s transaction, before its insert (PostgreSQL: a per-model lock)."""
 
     def add_job(
         self, job_id: str, model_id: str, operation: str, replica: str, session: int | None = None
     ) -> JobRecord:
         """Record a job as ``queued``; its ``seq`` orders it after every job of the model recorded
         before. ``session``: the replica's presence session (``presence``), None without one."""
-        [job] = self._jobs(
-            "INSERT INTO {t} (job_id, model_id, operation, replica, state, created_at, heartbeat_at,"
-            " replica_session) VALUES (?, ?, ?, ?, 'queued', {now}, {now}, ?) RETURNING *",
-            (job_id, model_id, operation, replica, session),
-            write=True,
+        j = self.t.jobs
+        stmt = (
+            j.insert()
+            .values(
+                job_id=job_id,
+                model_id=model_id,
+                operation=operation,
+                replica=replica,
+                state="queued",
+                created_at=db_now(),
+                heartbeat_at=db_now(),
+                replica_session=session,
+            )
+            .returning(*j.c)
         )
+        [job] = self._jobs(stmt, write=True, prepare=lambda conn: self._before_add_job(conn, model_id))
         return job
 
     def presence(self) -> int | None:
@@ -141,10 +170,12 @@ class SQLJobTable:
     def start_job(self, job_id: str, lock_session: int | None = None) -> JobRecord | None:
         """``queued`` -> ``running`` (``lock_session``: the database session holding the model's lock);
         None when the job is no longer queued (another replica failed it meanwhile)."""
+        j = self.t.jobs
         rows = self._jobs(
-            "UPDATE {t} SET state = 'running', started_at = {now}, heartbeat_at = {now}, lock_session = ?"
-            " WHERE job_id = ? AND state = 'queued' RETURNING *",
-            (lock_session, job_id),
+            update(j)
+            .where(j.c.job_id == job_id, j.c.state == "queued")
+            .values(state="running", started_at=db_now(), heartbeat_at=db_now(), lock_session=lock_session)
+            .returning(*j.c),
             write=True,
         )
         return rows[0] if rows else None
@@ -153,10 +184,12 @@ class SQLJobTable:
         """Write an open job's end; False when it had already ended (e.g. committed by its commit)."""
         if state not in FINAL_STATES:
             raise ValueError(f"not a final job state: {state!r}")
+        j = self.t.jobs
         rows = self._jobs(
-            "UPDATE {t} SET state = ?, reason = ?, version = ?, finished_at = {now}"
-            " WHERE job_id = ? AND state IN ('queued', 'running') RETURNING *",
-            (state, reason[:MAX_REASON], version, job_id),
+            update(j)
+            .where(j.c.job_id == job_id, j.c.state.in_(OPEN_STATES))
+            .values(state=state, reason=reason[:MAX_REASON], version=version, finished_at=db_now())
+            .returning(*j.c),
             write=True,
         )
         return bool(rows)
@@ -164,64 +197,78 @@ class SQLJobTable:
     def heartbeat_jobs(self, job_ids: list[str], session: int | None = None) -> None:
         """Mark the jobs alive now; ``session``: the replica's presence session, re-stamped on its
         queued jobs (it changes when the connection was replaced)."""
+        j = self.t.jobs
         for start in range(0, len(job_ids), 500):  # one statement per 500 open jobs
             chunk = job_ids[start : start + 500]
-            marks = ", ".join("?" * len(chunk))
-            self._job_rows(
-                self._sql(
-                    "UPDATE {t} SET heartbeat_at = {now}, replica_session = coalesce(?, replica_session)"
-                    f" WHERE job_id IN ({marks}) AND state IN ('queued', 'running')"
+            self._run_jobs(
+                update(j)
+                .where(j.c.job_id.in_(chunk), j.c.state.in_(OPEN_STATES))
+                .values(
+                    heartbeat_at=db_now(),
+                    replica_session=func.coalesce(literal(session, Integer), j.c.replica_session),
                 ),
-                (session, *chunk),
                 write=True,
             )
 
     def get_job(self, job_id: str) -> JobRecord | None:
-        rows = self._jobs("SELECT * FROM {t} WHERE job_id = ?", (job_id,))
+        rows = self._jobs(select(self.t.jobs).where(self.t.jobs.c.job_id == job_id))
         return rows[0] if rows else None
 
     def list_jobs(self, model_id: str, limit: int = 50) -> list[JobRecord]:
         """The model's jobs, newest first."""
-        return self._jobs("SELECT * FROM {t} WHERE model_id = ? ORDER BY seq DESC LIMIT ?", (model_id, limit))
+        j = self.t.jobs
+        return self._jobs(select(j).where(j.c.model_id == model_id).order_by(j.c.seq.desc()).limit(limit))
 
     def open_jobs(self) -> list[JobRecord]:
         """Every job still queued or running, oldest first."""
-        return self._jobs("SELECT * FROM {t} WHERE state IN ('queued', 'running') ORDER BY seq")
+        j = self.t.jobs
+        return self._jobs(select(j).where(j.c.state.in_(OPEN_STATES)).order_by(j.c.seq))
 
     def first_open_job(self, model_id: str) -> JobRecord | None:
         """The model's oldest job still queued or running: the one whose turn it is."""
+        j = self.t.jobs
         rows = self._jobs(
-            "SELECT * FROM {t} WHERE model_id = ? AND state IN ('queued', 'running') ORDER BY seq LIMIT 1",
-            (model_id,),
+            select(j).where(j.c.model_id == model_id, j.c.state.in_(OPEN_STATES)).order_by(j.c.seq).limit(1)
         )
         return rows[0] if rows else None
+
+    def _fail(self, reason: Any, *where: Any) -> list[JobRecord]:
+        """Mark the jobs matching ``where`` failed with ``reason`` (an SQL expression)."""
+        j = self.t.jobs
+        stmt = update(j).where(*where).values(state="failed", finished_at=db_now(), reason=reason)
+        return self._jobs(stmt.returning(*j.c), write=True)
+
+    def _replica_reason(self, suffix: str, prefix: str = "replica ") -> Any:
+        return literal(prefix) + self.t.jobs.c.replica + literal(suffix)
 
     def fail_orphans(self, model_id: str, keep: str) -> list[JobRecord]:
         """Called holding the model's training lock: every other ``running`` job of the model lost
         that lock, so its replica stopped; mark them failed."""
-        return self._jobs(
-            "UPDATE {t} SET state = 'failed', finished_at = {now}, reason = 'replica ' || replica || ?"
-            " WHERE model_id = ? AND state = 'running' AND job_id <> ? RETURNING *",
-            (_died_suffix(LOST_LOCK), model_id, keep),
-            write=True,
+        j = self.t.jobs
+        return self._fail(
+            self._replica_reason(_died_suffix(LOST_LOCK)),
+            j.c.model_id == model_id,
+            j.c.state == "running",
+            j.c.job_id != keep,
         )
 
     def prune_jobs(self, older_than_seconds: float, dry_run: bool = False) -> int:
         """Delete the rows of jobs that ended more than ``older_than_seconds`` ago; how many (would) go."""
-        where = " WHERE state NOT IN ('queued', 'running') AND coalesce(finished_at, created_at) < {now} - ?"
-        if dry_run:
-            rows = self._job_rows(self._sql("SELECT count(*) AS n FROM {t}" + where), (older_than_seconds,))
-            return int(rows[0]["n"])
-        gone = self._job_rows(
-            self._sql("DELETE FROM {t}" + where + " RETURNING job_id"), (older_than_seconds,), write=True
+        j = self.t.jobs
+        ended = (
+            j.c.state.not_in(OPEN_STATES),
+            func.coalesce(j.c.finished_at, j.c.created_at) < db_now() - older_than_seconds,
         )
-        return len(gone)
+        if dry_run:
+            rows = self._run_jobs(select(func.count().label("n")).select_from(j).where(*ended))
+            return int(rows[0]["n"])
+        return len(self._run_jobs(delete(j).where(*ended).returning(j.c.job_id), write=True))
 
     def sweep_jobs(self, stale_seconds: float) -> list[JobRecord]:
         """Mark failed the open jobs whose replica stopped heartbeating them for ``stale_seconds``."""
-        return self._jobs(
-            "UPDATE {t} SET state = 'failed', finished_at = {now}, reason = 'replica ' || replica || ?"
-            " WHERE state IN ('queued', 'running') AND heartbeat_at < {now} - ? RETURNING *",
-            (_stale_suffix(stale_seconds), stale_seconds),
-            write=True,
+        j = self.t.jobs
+        return self._fail(
+            self._replica_reason(_stale_suffix(stale_seconds)),
+            j.c.state.in_(OPEN_STATES),
+            j.c.heartbeat_at < db_now() - stale_seconds,
         )
