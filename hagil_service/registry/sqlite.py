@@ -61,12 +61,13 @@ class SQLiteCatalogue(SQLCatalogue):
             "sqlite://", creator=connect, poolclass=StaticPool, isolation_level="AUTOCOMMIT"
         )
         self._conn: Connection = self.engine.connect()
-        found = migrations.sqlite_schema(self._conn)[0]
-        if found > SCHEMA_VERSION:
+        state = migrations.sqlite_schema(self._conn)
+        found = state[0]
+        try:
+            migrations.check(state, str(self.path))  # a newer schema than this code knows: refused
+        except FailedPreconditionError:
             self.close()
-            raise FailedPreconditionError(
-                f"{self.path} has registry schema {found}; this hagil-service reads up to {SCHEMA_VERSION}"
-            )
+            raise
         self._counts_rewrites = found >= 2  # schema 1 (read-only, not upgraded): no rewrite count
         if read_only:
             if found < MIN_READ_SCHEMA:
@@ -80,7 +81,7 @@ class SQLiteCatalogue(SQLCatalogue):
             db.execute("PRAGMA journal_mode=WAL")
         db.execute("PRAGMA synchronous=FULL")
         db.execute("PRAGMA foreign_keys=ON")
-        if migrations.sqlite_schema(self._conn) != migrations.current():
+        if state != migrations.current():
             with self._tx() as conn:  # the file's write lock: one process migrates, the others wait
                 migrations.upgrade(conn, self.path)
             self._counts_rewrites = True

@@ -29,7 +29,8 @@ def upgrade() -> None:
     pg = conn.dialect.name == "postgresql"
     op.create_table(
         p + "jobs",
-        sa.Column("seq", BIGINT, sa.Identity(always=True), primary_key=True),
+        # SQLite's INTEGER PRIMARY KEY (the rowid) was declared without NOT NULL; an identity is NOT NULL
+        sa.Column("seq", BIGINT, sa.Identity(always=True), primary_key=True, nullable=not pg),
         sa.Column("job_id", sa.Text(), nullable=False, unique=True),
         sa.Column("model_id", sa.Text(), nullable=False),
         sa.Column("operation", sa.Text(), nullable=False),
