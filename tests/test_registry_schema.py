@@ -260,8 +260,9 @@ def write_v_today_postgres(url: str) -> None:
                 [(model, number, n, b) for n, b in sorted(_hashes(arts).items())],
             )
         conn.cursor().executemany(
-            "INSERT INTO hagil_jobs (job_id, model_id, operation, replica, state, reason, version, created_at,"
-            " started_at, finished_at, heartbeat_at) VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s)",
+            "INSERT INTO hagil_jobs (job_id, model_id, operation, replica, state, reason, version,"
+            " created_at, started_at, finished_at, heartbeat_at)"
+            " VALUES (%s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s)",
             JOBS,
         )
 
