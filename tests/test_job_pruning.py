@@ -7,6 +7,7 @@ import json
 
 import pytest
 from postgres_cluster import needs_postgres
+from sqlalchemy import update
 
 from hagil_service.cli.main import main
 from hagil_service.registry import ModelRegistry
@@ -25,12 +26,15 @@ def registry_at(request, tmp_path):
 def _age(reg: ModelRegistry, job_id: str, days: float) -> None:
     """Move a job's times ``days`` into the past (as if it had ended then)."""
     cat = reg.catalogue
-    cat._job_rows(  # type: ignore[attr-defined]
-        cat._sql(  # type: ignore[attr-defined]
-            "UPDATE {t} SET created_at = created_at - ?, finished_at = finished_at - ?,"
-            " heartbeat_at = heartbeat_at - ? WHERE job_id = ?"
+    j, back = cat.t.jobs, days * DAY  # type: ignore[attr-defined]
+    cat._run_jobs(  # type: ignore[attr-defined]
+        update(j)
+        .where(j.c.job_id == job_id)
+        .values(
+            created_at=j.c.created_at - back,
+            finished_at=j.c.finished_at - back,
+            heartbeat_at=j.c.heartbeat_at - back,
         ),
-        (days * DAY, days * DAY, days * DAY, job_id),
         write=True,
     )
 

@@ -138,7 +138,7 @@ def storage_errors(action: str) -> Iterator[None]:
     except (OSError, sqlite3.OperationalError, sa_exc.OperationalError) as exc:
         if isinstance(exc, sa_exc.OperationalError) and not isinstance(exc.orig, sqlite3.OperationalError):
             raise  # not SQLite's (PostgreSQL's connection errors are the catalogue's db_errors)
-        full, what = _describe(exc.orig if isinstance(exc, sa_exc.OperationalError) else exc)
+        full, what = _describe(exc.orig if isinstance(exc, sa_exc.OperationalError) and exc.orig else exc)
         cls = StorageFullError if full else StorageUnavailableError
         kind = "the registry's storage is full" if full else "the registry's storage cannot be written"
         raise cls(f"{action} failed, nothing was committed: {kind}: {what}") from exc

@@ -114,11 +114,11 @@ class SQLJobTable:
         *,
         write: bool = False,
         prepare: Callable[[Connection], object] | None = None,
-    ) -> list[Mapping[str, Any]]:
+    ) -> list[Mapping[Any, Any]]:
         raise NotImplementedError
 
     @staticmethod
-    def job_of(row: Mapping[str, Any]) -> JobRecord:
+    def job_of(row: Mapping[Any, Any]) -> JobRecord:
         return JobRecord(**{k: v for k, v in row.items() if k in JobRecord.model_fields})
 
     def _jobs(self, stmt: Executable, *, write: bool = False, **kw: Any) -> list[JobRecord]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
 from sqlalchemy import (
@@ -30,7 +31,6 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
 )
-from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.sql.compiler import SQLCompiler
 from sqlalchemy.sql.functions import FunctionElement
@@ -39,7 +39,9 @@ from sqlalchemy.types import TypeEngine
 SCHEMA_VERSION = 3  # 1: models, versions, artifacts (+ blobs); 2: models.rewrites; 3: the job table
 POSTGRES_PREFIX = "hagil_"
 BIGINT = BigInteger().with_variant(Integer(), "sqlite")  # SQLite: INTEGER is 64-bit already
-SECONDS = Double()  # seconds since the epoch (REAL in SQLite, double precision in PostgreSQL)
+SECONDS: TypeEngine[float] = (
+    Double()
+)  # seconds since the epoch (REAL in SQLite, double precision in PostgreSQL)
 
 
 class MetaJSON(TypeDecorator[Any]):
@@ -50,7 +52,11 @@ class MetaJSON(TypeDecorator[Any]):
     cache_ok = True
 
     def load_dialect_impl(self, dialect: Dialect) -> TypeEngine[Any]:
-        return dialect.type_descriptor(JSONB() if dialect.name == "postgresql" else Text())
+        if dialect.name != "postgresql":
+            return dialect.type_descriptor(Text())
+        from sqlalchemy.dialects.postgresql import JSONB  # not imported by SQLite-only processes
+
+        return dialect.type_descriptor(JSONB())
 
     def process_bind_param(self, value: Any, dialect: Dialect) -> Any:
         if value is None:
@@ -89,8 +95,10 @@ class Tables:
     blobs: Table
 
 
+@cache
 def tables(prefix: str = "") -> Tables:
-    """The registry's tables named ``<prefix><name>`` ("" for SQLite, "hagil_" for PostgreSQL)."""
+    """The registry's tables named ``<prefix><name>`` ("" for SQLite, "hagil_" for PostgreSQL);
+    built once per prefix and shared by every catalogue (they are only read)."""
     md = MetaData()
     models = Table(
         prefix + "models",

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from contextlib import AbstractContextManager, nullcontext
+from functools import cache
 from typing import Any
 
 from sqlalchemy import Connection, Executable, Insert, bindparam, case, delete, func, select, update
-from sqlalchemy.dialects import postgresql, sqlite
 
 from hagil_service.errors import FailedPreconditionError, NotFoundError
 from hagil_service.registry.deletion import ModelRemoval
@@ -65,7 +65,7 @@ class SQLCatalogue(SQLJobTable, Catalogue):
     # ----- the job table (registry/jobs.py) --------------------------------------------------------
     def _run_jobs(
         self, stmt: Executable, *, write: bool = False, prepare: Any = None
-    ) -> list[Mapping[str, Any]]:
+    ) -> list[Mapping[Any, Any]]:
         action = "writing the job table" if write else "reading the job table"
         with storage_errors(action), self._errors(action), self._tx() if write else self._read() as conn:
             if prepare is not None:
@@ -76,8 +76,11 @@ class SQLCatalogue(SQLJobTable, Catalogue):
     # ----- statements ------------------------------------------------------------------------------
     def _insert(self, table: Any) -> Insert:
         """INSERT with the dialect's ``ON CONFLICT`` clause available."""
-        module = postgresql if self.dialect_name == "postgresql" else sqlite
-        return module.insert(table)
+        if self.dialect_name == "postgresql":  # imported here: SQLite-only processes never need it
+            from sqlalchemy.dialects.postgresql import insert
+        else:
+            from sqlalchemy.dialects.sqlite import insert
+        return insert(table)
 
     def _new_model(self, conn: Connection, model_id: str, created_at: float) -> None:
         """Create the model's row unless it exists (no current version yet)."""
@@ -321,20 +324,26 @@ class SQLCatalogue(SQLJobTable, Catalogue):
         rows = self._rows(select(m.c.model_id, m.c.rewrites).where(m.c.rewrites > 0))
         return {r.model_id: int(r.rewrites) for r in rows}
 
-    # ----- prepared statements (built once per catalogue; SQLAlchemy caches their compiled SQL) -----
+    # ----- prepared statements (built once per table set; SQLAlchemy caches their compiled SQL) -----
     def _prepare(self) -> None:
-        m, v, a = self.t.models, self.t.versions, self.t.artifacts
-        count = select(func.count()).select_from(v).where(v.c.model_id == m.c.model_id).scalar_subquery()
-        # not m.rewrites: a schema-1 file opened read-only has no such column
-        models = select(
-            m.c.model_id, m.c.current_version, m.c.created_at, m.c.updated_at, count.label("num_versions")
-        )
-        self._q: dict[str, Executable] = {
-            "version": select(v, a.c.name, a.c.blob)
-            .outerjoin(a, (a.c.model_id == v.c.model_id) & (a.c.version == v.c.version))
-            .where(v.c.model_id == bindparam("m"), v.c.version == bindparam("v")),
-            "model": models.where(m.c.model_id == bindparam("m")),
-            "models": models.order_by(m.c.model_id),
-            "artifacts": select(a.c.version, a.c.name, a.c.blob).where(a.c.model_id == bindparam("m")),
-            "versions": select(v).where(v.c.model_id == bindparam("m")).order_by(v.c.version),
-        }
+        self._q: dict[str, Executable] = _statements(self.t)
+
+
+@cache
+def _statements(t: Tables) -> dict[str, Executable]:
+    """The reads every catalogue runs most, with bind parameters ``m`` (model) and ``v`` (version)."""
+    m, v, a = t.models, t.versions, t.artifacts
+    count = select(func.count()).select_from(v).where(v.c.model_id == m.c.model_id).scalar_subquery()
+    # not m.rewrites: a schema-1 file opened read-only has no such column
+    models = select(
+        m.c.model_id, m.c.current_version, m.c.created_at, m.c.updated_at, count.label("num_versions")
+    )
+    return {
+        "version": select(v, a.c.name, a.c.blob)
+        .outerjoin(a, (a.c.model_id == v.c.model_id) & (a.c.version == v.c.version))
+        .where(v.c.model_id == bindparam("m"), v.c.version == bindparam("v")),
+        "model": models.where(m.c.model_id == bindparam("m")),
+        "models": models.order_by(m.c.model_id),
+        "artifacts": select(a.c.version, a.c.name, a.c.blob).where(a.c.model_id == bindparam("m")),
+        "versions": select(v).where(v.c.model_id == bindparam("m")).order_by(v.c.version),
+    }

@@ -12,9 +12,10 @@ import sqlite3
 import threading
 from collections.abc import Iterator
 from contextlib import AbstractContextManager, contextmanager
+from functools import lru_cache
 from pathlib import Path
 
-from sqlalchemy import Connection, StaticPool, create_engine
+from sqlalchemy import Connection, Engine, NullPool, create_engine
 
 from hagil_service.errors import FailedPreconditionError
 from hagil_service.registry import migrations
@@ -25,6 +26,20 @@ from hagil_service.registry.watch import CatalogueWatcher, CounterWatcher, FileM
 
 __all__ = ["MIN_READ_SCHEMA", "SCHEMA_VERSION", "SQLiteCatalogue"]
 MIN_READ_SCHEMA = 1  # read-only commands read the versions, which schemas 2 and 3 left as they were
+
+
+@lru_cache(maxsize=64)
+def _engine(target: str, uri: bool, timeout: float) -> Engine:
+    """An engine per file (created once: its dialect set-up costs more than opening the file). No
+    pool: each catalogue holds one connection of its own, in autocommit; its transactions are the
+    ``BEGIN IMMEDIATE`` of ``_tx`` and ``batch``."""
+
+    def connect() -> sqlite3.Connection:
+        return sqlite3.connect(
+            target, uri=uri, timeout=timeout, isolation_level=None, check_same_thread=False
+        )
+
+    return create_engine("sqlite://", creator=connect, poolclass=NullPool, isolation_level="AUTOCOMMIT")
 
 
 class SQLiteCatalogue(SQLCatalogue):
@@ -51,16 +66,8 @@ class SQLiteCatalogue(SQLCatalogue):
             self.path.parent.mkdir(parents=True, exist_ok=True)
             uri, target = False, str(self.path)
 
-        def connect() -> sqlite3.Connection:
-            return sqlite3.connect(
-                target, uri=uri, timeout=timeout, isolation_level=None, check_same_thread=False
-            )
-
-        # One connection (StaticPool), in autocommit: transactions are this module's BEGIN IMMEDIATE
-        self.engine = create_engine(
-            "sqlite://", creator=connect, poolclass=StaticPool, isolation_level="AUTOCOMMIT"
-        )
-        self._conn: Connection = self.engine.connect()
+        self.engine = _engine(target, uri, timeout)
+        self._conn: Connection = self.engine.connect()  # this catalogue's own, until close
         state = migrations.sqlite_schema(self._conn)
         found = state[0]
         try:
@@ -172,4 +179,3 @@ class SQLiteCatalogue(SQLCatalogue):
     def close(self) -> None:
         with self._lock:
             self._conn.close()
-            self.engine.dispose()

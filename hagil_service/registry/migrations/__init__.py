@@ -49,11 +49,12 @@ def current() -> tuple[int, str]:
 
 def sqlite_schema(conn: Connection) -> tuple[int, str | None]:
     """(``PRAGMA user_version``, Alembic revision or None) of a SQLite catalogue; reads only."""
-    number = int(conn.exec_driver_sql("PRAGMA user_version").scalar() or 0)
-    has = conn.exec_driver_sql(
-        "SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = 'alembic_version'"
-    )
-    if not has.scalar():
+    number, has = conn.exec_driver_sql(
+        "SELECT (SELECT user_version FROM pragma_user_version),"
+        " (SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = 'alembic_version')"
+    ).one()
+    number = int(number or 0)
+    if not has:
         return number, None
     return number, conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar()
 

@@ -23,7 +23,7 @@ branch_labels = None
 depends_on = None
 
 BIGINT = sa.BigInteger().with_variant(sa.Integer(), "sqlite")
-SECONDS = DOUBLE_PRECISION().with_variant(sa.REAL(), "sqlite")
+SECONDS: sa.types.TypeEngine[float] = DOUBLE_PRECISION().with_variant(sa.REAL(), "sqlite")
 JSON_TEXT = sa.Text().with_variant(JSONB(), "postgresql")
 
 

@@ -19,7 +19,7 @@ branch_labels = None
 depends_on = None
 
 BIGINT = sa.BigInteger().with_variant(sa.Integer(), "sqlite")
-SECONDS = DOUBLE_PRECISION().with_variant(sa.REAL(), "sqlite")
+SECONDS: sa.types.TypeEngine[float] = DOUBLE_PRECISION().with_variant(sa.REAL(), "sqlite")
 STATES = "'queued', 'running', 'committed', 'validated', 'failed', 'cancelled'"
 
 
