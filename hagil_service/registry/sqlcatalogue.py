@@ -77,10 +77,12 @@ class SQLCatalogue(SQLJobTable, Catalogue):
     def _insert(self, table: Any) -> Insert:
         """INSERT with the dialect's ``ON CONFLICT`` clause available."""
         if self.dialect_name == "postgresql":  # imported here: SQLite-only processes never need it
-            from sqlalchemy.dialects.postgresql import insert
-        else:
-            from sqlalchemy.dialects.sqlite import insert
-        return insert(table)
+            from sqlalchemy.dialects import postgresql
+
+            return postgresql.insert(table)
+        from sqlalchemy.dialects import sqlite
+
+        return sqlite.insert(table)
 
     def _new_model(self, conn: Connection, model_id: str, created_at: float) -> None:
         """Create the model's row unless it exists (no current version yet)."""
