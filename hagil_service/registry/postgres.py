@@ -103,6 +103,7 @@ class PostgresCatalogue(SQLCatalogue):
             pool_size=max(1, pool_size),
             max_overflow=0,
             pool_timeout=connect_timeout,
+            use_native_hstore=False,  # no hstore columns: spares the type look-up on connecting
             connect_args={"connect_timeout": timeout, **_KEEPALIVE},
         )
         self._reader = self.engine.execution_options(isolation_level="AUTOCOMMIT")  # reads: no BEGIN

@@ -65,15 +65,10 @@ def postgres_schema(conn: Connection) -> tuple[int, str | None]:
         text("SELECT to_regclass(:a) IS NOT NULL, to_regclass(:b) IS NOT NULL"),
         {"a": LEGACY_TABLE, "b": version_table(conn)},
     ).one()
-    number = (
-        conn.exec_driver_sql(f"SELECT coalesce(max(version), 0) FROM {LEGACY_TABLE}").scalar()
-        if legacy
-        else 0
-    )
-    revision = (
-        conn.exec_driver_sql(f"SELECT version_num FROM {version_table(conn)}").scalar() if alembic else None
-    )
-    return int(number or 0), revision
+    number = f"(SELECT coalesce(max(version), 0) FROM {LEGACY_TABLE})" if legacy else "0"
+    revision = f"(SELECT version_num FROM {version_table(conn)})" if alembic else "NULL"
+    found, current = conn.exec_driver_sql(f"SELECT {number}, {revision}").one()
+    return int(found or 0), current
 
 
 def schema_of(conn: Connection) -> tuple[int, str | None]:
