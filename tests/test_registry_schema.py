@@ -438,3 +438,33 @@ def test_a_new_postgres_registry_has_the_v_today_schema(postgres_cluster) -> Non
     with psycopg.connect(new) as conn:  # the numbers old releases read, as they wrote them
         rows = conn.execute("SELECT version, description FROM hagil_schema ORDER BY version").fetchall()
         assert rows == [(n, d) for n, d, _ in V_TODAY_POSTGRES]
+
+
+# ----- down and up again (what a developer does while writing a revision) -----------------------------
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=needs_postgres)])
+def reopen(request, tmp_path):
+    if request.param == "sqlite":
+        return lambda: ModelRegistry.open(tmp_path / "data")
+    url = request.getfixturevalue("postgres_url")
+    return lambda: ModelRegistry.connect(url)
+
+
+def test_revisions_go_down_to_the_baseline_and_up_again_keeping_the_rows(reopen) -> None:
+    from alembic import command
+
+    from hagil_service.registry import migrations
+
+    reg = reopen()
+    reg.commit("m", META[1], {"learner": b"w1"})
+    with reg.catalogue._tx() as conn:  # type: ignore[attr-defined]
+        command.downgrade(migrations._config(conn), REVISIONS[1])
+        assert migrations.schema_of(conn) == (1, REVISIONS[1])
+    reg.close()
+    reg = reopen()  # upgraded again on opening
+    try:
+        assert reg.get("m").class_names == ["a", "b"] and reg.catalogue.rewrites() == {}
+        assert reg.catalogue.add_job("j", "m", "add", "r").state == "queued"
+        with reg.catalogue._read() as conn:  # type: ignore[attr-defined]
+            assert migrations.schema_of(conn) == migrations.current()
+    finally:
+        reg.close()

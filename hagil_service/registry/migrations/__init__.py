@@ -9,6 +9,11 @@ and a registry written by one of them is recognised here. Such a registry has th
 Alembic revision: ``upgrade`` stamps the revision of that number (the schema is the one the number
 says, exactly: tests/test_registry_schema.py), then upgrades from there.
 
+Adding a revision: copy the newest file in ``versions/`` (``script.py.mako`` is the template), point
+its ``down_revision`` at that one, end its ``upgrade`` with ``mark(op, N, ...)``; add it to
+``REVISIONS``; raise ``schema.SCHEMA_VERSION`` to N and change ``schema.tables`` to match; the DDL
+is in the revision only (SQLite ALTERs: ``op.batch_alter_table``, which copies the table).
+
 A catalogue calls ``upgrade`` in a transaction that serialises its openers (SQLite: ``BEGIN
 IMMEDIATE``; PostgreSQL: an advisory lock); when its schema is current (``current()``), it skips
 Alembic altogether (not even imported), so opening a registry stays a few statements.

@@ -28,6 +28,6 @@ def upgrade() -> None:
 
 def downgrade() -> None:
     p = prefix_of(op.get_bind())
-    with op.batch_alter_table(p + "models") as batch:
-        batch.drop_column("rewrites")
+    # both databases drop a column in place (SQLite 3.35+): no batch copy of a table others reference
+    op.execute(f"ALTER TABLE {p}models DROP COLUMN rewrites")
     unmark(op, 2)
