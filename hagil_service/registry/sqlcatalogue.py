@@ -71,7 +71,7 @@ class SQLCatalogue(SQLJobTable, Catalogue):
             if prepare is not None:
                 prepare(conn)
             result = conn.execute(stmt)
-            return list(result.mappings()) if result.returns_rows else []
+            return result.mappings().all() if result.returns_rows else []  # type: ignore[return-value]
 
     # ----- statements ------------------------------------------------------------------------------
     def _insert(self, table: Any) -> Insert:
@@ -266,7 +266,7 @@ class SQLCatalogue(SQLJobTable, Catalogue):
     # ----- reads -----------------------------------------------------------------------------------
     def _rows(self, stmt: Executable, params: dict[str, Any] | None = None) -> list[Any]:
         with self._errors("reading the registry"), self._read() as conn:
-            return list(conn.execute(stmt, params or {}))
+            return list(conn.execute(stmt, params or {}).all())  # fetchall: one call into the driver
 
     @staticmethod
     def _record(row: Any, artifacts: dict[str, str]) -> VersionRecord:
@@ -307,9 +307,9 @@ class SQLCatalogue(SQLJobTable, Catalogue):
     def list_versions(self, model_id: str) -> list[VersionRecord]:
         arts: dict[int, dict[str, str]] = {}
         with self._errors("reading the registry"), self._read() as conn:
-            for r in conn.execute(self._q["artifacts"], {"m": model_id}):
+            for r in conn.execute(self._q["artifacts"], {"m": model_id}).all():
                 arts.setdefault(int(r.version), {})[r.name] = r.blob
-            rows = list(conn.execute(self._q["versions"], {"m": model_id}))
+            rows = conn.execute(self._q["versions"], {"m": model_id}).all()
         return [self._record(r, arts.get(int(r.version), {})) for r in rows]
 
     def referenced_blobs(self) -> set[str]:
