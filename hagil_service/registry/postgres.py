@@ -38,7 +38,7 @@ from contextlib import AbstractContextManager, contextmanager
 from typing import Any
 
 import psycopg
-from sqlalchemy import Connection, Integer, column, create_engine, delete, func, select, text
+from sqlalchemy import Connection, Integer, Text, bindparam, column, create_engine, delete, func, select, text
 from sqlalchemy.engine import make_url
 
 from hagil_service.registry import migrations
@@ -67,6 +67,9 @@ _KEEPALIVE: dict[str, Any] = {
     "keepalives_interval": 2,
     "keepalives_count": 3,
 }
+
+
+_NOTIFY = select(func.pg_notify(bindparam("c", type_=Text), bindparam("p", type_=Text)))
 
 
 def is_postgres_url(url: str | None) -> bool:
@@ -165,7 +168,7 @@ class PostgresCatalogue(SQLCatalogue):
         return db_errors(action)
 
     def _notify(self, conn: Connection, channel: str, payload: str) -> None:
-        conn.execute(select(func.pg_notify(channel, payload)))
+        conn.execute(_NOTIFY, {"c": channel, "p": payload})
 
     def _release_blobs(self, conn: Connection, orphaned: set[str]) -> set[str]:
         b = self.t.blobs
@@ -249,21 +252,19 @@ class PostgresBlobStore(BlobStore):
 
     def __init__(self, catalogue: PostgresCatalogue) -> None:
         self.catalogue = catalogue
-        self.blobs = catalogue.t.blobs
+        self.blobs = b = catalogue.t.blobs
+        put = catalogue._insert(b)
+        self._put = put.on_conflict_do_update(  # type: ignore[attr-defined]
+            index_elements=[b.c.digest],
+            set_={"touched_at": put.excluded.touched_at},  # type: ignore[attr-defined]
+        )
 
     def put(self, data: bytes) -> str:
         digest = content_hash(data)
         fault_point("blob.write")
-        b = self.blobs
-        stmt = self.catalogue._insert(b).values(
-            digest=digest, data=data, size_bytes=len(data), touched_at=time.time()
-        )
-        stmt = stmt.on_conflict_do_update(  # type: ignore[attr-defined]
-            index_elements=[b.c.digest],
-            set_={"touched_at": stmt.excluded.touched_at},  # type: ignore[attr-defined]
-        )
+        row = {"digest": digest, "data": data, "size_bytes": len(data), "touched_at": time.time()}
         with db_errors("storing a blob"), self.catalogue._conn() as conn:
-            conn.execute(stmt)
+            conn.execute(self._put, row)
         return digest
 
     def get(self, digest: str) -> bytes:

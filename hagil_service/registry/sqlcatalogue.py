@@ -86,27 +86,19 @@ class SQLCatalogue(SQLJobTable, Catalogue):
 
     def _new_model(self, conn: Connection, model_id: str, created_at: float) -> None:
         """Create the model's row unless it exists (no current version yet)."""
-        m = self.t.models
-        stmt = self._insert(m).values(
-            model_id=model_id,
-            current_version=0,
-            next_version=1,
-            created_at=created_at,
-            updated_at=created_at,
-            rewrites=0,
-        )
-        conn.execute(stmt.on_conflict_do_nothing(index_elements=[m.c.model_id]))  # type: ignore[attr-defined]
+        conn.execute(self._q["new_model"], {"m": model_id, "at": created_at})
 
     def _add_version(self, conn: Connection, record: VersionRecord, meta: VersionMeta) -> None:
         conn.execute(
-            self.t.versions.insert().values(
-                model_id=record.model_id,
-                version=record.version,
-                created_at=record.created_at,
-                content_hash=record.content_hash,
-                size_bytes=record.size_bytes,
-                meta=meta,
-            )
+            self._q["add_version"],
+            {
+                "model_id": record.model_id,
+                "version": record.version,
+                "created_at": record.created_at,
+                "content_hash": record.content_hash,
+                "size_bytes": record.size_bytes,
+                "meta": meta,
+            },
         )
         self._add_artifacts(conn, record.model_id, record.version, record.artifacts)
 
@@ -118,7 +110,7 @@ class SQLCatalogue(SQLJobTable, Catalogue):
             for n, b in sorted(artifacts.items())
         ]
         if rows:
-            conn.execute(self.t.artifacts.insert(), rows)
+            conn.execute(self._q["add_artifacts"], rows)
 
     def _count_rewrite(self, conn: Connection, model_id: str) -> None:
         """Older versions of the model changed (same transaction): count it, tell the replicas."""
@@ -145,14 +137,9 @@ class SQLCatalogue(SQLJobTable, Catalogue):
         expect_current: int | None,
         job_id: str | None = None,
     ) -> VersionRecord:
-        m = self.t.models
         with self._errors(f"committing a version of {model_id!r}"), self._tx() as conn:
             self._new_model(conn, model_id, created_at)
-            row = conn.execute(
-                select(m.c.current_version, m.c.next_version)
-                .where(m.c.model_id == model_id)
-                .with_for_update()
-            ).one()
+            row = conn.execute(self._q["lock_model"], {"m": model_id}).one()
             current, number = int(row[0]), int(row[1])
             if expect_current is not None and current != expect_current:
                 raise VersionConflictError(
@@ -170,9 +157,7 @@ class SQLCatalogue(SQLJobTable, Catalogue):
             )
             self._add_version(conn, record, meta)
             conn.execute(
-                update(m)
-                .where(m.c.model_id == model_id)
-                .values(current_version=number, next_version=number + 1, updated_at=created_at)
+                self._q["move_current"], {"m": model_id, "cur": number, "next": number + 1, "at": created_at}
             )
             if job_id:
                 self._commit_job(conn, job_id, number)
@@ -328,19 +313,43 @@ class SQLCatalogue(SQLJobTable, Catalogue):
 
     # ----- prepared statements (built once per table set; SQLAlchemy caches their compiled SQL) -----
     def _prepare(self) -> None:
-        self._q: dict[str, Executable] = _statements(self.t)
+        self._q: dict[str, Executable] = _statements(self.t, self.dialect_name)
 
 
 @cache
-def _statements(t: Tables) -> dict[str, Executable]:
-    """The reads every catalogue runs most, with bind parameters ``m`` (model) and ``v`` (version)."""
+def _statements(t: Tables, dialect_name: str) -> dict[str, Executable]:
+    """The statements every commit and read runs, built once: bind parameters ``m`` (model), ``v``
+    (version), ``at`` (a time), ``cur`` / ``next`` (version numbers)."""
+    if dialect_name == "postgresql":  # imported here: SQLite-only processes never need it
+        from sqlalchemy.dialects.postgresql import insert as upsert
+    else:
+        from sqlalchemy.dialects.sqlite import insert as upsert  # type: ignore[assignment]
     m, v, a = t.models, t.versions, t.artifacts
+    new_model = upsert(m).values(
+        model_id=bindparam("m"),
+        current_version=0,
+        next_version=1,
+        created_at=bindparam("at"),
+        updated_at=bindparam("at"),
+        rewrites=0,
+    )
+    writes: dict[str, Executable] = {
+        "new_model": new_model.on_conflict_do_nothing(index_elements=[m.c.model_id]),
+        "lock_model": select(m.c.current_version, m.c.next_version)
+        .where(m.c.model_id == bindparam("m"))
+        .with_for_update(),
+        "move_current": update(m)
+        .where(m.c.model_id == bindparam("m"))
+        .values(current_version=bindparam("cur"), next_version=bindparam("next"), updated_at=bindparam("at")),
+        "add_version": v.insert(),
+        "add_artifacts": a.insert(),
+    }
     count = select(func.count()).select_from(v).where(v.c.model_id == m.c.model_id).scalar_subquery()
     # not m.rewrites: a schema-1 file opened read-only has no such column
     models = select(
         m.c.model_id, m.c.current_version, m.c.created_at, m.c.updated_at, count.label("num_versions")
     )
-    return {
+    return writes | {
         "version": select(v, a.c.name, a.c.blob)
         .outerjoin(a, (a.c.model_id == v.c.model_id) & (a.c.version == v.c.version))
         .where(v.c.model_id == bindparam("m"), v.c.version == bindparam("v")),
