@@ -210,3 +210,22 @@ def test_revisions_go_down_to_the_baseline_and_up_again_keeping_the_rows(reopen)
             assert migrations.schema_of(conn) == migrations.current()
     finally:
         reg.close()
+
+
+def test_the_revisions_ship_as_package_data() -> None:
+    """Alembic reads the revisions as files (not a package), so they must be package data."""
+    import tomllib
+
+    import hagil_service.registry.migrations as pkg
+
+    root = Path(pkg.__file__).parent
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    patterns = tomllib.loads(pyproject.read_text())["tool"]["setuptools"]["package-data"][pkg.__name__]
+    modules = {"__init__.py", "env.py"}  # the package's own modules ship as code
+    files = [
+        p.relative_to(root)
+        for p in root.rglob("*")
+        if p.is_file() and "__pycache__" not in p.parts and str(p.relative_to(root)) not in modules
+    ]
+    assert any(f.parts[0] == "versions" for f in files)
+    assert all(any(f.match(p) for p in patterns) for f in files), (files, patterns)
