@@ -21,6 +21,7 @@ Alembic altogether (not even imported), so opening a registry stays a few statem
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,6 +29,10 @@ from sqlalchemy import Connection, text
 
 from hagil_service.common.errors import FailedPreconditionError
 from hagil_service.registry.schema import POSTGRES_PREFIX, SCHEMA_VERSION
+
+# Alembic logs at INFO what it sets up (on import) and runs: the server's log would show a dozen
+# lines at every new registry; its warnings and errors still show
+logging.getLogger("alembic").setLevel(logging.WARNING)
 
 if TYPE_CHECKING:
     from alembic.config import Config
