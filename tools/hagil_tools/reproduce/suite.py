@@ -18,9 +18,7 @@ from tqdm import tqdm
 from hagil_service.common.errors import InvalidInputError
 from hagil_service.learning.data import LandmarkDataset, load_dataset
 from hagil_tools.experiments.runner import ExperimentResult
-from hagil_tools.reproduce.ablation import Ablation
-from hagil_tools.reproduce.architecture import Architecture
-from hagil_tools.reproduce.asl import AslAlphabet
+from hagil_tools.reproduce.ablations import Ablation, Architecture, Features, Regularisation
 from hagil_tools.reproduce.base import (
     DATASET_DIRS,
     PHOTOS,
@@ -31,11 +29,7 @@ from hagil_tools.reproduce.base import (
     Settings,
 )
 from hagil_tools.reproduce.confusion import ConfusionAnalysis
-from hagil_tools.reproduce.epochs import Epochs
-from hagil_tools.reproduce.exemplars import Exemplars
-from hagil_tools.reproduce.features import Features
 from hagil_tools.reproduce.fingerprint import learning_code_fingerprint
-from hagil_tools.reproduce.regularisation import Regularisation
 from hagil_tools.reproduce.runner import (
     planned_runs,
     result_from_json,
@@ -44,6 +38,7 @@ from hagil_tools.reproduce.runner import (
     total_tasks,
     write_json,
 )
+from hagil_tools.reproduce.sweeps import AslAlphabet, Epochs, Exemplars
 from hagil_tools.reproduce.timing import ExecutionTimes
 
 EXPERIMENTS: dict[str, type[Experiment]] = {
