@@ -100,8 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--backend", choices=["sqlite", "postgres"], action="append")
     args = ap.parse_args(argv)
     backends = args.backend or ["sqlite", "postgres"]
+    sys.path.insert(0, str(args.tree[-1] / "tools"))  # the throw-away PostgreSQL of hagil-tools
     sys.path.insert(0, str(args.tree[-1]))
-    from hagil_service.bench.pgcluster import PG_BIN, throwaway_postgres
+    from hagil_tools.bench.pgcluster import PG_BIN, throwaway_postgres
 
     samples: dict[tuple[str, str], dict[str, list[list[float]]]] = {}
     cluster_cm = throwaway_postgres() if "postgres" in backends and PG_BIN is not None else None
