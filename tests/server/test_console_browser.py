@@ -22,9 +22,18 @@ from hardening_helpers import settings
 
 require_browser()
 
+from selenium.common.exceptions import StaleElementReferenceException  # noqa: E402
 from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
+
+
+def settled(driver, timeout: float, poll_frequency: float = 0.5) -> WebDriverWait:
+    """A wait that reads again when the page re-rendered an element while it was being read (the
+    pages redraw their lists after each call: a stale element is not a failure, only a retry)."""
+    stale = (StaleElementReferenceException,)
+    return WebDriverWait(driver, timeout, poll_frequency, ignored_exceptions=stale)
+
 
 TEACH = "console-teach-0123456789abcdef"
 READ = "console-read-0123456789abcdef"
@@ -88,7 +97,7 @@ def shot(d, name: str) -> None:
 def record(d, kept_at_least: int = 20, seconds: float = 12.0) -> str:
     """Hold the record button until enough frames are kept (or ``seconds`` pass); the summary."""
     try:
-        WebDriverWait(d, 60).until(lambda d: "frames/s" in text(d, "teach-fps"))  # frames flowing
+        settled(d, 60).until(lambda d: "frames/s" in text(d, "teach-fps"))  # frames flowing
     except Exception:
         raise AssertionError(f"no frames on the Teach page: {text(d, 'status')!r}") from None
     hold = d.find_element(By.ID, "teach-hold")
@@ -116,7 +125,7 @@ def teach_on_page(d, name: str, timeout: float = 120) -> int:
             text(d, "teach-progress") == "failed" and "failed"
         )
 
-    out = WebDriverWait(d, timeout, poll_frequency=0.1).until(done)
+    out = settled(d, timeout, poll_frequency=0.1).until(done)
     assert out != "failed", text(d, "status")
     return int(out)
 
@@ -124,7 +133,7 @@ def teach_on_page(d, name: str, timeout: float = 120) -> int:
 def look_at_models_and_classes(d, version: int) -> None:
     """The Models page lists the versions with their lineage; Classes draws the exemplar hands."""
     d.get(d.current_url.split("#")[0] + "#models")
-    WebDriverWait(d, 30).until(
+    settled(d, 30).until(
         lambda d: len(d.find_elements(By.CSS_SELECTOR, "#versions-list tbody tr")) == version
     )
     rows = d.find_elements(By.CSS_SELECTOR, "#versions-list tbody tr")
@@ -132,7 +141,7 @@ def look_at_models_and_classes(d, version: int) -> None:
     assert len(d.find_elements(By.CSS_SELECTOR, "button.rollback")) == version - 1
     shot(d, "models")
     d.get(d.current_url.split("#")[0] + "#classes")
-    WebDriverWait(d, 30).until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#classes-list .card")) == 3)
+    settled(d, 30).until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#classes-list .card")) == 3)
     drawn = [c.get_attribute("data-hands") for c in d.find_elements(By.CSS_SELECTOR, "#classes-list canvas")]
     assert all(int(n) > 0 for n in drawn), drawn  # exemplar skeletons from the stored landmarks
     shot(d, "classes")
@@ -144,7 +153,7 @@ def evaluate_from_the_webcam(d, truth: str) -> None:
     d.find_element(By.ID, "eval-camera").click()
     d.find_element(By.ID, "eval-label").send_keys(truth)
     d.find_element(By.ID, "eval-capture").click()
-    WebDriverWait(d, 90).until(lambda d: "hands" in text(d, "eval-summary"))
+    settled(d, 90).until(lambda d: "hands" in text(d, "eval-summary"))
     header = [c.text for c in d.find_elements(By.CSS_SELECTOR, "#eval-confusion thead td")]
     assert header[-2:] == ["unknown", "no hand"] and set(GESTURES) <= set(header), header
     assert d.find_element(By.CSS_SELECTOR, "#eval-confusion tbody tr td").text == truth
@@ -177,7 +186,7 @@ def test_teach_three_gestures_then_label_a_strangers_gesture(console):
     d = browser(video(tmp, stranger, (STRANGER,), limit=10))
     try:
         sign_in(d, port, READ, model, "live")
-        WebDriverWait(d, 90, poll_frequency=0.2).until(
+        settled(d, 90, poll_frequency=0.2).until(
             lambda d: d.execute_script("return window.hagilLive.latencies.length") >= 40
         )
         labels = d.execute_script("return window.hagilLive.labels")
@@ -219,7 +228,7 @@ def test_a_wrong_token_is_refused_on_the_page(console):
     d = browser(None)
     try:
         sign_in(d, port, "not-a-token-0123456789abcdef", "robot-1", "models")
-        WebDriverWait(d, 30).until(lambda d: "401" in text(d, "status"))
+        settled(d, 30).until(lambda d: "401" in text(d, "status"))
         assert "invalid token" in text(d, "status") and "check the token" in text(d, "status")
         assert not d.find_elements(By.CSS_SELECTOR, "#models-list tbody tr")
         # the token is kept for this tab only, in sessionStorage, never in the URL or a cookie
@@ -241,7 +250,7 @@ def test_a_predict_only_token_cannot_teach_from_the_page(console):
         assert int(kept.split(" ")[0]) >= 5, kept
         d.find_element(By.ID, "teach-name").send_keys("b")
         d.find_element(By.ID, "teach-submit").click()
-        WebDriverWait(d, 60).until(lambda d: "403" in text(d, "status"))
+        settled(d, 60).until(lambda d: "403" in text(d, "status"))
         assert "'reader' may not call AddClass: it needs the 'teach' role" in text(d, "status")
         assert not d.find_element(By.ID, "teach-result").get_attribute("data-version")
     finally:
@@ -260,14 +269,14 @@ def test_a_reload_in_the_middle_of_a_job_follows_it_to_its_end(console):
         record(d, kept_at_least=10)
         d.find_element(By.ID, "teach-name").send_keys("l")
         d.find_element(By.ID, "teach-submit").click()
-        WebDriverWait(d, 60, poll_frequency=0.05).until(
+        settled(d, 60, poll_frequency=0.05).until(
             lambda d: d.find_element(By.ID, "teach-progress").get_attribute("data-stage") == "TRAINING"
         )
         d.refresh()
         status, jobs, _ = http_call(port, "/v1/ListJobs", {"modelId": model}, bearer(TEACH))
         assert jobs["jobs"][0]["state"] in ("QUEUED", "RUNNING"), jobs  # still running after the reload
-        WebDriverWait(d, 10).until(lambda d: "job " in text(d, "teach-progress"))  # followed with GetJob
-        version = WebDriverWait(d, 180, poll_frequency=0.2).until(
+        settled(d, 10).until(lambda d: "job " in text(d, "teach-progress"))  # followed with GetJob
+        version = settled(d, 180, poll_frequency=0.2).until(
             lambda d: d.find_element(By.ID, "teach-result").get_attribute("data-version")
         )
         shot(d, "teach-after-reload")
@@ -298,25 +307,22 @@ def test_class_edits_and_rollback_from_the_pages(console):
                 c.get_attribute("data-class") for c in d.find_elements(By.CSS_SELECTOR, "#classes-list .card")
             ]
 
-        WebDriverWait(d, 30).until(lambda d: classes() == ["x", "y", "z", "w"])
+        settled(d, 30).until(lambda d: classes() == ["x", "y", "z", "w"])
         card("x").find_element(By.CLASS_NAME, "rename-to").send_keys("x2")
         card("x").find_element(By.CLASS_NAME, "rename").click()
-        WebDriverWait(d, 30).until(lambda d: "x2" in classes())
+        settled(d, 30).until(lambda d: "x2" in classes())
         card("y").find_element(By.CLASS_NAME, "merge-pick").click()
         card("z").find_element(By.CLASS_NAME, "merge-pick").click()
         d.find_element(By.ID, "merge-into").send_keys("yz")
         d.find_element(By.ID, "merge-run").click()
-        WebDriverWait(d, 30).until(lambda d: "yz" in classes())
+        settled(d, 30).until(lambda d: "yz" in classes())
         card("w").find_element(By.CLASS_NAME, "remove").click()
         d.switch_to.alert.accept()  # "Remove class w?"
-        WebDriverWait(d, 30).until(lambda d: "w" not in classes())
-        assert sorted(classes()) == ["x2", "yz"]
+        settled(d, 30).until(lambda d: sorted(classes()) == ["x2", "yz"])
         d.get(f"http://127.0.0.1:{port}/#models")
-        WebDriverWait(d, 30).until(
-            lambda d: d.find_elements(By.CSS_SELECTOR, 'button.rollback[data-version="1"]')
-        )
+        settled(d, 30).until(lambda d: d.find_elements(By.CSS_SELECTOR, 'button.rollback[data-version="1"]'))
         d.find_element(By.CSS_SELECTOR, 'button.rollback[data-version="1"]').click()
-        WebDriverWait(d, 30).until(lambda d: "rolled back to 1" in text(d, "status"))
+        settled(d, 30).until(lambda d: "rolled back to 1" in text(d, "status"))
     finally:
         d.quit()
     status, out, _ = http_call(port, "/v1/ListVersions", {"modelId": model}, bearer(TEACH))
