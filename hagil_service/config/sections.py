@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from hagil_service.learning.features import DEFAULT_FEATURES
 from hagil_service.learning.features.canonical import Invariance
+from hagil_service.learning.openset.scores import prior_spaces
 from hagil_service.registry.types import RetentionPolicy
 
 MiB = 1024 * 1024
@@ -178,6 +179,12 @@ class ModelSettings(_Section):
         description="known-ness: 'prior' (threshold holds for new people from one photo up, "
         "openset.prior) or 'strategy' (the strategy's own score, fitted on held-out hands)",
     )
+    open_set_space: str = Field(
+        "hand-v1",
+        description="with open_set_score 'prior': where known-ness is measured, 'hand-v1' (the shipped "
+        "hand-shape embedding: rejects more untaught gestures) or 'features' (the canonical hand's "
+        "paper features; versions taught before hand-v1 was the default)",
+    )
     embedding: str | None = Field(
         None, description="a pretrained hand-shape embedding (hagil.embeddings, e.g. 'hand-v1'); unset: none"
     )
@@ -210,6 +217,13 @@ class ModelSettings(_Section):
     @classmethod
     def _known_invariance(cls, v: str) -> str:
         return Invariance.parse(v).name  # raises ValueError naming the unknown word
+
+    @field_validator("open_set_space")
+    @classmethod
+    def _known_space(cls, v: str) -> str:
+        if v not in prior_spaces():
+            raise ValueError(f"open_set_space {v!r}: the shipped prior has tables for {prior_spaces()}")
+        return v
 
     def learner_fields(self) -> dict[str, Any]:
         """The fields of ``LearnerConfig`` (validated there, where the strategy is known)."""

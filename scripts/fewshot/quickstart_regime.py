@@ -3,7 +3,9 @@ and 2 (the service's learner, as AddClass teaches a new model), tested on person
 
 Prints, per N in 5, 15, 50 (5 draws of the photos each): top-1, known hands accepted, accepted and
 right, the same for the hands flipped left-right (the other hand), and the share of the other 32
-letters' hands answered unknown. Writes docs/results/fewshot/quickstart_regime.json.
+letters' hands answered unknown. Writes docs/results/fewshot/quickstart_regime.json. hand-v1 (the
+known-ness space) is its recipe pretrained without Massey, as ``hagil bench fewshot`` measures it: the
+shipped weights saw these people.
 
     .venv/bin/python scripts/fewshot/quickstart_regime.py
 """
@@ -23,7 +25,9 @@ sys.path.insert(0, str(ROOT / "tools"))  # hagil_tools, from a checkout without 
 
 from hagil_service.config import HagilSettings  # noqa: E402
 from hagil_service.learning.features.canonical import mirror_image  # noqa: E402
+from hagil_tools.bench.fewshot import embedding_for  # noqa: E402
 from hagil_tools.bench.fewshot_methods import ServiceMethod  # noqa: E402
+from hagil_tools.cli.bench_fewshot import CACHE, DATASETS_DIR  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "datasets" / "massey_asl_mediapipe" / "landmarks.npz"
 OUT = ROOT / "docs" / "results" / "fewshot" / "quickstart_regime.json"
@@ -32,6 +36,12 @@ TEACHERS, TESTED, LETTERS, RUNS = (1, 2), (3, 4, 5), "ably", 5
 
 def main() -> None:
     argparse.ArgumentParser(allow_abbrev=False, description=(__doc__ or "").splitlines()[0]).parse_args()
+    with embedding_for("massey_asl_mediapipe", "held-out", DATASETS_DIR, CACHE) as embedding:
+        print(f"hand-v1: {embedding['hand-v1']}", flush=True)
+        measure()
+
+
+def measure() -> None:
     with np.load(DATA, allow_pickle=False) as d:
         lm, y, subj = d["landmarks"].astype(np.float32), d["labels"], d["subjects"]
         names = [str(n) for n in d["class_names"]]

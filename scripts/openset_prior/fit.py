@@ -1,6 +1,6 @@
-"""Fit the shipped open-set prior (hagil_service/learning/openset/scores.json) from ../shared/datasets.
+"""Fit the shipped open-set prior (hagil_service/learning/openset/prior.json) from ../shared/datasets.
 
-Two derived statistics, nothing else, go into the package:
+Derived statistics, nothing else, go into the package:
 
 1. ``average_hand``: the mean canonical hand (mirror, rotation, scale removed) of borisgraudt and
    kazuhito00_keypoints (21 x 2). Known-ness is the cosine of a hand's features, centred on the
@@ -16,6 +16,9 @@ Two derived statistics, nothing else, go into the package:
    default model's class probabilities calibrated (least NLL) on those strangers' hands (Guo et
    al. 2017, temperature scaling), since a version's held-out hands (its teachers') would call for
    none.
+4. ``spaces["hand-v1"]``: the quantile tables of (2) in the hand-v1 embedding's space (the service
+   default), measured with hand-v1's recipe pretrained on borisgraudt and kazuhito00 only, since the
+   shipped weights saw Massey's people (about 20 s to pretrain; cached under build/embeddings).
 
 Deterministic: ``python scripts/openset_prior/fit.py --check`` recomputes and compares.
 """
@@ -38,6 +41,7 @@ from hagil_service.learning.features.canonical import Invariance, canonicalize  
 from hagil_service.learning.openset.scores import PRIOR_PATH, PriorSpace  # noqa: E402
 
 DATASETS = ROOT.parent / "shared" / "datasets"
+CACHE = ROOT / "build" / "embeddings"
 TPRS = [round(x, 2) for x in np.arange(0.05, 1.0, 0.05)] + [0.97, 0.98, 0.99]
 SHOTS, VOCAB, SEEDS = (1, 3, 5, 10, 20), (2, 3, 5, 10), 20
 
@@ -49,13 +53,9 @@ def fingerprint(*arrays: np.ndarray) -> str:
     return h.hexdigest()[:16]
 
 
-def fit(datasets: Path = DATASETS) -> dict[str, object]:
-    boris = load_dataset(datasets / "borisgraudt_asl_letters")
-    kaz = load_dataset(datasets / "kazuhito00_keypoints")
-    base = np.concatenate([boris.landmarks[:, :, :2], kaz.landmarks[:, :, :2]]).astype(np.float32)
-    average = canonicalize(base, Invariance(True, True, True)).mean(axis=0).astype(np.float32)
-    space = PriorSpace(average)
-    massey = load_dataset(datasets / "massey_asl_mediapipe")
+def quantile_tables(space: PriorSpace, massey: LandmarkDataset) -> dict[str, object]:
+    """How Massey's people score against one teacher's class means in ``space``: the known-ness a
+    new person's hand of a taught class reaches with each probability, pooled and per shots."""
     feats = space.embed(massey.landmarks[:, :, :2])
     y, s = massey.labels, massey.subjects
     scores: list[np.ndarray] = []
@@ -76,26 +76,62 @@ def fit(datasets: Path = DATASETS) -> dict[str, object]:
                 scores.append((feats[test] @ m.T).max(axis=1))
                 by_shots[shots].append(scores[-1])
     known = np.concatenate(scores)
-    per_shots = {
-        str(k): {f"{t:.2f}": round(float(np.quantile(np.concatenate(v), 1.0 - t)), 6) for t in TPRS}
-        for k, v in by_shots.items()
+    return {
+        "quantiles": {f"{t:.2f}": round(float(np.quantile(known, 1.0 - t)), 6) for t in TPRS},
+        "quantiles_by_shots": {
+            str(k): {f"{t:.2f}": round(float(np.quantile(np.concatenate(v), 1.0 - t)), 6) for t in TPRS}
+            for k, v in by_shots.items()
+        },
+        "hands_scored": int(len(known)),
     }
+
+
+def embedding_table(massey: LandmarkDataset, datasets: Path, cache: Path) -> dict[str, object]:
+    """hand-v1's table, measured with the same recipe pretrained WITHOUT Massey (borisgraudt and
+    kazuhito00 only): the shipped hand-v1 saw Massey's people, so their scores in it would say how
+    far a person it was trained on falls, not a new one."""
+    from hagil_service.learning.embedding.evaluate import pretrained
+    from hagil_service.learning.embedding.shipped import hand_v1
+    from hagil_service.learning.embedding.train import DATASETS as PRETRAIN
+    from hagil_service.learning.embedding.train import TrainConfig
+
+    others = tuple(d for d in PRETRAIN if d != "massey_asl_mediapipe")
+    emb = pretrained(TrainConfig(datasets=others), datasets, cache, "hand-v1-without-massey")
+    return {
+        **quantile_tables(PriorSpace.of_embedding(emb), massey),
+        "space": "cosine to class means of the hand-v1 embedding of the canonical hand, centred on its "
+        "pretraining mean",
+        "fitted_on": {
+            "quantiles": f"massey_asl_mediapipe: teach one person, score the other four, in hand-v1's recipe "
+            f"pretrained on {', '.join(others)} only (weights {emb.weights_hash[:16]})",
+            "shipped_weights_sha256": hand_v1().weights_hash,
+        },
+    }
+
+
+def fit(datasets: Path = DATASETS, cache: Path = CACHE) -> dict[str, object]:
+    boris = load_dataset(datasets / "borisgraudt_asl_letters")
+    kaz = load_dataset(datasets / "kazuhito00_keypoints")
+    base = np.concatenate([boris.landmarks[:, :, :2], kaz.landmarks[:, :, :2]]).astype(np.float32)
+    average = canonicalize(base, Invariance(True, True, True)).mean(axis=0).astype(np.float32)
+    massey = load_dataset(datasets / "massey_asl_mediapipe")
+    tables = quantile_tables(PriorSpace.of_average_hand(average), massey)
     temperature = {"icarl": fit_temperature(massey, "icarl")}
-    quantiles = {f"{t:.2f}": round(float(np.quantile(known, 1.0 - t)), 6) for t in TPRS}
     return {
         "format": 1,
         "space": "cosine to class means of AllEuclidean+WristDiff+AllDiff (x, y) of the canonical hand, "
         "centred on the average hand's",
         "average_hand": np.round(average, 6).tolist(),
-        "quantiles": quantiles,
-        "quantiles_by_shots": per_shots,
+        "quantiles": tables["quantiles"],
+        "quantiles_by_shots": tables["quantiles_by_shots"],
         "temperature": temperature,
         "fitted_on": {
             "average_hand": ["borisgraudt_asl_letters", "kazuhito00_keypoints"],
             "quantiles": "massey_asl_mediapipe: teach one person, score the other four",
             "data_fingerprint": fingerprint(base, massey.landmarks, massey.labels, massey.subjects),
-            "hands_scored": int(len(known)),
+            "hands_scored": tables["hands_scored"],
         },
+        "spaces": {"hand-v1": embedding_table(massey, datasets, cache)},
     }
 
 
@@ -134,17 +170,20 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, allow_abbrev=False)
     ap.add_argument("--check", action="store_true", help="compare with the shipped file, write nothing")
     ap.add_argument("--datasets", type=Path, default=DATASETS)
+    ap.add_argument("--cache", type=Path, default=CACHE, help="where pretrained embeddings are kept")
     args = ap.parse_args()
-    prior = fit(args.datasets)
+    prior = fit(args.datasets, args.cache)
     text = json.dumps(prior, indent=1) + "\n"
     if args.check:
         same = PRIOR_PATH.read_text() == text
         print("shipped prior matches" if same else "shipped prior differs: re-run without --check")
         return 0 if same else 1
     PRIOR_PATH.write_text(text)
+    spaces = prior["spaces"]
+    assert isinstance(spaces, dict)
     print(
         f"wrote {PRIOR_PATH} ({prior['fitted_on']['hands_scored']} hands; q at tpr 0.95: "
-        f"{prior['quantiles']['0.95']})"
+        f"{prior['quantiles']['0.95']}; in hand-v1: {spaces['hand-v1']['quantiles']['0.95']})"
     )
     return 0
 

@@ -368,10 +368,14 @@ def test_il2m_exports_its_rectification_in_either_score_space(scores):
 
 
 @requires_landmarks
-@pytest.mark.parametrize("invariance", ["all", "mirror", "rotation+scale"])
-def test_canonical_pose_prior_knownness_and_temperature_export_exactly(invariance):
-    """The user's-regime defaults: canonical landmarks, the prior space's known-ness, tempered scores,
-    and an ``unknown`` output that is the server's answer."""
+@pytest.mark.parametrize(
+    ("invariance", "space"),
+    [("all", "features"), ("mirror", "features"), ("all", "hand-v1"), ("rotation+scale", "hand-v1")],
+)
+def test_canonical_pose_prior_knownness_and_temperature_export_exactly(invariance, space):
+    """The user's-regime defaults: canonical landmarks, the prior space's known-ness (the paper
+    features' or hand-v1's; with a partial invariance the model's features are not the space's),
+    tempered scores, and an ``unknown`` output that is the server's answer."""
     names = ["a", "b", "l", "y"]
     lm, labels, classes, subjects = real_hands()
     learner = IncrementalLearner(
@@ -379,11 +383,13 @@ def test_canonical_pose_prior_knownness_and_temperature_export_exactly(invarianc
         strategy_params={"epochs_first": 5},
         feature_invariance=invariance,
         open_set_score="prior",
+        open_set_space=space,
     )
     learner.learn({n: lm[(labels == classes.index(n)) & (subjects == 1)][:5] for n in names})
     held = {n: lm[(labels == classes.index(n)) & (subjects == 2)][:5] for n in names}
     cal = learner.calibrate_open_set(held)
-    assert learner.temperature > 1.0 and cal.kind == "prior-cosine"
+    assert learner.temperature > 1.0 and cal.kind == "prior-cosine" and cal.space == space
+    assert f"prior-cosine in {space}" in cal.describe()
     query = lm[subjects >= 3][:300].copy()
     query[::2, :, 0] = 1.0 - query[::2, :, 0]  # half of them mirrored
     out = OnnxScorer(export_learner(learner)).run(query)

@@ -11,6 +11,9 @@ from service_helpers import LANDMARKS, SHARED, requires_landmarks
 from hagil_service.cli.main import main
 from hagil_service.common.errors import InvalidInputError
 from hagil_service.learning.data import LandmarkDataset
+from hagil_service.learning.embedding import load_embedding
+from hagil_service.learning.embedding.corpus import DATASETS as PRETRAINING
+from hagil_service.learning.embedding.shipped import hand_v1
 from hagil_service.training.add_class import learner_config
 from hagil_tools.bench.fewshot import FIGURES, parse_variant, service_settings
 from hagil_tools.bench.fewshot_methods import ServiceMethod
@@ -173,11 +176,13 @@ def test_quick_run_on_massey_writes_every_figure_in_plausible_ranges(tmp_path, c
     argv = ["bench", "fewshot", "--quick", "--datasets", str(LANDMARKS), "--runs", "1", "--people", "1,5"]
     argv += ["--mlp-epochs", "200"]  # the baseline, not the service: a shorter test
     argv += ["--variant", "inv:feature_invariance=all", "--variant", "paper:feature_invariance=none"]
-    argv += ["--json", str(out), "--plot", str(png)]
+    argv += ["--json", str(out), "--plot", str(png), "--embedding-cache", str(tmp_path / "cache")]
     assert main(argv) == 0
+    assert load_embedding("hand-v1").weights_hash == hand_v1().weights_hash  # the shipped one is back
     printed = capsys.readouterr().out
     assert "cannot give: 5 people: no other person to test on" in printed
     assert "hagil / inv / paper / ncm-raw / kazuhito-mlp" in printed
+    assert "hand-v1 (known-ness space): pretrained without massey_asl_mediapipe" in printed
     for name in ("hagil", "inv", "paper"):  # the targets, checked for the learner and each variant
         assert f"targets for {name}, 1 person teaching" in printed
     assert "targets for ncm-raw" not in printed and "known accepted, 3+ shots >= 90: worst" in printed
@@ -185,6 +190,12 @@ def test_quick_run_on_massey_writes_every_figure_in_plausible_ranges(tmp_path, c
     assert res["methods"] == ["hagil", "inv", "paper", "ncm-raw", "kazuhito-mlp"]
     assert png.read_bytes()[:4] == b"\x89PNG"
     [ds] = res["datasets"]
+    # Massey's people are in the shipped hand-v1: measured with its recipe pretrained without them.
+    assert ds["embedding"]["hand-v1"] == "pretrained without massey_asl_mediapipe: " + ", ".join(
+        d for d in PRETRAINING if d != "massey_asl_mediapipe"
+    )
+    assert ds["embedding"]["weights_sha256"] != hand_v1().weights_hash[:16]
+    assert list((tmp_path / "cache").glob("hand-v1-*.npz"))
     cells = [c for c in ds["cells"] if "methods" in c]
     assert len(cells) == 4 and {c["shots"] for c in cells} == {1, 5}
     for c in cells:

@@ -37,6 +37,11 @@ class LearnerConfig(BaseModel):
         description="known-ness: 'prior' (a fixed space whose threshold holds for new people, "
         "openset.prior) or 'strategy' (its own score; versions saved before 'prior' existed)",
     )
+    open_set_space: str = Field(
+        "features",
+        description="with open_set_score 'prior': the space known-ness is measured in, 'features' (the "
+        "canonical hand's paper features) or an embedding the shipped prior has a table for ('hand-v1')",
+    )
     embedding: str | None = Field(
         None, description="a pretrained embedding of the hagil.embeddings group (e.g. 'hand-v1'); None: none"
     )

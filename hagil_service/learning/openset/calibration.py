@@ -43,6 +43,7 @@ import numpy as np
 from hagil_service.common.errors import InvalidInputError
 from hagil_service.learning.features import validate_landmarks
 from hagil_service.learning.openset.scores import (
+    FEATURE_SPACE,
     PRIOR_KIND,
     fit_temperature,
     prior_temperature,
@@ -71,6 +72,7 @@ class OpenSetCalibration:
     own_rejected: float | None = None  # share of the teaching people's own held-out hands rejected
     prior: float | None = None  # the shipped prior's threshold for target_tpr (openset.prior)
     temperature: float = 1.0  # of the class probabilities (openset.temperature)
+    space: str | None = None  # with the prior: the space known-ness is measured in (openset.scores)
 
     def describe(self) -> str:
         """One line for a person: how the threshold was fit, on how many hands, what it rejects."""
@@ -82,7 +84,8 @@ class OpenSetCalibration:
         }.get(self.source, self.source)
         if self.own_rejected is not None:
             how += f"; rejects {self.own_rejected:.0%} of the teaching people's own held-out hands"
-        return f"unknown below {self.threshold:.3g} ({self.kind}, target {self.target_tpr:.0%}): {how}"
+        kind = self.kind if self.space is None else f"{self.kind} in {self.space}"
+        return f"unknown below {self.threshold:.3g} ({kind}, target {self.target_tpr:.0%}): {how}"
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -108,7 +111,11 @@ def calibrate(
 
 
 def calibrate_prior(
-    own: np.ndarray, target_tpr: float = 0.95, spread: float = 1.0, shots: int | None = None
+    own: np.ndarray,
+    target_tpr: float = 0.95,
+    spread: float = 1.0,
+    shots: int | None = None,
+    space: str = FEATURE_SPACE,
 ) -> OpenSetCalibration:
     """The threshold of the prior space (``openset.prior``) for ``target_tpr``.
 
@@ -116,10 +123,10 @@ def calibrate_prior(
     person falls, so they never raise the threshold; with ``MIN_HELD_OUT`` or more of them, a
     threshold that would reject more than ``1 - target_tpr`` of the teachers' own hands (a class
     shown in many ways) comes down to their widened quantile. ``shots``: the fewest photos a class
-    was taught from (``openset.prior.prior_threshold``)."""
+    was taught from (``openset.scores.prior_threshold``); ``space``: the prior space's name."""
     if not 0.0 < target_tpr < 1.0:
         raise ValueError(f"target_tpr must be in (0, 1), got {target_tpr}")
-    prior = prior_threshold(target_tpr, shots)
+    prior = prior_threshold(target_tpr, shots, space)
     s = np.asarray(own, dtype=np.float64)
     thr, source = prior, "prior"
     if len(s):
@@ -129,7 +136,7 @@ def calibrate_prior(
     accepted = float((s >= thr).mean()) if len(s) else 1.0
     own_rejected = None if not len(s) else 1.0 - accepted
     return OpenSetCalibration(
-        PRIOR_KIND, float(thr), target_tpr, accepted, len(s), source, spread, own_rejected, prior
+        PRIOR_KIND, float(thr), target_tpr, accepted, len(s), source, spread, own_rejected, prior, space=space
     )
 
 
@@ -244,7 +251,9 @@ def calibrate_learner(
     learner.temperature = fit_learner_temperature(learner, held_out)
     if kind == PRIOR_KIND:  # the shipped prior; the teachers' own hands only lower it
         own = learner.knownness(lms) if len(lms) else np.zeros(0)
-        learner.open_set = calibrate_prior(own, target_tpr, spread, learner.fewest_shots)
+        learner.open_set = calibrate_prior(
+            own, target_tpr, spread, learner.fewest_shots, learner.config.open_set_space
+        )
         learner.open_set.temperature = learner.temperature
         return learner.open_set
     source = "held-out"

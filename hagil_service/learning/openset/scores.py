@@ -24,11 +24,13 @@ new person's hands fall in it.
 
 A model taught from a handful of photos of one person cannot tell from those photos how different
 everyone else's hands are: its own held-out hands score like its training hands. So known-ness is
-measured in one fixed space for every model (the canonical hand's paper features, centred on an
-average hand, cosine to the class means: SimpleShot's CL2N, Wang et al. 2019), and the threshold
-for a target true-positive rate comes from how new people's hands scored there on the shipped data
-(``scripts/openset_prior/fit.py``). The score lies in [-1, 1] whatever the class or sample count,
-so one threshold means the same in every version of a model, and in every model.
+measured in one fixed space for every model, cosine to the class means after centring (SimpleShot's
+CL2N, Wang et al. 2019): the pretrained hand-v1 embedding of the canonical hand (the service
+default: a space where untaught shapes lie apart) or the canonical hand's paper features centred on
+an average hand ("features"). The threshold for a target true-positive rate comes from how new
+people's hands scored there on the shipped data (``scripts/openset_prior/fit.py``; for hand-v1, in
+its recipe pretrained without those people). The score lies in [-1, 1] whatever the class or sample
+count, so one threshold means the same in every version of a model, and in every model.
 
 Temperature scaling of class probabilities (Guo et al. 2017, "On Calibration of Modern Neural
 Networks", sec. 4.2): p_c ** (1 / T), renormalised, with T fitted for least negative log-likelihood.
@@ -53,6 +55,8 @@ from typing import Literal
 
 import numpy as np
 
+from hagil_service.learning.embedding.base import Embedding
+from hagil_service.learning.embedding.registry import load_embedding
 from hagil_service.learning.features.canonical import Invariance, canonicalize
 from hagil_service.learning.features.spec import DEFAULT_FEATURES, FeatureExtractor, FeatureSpec
 
@@ -130,20 +134,48 @@ PRIOR_KIND = "prior-cosine"
 PRIOR_SPEC = FeatureSpec.parse(DEFAULT_FEATURES, 2, "none", "all")
 
 
+FEATURE_SPACE = "features"
+"""The prior space of the paper features themselves (no embedding)."""
+
+Layers = list[tuple[np.ndarray, np.ndarray]]
+
+
 @dataclass
 class PriorSpace:
-    """Hands -> unit vectors of the fixed known-ness space."""
+    """Hands -> unit vectors of a fixed known-ness space: the features of ``spec``, through an
+    embedding's ``layers`` (W^T, b, ReLU after each; none for the paper features), centred on
+    ``centre`` (SimpleShot's CL2N), L2-normalised."""
 
-    average_hand: np.ndarray  # 21 x 2, canonical
-    extractor: FeatureExtractor = field(default_factory=lambda: FeatureExtractor(PRIOR_SPEC))
+    spec: FeatureSpec
+    centre: np.ndarray
+    layers: Layers = field(default_factory=list)
+    name: str = FEATURE_SPACE
 
     def __post_init__(self) -> None:
-        avg = np.asarray(self.average_hand, np.float32)[None, :, :2]
-        self.centre = self.extractor(canonicalize(avg, Invariance(True, True, True)))[0]
+        self.extractor = FeatureExtractor(self.spec)
+        self.centre = np.asarray(self.centre, np.float32)
+
+    @classmethod
+    def of_average_hand(cls, average_hand: np.ndarray) -> PriorSpace:
+        """The paper features' space, centred on the features of an average canonical hand."""
+        avg = np.asarray(average_hand, np.float32)[None, :, :2]
+        centre = FeatureExtractor(PRIOR_SPEC)(canonicalize(avg, Invariance(True, True, True)))[0]
+        return cls(PRIOR_SPEC, centre)
+
+    @classmethod
+    def of_embedding(cls, emb: Embedding) -> PriorSpace:
+        """A pretrained embedding's space, centred on its pretraining mean."""
+        return cls(emb.spec, emb.centre, emb.numpy_layers(), emb.name)
+
+    def unit_of_features(self, x: np.ndarray) -> np.ndarray:
+        """Unit vectors of hands whose features (``spec``) are already extracted."""
+        for w, b in self.layers:
+            x = np.maximum(x @ w + b, 0.0)
+        f = x - self.centre
+        return f / np.maximum(np.sqrt(np.einsum("nf,nf->n", f, f)), 1e-12)[:, None]
 
     def embed(self, landmarks: np.ndarray) -> np.ndarray:
-        f = self.extractor(landmarks) - self.centre
-        return f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+        return self.unit_of_features(self.extractor(landmarks))
 
     def class_means(self, landmarks_per_class: list[np.ndarray]) -> np.ndarray:
         """C x F unit means (a class with no hands gets a zero row: it never wins)."""
@@ -159,9 +191,42 @@ def _shipped() -> dict[str, object]:
     return json.loads(PRIOR_PATH.read_text())
 
 
-@lru_cache(maxsize=1)
-def prior_space() -> PriorSpace:
-    return PriorSpace(np.asarray(_shipped()["average_hand"], np.float32))
+def prior_spaces() -> list[str]:
+    """The spaces the shipped prior has a threshold table for."""
+    spaces = _shipped().get("spaces", {})
+    assert isinstance(spaces, dict)
+    return [FEATURE_SPACE, *sorted(spaces)]
+
+
+def _space_table(space: str) -> dict[str, object]:
+    if space == FEATURE_SPACE:
+        return _shipped()
+    spaces = _shipped().get("spaces", {})
+    assert isinstance(spaces, dict)
+    if space not in spaces:
+        raise ValueError(f"the open-set prior has no table for the space {space!r}; it has {prior_spaces()}")
+    table = spaces[space]
+    assert isinstance(table, dict)
+    return table
+
+
+_spaces: dict[tuple[str, str], PriorSpace] = {}
+
+
+def prior_space(space: str = FEATURE_SPACE) -> PriorSpace:
+    """The known-ness space called ``space``: the paper features' or an embedding's (loaded by name,
+    so an embedding registered in-process, as the few-shot benchmark does, takes its place)."""
+    if space == FEATURE_SPACE:
+        key = (space, "")
+        if key not in _spaces:
+            _spaces[key] = PriorSpace.of_average_hand(np.asarray(_shipped()["average_hand"], np.float32))
+        return _spaces[key]
+    _space_table(space)
+    emb = load_embedding(space)
+    key = (space, emb.weights_hash)
+    if key not in _spaces:
+        _spaces[key] = PriorSpace.of_embedding(emb)
+    return _spaces[key]
 
 
 def _interp(table: dict[str, float], target_tpr: float) -> float:
@@ -170,17 +235,19 @@ def _interp(table: dict[str, float], target_tpr: float) -> float:
     return float(np.interp(target_tpr, rates, values))
 
 
-def prior_threshold(target_tpr: float, shots: int | None = None) -> float:
+def prior_threshold(target_tpr: float, shots: int | None = None, space: str = FEATURE_SPACE) -> float:
     """The known-ness a new person's hand of a taught class reaches with probability ``target_tpr``
-    (linear between the shipped rates; clipped to their range). ``shots``: the fewest photos any
-    class was taught from; the table of the largest shipped count not above it (None: all pooled)."""
+    in ``space`` (linear between the shipped rates; clipped to their range). ``shots``: the fewest
+    photos any class was taught from; the table of the largest shipped count not above it (None:
+    all pooled)."""
+    shipped = _space_table(space)
     if shots is not None:
-        tables = _shipped().get("quantiles_by_shots", {})
+        tables = shipped.get("quantiles_by_shots", {})
         assert isinstance(tables, dict)
         fitted = sorted(int(k) for k in tables if int(k) <= shots)
         if fitted:
             return _interp(tables[str(fitted[-1])], target_tpr)
-    table = _shipped()["quantiles"]
+    table = shipped["quantiles"]
     assert isinstance(table, dict)
     return _interp(table, target_tpr)
 

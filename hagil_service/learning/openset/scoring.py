@@ -5,10 +5,10 @@ Class scores and known-ness of a batch from ONE pass over the body, where the st
 The learner builds one of these per model state (and drops it on any change). Two known-ness
 sources:
 
-- ``prior``: the model-independent space of ``openset.prior`` (cosine to class means of the
-  canonical hand's centred features), means taken over what the model keeps of each class (its
-  exemplars, or a one-class model's samples); its threshold comes from the shipped prior, so it
-  holds for new people from one photo up.
+- ``prior``: a model-independent space of ``openset.scores`` (cosine to class means of the
+  canonical hand's centred features, or of a pretrained embedding's), means taken over what the
+  model keeps of each class (its exemplars, or a one-class model's samples); its threshold comes
+  from the shipped prior, so it holds for new people from one photo up.
 - ``strategy``: the strategy's own score (``capabilities.open_set_fit``) on the penultimate features;
   through ``numpy_feature_scorer`` the class scores come from the same pass where they can.
 
@@ -32,7 +32,7 @@ from hagil_service.learning.embedding import EmbeddedFeatures
 from hagil_service.learning.export.graph import ScoreGraph
 from hagil_service.learning.memory import ExemplarMemory
 from hagil_service.learning.nn import HagilNet
-from hagil_service.learning.openset.scores import PRIOR_KIND, PRIOR_SPEC, knownness, l2_normalize, prior_space
+from hagil_service.learning.openset.scores import PRIOR_KIND, PriorSpace, knownness, l2_normalize, prior_space
 from hagil_service.learning.strategies import Strategy, capabilities
 from hagil_service.learning.strategies.base import mlp_np
 
@@ -57,29 +57,22 @@ def solo_scorer(features: np.ndarray) -> OpenScorer:
 def prior_scorer(
     class_scores: Callable[[np.ndarray], np.ndarray],
     per_class: list[np.ndarray],
-    model_spec_is_prior: bool,
+    space: PriorSpace,
+    shares_features: bool,
 ) -> OpenScorer:
-    """Class scores from the model, known-ness in the prior space against ``per_class`` landmarks.
+    """Class scores from the model, known-ness in the prior ``space`` against ``per_class`` landmarks.
 
-    When the model's own features are the prior space's (the service default), they are reused:
+    When the model's own input features are the space's (the service default), they are reused:
     one feature extraction a batch."""
-    space = prior_space()
     means_t = space.class_means(per_class).T.copy()
 
     def unit(x: np.ndarray, lm: np.ndarray) -> np.ndarray:
-        if not model_spec_is_prior:
-            return space.embed(lm[:, :, :2])
-        f = x - space.centre
-        return f / np.maximum(np.sqrt(np.einsum("nf,nf->n", f, f)), 1e-12)[:, None]
+        return space.unit_of_features(x) if shares_features else space.embed(lm[:, :, :2])
 
     def score(x: np.ndarray, lm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return class_scores(x), (unit(x, lm) @ means_t).max(axis=1)
 
     return score
-
-
-def uses_prior_features(spec: object) -> bool:
-    return spec == PRIOR_SPEC
 
 
 def build_open_scorer(
@@ -129,23 +122,18 @@ def _max_over_classes(g: ScoreGraph, x: str) -> str:
 
 def knownness_tensor(g: ScoreGraph, learner: IncrementalLearner) -> tuple[str, str]:
     """(kind, tensor) of the learner's known-ness score."""
-    if learner.solo is not None and learner.open_set_kind == PRIOR_KIND:
-        space = prior_space()
-        mean_t = space.class_means([learner.solo]).T.copy()
-        centred = g.op("Sub", g.features_of(PRIOR_SPEC), g.const(space.centre, "prior_centre"))
-        return PRIOR_KIND, _max_over_classes(g, g.op("MatMul", g.l2_normalize(centred), g.const(mean_t)))
+    if learner.open_set_kind == PRIOR_KIND:  # the fixed prior space (openset.scores)
+        space = prior_space(learner.config.open_set_space)
+        means_t = space.class_means(_prior_classes(learner)).T.copy()
+        x = g.features_of(space.spec)
+        for i, (weight_t, bias) in enumerate(space.layers):
+            x = g.op("Relu", g.linear(x, weight_t, bias, what=f"prior_space{i}"))
+        centred = g.op("Sub", x, g.const(space.centre, "prior_centre"))
+        sims = g.op("MatMul", g.l2_normalize(centred), g.const(means_t, "prior_means"))
+        return PRIOR_KIND, _max_over_classes(g, sims)
     if learner.solo is not None:  # one-class model: cosine of input features to the samples' mean
         mean = l2_normalize(learner.extractor(learner.solo).mean(axis=0, keepdims=True))[0]
         return "cosine-input", g.op("MatMul", g.l2_normalize(g.features()), g.const(mean, "solo_mean"))
-    if learner.open_set_kind == PRIOR_KIND:  # the fixed prior space (openset.prior)
-        space = prior_space()
-        d = learner.feature_spec.dims
-        empty = np.zeros((0, 21, d), np.float32)
-        per_class = [learner.memory.landmarks.get(c, empty) for c in range(learner.num_classes)]
-        means_t = space.class_means(per_class).T.copy()
-        centred = g.op("Sub", g.features_of(PRIOR_SPEC), g.const(space.centre, "prior_centre"))
-        sims = g.op("MatMul", g.l2_normalize(centred), g.const(means_t, "prior_means"))
-        return PRIOR_KIND, _max_over_classes(g, sims)
     kind, state = capabilities.open_set_fit(learner.strategy, learner.net, learner.memory)
     if kind == "msp":
         z = g.logits()
@@ -207,20 +195,24 @@ def open_set_kind(learner: IncrementalLearner) -> str:
     return capabilities.open_set_fit(learner.strategy, learner.net, learner.memory)[0]
 
 
+def _prior_classes(learner: IncrementalLearner) -> list[np.ndarray]:
+    """What the model keeps of each class, whose means the prior space compares hands to."""
+    if learner.solo is not None:
+        return [learner.solo]
+    empty = np.zeros((0, 21, learner.feature_spec.dims), np.float32)
+    return [learner.memory.landmarks.get(c, empty) for c in range(learner.num_classes)]
+
+
 def open_scorer_for(learner: IncrementalLearner) -> OpenScorer:
     """The scoring pass of ``learner``'s current state: class scores and known-ness at once."""
     if open_set_kind(learner) == PRIOR_KIND:
-        if learner.solo is not None:
-            per_class = [learner.solo]
-            class_scores: Callable[[np.ndarray], np.ndarray] = _one_class
-        else:
-            d = learner.feature_spec.dims
-            empty = np.zeros((0, 21, d), np.float32)
-            per_class = [learner.memory.landmarks.get(c, empty) for c in range(learner.num_classes)]
+        class_scores: Callable[[np.ndarray], np.ndarray] = _one_class
+        if learner.solo is None:
             class_scores = learner.strategy.numpy_scorer(learner.net) or learner.torch_scores
+        space = prior_space(learner.config.open_set_space)
         frozen = isinstance(learner.extractor, EmbeddedFeatures)  # x is the embedding, not features
-        shares = uses_prior_features(learner.feature_spec) and not frozen
-        return prior_scorer(class_scores, per_class, shares)
+        shares = learner.feature_spec == space.spec and not frozen
+        return prior_scorer(class_scores, _prior_classes(learner), space, shares)
     if learner.solo is not None:
         return solo_scorer(learner.extractor(learner.solo))
     return build_open_scorer(learner.strategy, learner.net, learner.memory, learner.torch_scores)

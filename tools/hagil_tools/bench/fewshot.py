@@ -11,7 +11,8 @@ from __future__ import annotations
 import json
 import re
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,11 @@ import numpy as np
 
 from hagil_service.common.errors import InvalidInputError
 from hagil_service.config import HagilSettings, load_settings
+from hagil_service.learning.embedding import register_embedding
+from hagil_service.learning.embedding.evaluate import pretrained
+from hagil_service.learning.embedding.shipped import hand_v1
+from hagil_service.learning.embedding.train import DATASETS as PRETRAINING
+from hagil_service.learning.embedding.train import TrainConfig
 from hagil_service.learning.openset import auroc
 from hagil_tools.bench.fewshot_methods import (
     MODEL_ID,
@@ -229,6 +235,30 @@ def run_dataset(
     out["cells"] = [acc[c].summary(cannot[c]) for c in cells]
     out["cannot"] = cannot_lines(out)
     return out
+
+
+EMBEDDINGS = ("held-out", "shipped")
+"""``held-out``: a data set that hand-v1 was pretrained on is measured with hand-v1's recipe pretrained
+without it (no person or hand of the test set seen in pretraining); ``shipped``: the shipped weights."""
+
+
+@contextmanager
+def embedding_for(dataset: str, mode: str, root: Path, cache: Path) -> Iterator[dict[str, Any]]:
+    """Within: ``hand-v1`` (the model embedding and the known-ness space alike) is the embedding
+    ``mode`` asks for on ``dataset``; yields what it is, for the report."""
+    shipped = hand_v1()
+    if mode == "shipped" or dataset not in PRETRAINING:
+        yield {"hand-v1": "shipped", "weights_sha256": shipped.weights_hash[:16]}
+        return
+    others = tuple(d for d in PRETRAINING if d != dataset)
+    emb = pretrained(TrainConfig(datasets=others), root, cache, "hand-v1")
+    try:
+        yield {
+            "hand-v1": f"pretrained without {dataset}: {', '.join(others)}",
+            "weights_sha256": emb.weights_hash[:16],
+        }
+    finally:
+        register_embedding(shipped)
 
 
 def grid(shots: Sequence[int], vocab: Sequence[int | None], people: Sequence[int]) -> list[Cell]:

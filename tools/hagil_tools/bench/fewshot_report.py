@@ -64,6 +64,9 @@ def table(result: dict[str, Any], methods: Sequence[str], markdown: bool = False
         f"test: {result['test']}",
         f"each figure column: {' / '.join(methods)} (shares in %, drops in points of top-1)",
     ]
+    if "embedding" in result:  # runs before the held-out embedding did not record it
+        emb = result["embedding"]
+        about.append(f"hand-v1 (known-ness space): {emb['hand-v1']} (weights {emb['weights_sha256']})")
     cannot = [f"cannot give: {line}" for line in cannot_lines(result)]
     if markdown:
         lines = [f"**{result['dataset']}**", ""] + [f"- {a}" for a in about + cannot] + [""]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -24,12 +25,21 @@ from tqdm import tqdm
 
 from hagil_service.cli.argtypes import int_at_least, positive_int
 from hagil_service.common.errors import InvalidInputError
-from hagil_tools.bench.fewshot import build_methods, grid, parse_variant, run_dataset, service_settings
+from hagil_tools.bench.fewshot import (
+    EMBEDDINGS,
+    build_methods,
+    embedding_for,
+    grid,
+    parse_variant,
+    run_dataset,
+    service_settings,
+)
 from hagil_tools.bench.fewshot_methods import KeypointMLPBaseline, NearestMeanBaseline, ServiceMethod
 from hagil_tools.bench.fewshot_report import plot, table, target_lines
 from hagil_tools.bench.fewshot_splits import load
 
 DATASETS_DIR = Path(__file__).resolve().parents[3].parent / "shared/datasets"
+CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hagil" / "embeddings"
 DATASETS = ("massey_asl_mediapipe", "borisgraudt_asl_letters", "kazuhito00_keypoints")
 SHOTS, VOCAB, PEOPLE = (1, 3, 5, 10, 20), (2, 3, 5, 10, None), (1, 2)
 BASELINES = (NearestMeanBaseline.name, KeypointMLPBaseline.name)
@@ -110,6 +120,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the service's config file whose model settings 'hagil' learns with (default: $HAGIL_CONFIG, "
         "the HAGIL_ environment, the defaults: what `hagil serve` reads)",
+    )
+    p.add_argument(
+        "--embeddings",
+        choices=EMBEDDINGS,
+        default="held-out",
+        help="hand-v1 on a data set it was pretrained on: 'held-out' (default) pretrains its recipe "
+        "without that set first (about 20 s, then cached), 'shipped' uses the shipped weights "
+        "(optimistic there)",
+    )
+    p.add_argument(
+        "--embedding-cache", type=Path, default=CACHE, help=f"where held-out embeddings are kept ({CACHE})"
     )
     p.add_argument("--json", type=Path, default=None)
     p.add_argument(
@@ -213,7 +234,9 @@ def run(args: argparse.Namespace) -> int:
         for fd in sets:
             bar.set_postfix_str(fd.name)
             t1 = time.perf_counter()
-            results.append(run_dataset(fd, cells, methods, runs, args.seed, bar.update))
+            with embedding_for(fd.name, args.embeddings, DATASETS_DIR, args.embedding_cache) as embedding:
+                results.append(run_dataset(fd, cells, methods, runs, args.seed, bar.update))
+            results[-1]["embedding"] = embedding
             results[-1]["seconds"] = time.perf_counter() - t1
             out["seconds"] = time.perf_counter() - t0
             out["complete"] = len(results) == len(sets)
