@@ -13,6 +13,7 @@ from hagil_service.config import ModelSettings
 from hagil_service.learning.data import load_dataset
 from hagil_service.learning.embedding.shipped import hand_v1
 from hagil_service.learning.learner import LearnerConfig
+from hagil_service.learning.openset.calibration import calibrate_prior
 from hagil_service.learning.openset.scores import (
     FEATURE_SPACE,
     PRIOR_PATH,
@@ -61,3 +62,16 @@ def test_embedding_space_from_features_equals_from_landmarks_and_is_its_cl2n():
     assert space.spec == prior_space().spec and len(space.layers) == 2 and not prior_space().layers
     same = PriorSpace.of_embedding(emb)
     assert np.abs(same.class_means([lm[:5], lm[5:9]]) - space.class_means([lm[:5], lm[5:9]])).max() == 0.0
+
+
+def test_few_held_out_hands_lower_the_prior_only_when_half_of_them_fall_below_it():
+    """One odd teacher photo keeps the shipped threshold; half the teachers' own hands below it (hands
+    from another pipeline than the shipped data's) brings it down to them."""
+    prior = prior_threshold(0.95, 5, "hand-v1")
+    above = prior + 0.1
+    one_odd = calibrate_prior(np.array([above, above, above, prior - 0.3]), 0.95, 2.0, 5, "hand-v1")
+    assert one_odd.threshold == prior and one_odd.own_rejected == 0.25 and one_odd.space == "hand-v1"
+    shifted = calibrate_prior(np.array([above, prior - 0.2, prior - 0.25]), 0.95, 2.0, 5, "hand-v1")
+    assert shifted.threshold < prior - 0.25 and shifted.own_rejected == 0.0 and shifted.prior == prior
+    lone = calibrate_prior(np.array([prior - 0.3]), 0.95, 2.0, 5, "hand-v1")
+    assert lone.threshold == prior  # one hand is no evidence either way

@@ -58,6 +58,11 @@ if TYPE_CHECKING:
 DEFAULT_SPREAD = 2.0
 MIN_HELD_OUT = 10
 """Fewer held-out known hands than this, and the calibration falls back to the training samples."""
+SHIFTED_SHARE = 0.5
+"""With fewer than ``MIN_HELD_OUT`` held-out hands, the prior's threshold still comes down when it
+would reject at least this share of them: the teachers' own hands score above strangers', so losing
+half of them says these hands differ from the shipped data (another camera pipeline), which one odd
+photo cannot."""
 
 
 @dataclass
@@ -122,8 +127,9 @@ def calibrate_prior(
     ``own`` are the version's held-out hands (its teaching people's). They cannot say how far a new
     person falls, so they never raise the threshold; with ``MIN_HELD_OUT`` or more of them, a
     threshold that would reject more than ``1 - target_tpr`` of the teachers' own hands (a class
-    shown in many ways) comes down to their widened quantile. ``shots``: the fewest photos a class
-    was taught from (``openset.scores.prior_threshold``); ``space``: the prior space's name."""
+    shown in many ways) comes down to their widened quantile, and with fewer (from 2) when it would
+    reject ``SHIFTED_SHARE`` of them. ``shots``: the fewest photos a class was taught from
+    (``openset.scores.prior_threshold``); ``space``: the prior space's name."""
     if not 0.0 < target_tpr < 1.0:
         raise ValueError(f"target_tpr must be in (0, 1), got {target_tpr}")
     prior = prior_threshold(target_tpr, shots, space)
@@ -131,7 +137,7 @@ def calibrate_prior(
     thr, source = prior, "prior"
     if len(s):
         source = "prior+held-out"
-        if len(s) >= MIN_HELD_OUT:
+        if len(s) >= MIN_HELD_OUT or (len(s) >= 2 and float((s < prior).mean()) >= SHIFTED_SHARE):
             thr = min(prior, calibrate(PRIOR_KIND, s, target_tpr, spread).threshold)
     accepted = float((s >= thr).mean()) if len(s) else 1.0
     own_rejected = None if not len(s) else 1.0 - accepted
