@@ -18,32 +18,12 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from hardening_helpers import hands
+from polling import alive, until
 from service_helpers import write_config
 
 from hagil_client import HagilClient
 
 START_S = 240.0
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie (exited, not yet reaped) counts as gone
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def _until(check, seconds: float, what: str):  # type: ignore[no-untyped-def]
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        value = check()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"{what} within {seconds} s")
 
 
 @contextlib.contextmanager
@@ -72,7 +52,7 @@ def supervisor(
             stdout=log, stderr=subprocess.STDOUT, env={**env, "PYTHONUNBUFFERED": "1"},
         )  # fmt: skip
     try:
-        _until(lambda: port_file.exists() or proc.poll() is not None, START_S, "the workers serve")
+        until(lambda: port_file.exists() or proc.poll() is not None, START_S, "the workers serve")
         assert proc.poll() is None, log_path.read_text()[-3000:]
         yield proc, json.loads(port_file.read_text()), log_path
     finally:
@@ -101,7 +81,7 @@ def test_a_sigkilled_supervisors_workers_exit_and_a_restart_on_the_port_works(tm
         port = info["port"]
         proc.kill()  # SIGKILL: the supervisor cannot pass anything on
         proc.wait(10)
-        _until(lambda: not any(_alive(p) for p in pids), 60, "the orphaned workers exit")
+        until(lambda: not any(alive(p) for p in pids), 60, "the orphaned workers exit")
     with supervisor(tmp_path, port=port, name="b") as (_, again, _):
         assert again["port"] == port
         with HagilClient(f"127.0.0.1:{port}") as client:
@@ -118,15 +98,15 @@ def test_a_crash_looping_worker_backs_off_while_the_other_keeps_serving(tmp_path
         while len(killed) < 5:  # each new worker 1 is killed as soon as it appears: quick deaths
 
             def restarted() -> set[int]:
-                return {p for p in _children(proc.pid) - {keep} - killed if _alive(p)}
+                return {p for p in _children(proc.pid) - {keep} - killed if alive(p)}
 
-            for v in _until(restarted, 90, "worker 1 restarted"):
+            for v in until(restarted, 90, "worker 1 restarted"):
                 os.kill(v, signal.SIGKILL)
                 killed.add(v)
             assert proc.poll() is None, log_path.read_text()[-2000:]
             with HagilClient(target) as client:  # a new connection lands on a live worker
                 assert client.predict(landmarks=hands("a", 1)).hands[0].label == "a"
-        assert _alive(keep) and proc.poll() is None
+        assert alive(keep) and proc.poll() is None
         assert "the other workers keep serving" in log_path.read_text()
 
 
@@ -143,8 +123,8 @@ def test_a_worker_holding_an_older_version_serves_the_new_one_within_a_second(tm
         with HagilClient(target) as client:
             client.add_class({"a": hands("a"), "b": hands("b")}, model_id="fleet")
             # both workers hold version 1 (the classes of the version each has loaded)
-            _until(lambda: all(_classes(p, "fleet") == 2 for p in ports), 30, "both workers load version 1")
+            until(lambda: all(_classes(p, "fleet") == 2 for p in ports), 30, "both workers load version 1")
             client.add_class({"c": hands("c")}, model_id="fleet")
             t0 = time.monotonic()
-        _until(lambda: all(_classes(p, "fleet") == 3 for p in ports), 1.0, "both workers serve version 2")
+        until(lambda: all(_classes(p, "fleet") == 3 for p in ports), 1.0, "both workers serve version 2")
         assert time.monotonic() - t0 < 1.0

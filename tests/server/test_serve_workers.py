@@ -18,6 +18,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from polling import alive, until
 from service_helpers import ServerProcess, landmarks, requires_landmarks, write_config
 
 from hagil_client import HagilClient
@@ -25,31 +26,10 @@ from hagil_client import HagilClient
 pytestmark = requires_landmarks
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie (exited, not yet reaped) counts as gone
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def _predicts(metrics_port: int) -> float:
     text = urllib.request.urlopen(f"http://127.0.0.1:{metrics_port}/metrics", timeout=10).read().decode()
     found = re.search(r'^hagil_rpc_requests_total\{code="OK",rpc="Predict"[^}]*\} (\S+)$', text, re.M)
     return float(found.group(1)) if found else 0.0
-
-
-def _wait_for(check, timeout: float, what: str):  # type: ignore[no-untyped-def]
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = check()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"{what} within {timeout} s")
 
 
 @pytest.fixture
@@ -72,7 +52,7 @@ def test_workers_share_the_port_and_serve_each_others_commits(two_workers: Serve
     info = json.loads(two_workers.port_file.read_text())
     workers = info["workers"]
     assert len(workers) == 2 and len({w["pid"] for w in workers}) == 2
-    assert all(_alive(w["pid"]) for w in workers) and info["pid"] == two_workers.proc.pid  # type: ignore[union-attr]
+    assert all(alive(w["pid"]) for w in workers) and info["pid"] == two_workers.proc.pid  # type: ignore[union-attr]
     assert len({w["metrics_port"] for w in workers}) == 2  # one /metrics per worker
     with HagilClient(two_workers.target) as client:
         client.add_class({"a": landmarks("a"), "b": landmarks("b")}, model_id="fleet")
@@ -84,7 +64,7 @@ def test_workers_share_the_port_and_serve_each_others_commits(two_workers: Serve
             def served_newest() -> bool:
                 return client.predict(landmarks=probe, model_id="fleet").model_version == newest
 
-            _wait_for(served_newest, 5.0, f"every worker serves version {newest}")
+            until(served_newest, 5.0, f"every worker serves version {newest}")
     served = [_predicts(w["metrics_port"]) for w in workers]
     assert all(n > 0 for n in served), f"Predicts per worker: {served}"  # both took connections
 
@@ -123,14 +103,14 @@ def test_a_killed_worker_is_replaced_and_a_sigterm_stops_them_all(two_workers: S
 
     def replaced() -> list[int] | None:
         pids = [w["pid"] for w in json.loads(two_workers.port_file.read_text())["workers"]]
-        return pids if victim not in pids and all(p and _alive(p) for p in pids) else None
+        return pids if victim not in pids and all(p and alive(p) for p in pids) else None
 
-    pids = _wait_for(replaced, 120.0, "the supervisor starts a new worker and rewrites the port file")
+    pids = until(replaced, 120.0, "the supervisor starts a new worker and rewrites the port file")
     with HagilClient(two_workers.target) as client:
         client.wait_until_serving(30)
     assert "exited with code -9; restarting it" in two_workers.log.read_text()
     assert two_workers.stop() == 0
-    assert not any(_alive(p) for p in pids)
+    assert not any(alive(p) for p in pids)
 
 
 def test_workers_out_of_range_is_one_line_and_exit_2(tmp_path: Path) -> None:
@@ -190,10 +170,10 @@ def test_a_sigterm_while_the_workers_start_stops_them_and_exits_0(tmp_path: Path
         return pids if len(pids) >= 2 else None
 
     try:
-        pids = _wait_for(workers_started, 60.0, "the supervisor starts two workers")
+        pids = until(workers_started, 60.0, "the supervisor starts two workers")
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(60) == 0, proc.stderr.read().decode()[-2000:]  # type: ignore[union-attr]
-        assert not any(_alive(p) for p in pids)
+        assert not any(alive(p) for p in pids)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -19,6 +19,7 @@ import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from hardening_helpers import hands, running, settings
+from polling import eventually
 
 from hagil_client import NO_RETRY, HagilClient
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
@@ -125,15 +126,6 @@ def _health(port: int) -> int:
         return stub.Check(health_pb2.HealthCheckRequest(service=""), timeout=5).status
 
 
-def _until(predicate, seconds: float = 20.0) -> bool:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def test_health_says_not_serving_while_model_calls_cannot_make_progress(tmp_path):
     config = settings(tmp_path, model_defaults=PRECOMPUTED, server={"progress_stall_seconds": 0.5})
     with running(config) as srv:
@@ -142,7 +134,9 @@ def test_health_says_not_serving_while_model_calls_cannot_make_progress(tmp_path
         stuck = srv.manager.cache._lock  # every model call takes the slot table's lock
         stuck.acquire()
         try:
-            assert _until(lambda: _health(srv.port) != serving), "health still SERVING with a stuck lock"
+            assert eventually(lambda: _health(srv.port) != serving, 20), (
+                "health still SERVING with a stuck lock"
+            )
         finally:
             stuck.release()
-        assert _until(lambda: _health(srv.port) == serving), "health did not recover"
+        assert eventually(lambda: _health(srv.port) == serving, 20), "health did not recover"

@@ -14,6 +14,7 @@ import time
 import grpc
 import pytest
 from hardening_helpers import hands, running, settings
+from polling import eventually
 
 from hagil_client import NO_RETRY, HagilClient, HagilRpcError
 from hagil_service.config.registry import open_registry
@@ -29,15 +30,6 @@ FAST_HEARTBEAT = {"job_heartbeat_seconds": 0.2, "job_stale_seconds": 60}
 def _no_faults_left():
     yield
     set_faults(None)
-
-
-def _until(predicate, seconds: float = 15.0) -> bool:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
 
 
 def _rows(srv, model_id: str = "default"):
@@ -67,7 +59,7 @@ def test_an_end_the_registry_could_not_take_is_written_at_the_next_heartbeat(tmp
             c.stub.RenameClass(_rename("missing", "z"), timeout=30)
         newest = _rows(srv)[0]
         assert newest.operation == "rename"
-        assert _until(lambda: _rows(srv)[0].state == "failed", 5), _rows(srv)[0]
+        assert eventually(lambda: _rows(srv)[0].state == "failed", 5), _rows(srv)[0]
         assert srv.manager.runner.journal._unrecorded == {}
 
 
@@ -110,7 +102,7 @@ def test_a_shutdown_writes_the_end_of_every_job_it_leaves(tmp_path):
         assert held.started.wait(30)
         for t in threads[1:]:
             t.start()
-        assert _until(lambda: len(_rows(srv)) == 3)
+        assert eventually(lambda: len(_rows(srv)) == 3, 15)
         # stop (grace 1 s) while one job trains past the grace and two wait behind it
     held.release.set()
     for t in threads:
