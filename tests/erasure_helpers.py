@@ -32,7 +32,9 @@ def open_registry(where: str) -> ModelRegistry:
     return ModelRegistry.connect(where) if where.startswith("postgresql://") else ModelRegistry.open(where)
 
 
-def _split(data: dict[str, np.ndarray], names: list[str]) -> tuple[dict, dict, dict, dict]:
+def split_by_person(data: dict[str, np.ndarray], names: list[str]) -> tuple[dict, dict, dict, dict]:
+    """Per class: rows 0-5 alice, 6-11 bob; the last two of each person are held out. Returns
+    (train, train_tags, held, held_tags)."""
     train, train_tags, held, held_tags = {}, {}, {}, {}
     for n in names:
         rows = data[n][:12]
@@ -48,7 +50,7 @@ def build_model(where: str, versions: int = 3, seed: int = 5) -> dict[str, np.nd
     registry at ``where``; returns Alice's and Bob's landmark rows (``{"alice": ..., "bob": ...}``)."""
     names = [f"g{i}" for i in range(versions + 1)]
     data = synthetic_gestures(len(names), 12, seed=seed)
-    train, tags, held, held_tags = _split(data, names)
+    train, tags, held, held_tags = split_by_person(data, names)
     learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
     reg = open_registry(where)
     try:

@@ -8,10 +8,10 @@ and not-yet-vacuumed pages are outside what erasure can reach: docs/LIFECYCLE.md
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from erasure_helpers import open_registry, rows_found, split_by_person, stored_bytes
 from postgres_cluster import needs_postgres
 
 from hagil_service.cli.main import main
@@ -31,44 +31,12 @@ from helpers_core import synthetic_gestures
 FAST = {"epochs_first": 10, "epochs_incremental": 5}
 
 
-def _tagged(data: dict[str, np.ndarray], names: list[str]) -> tuple[dict, dict, dict, dict]:
-    """Per class: rows 0-5 alice, 6-11 bob; the last two of each person are held out."""
-    train, train_tags, held, held_tags = {}, {}, {}, {}
-    for n in names:
-        rows = data[n][:12]
-        tags = ["alice"] * 6 + ["bob"] * 6
-        keep = [i for i in range(12) if i not in (4, 5, 10, 11)]
-        train[n], train_tags[n] = rows[keep], [tags[i] for i in keep]
-        held[n], held_tags[n] = rows[[4, 5, 10, 11]], [tags[i] for i in (4, 5, 10, 11)]
-    return train, train_tags, held, held_tags
-
-
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=needs_postgres)])
 def where(request, tmp_path) -> list[str]:
     """`hagil registry` flags naming the registry: a data directory, or a fresh PostgreSQL database."""
     if request.param == "sqlite":
         return ["--data-dir", str(tmp_path / "data")]
     return ["--url", request.getfixturevalue("postgres_url")]
-
-
-def _open(where: list[str]) -> ModelRegistry:
-    return ModelRegistry.open(Path(where[1])) if where[0] == "--data-dir" else ModelRegistry.connect(where[1])
-
-
-def _all_bytes(where: list[str]) -> bytes:
-    """Every byte the registry stores: the data directory's files, or every blob in the database."""
-    if where[0] == "--data-dir":
-        root = Path(where[1])
-        return b"".join(p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file())
-    reg = _open(where)
-    try:
-        return b"".join(reg.blobs.get(digest) for digest, *_ in sorted(reg.blobs.list_blobs()))
-    finally:
-        reg.close()
-
-
-def _found(haystack: bytes, rows: np.ndarray) -> int:
-    return sum(np.ascontiguousarray(r, dtype=np.float32).tobytes() in haystack for r in rows)
 
 
 def _commit(
@@ -81,9 +49,9 @@ def _commit(
 
 def test_erase_leaves_no_byte_of_their_landmarks_in_any_version(where, capsys):
     data = synthetic_gestures(4, 12, seed=5)
-    train, tags, held, held_tags = _tagged(data, ["g0", "g1", "g2", "g3"])
+    train, tags, held, held_tags = split_by_person(data, ["g0", "g1", "g2", "g3"])
     learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
-    reg = _open(where)
+    reg = open_registry(where[1])
     learner.learn({"g0": train["g0"], "g1": train["g1"]}, subjects=tags)
     v1 = _commit(reg, learner, {k: held[k] for k in ("g0", "g1")}, held_tags, ["g0", "g1"])
     learner.learn({"g2": train["g2"]}, subjects=tags)
@@ -97,19 +65,20 @@ def test_erase_leaves_no_byte_of_their_landmarks_in_any_version(where, capsys):
     alice = np.concatenate([data[n][:6] for n in ("g0", "g1", "g2", "g3")])
     bob = np.concatenate([data[n][6:12] for n in ("g0", "g1", "g2")])
     extractor = IncrementalLearner(LearnerConfig()).extractor
-    before = _all_bytes(where)
-    assert _found(before, alice) > 0 and _found(before, extractor(alice)) > 0  # the search can see them
+    before = stored_bytes(where[1])
+    # the search can see them
+    assert rows_found(before, alice) > 0 and rows_found(before, extractor(alice)) > 0
 
     assert main(["registry", *where, "erase", "--model", "m", "--subject", "alice"]) == 0
     out = capsys.readouterr().out
     assert "new version 5" in out and "rewrote versions [1, 2, 3, 4]" in out
 
-    after = _all_bytes(where)
-    assert _found(after, alice) == 0, "landmark rows of the erased subject remain on disk"
-    assert _found(after, extractor(alice)) == 0, "input features of the erased subject remain on disk"
-    assert _found(after, bob) > 0  # the others' data is still there
+    after = stored_bytes(where[1])
+    assert rows_found(after, alice) == 0, "landmark rows of the erased subject remain on disk"
+    assert rows_found(after, extractor(alice)) == 0, "input features of the erased subject remain on disk"
+    assert rows_found(after, bob) > 0  # the others' data is still there
 
-    reg = _open(where)
+    reg = open_registry(where[1])
     try:
         versions = reg.list_versions("m")
         assert [v.version for v in versions] == [1, 2, 3, 4, 5]
@@ -160,11 +129,11 @@ def test_erase_reaches_the_samples_of_a_one_class_first_task(where, capsys):
     """A one-class model keeps its samples (a detector) with their tags, and its first trained task
     carries them into the exemplars: erasing alice removes her rows from both versions."""
     data = synthetic_gestures(2, 12, seed=9)
-    train, tags, held, held_tags = _tagged(data, ["g0", "g1"])
+    train, tags, held, held_tags = split_by_person(data, ["g0", "g1"])
     learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
     learner.learn({"g0": train["g0"]}, subjects={"g0": tags["g0"]})
     assert learner.is_one_class and learner.solo_subjects == tags["g0"]
-    reg = _open(where)
+    reg = open_registry(where[1])
     _commit(reg, learner, {"g0": held["g0"]}, held_tags, ["g0"])
     learner.learn({"g1": train["g1"]}, subjects={"g1": tags["g1"]})  # the first trained task
     first = learner.memory.subjects_of(learner.class_names.index("g0"))
@@ -174,14 +143,14 @@ def test_erase_reaches_the_samples_of_a_one_class_first_task(where, capsys):
 
     alice = np.concatenate([data[n][:6] for n in ("g0", "g1")])
     bob = np.concatenate([data[n][6:12] for n in ("g0", "g1")])
-    assert _found(_all_bytes(where), data["g0"][:6]) > 0
+    assert rows_found(stored_bytes(where[1]), data["g0"][:6]) > 0
     assert main(["registry", *where, "erase", "--model", "m", "--subject", "alice"]) == 0
     assert "rewrote versions [1, 2]" in capsys.readouterr().out
-    after = _all_bytes(where)
-    assert _found(after, alice) == 0, "landmark rows of the erased subject remain on disk"
-    assert _found(after, bob) > 0
+    after = stored_bytes(where[1])
+    assert rows_found(after, alice) == 0, "landmark rows of the erased subject remain on disk"
+    assert rows_found(after, bob) > 0
 
-    reg = _open(where)
+    reg = open_registry(where[1])
     try:
         one_class = IncrementalLearner.from_bytes(reg.read_artifact(reg.get("m", 1), LEARNER))
         assert one_class.is_one_class and one_class.solo_subjects == ["bob"] * 4
@@ -219,9 +188,9 @@ def test_a_replica_drops_the_older_versions_an_erase_rewrote(where):
     from hagil_service.serving.replication import RegistryFollower
 
     data = synthetic_gestures(3, 12, seed=4)
-    train, tags, held, held_tags = _tagged(data, ["g0", "g1", "g2"])
+    train, tags, held, held_tags = split_by_person(data, ["g0", "g1", "g2"])
     learner = IncrementalLearner(LearnerConfig(strategy="icarl", strategy_params=FAST))
-    reg_a, reg_b = _open(where), _open(where)
+    reg_a, reg_b = open_registry(where[1]), open_registry(where[1])
     learner.learn({"g0": train["g0"], "g1": train["g1"]}, subjects=tags)
     _commit(reg_a, learner, {k: held[k] for k in ("g0", "g1")}, held_tags, ["g0", "g1"])
     learner.learn({"g2": train["g2"]}, subjects=tags)
