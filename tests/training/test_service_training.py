@@ -52,7 +52,9 @@ def test_trains_in_a_worker_with_progress_and_typed_errors(executor):
         executor.train(bad)
 
 
-def test_a_killed_worker_aborts_its_job_and_is_replaced(executor):
+def _endless_job(executor: ProcessExecutor) -> tuple[threading.Thread, dict[str, BaseException]]:
+    """A job that would train for ever, started in a thread and now training; the dict gets the
+    error it ends with (``"error"``)."""
     started = threading.Event()
     outcome: dict[str, BaseException] = {}
 
@@ -65,6 +67,11 @@ def test_a_killed_worker_aborts_its_job_and_is_replaced(executor):
     thread = threading.Thread(target=run)
     thread.start()
     assert started.wait(60)
+    return thread, outcome
+
+
+def test_a_killed_worker_aborts_its_job_and_is_replaced(executor):
+    thread, outcome = _endless_job(executor)
     os.kill(executor._all[0].process.pid, signal.SIGKILL)
     thread.join(30)
     assert isinstance(outcome.get("error"), AbortedError)
@@ -73,18 +80,7 @@ def test_a_killed_worker_aborts_its_job_and_is_replaced(executor):
 
 
 def test_close_stops_a_job_that_runs_past_the_grace(executor):
-    started = threading.Event()
-    outcome: dict[str, BaseException] = {}
-
-    def run() -> None:
-        try:
-            executor.train(request(100_000), progress=lambda *a: started.set())
-        except BaseException as exc:
-            outcome["error"] = exc
-
-    thread = threading.Thread(target=run)
-    thread.start()
-    assert started.wait(60)
+    thread, outcome = _endless_job(executor)
     executor.close(0.5)
     thread.join(30)
     assert isinstance(outcome.get("error"), UnavailableError)
