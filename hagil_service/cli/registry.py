@@ -8,8 +8,10 @@ running server follows its registry (LISTEN/NOTIFY on PostgreSQL, a re-check eve
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -76,14 +78,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.set_defaults(func=cmd_migrate)
 
 
-def _open(args: argparse.Namespace, read_only: bool = False) -> Any:
-    """The registry; ``read_only`` for commands that write nothing, so they work on a full disk."""
+@contextlib.contextmanager
+def _opened(args: argparse.Namespace, read_only: bool = False) -> Iterator[Any]:
+    """The registry, closed when the command is done; ``read_only`` for commands that write
+    nothing, so they work on a full disk."""
     from hagil_service.config import load_settings
     from hagil_service.config.registry import open_registry
 
     settings = load_settings(args.config, storage={"data_dir": args.data_dir}, registry={"url": args.url})
     args.settings = settings
-    return open_registry(settings, read_only=read_only)
+    with contextlib.closing(open_registry(settings, read_only=read_only)) as reg:
+        yield reg
 
 
 def _when(ts: float) -> str:
@@ -91,8 +96,7 @@ def _when(ts: float) -> str:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    reg = _open(args, read_only=True)
-    try:
+    with _opened(args, read_only=True) as reg:
         if args.model is None:
             models = reg.list_models()
             if args.json:
@@ -119,42 +123,30 @@ def cmd_list(args: argparse.Namespace) -> int:
                 f"{_when(v.created_at)}, {v.content_hash[:19]}"
             )
         return 0
-    finally:
-        reg.close()
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    reg = _open(args, read_only=True)
-    try:
+    with _opened(args, read_only=True) as reg:
         print(json.dumps(reg.get(args.model, args.version).model_dump(mode="json"), indent=2))
         return 0
-    finally:
-        reg.close()
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    reg = _open(args, read_only=True)
-    try:
+    with _opened(args, read_only=True) as reg:
         record = reg.export_version(args.model, args.version, args.output)
         print(f"exported {record.model_id} version {record.version} ({record.content_hash}) to {args.output}")
         return 0
-    finally:
-        reg.close()
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    reg = _open(args)
-    try:
+    with _opened(args) as reg:
         record = reg.import_version(args.file, args.model, args.note)
         print(f"imported as {record.model_id} version {record.version} ({record.content_hash})")
         return 0
-    finally:
-        reg.close()
 
 
 def cmd_gc(args: argparse.Namespace) -> int:
-    reg = _open(args, read_only=args.dry_run)
-    try:
+    with _opened(args, read_only=args.dry_run) as reg:
         policy = args.settings.storage.retention
         updates = {
             "keep_last": args.keep_last,
@@ -183,8 +175,6 @@ def cmd_gc(args: argparse.Namespace) -> int:
                 file=sys.stdout,
             )
         return 0
-    finally:
-        reg.close()
 
 
 def cmd_erase(args: argparse.Namespace) -> int:
@@ -193,8 +183,7 @@ def cmd_erase(args: argparse.Namespace) -> int:
 
     from hagil_service.lifecycle.erasure import erase_subject_everywhere
 
-    reg = _open(args)
-    try:
+    with _opened(args) as reg:
         open_set = args.settings.model_settings(args.model).open_set
         # the model's job lock too (as the server's erase job holds it): a job of a server on this
         # registry that read an older version before the erasure cannot commit what it trained on it
@@ -212,8 +201,6 @@ def cmd_erase(args: argparse.Namespace) -> int:
             + (f"; classes removed: {report.removed_classes}" if report.removed_classes else "")
         )
         return 0
-    finally:
-        reg.close()
 
 
 def _open_location(where: str) -> Any:
@@ -228,22 +215,18 @@ def cmd_migrate(args: argparse.Namespace) -> int:
 
     from hagil_service.registry.migrate import migrate_registry
 
-    src = _open_location(args.source)
-    try:
-        dst = _open_location(args.target)
-        try:
-            total = sum(m.num_versions for m in src.list_models())
-            with tqdm(total=total, unit="version", disable=args.json or None, file=sys.stderr) as bar:
+    with (
+        contextlib.closing(_open_location(args.source)) as src,
+        contextlib.closing(_open_location(args.target)) as dst,
+    ):
+        total = sum(m.num_versions for m in src.list_models())
+        with tqdm(total=total, unit="version", disable=args.json or None, file=sys.stderr) as bar:
 
-                def progress(model_id: str, done: int, of: int) -> None:
-                    bar.set_description(model_id)
-                    bar.update(1)
+            def progress(model_id: str, done: int, of: int) -> None:
+                bar.set_description(model_id)
+                bar.update(1)
 
-                report = migrate_registry(src, dst, progress)
-        finally:
-            dst.close()
-    finally:
-        src.close()
+            report = migrate_registry(src, dst, progress)
     data = {
         "models": report.models,
         "versions_copied": report.versions_copied,

@@ -6,10 +6,11 @@ edge still ties two packages together for whoever changes one of them.
 
 from __future__ import annotations
 
-import ast
 import re
 from collections import defaultdict
 from pathlib import Path
+
+from import_helpers import imported_modules
 
 REPO = Path(__file__).resolve().parents[2]
 ROOT = REPO / "hagil_service"
@@ -24,17 +25,10 @@ def package_imports(root: Path = ROOT) -> dict[str, dict[str, set[str]]]:
         if rel.parts[0] in GENERATED or len(rel.parts) == 1:
             continue  # the root's __init__ holds the version only
         here = rel.parts[0]
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                names = [node.module]
-            elif isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            else:
-                continue
-            for name in names:
-                parts = name.split(".")
-                if parts[0] == "hagil_service" and len(parts) > 1 and parts[1] not in (here, *GENERATED):
-                    edges[here][parts[1]].add(str(rel))
+        for _, name in imported_modules(path.read_text(), absolute_only=True):
+            parts = name.split(".")
+            if parts[0] == "hagil_service" and len(parts) > 1 and parts[1] not in (here, *GENERATED):
+                edges[here][parts[1]].add(str(rel))
     return edges
 
 
@@ -142,14 +136,7 @@ def test_the_service_never_imports_the_tools_or_the_tests():
     """hagil-tools depends on the service, never the reverse; so do the tests."""
     offenders = set()
     for path in [*ROOT.rglob("*.py"), *(REPO / "plugins").rglob("*.py")]:
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = (
-                [node.module or ""]
-                if isinstance(node, ast.ImportFrom)
-                else [a.name for a in node.names]
-                if isinstance(node, ast.Import)
-                else []
-            )
-            if any(n.split(".")[0] in {"hagil_tools", "tests", "conftest"} for n in names):
-                offenders.add(str(path.relative_to(REPO)))
+        names = [n for _, n in imported_modules(path.read_text())]
+        if any(n.split(".")[0] in {"hagil_tools", "tests", "conftest"} for n in names):
+            offenders.add(str(path.relative_to(REPO)))
     assert offenders == set()

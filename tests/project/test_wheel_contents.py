@@ -7,7 +7,6 @@ of the checkout, so the build's ``build/`` and ``*.egg-info`` stay out of the re
 
 from __future__ import annotations
 
-import ast
 import shutil
 import subprocess
 import sys
@@ -15,6 +14,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from import_helpers import imported_modules
 
 ROOT = Path(__file__).resolve().parents[2]
 MOVED = ("bench", "reproduce", "experiments", "pgcluster", "port_helpers")
@@ -66,14 +66,8 @@ def test_the_service_wheel_imports_no_hagil_tools_and_registers_no_cli_commands(
     wheel = wheels["service"]
     offenders = []
     for name in _modules(wheel):
-        for node in ast.walk(ast.parse(wheel.read(name))):
-            if isinstance(node, ast.ImportFrom) and node.module:
-                imported = [node.module]
-            elif isinstance(node, ast.Import):
-                imported = [a.name for a in node.names]
-            else:
-                continue
-            offenders += [f"{name}: {m}" for m in imported if m.split(".")[0] == "hagil_tools"]
+        imported = [m for _, m in imported_modules(wheel.read(name))]
+        offenders += [f"{name}: {m}" for m in imported if m.split(".")[0] == "hagil_tools"]
     assert not offenders
     (entry_points,) = [n for n in wheel.namelist() if n.endswith(".dist-info/entry_points.txt")]
     assert "hagil.cli_commands" not in wheel.read(entry_points).decode()
