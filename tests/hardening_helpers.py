@@ -19,7 +19,13 @@ import numpy as np
 
 from hagil_service.config import HagilSettings, load_settings
 
-FAST_TRAINING = {"strategy_params": {"epochs_first": 6, "epochs_incremental": 3}}
+
+def epochs(first: int, incremental: int) -> dict[str, Any]:
+    """``model_defaults`` training ``first`` epochs on a model's first task, ``incremental`` after."""
+    return {"strategy_params": {"epochs_first": first, "epochs_incremental": incremental}}
+
+
+FAST_TRAINING = epochs(6, 3)
 
 
 def hands(cls: str, n: int = 12, seed: int = 0, dims: int = 3) -> np.ndarray:
@@ -43,8 +49,9 @@ def settings(tmp_path: Path, **overrides: Any) -> HagilSettings:
 
 
 @contextlib.contextmanager
-def running(config: HagilSettings, **kwargs: Any) -> Iterator[Any]:
-    """A started HagilServer (in this process), stopped on exit; yields it (``.port``)."""
+def running(config: HagilSettings, grace: float = 1.0, **kwargs: Any) -> Iterator[Any]:
+    """A started HagilServer (in this process), stopped on exit with ``grace`` seconds for what
+    runs; yields it (``.port``)."""
     from hagil_service.server.server import HagilServer
 
     server = HagilServer(config, **kwargs)
@@ -52,7 +59,14 @@ def running(config: HagilSettings, **kwargs: Any) -> Iterator[Any]:
     try:
         yield server
     finally:
-        server.stop(1)
+        server.stop(grace)
+
+
+@contextlib.contextmanager
+def serving_at(tmp_path: Path, **overrides: Any) -> Iterator[str]:
+    """``running(settings(tmp_path, **overrides))``, yielding the address a client dials."""
+    with running(settings(tmp_path, **overrides)) as server:
+        yield f"127.0.0.1:{server.port}"
 
 
 @dataclass

@@ -11,13 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hardening_helpers import epochs, running, settings
 from service_helpers import landmarks, photo_tree, photos, requires_landmarks, requires_photos
 
 from hagil_client.cli import user_words
 from hagil_client.commands.inputs import UsageError, class_folders
 from hagil_service.cli.main import main
-from hagil_service.config import load_settings
-from hagil_service.server.server import HagilServer
 from hagil_tools.bench.ports import free_port
 
 pytestmark = [requires_photos, requires_landmarks]
@@ -27,21 +26,12 @@ CLASSES = ("a", "b", "l")
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory):
     root = tmp_path_factory.mktemp("cli")
-    settings = load_settings(
-        None,
-        server={"port": 0},
-        storage={"data_dir": root / "data"},
-        training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 10, "epochs_incremental": 5}},
-    )
-    srv = HagilServer(settings)
-    port = srv.start()
     from hagil_client import HagilClient
 
-    with HagilClient(f"127.0.0.1:{port}") as client:
-        client.add_class({c: landmarks(c) for c in CLASSES})
-    yield f"127.0.0.1:{port}", root
-    srv.stop(1)
+    with running(settings(root, model_defaults=epochs(10, 5))) as srv:
+        with HagilClient(f"127.0.0.1:{srv.port}") as client:
+            client.add_class({c: landmarks(c) for c in CLASSES})
+        yield f"127.0.0.1:{srv.port}", root
 
 
 @pytest.fixture(scope="module")
@@ -420,8 +410,6 @@ def test_a_target_whose_name_does_not_resolve_says_so(capsys, monkeypatch):
 
 
 def test_unauthenticated_says_where_the_token_goes(tmp_path, capsys, monkeypatch):
-    from hardening_helpers import running, settings
-
     tokens = [{"name": "t", "token": "right-token-0123456789abcdef", "roles": ["teach"]}]
     with running(settings(tmp_path, security={"tokens": tokens})) as srv:
         target = f"127.0.0.1:{srv.port}"

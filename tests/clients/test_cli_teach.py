@@ -11,13 +11,12 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import pytest
+from hardening_helpers import epochs, serving_at
 from service_helpers import landmarks, photos, requires_landmarks, requires_photos
 
 from hagil_client import HagilClient
 from hagil_client.teaching import FrameSelector, VideoFrames, normalised_pose, pose_distance
 from hagil_service.cli.main import main
-from hagil_service.config import load_settings
-from hagil_service.server.server import HagilServer
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "clients" / "examples"
 pytestmark = [requires_photos, requires_landmarks]
@@ -70,17 +69,8 @@ def test_selector_is_full_at_max_frames():
 # ----- against a server, with real photos -------------------------------------------------------
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory):
-    settings = load_settings(
-        None,
-        server={"port": 0},
-        storage={"data_dir": tmp_path_factory.mktemp("teach") / "data"},
-        training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 30, "epochs_incremental": 15}},
-    )
-    srv = HagilServer(settings)
-    port = srv.start()
-    yield f"127.0.0.1:{port}"
-    srv.stop(1)
+    with serving_at(tmp_path_factory.mktemp("teach"), model_defaults=epochs(30, 15)) as target:
+        yield target
 
 
 @pytest.fixture(scope="module")

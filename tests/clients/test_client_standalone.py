@@ -10,7 +10,6 @@ the versions created, the frames kept, the labels of photos it was not taught on
 
 from __future__ import annotations
 
-import ast
 import importlib.metadata
 import importlib.util
 import json
@@ -24,10 +23,9 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from hardening_helpers import epochs, serving_at
+from import_helpers import imported_modules
 from service_helpers import photo_tree, photos, requires_photos
-
-from hagil_service.config import load_settings
-from hagil_service.server.server import HagilServer
 
 ROOT = Path(__file__).resolve().parents[2]
 CLIENTS = ROOT / "clients"
@@ -112,17 +110,8 @@ def _requirements_of_wheel(wheel: Path) -> list[str]:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory):
-    settings = load_settings(
-        None,
-        server={"port": 0},
-        storage={"data_dir": tmp_path_factory.mktemp("standalone") / "data"},
-        training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 30, "epochs_incremental": 15}},
-    )
-    srv = HagilServer(settings)
-    port = srv.start()
-    yield f"127.0.0.1:{port}"
-    srv.stop(1)
+    with serving_at(tmp_path_factory.mktemp("standalone"), model_defaults=epochs(30, 15)) as target:
+        yield target
 
 
 def _client(venv: Path, cwd: Path, target: str, *argv: str) -> tuple[dict, str]:
@@ -201,16 +190,9 @@ def test_no_module_of_the_client_distribution_imports_the_service():
     offending = []
     for package in ("hagil_client", "hagil_proto", "hagil_landmarks"):
         for path in sorted((CLIENTS / package).rglob("*.py")):
-            for node in ast.walk(ast.parse(path.read_text())):
-                if isinstance(node, ast.ImportFrom) and node.module:
-                    names = [node.module]
-                elif isinstance(node, ast.Import):
-                    names = [a.name for a in node.names]
-                else:
-                    continue
-                top = {n.split(".")[0] for n in names}
-                if top & {"hagil_service", "hagil_backends", "hagil_strategies", "torch"}:
-                    offending.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+            for line, name in imported_modules(path.read_text()):
+                if name.split(".")[0] in {"hagil_service", "hagil_backends", "hagil_strategies", "torch"}:
+                    offending.append(f"{path.relative_to(ROOT)}:{line}")
     assert offending == []
 
 
@@ -272,11 +254,7 @@ def _undeclared(package: str, declared: set[str]) -> set[str]:
     names: set[str] = set()
     for path in sorted((CLIENTS / package).rglob("*.py")):
         text = path.read_text()
-        for node in ast.walk(ast.parse(text)):
-            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
-                names.add(node.module.split(".")[0])
-            elif isinstance(node, ast.Import):
-                names.update(a.name.split(".")[0] for a in node.names)
+        names.update(n.split(".")[0] for _, n in imported_modules(text, absolute_only=True))
         names.update(re.findall(r"importlib\.resources\.files\(\"(\w+)\"\)", text))
     names -= own | set(sys.stdlib_module_names)
     dists = importlib.metadata.packages_distributions()

@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import numpy as np
 import onnx
 import pytest
 import torch
+from hardening_helpers import epochs, running, settings
 from service_helpers import LANDMARKS, requires_landmarks
 
 from hagil_client import HagilClient
 from hagil_service.cli.main import main
 from hagil_service.common.errors import ExportNotSupportedError, FailedPreconditionError, InvalidInputError
-from hagil_service.config import load_settings
 from hagil_service.learning.export.onnx_export import export_learner, export_version, read_metadata
 from hagil_service.learning.export.runtime import OnnxScorer
 from hagil_service.learning.learner import IncrementalLearner
@@ -21,7 +22,6 @@ from hagil_service.learning.nn import HagilNet, NetConfig
 from hagil_service.learning.openset.scores import temper
 from hagil_service.learning.strategies import Strategy
 from hagil_service.registry import ModelRegistry
-from hagil_service.server.server import HagilServer
 
 STRATEGIES = ("icarl", "il2m", "lwf", "joint", "finetune")
 FIRST, SECOND = [str(c) for c in "0123abcd"], ["e", "f", "g", "h"]
@@ -48,24 +48,16 @@ def synthetic(n: int, seed: int = 0) -> np.ndarray:
 def served(tmp_path_factory):
     """A real server that taught one model per built-in strategy, two tasks each, from real hands."""
     tmp = tmp_path_factory.mktemp("export")
-    settings = load_settings(
-        None,
-        server={"port": 0},
-        storage={"data_dir": tmp / "data"},
-        training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 15, "epochs_incremental": 8}},
+    config = settings(
+        tmp,
+        model_defaults=epochs(15, 8),
         models={f"m-{s}": {"strategy": s} for s in STRATEGIES},
     )
-    server = HagilServer(settings)
-    port = server.start()
-    try:
-        with HagilClient(f"127.0.0.1:{port}", timeout=600) as client:
-            for s in STRATEGIES:
-                client.add_class({n: v for n, v in task(FIRST).items()}, model_id=f"m-{s}")
-                client.add_class({n: v for n, v in task(SECOND).items()}, model_id=f"m-{s}")
-            yield client, tmp / "data"
-    finally:
-        server.stop(1)
+    with running(config) as server, HagilClient(f"127.0.0.1:{server.port}", timeout=600) as client:
+        for s in STRATEGIES:
+            client.add_class({n: v for n, v in task(FIRST).items()}, model_id=f"m-{s}")
+            client.add_class({n: v for n, v in task(SECOND).items()}, model_id=f"m-{s}")
+        yield client, tmp / "data"
 
 
 @requires_landmarks
@@ -131,32 +123,19 @@ def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, stra
         assert np.abs(onnx_scores - head).max() <= PARITY
 
 
+def _export(data_dir: Path, model: str, out: Path, *flags: str) -> int:
+    """``hagil export`` of ``model`` from the registry in ``data_dir`` to ``out``; its exit code."""
+    return main(["export", "--data-dir", str(data_dir), "--model", model, *flags, "--out", str(out)])
+
+
 @requires_landmarks
 @pytest.mark.slow
 def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_path):
     _, data_dir = served
     out = tmp_path / "icarl.onnx"
-    code = main(
-        ["export", "--data-dir", str(data_dir), "--model", "m-icarl", "--format", "onnx", "--out", str(out)]
-    )
-    assert code == 0
+    assert _export(data_dir, "m-icarl", out, "--format", "onnx") == 0
     again = tmp_path / "again.onnx"
-    assert (
-        main(
-            [
-                "export",
-                "--data-dir",
-                str(data_dir),
-                "--model",
-                "m-icarl",
-                "--version",
-                "2",
-                "--out",
-                str(again),
-            ]
-        )
-        == 0
-    )
+    assert _export(data_dir, "m-icarl", again, "--version", "2") == 0
     assert out.read_bytes() == again.read_bytes()
     registry = ModelRegistry.open(data_dir)
     try:
@@ -181,10 +160,7 @@ def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_p
     dims = [d.dim_param or d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim]
     assert dims == ["N", 21, 3]
     assert [o.name for o in model.graph.output] == ["scores", "labels", "knownness", "unknown"]
-    assert (
-        main(["export", "--data-dir", str(data_dir), "--model", "nope", "--out", str(tmp_path / "x.onnx")])
-        == 2
-    )
+    assert _export(data_dir, "nope", tmp_path / "x.onnx") == 2
     assert not (tmp_path / "x.onnx").exists()
 
 
@@ -193,22 +169,7 @@ def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_p
 def test_edge_target_uses_opset_13_and_gives_the_same_scores(served, tmp_path):
     _, data_dir = served
     out = tmp_path / "il2m-edge.onnx"
-    assert (
-        main(
-            [
-                "export",
-                "--data-dir",
-                str(data_dir),
-                "--model",
-                "m-il2m",
-                "--target",
-                "edge",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert _export(data_dir, "m-il2m", out, "--target", "edge") == 0
     model = onnx.load(str(out))
     assert [o.version for o in model.opset_import] == [13] and model.ir_version == 7
     registry = ModelRegistry.open(data_dir)
@@ -290,7 +251,7 @@ def test_export_version_rpc_returns_the_clis_bytes_and_refuses_bad_requests(serv
     client, data_dir = served
     reply = client.stub.ExportVersion(pb.ExportVersionRequest(model_id="m-il2m"), timeout=60)
     out = tmp_path / "cli.onnx"
-    assert main(["export", "--data-dir", str(data_dir), "--model", "m-il2m", "--out", str(out)]) == 0
+    assert _export(data_dir, "m-il2m", out) == 0
     assert reply.model == out.read_bytes()
     assert reply.sha256 == "sha256:" + hashlib.sha256(reply.model).hexdigest()
     assert (reply.model_id, reply.version, reply.format, reply.target) == ("m-il2m", 2, "onnx", "onnxruntime")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hardening_helpers import epochs, running, settings
 from service_helpers import landmarks, requires_landmarks
 
 from hagil_client import (
@@ -19,28 +20,20 @@ from hagil_client import (
 )
 from hagil_client import lifecycle as lc
 from hagil_client.client import NO_RETRY
-from hagil_service.config import load_settings
 from hagil_service.observability.hooks import ServiceObserver
-from hagil_service.server.server import HagilServer
 
 pytestmark = requires_landmarks
 
 
 @pytest.fixture()
 def served(tmp_path):
-    settings = load_settings(
-        None,
-        server={"port": 0, "grace_seconds": 2},
-        storage={"data_dir": tmp_path / "data"},
-        training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 10, "epochs_incremental": 5}},
-    )
-    server = HagilServer(settings)
-    port = server.start()
-    client = HagilClient(f"127.0.0.1:{port}", retry=NO_RETRY, timeout=120)
-    yield server, client, tmp_path / "data"
-    client.close()
-    server.stop(2)
+    with running(
+        settings(tmp_path, model_defaults=epochs(10, 5)),
+        grace=2,
+    ) as server:
+        client = HagilClient(f"127.0.0.1:{server.port}", retry=NO_RETRY, timeout=120)
+        yield server, client, tmp_path / "data"
+        client.close()
 
 
 class _Recorder(ServiceObserver):

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from hardening_helpers import epochs, serving_at
 from service_helpers import landmarks, requires_landmarks
 
 from hagil_client import HagilClient
@@ -19,9 +20,7 @@ from hagil_client.errors import FailedPreconditionError
 from hagil_client.lifecycle import erase_subject, merge_classes, remove_class, rename_class, update_class
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.common.plugins import group_entry_points
-from hagil_service.config import load_settings
 from hagil_service.learning.export.runtime import OnnxScorer
-from hagil_service.server.server import HagilServer
 
 pytestmark = [requires_landmarks, pytest.mark.slow]
 STRATEGIES = sorted({ep.name for ep in group_entry_points("hagil.strategies")})
@@ -29,21 +28,13 @@ STRATEGIES = sorted({ep.name for ep in group_entry_points("hagil.strategies")})
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("matrix")
-    settings = load_settings(
-        None,
-        server={"port": 0},
-        storage={"data_dir": tmp / "data"},
-        training={"isolation": "thread", "workers": 1},
-        model_defaults={"strategy_params": {"epochs_first": 8, "epochs_incremental": 5}},
+    with serving_at(
+        tmp_path_factory.mktemp("matrix"),
+        training={"workers": 1},
+        model_defaults=epochs(8, 5),
         models={f"m-{s}": {"strategy": s} for s in STRATEGIES},
-    )
-    srv = HagilServer(settings)
-    port = srv.start()
-    try:
-        yield f"127.0.0.1:{port}"
-    finally:
-        srv.stop(grace=1)
+    ) as target:
+        yield target
 
 
 def _threshold_is_honest(open_set: dict) -> None:
