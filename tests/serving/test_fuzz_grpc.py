@@ -238,6 +238,13 @@ def test_fuzz_predict(target, request):
     target.call("Predict", request)
 
 
+def _fill_inputs(draw: Any, entry: Any) -> None:
+    """A class's or a sample's inputs (AddClass, Evaluate): maybe images, most often landmarks."""
+    entry.images.extend(draw(FEW_IMAGES))
+    if draw(st.integers(0, 3)) != 3:
+        entry.landmarks.CopyFrom(draw(landmark_arrays()))
+
+
 @st.composite
 def stream_messages(draw: Any) -> list[pb.StreamPredictRequest]:
     out = []
@@ -285,9 +292,7 @@ def add_class_requests(draw: Any) -> pb.AddClassRequest:
         c = req.classes.add(
             name=draw(weighted((2, st.sampled_from(["d", "e", "f", "g", "new"])), (3, NAMES)))
         )
-        c.images.extend(draw(FEW_IMAGES))
-        if draw(st.integers(0, 3)) != 3:
-            c.landmarks.CopyFrom(draw(landmark_arrays()))
+        _fill_inputs(draw, c)
     return req
 
 
@@ -302,9 +307,7 @@ def evaluate_requests(draw: Any) -> pb.EvaluateRequest:
     req = pb.EvaluateRequest(model_id=draw(MODEL_IDS), version=draw(VERSIONS))
     for _ in range(draw(COUNTS)):
         s = req.samples.add(label=draw(NAMES))
-        s.images.extend(draw(FEW_IMAGES))
-        if draw(st.integers(0, 3)) != 3:
-            s.landmarks.CopyFrom(draw(landmark_arrays()))
+        _fill_inputs(draw, s)
     return req
 
 

@@ -17,6 +17,12 @@ MASSEY = SHARED / "massey_asl_mediapipe" / "landmarks.npz"
 BORIS = SHARED / "borisgraudt_asl_letters" / "landmarks.npz"
 
 
+def _experiment(*argv: str, timeout: float) -> subprocess.CompletedProcess[str]:
+    """``hagil experiment --dataset <Massey> *argv`` in a child process, its output captured."""
+    cmd = [sys.executable, "-m", "hagil_service.cli.main", "experiment", "--dataset", str(MASSEY), *argv]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
 def test_subject_split_holds_out_whole_people():
     data = load_dataset(MASSEY)
     split = make_split(data, SplitConfig(kind="subjects", test_subjects=[3, 4]))
@@ -66,13 +72,7 @@ def test_icarl_stays_close_to_joint_on_massey():
 @pytest.mark.parametrize("strategy", ["il2m", "lwf"])
 def test_cli_experiment_writes_the_documented_json(tmp_path, strategy):
     out = tmp_path / "r.json"
-    cmd = [
-        sys.executable,
-        "-m",
-        "hagil_service.cli.main",
-        "experiment",
-        "--dataset",
-        str(MASSEY),
+    proc = _experiment(
         "--strategy",
         strategy,
         "--test-subjects",
@@ -88,8 +88,8 @@ def test_cli_experiment_writes_the_documented_json(tmp_path, strategy):
         "--json",
         str(out),
         "--quiet",
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     report = json.loads(out.read_text())
     for key in (
@@ -113,21 +113,8 @@ def test_cli_experiment_writes_the_documented_json(tmp_path, strategy):
 
 
 def test_cli_reports_bad_input_without_a_traceback(tmp_path):
-    cmd = [
-        sys.executable,
-        "-m",
-        "hagil_service.cli.main",
-        "experiment",
-        "--dataset",
-        str(MASSEY),
-        "--strategy",
-        "nope",
-        "--quiet",
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    proc = _experiment("--strategy", "nope", "--quiet", timeout=120)
     assert proc.returncode == 2
     assert "unknown strategy 'nope'" in proc.stderr and "Traceback" not in proc.stderr
-    proc = subprocess.run(
-        cmd[:-3] + ["--param", "bogus=1", "--quiet"], capture_output=True, text=True, timeout=120
-    )
+    proc = _experiment("--param", "bogus=1", "--quiet", timeout=120)
     assert proc.returncode == 2 and "bogus" in proc.stderr
