@@ -33,12 +33,7 @@ from hagil_tools.reproduce.base import (
     learner,
     non_incremental,
 )
-from hagil_tools.reproduce.common import (
-    final_headline,
-    incremental_rows,
-    render_static,
-    write_outputs,
-)
+from hagil_tools.reproduce.common import render_incremental, render_static, write_outputs
 from hagil_tools.reproduce.report import accuracy_per_task_figure, bar_figure, pm, table
 
 OTHER_SCHEDULE = "plateau" if SCHEDULE_DEFAULT == "facil" else "facil"
@@ -84,19 +79,7 @@ class Ablation(Experiment):
         ]
 
     def render(self, ctx: RenderContext, variants: list[Variant]) -> ExperimentOutput:
-        fig = accuracy_per_task_figure(
-            ctx.out / "ablation.png",
-            [(str(ctx.result(variants[0])["dataset"]), [(v.label, ctx.result(v)) for v in variants])],
-            self.title,
-        )
-        return write_outputs(
-            self,
-            ctx,
-            variants,
-            incremental_rows(ctx, variants, True),
-            [fig],
-            headline=final_headline(ctx, variants),
-        )
+        return render_incremental(self, ctx, variants, with_paper=True)
 
 
 PAPER = {

@@ -4,11 +4,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from hagil_tools.reproduce.base import Experiment, ExperimentOutput, RenderContext, Variant
-from hagil_tools.reproduce.report import bar_figure, paper_value, pm, table
+from hagil_tools.reproduce.report import accuracy_per_task_figure, bar_figure, paper_value, pm, table
 from hagil_tools.reproduce.runner import write_json
 
 
@@ -101,6 +102,31 @@ def render_static(
     )
     best = max(variants, key=lambda v: ctx.result(v)["final_accuracy"]["mean"])
     headline = f"best: {best.label} {pm(ctx.result(best)['final_accuracy'])}"
+    return write_outputs(exp, ctx, variants, body, [fig], headline=headline)
+
+
+Panels = Sequence[tuple[str, Sequence[tuple[str, dict[str, Any]]]]]
+"""Figure panels: (panel title, [(curve label, summary), ...]) as accuracy_per_task_figure takes."""
+
+
+def render_incremental(
+    exp: Experiment,
+    ctx: RenderContext,
+    variants: list[Variant],
+    panels: Panels | None = None,
+    with_paper: bool = False,
+    bands: bool = False,
+    headline: str | None = None,
+) -> ExperimentOutput:
+    """How an incremental experiment reports: A_t against classes learned (``panels``; by default
+    one panel of every variant, named after the dataset), the table of final and mean A_t, and each
+    row's final A_T as the headline unless one is given."""
+    if panels is None:
+        panels = [(str(ctx.result(variants[0])["dataset"]), [(v.label, ctx.result(v)) for v in variants])]
+    fig = accuracy_per_task_figure(ctx.out / f"{exp.name}.png", panels, exp.title, bands=bands)
+    body = incremental_rows(ctx, variants, with_paper)
+    if headline is None:
+        headline = final_headline(ctx, variants)
     return write_outputs(exp, ctx, variants, body, [fig], headline=headline)
 
 

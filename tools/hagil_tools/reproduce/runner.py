@@ -24,7 +24,7 @@ import torch
 
 from hagil_service.learning.data import LandmarkDataset
 from hagil_tools.experiments import Split, make_split, run_single, summarize_matrix
-from hagil_tools.experiments.runner import ExperimentResult, RunResult, count_tasks
+from hagil_tools.experiments.runner import ExperimentResult, RunResult, count_tasks, json_safe
 from hagil_tools.reproduce.base import Progress, Variant
 
 _queue: Any = None
@@ -185,16 +185,6 @@ def _drain(q: Any, progress: Progress | None, timeout: float) -> None:
         pass
 
 
-def _nan_to_none(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return None if obj != obj else obj
-    if isinstance(obj, dict):
-        return {k: _nan_to_none(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_nan_to_none(v) for v in obj]
-    return obj
-
-
 def _round(obj: Any, digits: int = 3) -> Any:
     if isinstance(obj, float):
         return round(obj, digits)
@@ -247,7 +237,7 @@ def compact_summary(result: ExperimentResult, runs: int | None = None) -> dict[s
 
 def result_to_json(result: ExperimentResult) -> dict[str, Any]:
     """Everything, per-run matrices included, for the resume cache (NaN as null)."""
-    return _nan_to_none(asdict(result))
+    return json_safe(asdict(result))
 
 
 def result_from_json(data: dict[str, Any]) -> ExperimentResult:

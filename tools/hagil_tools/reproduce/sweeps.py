@@ -22,8 +22,7 @@ from hagil_tools.reproduce.base import (
     incremental,
     learner,
 )
-from hagil_tools.reproduce.common import final_headline, incremental_rows, write_outputs
-from hagil_tools.reproduce.report import accuracy_per_task_figure
+from hagil_tools.reproduce.common import render_incremental
 
 EPOCHS = (5, 10, 15, 40)
 
@@ -49,15 +48,7 @@ class Epochs(Experiment):
             (name, [(v.label, ctx.result(v)) for v in variants if v.label.startswith(name)])
             for name in ("iCaRL", "IL2M")
         ]
-        fig = accuracy_per_task_figure(ctx.out / "epochs.png", panels, self.title, bands=True)
-        return write_outputs(
-            self,
-            ctx,
-            variants,
-            incremental_rows(ctx, variants, False),
-            [fig],
-            headline=final_headline(ctx, variants),
-        )
+        return render_incremental(self, ctx, variants, panels, bands=True)
 
 
 class AslAlphabet(Experiment):
@@ -81,19 +72,7 @@ class AslAlphabet(Experiment):
         return out
 
     def render(self, ctx: RenderContext, variants: list[Variant]) -> ExperimentOutput:
-        fig = accuracy_per_task_figure(
-            ctx.out / "asl.png",
-            [(str(ctx.result(variants[0])["dataset"]), [(v.label, ctx.result(v)) for v in variants])],
-            self.title,
-        )
-        return write_outputs(
-            self,
-            ctx,
-            variants,
-            incremental_rows(ctx, variants, False),
-            [fig],
-            headline=final_headline(ctx, variants),
-        )
+        return render_incremental(self, ctx, variants)
 
 
 EXEMPLARS = (1, 5, 10, 20)
@@ -139,9 +118,6 @@ class Exemplars(Experiment):
             )
             for name in ("iCaRL", "IL2M")
         ]
-        fig = accuracy_per_task_figure(ctx.out / "exemplars.png", panels, self.title)
         best = max(variants[:-1], key=lambda v: ctx.result(v)["final_accuracy"]["mean"])
         headline = f"best: {best.label} final {ctx.result(best)['final_accuracy']['mean']:.2f} %"
-        return write_outputs(
-            self, ctx, variants, incremental_rows(ctx, variants, False), [fig], headline=headline
-        )
+        return render_incremental(self, ctx, variants, panels, headline=headline)
