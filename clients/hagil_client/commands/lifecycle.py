@@ -98,16 +98,9 @@ def cmd_update_class(client: HagilClient, args: argparse.Namespace) -> int:
             client,
             args.name,
             samples,
-            model_id=args.model,
-            subject=args.subject,
-            holdout_fraction=args.holdout,
-            max_forgetting_points=args.max_forgetting,
-            forgetting_rule=args.forgetting_rule,
             validate_only=args.validate_only,
-            note=args.note,
             on_progress=seen,
-            timeout=args.timeout or 0,
-            skip_unreadable=args.skip_unreadable,
+            **teaching_options(args),
         )
     finally:
         close()
@@ -184,6 +177,21 @@ def skip_argument(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="skip images the server cannot decode (each is reported, with why) instead of failing",
     )
+
+
+def teaching_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The keywords add-class and update-class both pass from their flags (--holdout, --note,
+    --timeout, --skip-unreadable and those of ``gate_arguments`` but --validate-only)."""
+    return {
+        "model_id": args.model,
+        "subject": args.subject,
+        "holdout_fraction": args.holdout,
+        "max_forgetting_points": args.max_forgetting,
+        "forgetting_rule": args.forgetting_rule,
+        "note": args.note,
+        "timeout": args.timeout or 0,
+        "skip_unreadable": args.skip_unreadable,
+    }
 
 
 def gate_arguments(p: argparse.ArgumentParser) -> None:

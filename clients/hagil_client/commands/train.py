@@ -19,7 +19,7 @@ from hagil_client.commands.inputs import (
     npz_classes,
     positive_int,
 )
-from hagil_client.commands.lifecycle import dry_run, gate_arguments, skip_argument
+from hagil_client.commands.lifecycle import dry_run, gate_arguments, skip_argument, teaching_options
 from hagil_client.commands.output import (
     emit,
     evaluation_dict,
@@ -78,37 +78,15 @@ def cmd_add_class(client: HagilClient, args: argparse.Namespace) -> int:
     creating = require_model(client, args)
     printer, close = progress_printer(args)
     show, skipped = skip_reporter(args, printer)
+    options = {
+        "base_model_id": args.base_model or "",
+        "base_version": args.base_version,
+        **teaching_options(args),
+    }
     if args.validate_only:  # a dry run: figures, no version
-        stream = client.add_class_stream(
-            classes,
-            model_id=args.model,
-            base_model_id=args.base_model or "",
-            base_version=args.base_version,
-            holdout_fraction=args.holdout,
-            note=args.note,
-            timeout=args.timeout or 0,
-            subject=args.subject,
-            max_forgetting_points=args.max_forgetting,
-            forgetting_rule=args.forgetting_rule,
-            validate_only=True,
-            skip_unreadable=args.skip_unreadable,
-        )
-        return dry_run(args, stream, show, close)
+        return dry_run(args, client.add_class_stream(classes, validate_only=True, **options), show, close)
     try:
-        version = client.add_class(
-            classes,
-            model_id=args.model,
-            base_model_id=args.base_model or "",
-            base_version=args.base_version,
-            holdout_fraction=args.holdout,
-            note=args.note,
-            on_progress=show,
-            timeout=args.timeout or 0,
-            subject=args.subject,
-            max_forgetting_points=args.max_forgetting,
-            forgetting_rule=args.forgetting_rule,
-            skip_unreadable=args.skip_unreadable,
-        )
+        version = client.add_class(classes, on_progress=show, **options)
     finally:
         close()
     text = version_line(version)
