@@ -83,6 +83,19 @@ class Hand:
         )
 
 
+def _hands_found(
+    m: pb.PredictResponse | pb.DetectHandsResponse,
+) -> tuple[list[Hand], list[int], str, list[tuple[int, str]]]:
+    """What Predict and DetectHands both answer: the hands, the images without one, the backend
+    and the images that could not be read."""
+    return (
+        [Hand.from_proto(h) for h in m.hands],
+        list(m.images_without_hand),
+        m.backend,
+        [(u.input_index, u.reason) for u in m.images_unreadable],
+    )
+
+
 @dataclass
 class Prediction:
     model_id: str
@@ -95,14 +108,7 @@ class Prediction:
 
     @classmethod
     def from_proto(cls, m: pb.PredictResponse) -> Prediction:
-        return cls(
-            m.model_id,
-            m.model_version,
-            [Hand.from_proto(h) for h in m.hands],
-            list(m.images_without_hand),
-            m.backend,
-            [(u.input_index, u.reason) for u in m.images_unreadable],
-        )
+        return cls(m.model_id, m.model_version, *_hands_found(m))
 
 
 @dataclass
@@ -116,12 +122,7 @@ class Detection:
 
     @classmethod
     def from_proto(cls, m: pb.DetectHandsResponse) -> Detection:
-        return cls(
-            [Hand.from_proto(h) for h in m.hands],
-            list(m.images_without_hand),
-            m.backend,
-            [(u.input_index, u.reason) for u in m.images_unreadable],
-        )
+        return cls(*_hands_found(m))
 
 
 @dataclass
