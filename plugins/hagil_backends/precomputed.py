@@ -35,11 +35,6 @@ class PrecomputedBackend(LandmarkBackend):
             "use a detecting backend such as 'mediapipe' for images"
         )
 
-    def detect_video(
-        self, image: np.ndarray, timestamp_ms: int, stream_id: str = "default"
-    ) -> list[HandDetection]:
-        return self.detect(image)
-
     def detect_landmarks(
         self, landmarks: np.ndarray, handedness: str | list[str] = "", handedness_score: float = 1.0
     ) -> list[HandDetection]:
