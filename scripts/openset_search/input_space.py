@@ -10,10 +10,11 @@ import sys
 
 import numpy as np
 import torch
+from search_common import figures, spread_below_median, zs
 
 from hagil_service.learning.data import load_dataset
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learning.openset import auroc, fit_score, fpr_at_tpr, knownness
+from hagil_service.learning.openset import fit_score, knownness
 from hagil_service.learning.strategies.base import mlp_np
 from hagil_tools.cli import bench_openset as B
 from hagil_tools.experiments.protocol import SplitConfig, make_split, make_tasks
@@ -21,10 +22,6 @@ from hagil_tools.experiments.protocol import SplitConfig, make_split, make_tasks
 torch.set_num_threads(1)
 data = load_dataset(B.DEFAULT_DATASET)
 split = make_split(data, SplitConfig(kind="subjects", test_subjects=[3, 4]), 0)
-
-
-def zs(s, ref):  # standardise by known held-out stats
-    return (s - np.median(ref)) / (np.median(ref) - np.quantile(ref, 0.05) + 1e-9)
 
 
 res = {}
@@ -85,19 +82,9 @@ for run in range(5):
             zs(S[a][1], S[a][1]) + zs(S[b][1], S[b][1]),
         )
     for k, (s, h) in S.items():
-        thr = np.median(h) - 2 * (np.median(h) - np.quantile(h, 0.05))
+        thr = spread_below_median(h, 2)
         thr1 = np.quantile(h, 0.05)
-        r = res.setdefault(k, [])
-        r.append(
-            (
-                auroc(s[isk], s[~isk]),
-                fpr_at_tpr(s[isk], s[~isk]),
-                (s[isk] >= thr).mean(),
-                (s[~isk] < thr).mean(),
-                (s[isk] >= thr1).mean(),
-                (s[~isk] < thr1).mean(),
-            )
-        )
+        res.setdefault(k, []).append(figures(s, isk, (thr, thr1)))
     print("run", run, flush=True)
 print(f"{'score':40s} auroc  fpr95  acc2  rej2  acc1  rej1")
 for k, v in res.items():

@@ -9,21 +9,14 @@ import sys
 
 import numpy as np
 import torch
+from search_common import figures, half_known, load_split, spread_below_median, zs
 
-from hagil_service.learning.data import load_dataset
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learning.openset import auroc, fpr_at_tpr
 from hagil_tools.cli import bench_openset as B
-from hagil_tools.experiments.protocol import SplitConfig, make_split, make_tasks
 
 torch.set_num_threads(1)
 ds = sys.argv[1] if len(sys.argv) > 1 else None
-data = load_dataset(ds or B.DEFAULT_DATASET)
-split = make_split(
-    data,
-    SplitConfig(kind="subjects", test_subjects=[3, 4]) if not ds else SplitConfig(kind="frame-blocks"),
-    0,
-)
+data, split = load_split(ds)
 cn = data.class_names
 n = len(cn)
 
@@ -57,14 +50,8 @@ def md(x, mu, P):
 res = collections.defaultdict(list)
 
 
-def zs(s, h):
-    return (s - np.median(h)) / (np.median(h) - np.quantile(h, 0.05) + 1e-9)
-
-
 for run in range(5):
-    rng = np.random.default_rng(run)
-    known = sorted(rng.permutation(n)[: max(2, round(n * 0.5))].tolist())
-    tasks = [[known[i] for i in t] for t in make_tasks(len(known), 2, 1, rng)]
+    rng, known, tasks = half_known(n, run)
     train, held = B._held_out(split.train, known, rng)
     L = IncrementalLearner(LearnerConfig(strategy="icarl", seed=run))
     for t in tasks:
@@ -94,18 +81,7 @@ for run in range(5):
     for a, b in [("L0_s0.5", "L1_s0.5"), ("L0pre_s0.5", "L1pre_s0.5"), ("L0_s0.9", "L1_s0.5")]:
         S[a + "+" + b] = (zs(*S[a]) + zs(*S[b]), zs(S[a][1], S[a][1]) + zs(S[b][1], S[b][1]))
     for k, (s, h) in S.items():
-        thr1 = np.quantile(h, 0.05)
-        thr15 = np.median(h) - 1.5 * (np.median(h) - thr1)
-        res[k].append(
-            (
-                auroc(s[isk], s[~isk]),
-                fpr_at_tpr(s[isk], s[~isk]),
-                (s[isk] >= thr1).mean(),
-                (s[~isk] < thr1).mean(),
-                (s[isk] >= thr15).mean(),
-                (s[~isk] < thr15).mean(),
-            )
-        )
+        res[k].append(figures(s, isk, (np.quantile(h, 0.05), spread_below_median(h, 1.5))))
 print(f"{'score':30s} auroc  fpr95  acc1  rej1  acc15 rej15")
 for k, v in sorted(res.items(), key=lambda kv: -np.mean([x[0] for x in kv[1]])):
     a = np.array(v).mean(0)

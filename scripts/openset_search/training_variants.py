@@ -13,14 +13,13 @@ import sys
 import numpy as np
 import torch
 import torch.nn.functional as F
+from search_common import figures, half_known, load_split, spread_below_median
 
-from hagil_service.learning.data import load_dataset
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_service.learning.openset import auroc, fit_score, fpr_at_tpr, knownness
+from hagil_service.learning.openset import fit_score, knownness
 from hagil_service.learning.strategies.base import mlp_np
 from hagil_strategies.icarl import ICaRL
 from hagil_tools.cli import bench_openset as B
-from hagil_tools.experiments.protocol import SplitConfig, make_split, make_tasks
 
 torch.set_num_threads(1)
 FINGERS = [[1, 2, 3, 4], [5, 6, 7, 8], [9, 10, 11, 12], [13, 14, 15, 16], [17, 18, 19, 20]]
@@ -132,19 +131,12 @@ class OE(ICaRL):
 
 
 def main(lam, ratio, runs=5, ds=None, aug=0, minmove=0.25):
-    data = load_dataset(ds or B.DEFAULT_DATASET)
-    split = make_split(
-        data,
-        SplitConfig(kind="subjects", test_subjects=[3, 4]) if not ds else SplitConfig(kind="frame-blocks"),
-        0,
-    )
+    data, split = load_split(ds)
     cn = data.class_names
     n = len(cn)
     R = collections.defaultdict(list)
     for run in range(runs):
-        rng = np.random.default_rng(run)
-        known = sorted(rng.permutation(n)[: max(2, round(n * 0.5))].tolist())
-        tasks = [[known[i] for i in t] for t in make_tasks(len(known), 2, 1, rng)]
+        rng, known, tasks = half_known(n, run)
         train, held = B._held_out(split.train, known, rng)
         L = IncrementalLearner(LearnerConfig(strategy="icarl", seed=run))
         if lam > 0 or aug > 0 or __import__("os").environ.get("CENTER"):
@@ -175,18 +167,7 @@ def main(lam, ratio, runs=5, ds=None, aug=0, minmove=0.25):
             st = fit_score(kind, fe, my, **({"k": 3} if kind == "knn" else {}))
             s = knownness(kind, st, f, z)
             h = knownness(kind, st, hf, hz)
-            thr15 = np.median(h) - 1.5 * (np.median(h) - np.quantile(h, 0.05))
-            thr2 = np.median(h) - 2 * (np.median(h) - np.quantile(h, 0.05))
-            R[kind].append(
-                (
-                    auroc(s[isk], s[~isk]),
-                    fpr_at_tpr(s[isk], s[~isk]),
-                    (s[isk] >= thr15).mean(),
-                    (s[~isk] < thr15).mean(),
-                    (s[isk] >= thr2).mean(),
-                    (s[~isk] < thr2).mean(),
-                )
-            )
+            R[kind].append(figures(s, isk, (spread_below_median(h, 1.5), spread_below_median(h, 2))))
     print(f"lam={lam} ratio={ratio} aug={aug} mm={minmove} acc={np.mean(R['acc']):.2f}")
     for k in ("mahalanobis", "msp", "energy", "cosine", "knn"):
         a = np.array(R[k]).mean(0)
