@@ -24,7 +24,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hagil_service.registry.storage import BlobStore, Catalogue, LocalBlobStore
+from hagil_service.registry.storage import BlobStore, Catalogue, LocalBlobStore, fsync_dir
 
 log = logging.getLogger("hagil.registry")
 JOURNAL_DIR = ".deleting"
@@ -66,7 +66,7 @@ def write_journal(blobs: BlobStore, model_id: str, digests: set[str]) -> Path | 
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    _fsync(folder)
+    fsync_dir(folder)
     return path
 
 
@@ -100,11 +100,3 @@ def finish_deletions(catalogue: Catalogue, blobs: BlobStore) -> int:
         removed += n
         path.unlink(missing_ok=True)
     return removed
-
-
-def _fsync(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -300,7 +300,7 @@ class LocalBlobStore(BlobStore):
         except BaseException:
             tmp.unlink(missing_ok=True)  # a failed write (ENOSPC) must not keep the disk full until gc
             raise
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
         return digest
 
     def get(self, digest: str) -> bytes:
@@ -339,7 +339,7 @@ class LocalBlobStore(BlobStore):
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
 
     def pending_deletions(self) -> dict[str, list[str]]:
         folder = self.root / JOURNAL_DIR
@@ -357,7 +357,7 @@ class LocalBlobStore(BlobStore):
         path = self._journal(key)
         if path.exists():
             path.unlink()
-            _fsync_dir(path.parent)
+            fsync_dir(path.parent)
 
     def clean_tmp(self, older_than: float) -> int:
         """Remove temporary files left by a crash mid-write; returns how many."""
@@ -369,7 +369,8 @@ class LocalBlobStore(BlobStore):
         return removed
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
+    """Make the entries of folder ``path`` durable (a new, renamed or deleted file in it)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
