@@ -25,6 +25,7 @@ import json
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,19 @@ def _Server() -> BenchServer:  # noqa: N802
     return BenchServer(config, prefix="hagil-abuse-", stop_timeout=30, max_open_files=1024)
 
 
+def _rss_mib(proc: Any) -> float:
+    """The resident memory of ``proc`` (a psutil.Process; None: not watched, 0) in MiB."""
+    return proc.memory_info().rss / 2**20 if proc else 0.0
+
+
+def _cpu_seconds(proc: Any) -> float:
+    """The CPU time ``proc`` used so far (user + system; None: not watched, 0)."""
+    if proc is None:
+        return 0.0
+    t = proc.cpu_times()
+    return float(t.user + t.system)
+
+
 class _Watch(threading.Thread):
     """Peak RSS and CPU time of the server, the honest client's latencies, and health checks."""
 
@@ -101,13 +115,10 @@ class _Watch(threading.Thread):
         self.stop = threading.Event()
 
     def rss(self) -> float:
-        return self.proc.memory_info().rss / 2**20 if self.proc else 0.0
+        return _rss_mib(self.proc)
 
     def cpu(self) -> float:
-        if self.proc is None:
-            return 0.0
-        t = self.proc.cpu_times()
-        return float(t.user + t.system)
+        return _cpu_seconds(self.proc)
 
     def run(self) -> None:
         import grpc
@@ -169,13 +180,10 @@ class _HonestClient:
         self.server = psutil.Process(pid) if pid else None
 
     def rss(self) -> float:
-        return self.server.memory_info().rss / 2**20 if self.server else 0.0
+        return _rss_mib(self.server)
 
     def cpu(self) -> float:
-        if self.server is None:
-            return 0.0
-        t = self.server.cpu_times()
-        return float(t.user + t.system)
+        return _cpu_seconds(self.server)
 
     def finish(self) -> dict[str, Any]:
         self.stop.set()
@@ -226,30 +234,21 @@ def run(args: argparse.Namespace) -> int:
             )
             return {m.model_id for m in resp.models}
 
-        t = time.perf_counter()
-        out["deadline"] = attacks.deadline()
-        windows["deadline"] = (t, time.perf_counter())
-        t = time.perf_counter()
-        out["amplification"] = attacks.amplification()
-        windows["amplification"] = (t, time.perf_counter())
-        t = time.perf_counter()
-        out["decode_bombs"] = attacks.decode_bombs()
-        windows["decode_bombs"] = (t, time.perf_counter())
-        t = time.perf_counter()
-        out["idle_streams"] = attacks.idle_streams()
-        windows["idle_streams"] = (t, time.perf_counter())
-        t = time.perf_counter()
-        out["cancelled_streams"] = attacks.cancelled_streams(server.errors_logged if server else lambda: 0)
-        windows["cancelled_streams"] = (t, time.perf_counter())
-        t = time.perf_counter()
-        out["phantom"] = attacks.phantom(list_ids)
-        windows["phantom"] = (t, time.perf_counter())
-        t = time.perf_counter()
-        out["id_leak"] = attacks.id_leak()
-        windows["id_leak"] = (t, time.perf_counter())
-        t = time.perf_counter()
-        out["small_ones"] = attacks.small_ones()
-        windows["small_ones"] = (t, time.perf_counter())
+        def timed(name: str, attack: Callable[[], Any]) -> None:
+            """Run one attack: its figures, and the window the honest client's p99 is read in."""
+            t = time.perf_counter()
+            out[name] = attack()
+            windows[name] = (t, time.perf_counter())
+
+        timed("deadline", attacks.deadline)
+        timed("amplification", attacks.amplification)
+        timed("decode_bombs", attacks.decode_bombs)
+        timed("idle_streams", attacks.idle_streams)
+        errors_logged = server.errors_logged if server else lambda: 0
+        timed("cancelled_streams", lambda: attacks.cancelled_streams(errors_logged))
+        timed("phantom", lambda: attacks.phantom(list_ids))
+        timed("id_leak", attacks.id_leak)
+        timed("small_ones", attacks.small_ones)
         serving = ServingAttacks(attacks, pid, server.data_dir if server else None)
         for name in (
             "lock_order",
@@ -258,9 +257,7 @@ def run(args: argparse.Namespace) -> int:
             "silent_connections",
             "huge_subject",
         ):
-            t = time.perf_counter()
-            out[name] = getattr(serving, name)()
-            windows[name] = (t, time.perf_counter())
+            timed(name, getattr(serving, name))
         honest = watch.finish()
         lat = np.asarray(honest["latencies"]) * 1000 if honest["latencies"] else np.zeros(1)
         res: dict[str, Any] = {
