@@ -59,7 +59,7 @@ class ExperimentResult:
         """The JSON report: means and stds over runs, as the paper's tables and figures give."""
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # nan cells above the diagonal
-            return _json_safe(self._summary())
+            return json_safe(self._summary())
 
     def _summary(self) -> dict[str, Any]:
         mats = np.array([r.acc_matrix for r in self.runs], dtype=float)
@@ -105,14 +105,14 @@ class ExperimentResult:
         }
 
 
-def _json_safe(obj: Any) -> Any:
+def json_safe(obj: Any) -> Any:
     """NaN (cells not defined yet, e.g. old-class accuracy at t = 0) becomes null in JSON."""
     if isinstance(obj, float):
         return None if obj != obj else obj
     if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
+        return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_json_safe(v) for v in obj]
+        return [json_safe(v) for v in obj]
     return obj
 
 
