@@ -51,6 +51,19 @@ class _RpcMetrics:
         self.sent = RPC_SENT.labels(service, rpc) if stream_out else None
         self._by_code: dict[str, tuple[Any, Any]] = {}
 
+    def begin(self, request: Any) -> tuple[Any, float]:
+        """A call starts: its request (its messages counted as they are read, when it streams) and
+        the time it started."""
+        if self.received is not None:
+            request = _counted(request, self.received)
+        self.in_flight.inc()
+        return request, time.perf_counter()
+
+    def end(self, code: str, t0: float) -> None:
+        """The call that ``begin`` started at ``t0`` ended with status ``code``."""
+        self.in_flight.dec()
+        self.done(code, time.perf_counter() - t0)
+
     def done(self, code: str, seconds: float) -> None:
         pair = self._by_code.get(code)
         if pair is None:
@@ -73,7 +86,7 @@ class MetricsInterceptor(WrappingInterceptor):
         service, _, rpc = method.lstrip("/").rpartition("/")
         stream_in, stream_out = kind.startswith("stream_"), kind.endswith("_stream")
         m = _RpcMetrics(service or "unknown", rpc or method, stream_in, stream_out)
-        return _streaming(behavior, m, stream_in) if stream_out else _unary(behavior, m, stream_in)
+        return _streaming(behavior, m) if stream_out else _unary(behavior, m)
 
 
 def _counted(requests: Iterator[Any], counter: Any) -> Iterator[Any]:
@@ -82,12 +95,9 @@ def _counted(requests: Iterator[Any], counter: Any) -> Iterator[Any]:
         yield r
 
 
-def _unary(behavior: Callable[..., Any], m: _RpcMetrics, stream_in: bool) -> Callable[..., Any]:
+def _unary(behavior: Callable[..., Any], m: _RpcMetrics) -> Callable[..., Any]:
     def handle(request: Any, context: grpc.ServicerContext) -> Any:
-        if stream_in:
-            request = _counted(request, m.received)
-        m.in_flight.inc()
-        t0 = time.perf_counter()
+        request, t0 = m.begin(request)
         code = "OK"
         try:
             return behavior(request, context)
@@ -97,18 +107,14 @@ def _unary(behavior: Callable[..., Any], m: _RpcMetrics, stream_in: bool) -> Cal
         finally:
             if code == "OK":
                 code = _code_name(context, "OK")
-            m.in_flight.dec()
-            m.done(code, time.perf_counter() - t0)
+            m.end(code, t0)
 
     return handle
 
 
-def _streaming(behavior: Callable[..., Iterator[Any]], m: _RpcMetrics, stream_in: bool) -> Callable[..., Any]:
+def _streaming(behavior: Callable[..., Iterator[Any]], m: _RpcMetrics) -> Callable[..., Any]:
     def handle(request: Any, context: grpc.ServicerContext) -> Iterator[Any]:
-        if stream_in:
-            request = _counted(request, m.received)
-        m.in_flight.inc()
-        t0 = time.perf_counter()
+        request, t0 = m.begin(request)
         code = ""
         try:
             sent = m.sent
@@ -125,7 +131,6 @@ def _streaming(behavior: Callable[..., Iterator[Any]], m: _RpcMetrics, stream_in
         finally:
             if not code:
                 code = _code_name(context, "OK" if context.is_active() else "CANCELLED")
-            m.in_flight.dec()
-            m.done(code, time.perf_counter() - t0)
+            m.end(code, t0)
 
     return handle
