@@ -9,16 +9,12 @@ import sys
 
 import numpy as np
 import torch
-from search_common import figures, half_known, load_split, spread_below_median, zs
-
-from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
-from hagil_tools.cli import bench_openset as B
+from search_common import figures, load_split, spread_below_median, teach_half, zs
 
 torch.set_num_threads(1)
 ds = sys.argv[1] if len(sys.argv) > 1 else None
 data, split = load_split(ds)
 cn = data.class_names
-n = len(cn)
 
 
 def layers(x, body, pre=False):
@@ -51,13 +47,8 @@ res = collections.defaultdict(list)
 
 
 for run in range(5):
-    rng, known, tasks = half_known(n, run)
-    train, held = B._held_out(split.train, known, rng)
-    L = IncrementalLearner(LearnerConfig(strategy="icarl", seed=run))
-    for t in tasks:
-        L.learn({cn[c]: train[c] for c in t})
+    L, known, held, isk = teach_half(split, cn, run)
     test = split.test
-    isk = np.isin(test.labels, known)
     body, head = L.net.numpy_layers()
     mx, my = L.memory.arrays()
     hx = L.extractor(np.concatenate([held[c] for c in known]))

@@ -7,6 +7,7 @@ Imported by the scripts beside it (run from the repository root: the script's fo
 import numpy as np
 
 from hagil_service.learning.data import load_dataset
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 from hagil_service.learning.openset import auroc, fpr_at_tpr
 from hagil_tools.cli import bench_openset as B
 from hagil_tools.experiments.protocol import SplitConfig, make_split, make_tasks
@@ -31,6 +32,21 @@ def half_known(n, run):
     known = sorted(rng.permutation(n)[: max(2, round(n * 0.5))].tolist())
     tasks = [[known[i] for i in t] for t in make_tasks(len(known), 2, 1, rng)]
     return rng, known, tasks
+
+
+def teach_half(split, class_names, run, prepare=None):
+    """Run ``run``: a random half of the classes known (``half_known``), taught task by task to
+    iCaRL from the training people's samples less a held-out share (``prepare(learner)`` may swap
+    its strategy first). The learner, the known classes, the held-out samples of each, and which
+    test rows are of a known class."""
+    rng, known, tasks = half_known(len(class_names), run)
+    train, held = B._held_out(split.train, known, rng)
+    learner = IncrementalLearner(LearnerConfig(strategy="icarl", seed=run))
+    if prepare is not None:
+        prepare(learner)
+    for t in tasks:
+        learner.learn({class_names[c]: train[c] for c in t})
+    return learner, known, held, np.isin(split.test.labels, known)
 
 
 def zs(s, ref):

@@ -13,13 +13,11 @@ import sys
 import numpy as np
 import torch
 import torch.nn.functional as F
-from search_common import figures, half_known, load_split, spread_below_median
+from search_common import figures, load_split, spread_below_median, teach_half
 
-from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 from hagil_service.learning.openset import fit_score, knownness
 from hagil_service.learning.strategies.base import mlp_np
 from hagil_strategies.icarl import ICaRL
-from hagil_tools.cli import bench_openset as B
 
 torch.set_num_threads(1)
 FINGERS = [[1, 2, 3, 4], [5, 6, 7, 8], [9, 10, 11, 12], [13, 14, 15, 16], [17, 18, 19, 20]]
@@ -133,12 +131,9 @@ class OE(ICaRL):
 def main(lam, ratio, runs=5, ds=None, aug=0, minmove=0.25):
     data, split = load_split(ds)
     cn = data.class_names
-    n = len(cn)
     R = collections.defaultdict(list)
-    for run in range(runs):
-        rng, known, tasks = half_known(n, run)
-        train, held = B._held_out(split.train, known, rng)
-        L = IncrementalLearner(LearnerConfig(strategy="icarl", seed=run))
+
+    def prepare(L):
         if lam > 0 or aug > 0 or __import__("os").environ.get("CENTER"):
             s = OE(L.strategy.params)
             s.lam = lam
@@ -147,10 +142,10 @@ def main(lam, ratio, runs=5, ds=None, aug=0, minmove=0.25):
             s.aug = aug
             s.minmove = minmove
             L.strategy = s
-        for t in tasks:
-            L.learn({cn[c]: train[c] for c in t})
+
+    for run in range(runs):
+        L, known, held, isk = teach_half(split, cn, run, prepare)
         test = split.test
-        isk = np.isin(test.labels, known)
         body, head = L.net.numpy_layers()
         mx, my = L.memory.arrays()
         xt = L.extractor(test.landmarks)
