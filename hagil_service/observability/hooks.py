@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import numpy as np
@@ -59,49 +59,33 @@ class ObserverGroup(ServiceObserver):
     def add(self, observer: ServiceObserver) -> None:
         self.observers.append(observer)
 
+    def _each(self, hook: str, *args: Any) -> None:
+        """``hook(*args)`` of every observer; one that raises is logged and the rest still run."""
+        for o in self.observers:
+            try:
+                getattr(o, hook)(*args)
+            except Exception:
+                log.exception("observer %s failed in %s()", type(o).__name__, hook)
+
     def predicted(
         self,
         result: PredictResult,
         images: Sequence[ImageData] = (),
         landmarks: np.ndarray | None = None,
     ) -> None:
-        for o in self.observers:
-            try:
-                o.predicted(result, images, landmarks)
-            except Exception:
-                log.exception("observer %s failed in predicted()", type(o).__name__)
+        self._each("predicted", result, images, landmarks)
 
     def scored(self, feature_seconds: float, inference_seconds: float) -> None:
-        for o in self.observers:
-            try:
-                o.scored(feature_seconds, inference_seconds)
-            except Exception:
-                log.exception("observer %s failed in scored()", type(o).__name__)
+        self._each("scored", feature_seconds, inference_seconds)
 
     def evaluated(self, result: EvaluationResult, tasks: Sequence[Sequence[str]]) -> None:
-        for o in self.observers:
-            try:
-                o.evaluated(result, tasks)
-            except Exception:
-                log.exception("observer %s failed in evaluated()", type(o).__name__)
+        self._each("evaluated", result, tasks)
 
     def job_started(self, model_id: str) -> None:
-        for o in self.observers:
-            try:
-                o.job_started(model_id)
-            except Exception:
-                log.exception("observer %s failed in job_started()", type(o).__name__)
+        self._each("job_started", model_id)
 
     def job_finished(self, model_id: str, outcome: str, seconds: float) -> None:
-        for o in self.observers:
-            try:
-                o.job_finished(model_id, outcome, seconds)
-            except Exception:
-                log.exception("observer %s failed in job_finished()", type(o).__name__)
+        self._each("job_finished", model_id, outcome, seconds)
 
     def class_operation(self, model_id: str, operation: str, outcome: str, seconds: float) -> None:
-        for o in self.observers:
-            try:
-                o.class_operation(model_id, operation, outcome, seconds)
-            except Exception:
-                log.exception("observer %s failed in class_operation()", type(o).__name__)
+        self._each("class_operation", model_id, operation, outcome, seconds)
