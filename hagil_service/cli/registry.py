@@ -91,6 +91,11 @@ def _opened(args: argparse.Namespace, read_only: bool = False) -> Iterator[Any]:
         yield reg
 
 
+def _answer(args: argparse.Namespace, data: dict[str, Any], text: str) -> None:
+    """A command's answer: ``data`` as JSON with --json, else the line ``text``."""
+    print(json.dumps(data, indent=2) if args.json else text)
+
+
 def _when(ts: float) -> str:
     return datetime.fromtimestamp(ts, tz=UTC).strftime("%Y-%m-%d %H:%M:%S")
 
@@ -165,15 +170,13 @@ def cmd_gc(args: argparse.Namespace) -> int:
             "freed_bytes": report.freed_bytes,
             "pruned_jobs": report.pruned_jobs,
         }
-        if args.json:
-            print(json.dumps(data, indent=2))
-        else:
-            verb = "would remove" if report.dry_run else "removed"
-            print(
-                f"{verb} {len(report.deleted_versions)} version(s) and {report.deleted_blobs} file(s), "
-                f"{report.freed_bytes / 1e6:.1f} MB, and {report.pruned_jobs} finished job row(s)",
-                file=sys.stdout,
-            )
+        verb = "would remove" if report.dry_run else "removed"
+        _answer(
+            args,
+            data,
+            f"{verb} {len(report.deleted_versions)} version(s) and {report.deleted_blobs} file(s), "
+            f"{report.freed_bytes / 1e6:.1f} MB, and {report.pruned_jobs} finished job row(s)",
+        )
         return 0
 
 
@@ -189,16 +192,15 @@ def cmd_erase(args: argparse.Namespace) -> int:
         # registry that read an older version before the erasure cannot commit what it trained on it
         with reg.catalogue.model_lock(args.model, reg.write_timeout):
             report = erase_subject_everywhere(reg, args.model, args.subject, open_set)
-        if args.json:
-            print(json.dumps(asdict(report), indent=2))
-            return 0
         new = f"new version {report.new_version}" if report.new_version else "no new version needed"
-        print(
+        _answer(
+            args,
+            asdict(report),
             f"{args.model}: {new}; removed {report.exemplars_removed} exemplar(s) and "
             f"{report.holdout_removed} held-out sample(s) from it; rewrote versions "
             f"{report.rewritten_versions or 'none'}, deleted versions {report.deleted_versions or 'none'}, "
             f"deleted {report.deleted_blobs} file(s)"
-            + (f"; classes removed: {report.removed_classes}" if report.removed_classes else "")
+            + (f"; classes removed: {report.removed_classes}" if report.removed_classes else ""),
         )
         return 0
 
@@ -235,14 +237,13 @@ def cmd_migrate(args: argparse.Namespace) -> int:
         "bytes_copied": report.bytes_copied,
         "conflicts": report.conflicts,
     }
-    if args.json:
-        print(json.dumps(data, indent=2))
-    else:
-        print(
-            f"{report.models} model(s): copied {report.versions_copied} version(s) "
-            f"({report.bytes_copied / 1e6:.2f} MB in {report.blobs_copied} blob(s)), "
-            f"{report.versions_present} already there; every hash verified"
-        )
-        for c in report.conflicts:
-            print(f"conflict: {c}", file=sys.stderr)
+    _answer(
+        args,
+        data,
+        f"{report.models} model(s): copied {report.versions_copied} version(s) "
+        f"({report.bytes_copied / 1e6:.2f} MB in {report.blobs_copied} blob(s)), "
+        f"{report.versions_present} already there; every hash verified",
+    )
+    for c in [] if args.json else report.conflicts:  # JSON has them in "conflicts"
+        print(f"conflict: {c}", file=sys.stderr)
     return 1 if report.conflicts else 0
