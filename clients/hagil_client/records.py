@@ -38,6 +38,14 @@ def _time(ts: Any) -> datetime | None:
     return datetime.fromtimestamp(ts.seconds + ts.nanos / 1e9, tz=UTC)
 
 
+def _dict_with_time(record: Any, when: str) -> dict[str, Any]:
+    """``asdict(record)`` with its datetime field ``when`` as ISO 8601 text (None when unset): JSON."""
+    d = asdict(record)
+    t = getattr(record, when)
+    d[when] = t.isoformat() if t else None
+    return d
+
+
 def _whole_numbers(params: dict[str, Any]) -> dict[str, Any]:
     """A protobuf Struct holds every number as a double: give whole ones back as ints (epochs: 50)."""
     return {k: int(v) if isinstance(v, float) and v.is_integer() else v for k, v in params.items()}
@@ -114,9 +122,7 @@ class VersionInfo:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["created_at"] = self.created_at.isoformat() if self.created_at else None
-        return d
+        return _dict_with_time(self, "created_at")
 
 
 @dataclass
@@ -249,9 +255,7 @@ class ModelInfo:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["updated_at"] = self.updated_at.isoformat() if self.updated_at else None
-        return d
+        return _dict_with_time(self, "updated_at")
 
 
 @dataclass

@@ -21,26 +21,19 @@ from hagil_client.commands.output import emit, prediction_dict
 def cmd_predict(client: HagilClient, args: argparse.Namespace) -> int:
     if bool(args.image) == bool(args.landmarks):
         raise UsageError("give --image F (repeatable) or --landmarks F.npz")
+    options: dict[str, Any] = {
+        "model_id": args.model,
+        "top_k": args.top_k,
+        "version": args.version,
+        "unknown_threshold": args.unknown_threshold,
+    }
     if args.image:
         names = [str(p) for p in args.image]
-        result = client.predict(
-            images=args.image,
-            model_id=args.model,
-            top_k=args.top_k,
-            version=args.version,
-            strict=args.strict,
-            unknown_threshold=args.unknown_threshold,
-        )
+        result = client.predict(images=args.image, strict=args.strict, **options)
     else:
         lm = np.concatenate(list(npz_classes(args.landmarks, args.name or None, args.limit).values()))
         names = [f"row {i}" for i in range(len(lm))]
-        result = client.predict(
-            landmarks=lm,
-            model_id=args.model,
-            top_k=args.top_k,
-            version=args.version,
-            unknown_threshold=args.unknown_threshold,
-        )
+        result = client.predict(landmarks=lm, **options)
     lines = [f"model {result.model_id} version {result.model_version}"]
     for h in result.hands:
         alts = ", ".join(f"{lab} {s:.2f}" for lab, s in h.top_k[1:])
