@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import ipaddress
+import threading
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from hagil_service.config import HagilSettings, load_settings
+from hagil_service.training.workers import InlineExecutor
 
 
 def epochs(first: int, incremental: int) -> dict[str, Any]:
@@ -46,6 +48,26 @@ def settings(tmp_path: Path, **overrides: Any) -> HagilSettings:
     for key, value in overrides.items():
         base[key] = {**base.get(key, {}), **value} if isinstance(value, dict) else value
     return load_settings(None, **base)
+
+
+class GatedExecutor(InlineExecutor):
+    """Inline training that waits at ``gate``: a job stays "training" until the test opens it
+    (``seconds`` at most; ``strict``: a gate that never opened fails the job, else it trains then).
+    ``entered`` is set, and ``started`` released, by each job that reaches the gate."""
+
+    def __init__(self, seconds: float = 30.0, strict: bool = True) -> None:
+        super().__init__()
+        self.gate = threading.Event()
+        self.entered = threading.Event()
+        self.started = threading.Semaphore(0)
+        self.seconds, self.strict = seconds, strict
+
+    def train(self, request: Any, progress: Any = None) -> Any:
+        self.entered.set()
+        self.started.release()
+        opened = self.gate.wait(self.seconds)
+        assert opened or not self.strict, "gate never opened"
+        return super().train(request, progress)
 
 
 @contextlib.contextmanager

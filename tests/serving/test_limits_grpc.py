@@ -11,7 +11,7 @@ import grpc
 import numpy as np
 import pytest
 from call_probes import CallsFinished
-from hardening_helpers import hands, running, settings
+from hardening_helpers import GatedExecutor, hands, running, settings
 
 from hagil_client import (
     NO_RETRY,
@@ -24,7 +24,6 @@ from hagil_client import (
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.server.manager import ModelManager
 from hagil_service.serving.limits.limits import DeadlineInterceptor
-from hagil_service.training.workers import InlineExecutor
 
 LIMITS = {
     "max_message_bytes": 256 * 1024,
@@ -54,20 +53,6 @@ def client_of(srv, **kwargs) -> HagilClient:
 
 def snapshot(srv) -> list[tuple[str, int, int]]:
     return [(m.model_id, m.current_version, m.num_versions) for m in srv.manager.registry.list_models()]
-
-
-class GatedExecutor(InlineExecutor):
-    """Inline training that waits for ``gate``: holds jobs in the running state on demand."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.gate = threading.Event()
-        self.started = threading.Semaphore(0)
-
-    def train(self, request, progress=None):
-        self.started.release()
-        assert self.gate.wait(60)
-        return super().train(request, progress)
 
 
 @pytest.fixture(scope="module")
@@ -175,7 +160,7 @@ def test_models_per_server(tmp_path):
 def test_queue_and_jobs_per_server_and_deadlines(tmp_path):
     """One job trains (held by the gate); the queue per model and the jobs per server fill up."""
     config = settings(tmp_path, limits={"max_queue_per_model": 2, "max_jobs_per_server": 3})
-    gated = GatedExecutor()
+    gated = GatedExecutor(seconds=60)
     with running(config, manager=ModelManager(config, executor=gated)) as srv, client_of(srv) as client:
         results: dict[str, object] = {}
 

@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 import pytest
+from hardening_helpers import GatedExecutor, epochs
+from hardening_helpers import settings as server_settings
 from service_helpers import landmarks, requires_landmarks
 
 from hagil_service.api.types import AddClassSpec, SampleSet
@@ -21,7 +23,6 @@ from hagil_service.common.errors import (
     NotFoundError,
     ResourceExhaustedError,
 )
-from hagil_service.config import load_settings
 from hagil_service.registry import VersionConflictError
 from hagil_service.server.manager import ModelManager
 from hagil_service.serving.errors import UnavailableError
@@ -32,28 +33,8 @@ from hagil_service.training.workers import InlineExecutor
 pytestmark = requires_landmarks
 
 
-class GatedExecutor(InlineExecutor):
-    """Inline training that waits at a gate: a job stays "training" until the test opens it."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.gate = threading.Event()
-        self.entered = threading.Event()
-
-    def train(self, request, progress=None):
-        self.entered.set()
-        assert self.gate.wait(30), "gate never opened"
-        return super().train(request, progress)
-
-
 def settings(tmp_path, **limits):
-    return load_settings(
-        None,
-        storage={"data_dir": tmp_path / "data"},
-        training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 8, "epochs_incremental": 4}},
-        limits=limits or None,
-    )
+    return server_settings(tmp_path, model_defaults=epochs(8, 4), limits=limits)
 
 
 @pytest.fixture

@@ -9,11 +9,11 @@ import threading
 
 import numpy as np
 import pytest
+from hardening_helpers import settings
 from service_helpers import landmarks, requires_landmarks
 
 from hagil_service.api.types import AddClassSpec, ImageData, SampleSet
 from hagil_service.common.errors import InvalidInputError, ResourceExhaustedError
-from hagil_service.config import load_settings
 from hagil_service.registry import ModelRegistry, VersionRecord
 from hagil_service.server.manager import ModelManager
 from hagil_service.serving.cache import VersionCache
@@ -23,16 +23,6 @@ from hagil_service.serving.state import LOADING, READY, STOPPING, ServiceState
 from hagil_service.training.jobs import Job
 from hagil_service.training.runner import JobRunner
 from hagil_service.training.workers import InlineExecutor
-
-
-def settings(tmp_path, **limits):
-    return load_settings(
-        None,
-        storage={"data_dir": tmp_path / "data"},
-        training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 6, "epochs_incremental": 3}},
-        limits=limits or None,
-    )
 
 
 def spec(*classes: str, model: str = "default") -> AddClassSpec:
@@ -105,7 +95,7 @@ def test_runner_runs_any_kind_of_work_in_order_and_one_failure_fails_only_its_jo
 
 @requires_landmarks
 def test_runner_counts_jobs_and_models_across_the_server(tmp_path):
-    s = settings(tmp_path, max_jobs_per_server=2, max_models=2)
+    s = settings(tmp_path, limits={"max_jobs_per_server": 2, "max_models": 2})
     registry = ModelRegistry.open(s.storage.data_dir)
     runner = JobRunner(s, registry, VersionCache(s, registry), InlineExecutor())
     gate = threading.Event()

@@ -13,14 +13,13 @@ import time
 
 import grpc
 import pytest
-from hardening_helpers import hands, running, settings
+from hardening_helpers import GatedExecutor, hands, running, settings
 from polling import eventually
 
 from hagil_client import NO_RETRY, HagilClient, HagilRpcError
 from hagil_service.config.registry import open_registry
 from hagil_service.registry.faults import set_faults
 from hagil_service.server.manager import ModelManager
-from hagil_service.training.workers import InlineExecutor
 
 PRECOMPUTED = {"backend": {"name": "precomputed"}}
 FAST_HEARTBEAT = {"job_heartbeat_seconds": 0.2, "job_stale_seconds": 60}
@@ -69,23 +68,9 @@ def _rename(name: str, new: str):
     return pb.RenameClassRequest(model_id="default", class_name=name, new_name=new)
 
 
-class HeldExecutor(InlineExecutor):
-    """Training that waits for ``release``: keeps a job running while the test stops the server."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.started = threading.Event()
-        self.release = threading.Event()
-
-    def train(self, request, progress=None):
-        self.started.set()
-        self.release.wait(30)
-        return super().train(request, progress)
-
-
 def test_a_shutdown_writes_the_end_of_every_job_it_leaves(tmp_path):
     config = settings(tmp_path, model_defaults=PRECOMPUTED)
-    held = HeldExecutor()
+    held = GatedExecutor(strict=False)  # keeps a job running while the test stops the server
     manager = ModelManager(config, executor=held)
     calls = []
     with running(config, manager=manager) as srv:
@@ -99,12 +84,12 @@ def test_a_shutdown_writes_the_end_of_every_job_it_leaves(tmp_path):
 
         threads = [threading.Thread(target=teach, args=(n,), daemon=True) for n in ("a", "b", "c")]
         threads[0].start()
-        assert held.started.wait(30)
+        assert held.entered.wait(30)
         for t in threads[1:]:
             t.start()
         assert eventually(lambda: len(_rows(srv)) == 3, 15)
         # stop (grace 1 s) while one job trains past the grace and two wait behind it
-    held.release.set()
+    held.gate.set()
     for t in threads:
         t.join(30)
     client.close()
