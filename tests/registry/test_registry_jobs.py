@@ -5,12 +5,13 @@ its life, the commit that marks it in its own transaction, and how a dead replic
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 
 import pytest
 from postgres_cluster import needs_postgres
 from test_registry_replicas import Opener, meta, open_replica  # noqa: F401 - the fixture
 
-from hagil_service.registry import VersionConflictError
+from hagil_service.registry import ModelRegistry, VersionConflictError
 from hagil_service.registry.jobs import JobRecord
 
 
@@ -103,69 +104,67 @@ def test_open_jobs_whose_replica_stopped_heartbeating_are_failed_by_the_sweep(
         cat.end_job("alive", "running")
 
 
-@needs_postgres
-def test_a_running_job_whose_lock_session_ended_is_failed_at_once_by_the_sweep(postgres_url: str) -> None:
-    from hagil_service.registry import ModelRegistry
+Replicas = tuple[ModelRegistry, ModelRegistry]
 
+
+@pytest.fixture
+def replicas(postgres_url: str) -> Iterator[Replicas]:
+    """Two replicas' registries on one PostgreSQL database (each its own sessions), closed after the
+    test (a test may close one sooner: closing again does nothing)."""
     a, b = ModelRegistry.connect(postgres_url), ModelRegistry.connect(postgres_url)
-    try:
-        a.catalogue.add_job("j1", "m", "add", "r1")
-        a.catalogue.add_job("j2", "m", "add", "r1")
-        with a.catalogue.model_lock("m", timeout=5) as session:
-            assert isinstance(session, int)
-            a.catalogue.start_job("j1", session)
-            assert b.catalogue.sweep_jobs(3600) == []  # its session holds the lock: alive
-        # the lock's session ended without the job's end being written (its process was killed)
-        [dead] = swept(b.catalogue)
-        assert dead.job_id == "j1" and dead.state == "failed"
-        assert "stopped while training (its database session holding the model's lock is gone)" in dead.reason
-        assert b.catalogue.get_job("j2").state == "queued"  # heartbeated recently enough
-    finally:
-        a.close()
-        b.close()
+    yield a, b
+    a.close()
+    b.close()
 
 
 @needs_postgres
-def test_a_queued_job_whose_replica_ended_its_presence_session_is_failed_at_once(postgres_url: str) -> None:
-    from hagil_service.registry import ModelRegistry
-
-    a, b = ModelRegistry.connect(postgres_url), ModelRegistry.connect(postgres_url)
-    try:
-        session = a.catalogue.presence()
-        assert isinstance(session, int) and a.catalogue.presence() == session  # one, kept open
-        a.catalogue.add_job("waiting", "m", "add", "r1", session)
-        b.catalogue.add_job("other", "m", "add", "r2", b.catalogue.presence())
-        assert b.catalogue.sweep_jobs(3600) == []
-        a.close()  # the process ends: its sessions with it
-        [dead] = swept(b.catalogue)
-        assert dead.job_id == "waiting" and dead.state == "failed"
-        assert dead.reason.startswith("replica r1 stopped before the job started")
-        assert "nothing was committed" in dead.reason
-        assert b.catalogue.get_job("other").state == "queued"
-    finally:
-        b.close()
+def test_a_running_job_whose_lock_session_ended_is_failed_at_once_by_the_sweep(replicas: Replicas) -> None:
+    a, b = replicas
+    a.catalogue.add_job("j1", "m", "add", "r1")
+    a.catalogue.add_job("j2", "m", "add", "r1")
+    with a.catalogue.model_lock("m", timeout=5) as session:
+        assert isinstance(session, int)
+        a.catalogue.start_job("j1", session)
+        assert b.catalogue.sweep_jobs(3600) == []  # its session holds the lock: alive
+    # the lock's session ended without the job's end being written (its process was killed)
+    [dead] = swept(b.catalogue)
+    assert dead.job_id == "j1" and dead.state == "failed"
+    assert "stopped while training (its database session holding the model's lock is gone)" in dead.reason
+    assert b.catalogue.get_job("j2").state == "queued"  # heartbeated recently enough
 
 
 @needs_postgres
-def test_a_presence_session_lost_with_the_database_is_replaced_and_restamped(postgres_url: str) -> None:
+def test_a_queued_job_whose_replica_ended_its_presence_session_is_failed_at_once(replicas: Replicas) -> None:
+    a, b = replicas
+    session = a.catalogue.presence()
+    assert isinstance(session, int) and a.catalogue.presence() == session  # one, kept open
+    a.catalogue.add_job("waiting", "m", "add", "r1", session)
+    b.catalogue.add_job("other", "m", "add", "r2", b.catalogue.presence())
+    assert b.catalogue.sweep_jobs(3600) == []
+    a.close()  # the process ends: its sessions with it
+    [dead] = swept(b.catalogue)
+    assert dead.job_id == "waiting" and dead.state == "failed"
+    assert dead.reason.startswith("replica r1 stopped before the job started")
+    assert "nothing was committed" in dead.reason
+    assert b.catalogue.get_job("other").state == "queued"
+
+
+@needs_postgres
+def test_a_presence_session_lost_with_the_database_is_replaced_and_restamped(
+    replicas: Replicas, postgres_url: str
+) -> None:
     import psycopg
 
-    from hagil_service.registry import ModelRegistry
-
-    a, b = ModelRegistry.connect(postgres_url), ModelRegistry.connect(postgres_url)
-    try:
-        old = a.catalogue.presence()
-        a.catalogue.add_job("waiting", "m", "add", "r1", old)
-        with psycopg.connect(postgres_url, autocommit=True) as admin:  # as a database restart would
-            admin.execute("SELECT pg_terminate_backend(%s)", (old,))
-        new = a.catalogue.presence()
-        assert isinstance(new, int) and new != old
-        a.catalogue.heartbeat_jobs(["waiting"], new)  # the journal's next tick
-        assert b.catalogue.sweep_jobs(3600) == []
-        assert b.catalogue.get_job("waiting").state == "queued"
-    finally:
-        a.close()
-        b.close()
+    a, b = replicas
+    old = a.catalogue.presence()
+    a.catalogue.add_job("waiting", "m", "add", "r1", old)
+    with psycopg.connect(postgres_url, autocommit=True) as admin:  # as a database restart would
+        admin.execute("SELECT pg_terminate_backend(%s)", (old,))
+    new = a.catalogue.presence()
+    assert isinstance(new, int) and new != old
+    a.catalogue.heartbeat_jobs(["waiting"], new)  # the journal's next tick
+    assert b.catalogue.sweep_jobs(3600) == []
+    assert b.catalogue.get_job("waiting").state == "queued"
 
 
 def test_an_embedded_registry_of_schema_1_gains_the_job_table(tmp_path) -> None:
