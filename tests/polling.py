@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 
@@ -29,6 +30,26 @@ def until(check: Callable[[], T], seconds: float, what: str) -> T:
     if not value:
         raise AssertionError(f"{what} within {seconds} s")
     return value
+
+
+def started_in_thread(
+    work: Callable[[Callable[[], None]], Any], seconds: float = 60.0
+) -> tuple[threading.Thread, dict[str, Any]]:
+    """Run ``work(began)`` in a thread and return once it calls ``began`` (AssertionError if not
+    within ``seconds``): the thread, and the dict that gets work's ``"result"`` or ``"error"``."""
+    began = threading.Event()
+    outcome: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            outcome["result"] = work(began.set)
+        except BaseException as exc:
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    assert began.wait(seconds)
+    return thread, outcome
 
 
 def alive(pid: int) -> bool:

@@ -6,9 +6,11 @@ from __future__ import annotations
 import os
 import signal
 import threading
+from typing import Any
 
 import numpy as np
 import pytest
+from polling import started_in_thread
 from service_helpers import landmarks, requires_landmarks
 
 from hagil_service.common.errors import InvalidInputError
@@ -52,22 +54,10 @@ def test_trains_in_a_worker_with_progress_and_typed_errors(executor):
         executor.train(bad)
 
 
-def _endless_job(executor: ProcessExecutor) -> tuple[threading.Thread, dict[str, BaseException]]:
+def _endless_job(executor: ProcessExecutor) -> tuple[threading.Thread, dict[str, Any]]:
     """A job that would train for ever, started in a thread and now training; the dict gets the
     error it ends with (``"error"``)."""
-    started = threading.Event()
-    outcome: dict[str, BaseException] = {}
-
-    def run() -> None:
-        try:
-            executor.train(request(100_000), progress=lambda *a: started.set())
-        except BaseException as exc:
-            outcome["error"] = exc
-
-    thread = threading.Thread(target=run)
-    thread.start()
-    assert started.wait(60)
-    return thread, outcome
+    return started_in_thread(lambda began: executor.train(request(100_000), progress=lambda *a: began()))
 
 
 def test_a_killed_worker_aborts_its_job_and_is_replaced(executor):
