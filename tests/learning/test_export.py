@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 from pathlib import Path
 
@@ -65,12 +66,9 @@ def served(tmp_path_factory):
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, strategy):
     client, data_dir = served
-    registry = ModelRegistry.open(data_dir)
-    try:
+    with contextlib.closing(ModelRegistry.open(data_dir)) as registry:
         blob, record = export_version(registry, f"m-{strategy}")
         learner = IncrementalLearner.from_bytes(registry.read_artifact(record))
-    finally:
-        registry.close()
     assert record.version == 2 and learner.class_names == FIRST + SECOND
     hands = real_hands()[0][:2000]
     onnx_out = OnnxScorer(blob).run(hands)
@@ -137,12 +135,9 @@ def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_p
     again = tmp_path / "again.onnx"
     assert _export(data_dir, "m-icarl", again, "--version", "2") == 0
     assert out.read_bytes() == again.read_bytes()
-    registry = ModelRegistry.open(data_dir)
-    try:
+    with contextlib.closing(ModelRegistry.open(data_dir)) as registry:
         v1, r1 = export_version(registry, "m-icarl", 1)
         record = registry.get("m-icarl", 2)
-    finally:
-        registry.close()
     assert v1 != out.read_bytes()
     meta = read_metadata(out.read_bytes())
     assert meta["class_names"] == FIRST + SECOND and read_metadata(v1)["class_names"] == FIRST
@@ -172,11 +167,8 @@ def test_edge_target_uses_opset_13_and_gives_the_same_scores(served, tmp_path):
     assert _export(data_dir, "m-il2m", out, "--target", "edge") == 0
     model = onnx.load(str(out))
     assert [o.version for o in model.opset_import] == [13] and model.ir_version == 7
-    registry = ModelRegistry.open(data_dir)
-    try:
+    with contextlib.closing(ModelRegistry.open(data_dir)) as registry:
         default, _ = export_version(registry, "m-il2m")
-    finally:
-        registry.close()
     hands = real_hands()[0][:300]
     assert np.abs(OnnxScorer(out).scores(hands) - OnnxScorer(default).scores(hands)).max() <= 1e-6
 
