@@ -51,6 +51,10 @@ class AddClassSpec:
     arguments: dict[str, Any] = field(default_factory=dict)  # of remove / rename / merge
 
 
+_DETECTED = ("landmarks", "world_landmarks", "handedness", "handedness_score", "bbox")
+"""The fields a HandResult takes from the HandDetection of its hand under the same name."""
+
+
 @dataclass
 class HandResult:
     input_index: int
@@ -69,6 +73,14 @@ class HandResult:
     unknown: bool = False  # open set: looks like no taught class
     knownness: float = 0.0
     unknown_threshold: float | None = None  # None: no threshold (nothing is called unknown)
+
+    @classmethod
+    def from_detection(cls, input_index: int, det: Any, **answer: Any) -> HandResult:
+        """A hand where the landmark backend found it (``det``: a HandDetection) with the ``answer``
+        fields of its classification (label, scores, open set); DetectHands leaves them empty."""
+        fields: dict[str, Any] = {"label": "", "score": 0.0, "top_labels": [], "top_scores": [], **answer}
+        fields.update((name, getattr(det, name)) for name in _DETECTED)
+        return cls(input_index=input_index, detection_score=det.score, **fields)
 
 
 @dataclass

@@ -147,18 +147,13 @@ class Predictor:
         tops = loaded.top_k(scores, self._top_k(top_k))
         for j, ((i, det), top) in enumerate(zip(found, tops, strict=True)):
             result.hands.append(
-                HandResult(
-                    input_index=i,
+                HandResult.from_detection(
+                    i,
+                    det,
                     label=top.labels[0],
                     score=top.scores[0],
                     top_labels=top.labels,
                     top_scores=top.scores,
-                    landmarks=det.landmarks,
-                    world_landmarks=det.world_landmarks,
-                    handedness=det.handedness,
-                    handedness_score=det.handedness_score,
-                    bbox=det.bbox,
-                    detection_score=det.score,
                     unknown=bool(unknown[j]),
                     knownness=float(known[j]),
                     unknown_threshold=thr,

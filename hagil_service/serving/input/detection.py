@@ -50,20 +50,5 @@ def detect_hands(
             continue
         if not hands:
             out.images_without_hand.append(i)
-        for det in hands:
-            out.hands.append(
-                HandResult(
-                    input_index=i,
-                    label="",
-                    score=0.0,
-                    top_labels=[],
-                    top_scores=[],
-                    landmarks=det.landmarks,
-                    world_landmarks=det.world_landmarks,
-                    handedness=det.handedness,
-                    handedness_score=det.handedness_score,
-                    bbox=det.bbox,
-                    detection_score=det.score,
-                )
-            )
+        out.hands.extend(HandResult.from_detection(i, det) for det in hands)
     return out
