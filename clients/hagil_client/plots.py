@@ -40,6 +40,16 @@ def _pyplot() -> Any:
     return plt
 
 
+def _save(fig: Any, out: str | Path, dpi: int) -> Path:
+    """Lay out ``fig``, write it to ``out`` (its folder made if missing) and free it; the path."""
+    fig.tight_layout()
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    _pyplot().close(fig)
+    return path
+
+
 def confusion_matrix_plot(
     matrix: Sequence[Sequence[float]] | np.ndarray,
     labels: Sequence[str],
@@ -87,12 +97,7 @@ def confusion_matrix_plot(
                         color="white" if shown[i, j] > threshold else "black",
                     )  # fmt: skip
     ax.set_title(title or f"Confusion matrix: accuracy {accuracy:.1f} % on {int(total)} samples", fontsize=10)
-    fig.tight_layout()
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out, 110)
 
 
 def knownness_histogram_plot(
@@ -132,9 +137,4 @@ def knownness_histogram_plot(
     line = "no threshold" if threshold is None else f"threshold {threshold:.3g} (dashed)"
     fig.suptitle(title or f"Known-ness per class, {line}", fontsize=10)
     fig.supxlabel("known-ness (higher = more like a taught class)", fontsize=9)
-    fig.tight_layout()
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out, 100)
