@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from cli_helpers import refused
 from service_helpers import LANDMARKS, SHARED, requires_landmarks
 
 from hagil_service.cli.main import main
@@ -234,6 +235,4 @@ def test_bad_grid_options_are_refused_with_the_option_named(capsys):
         (["--vocab", "1"], "--vocab: expected sizes >= 2 or 'all'"),
         (["--variant", "x:feature_invariance=sideways"], "--variant: invalid variant settings"),
     ):
-        with pytest.raises(SystemExit) as exc:
-            main(["bench", "fewshot", *argv])
-        assert exc.value.code == 2 and words in capsys.readouterr().err
+        assert words in refused(capsys, ["bench", "fewshot", *argv])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from cli_helpers import refused
 from service_helpers import LANDMARKS, requires_landmarks
 
 from hagil_service.cli.main import main
@@ -41,14 +42,10 @@ def test_bench_openset_writes_the_issues_keys_and_the_same_shape_auroc(tmp_path,
 
 
 def test_bench_openset_refuses_settings_that_would_leave_nothing_to_measure(capsys):
-    import pytest
-
     for argv, words in (
         (["--runs", "0"], "--runs: expected an integer >= 1"),
         (["--known-fraction", "1"], "--known-fraction: expected a share between 0 and 1"),
         (["--one-class", "-1"], "--one-class: expected an integer >= 0"),
         (["--same-shape", "0-o"], "--same-shape: expected pairs like 0/o"),
     ):
-        with pytest.raises(SystemExit) as exc:
-            main(["bench", "openset", *argv])
-        assert exc.value.code == 2 and words in capsys.readouterr().err
+        assert words in refused(capsys, ["bench", "openset", *argv])
