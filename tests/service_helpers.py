@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -67,6 +68,28 @@ def landmarks(cls: str, subjects: tuple[int, ...] = (1, 2), limit: int = 15) -> 
 def write_config(path: Path, config: dict[str, Any]) -> Path:
     path.write_text(yaml.safe_dump(config))
     return path
+
+
+def serve(root: Path, **sections: Any) -> ServerProcess:
+    """A started `hagil serve` of ``root/hagil.yaml``: the config ``sections`` with the data in
+    ``root/data``, the log in ``root/server.log``."""
+    config = write_config(root / "hagil.yaml", {"storage": {"data_dir": str(root / "data")}, **sections})
+    return ServerProcess(config, root / "server.log").start()
+
+
+def e2e_server(root: Path, workers: int, models: dict[str, Any]) -> Iterator[ServerProcess]:
+    """For a module fixture to ``yield from``: the `hagil serve` the end-to-end tests teach from
+    real photos (a short drain, few epochs, ``workers`` training processes, the per-model settings
+    ``models``), which must then stop cleanly."""
+    proc = serve(
+        root,
+        server={"grace_seconds": 3},
+        training={"workers": workers},
+        model_defaults={"strategy_params": {"epochs_first": 20, "epochs_incremental": 10}},
+        models=models,
+    )
+    yield proc
+    assert proc.stop() == 0
 
 
 class ServerProcess:

@@ -20,14 +20,7 @@ import cv2
 import numpy as np
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
-from service_helpers import (
-    ServerProcess,
-    landmarks,
-    photos,
-    requires_landmarks,
-    requires_photos,
-    write_config,
-)
+from service_helpers import landmarks, photos, requires_landmarks, requires_photos, serve
 
 from hagil_client import AlreadyExistsError, HagilClient, InvalidArgumentError, NotFoundError
 from hagil_service import __version__
@@ -64,19 +57,12 @@ def blank_jpeg() -> bytes:
 def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     tmp = tmp_path_factory.mktemp("observability")
     rrd = tmp / "service.rrd"
-    cfg = write_config(
-        tmp / "hagil.yaml",
-        {
-            "storage": {"data_dir": str(tmp / "data")},
-            "training": {"isolation": "thread"},
-            "model_defaults": {"strategy_params": {"epochs_first": 8, "epochs_incremental": 4}},
-            "observability": {
-                "metrics_port": 0,
-                "rerun": {"mode": "save", "path": str(rrd), "sample_every": 1},
-            },
-        },
+    server = serve(
+        tmp,
+        training={"isolation": "thread"},
+        model_defaults={"strategy_params": {"epochs_first": 8, "epochs_incremental": 4}},
+        observability={"metrics_port": 0, "rerun": {"mode": "save", "path": str(rrd), "sample_every": 1}},
     )
-    server = ServerProcess(cfg, tmp / "server.log").start()
     out: dict[str, Any] = {"rrd": rrd}
     try:
         port = json.loads(server.port_file.read_text())["metrics_port"]

@@ -10,17 +10,13 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
-from service_helpers import (
-    ServerProcess,
-    landmarks,
-    photo_tree,
-    requires_landmarks,
-    requires_photos,
-    write_config,
-)
+from polling import started_in_thread
+from service_helpers import e2e_server, landmarks, photo_tree, requires_landmarks, requires_photos
 
 from hagil_client import HagilClient, UnavailableError
 from hagil_client.cli import main as client_main
@@ -32,26 +28,13 @@ TEST_SUBJECT = (5,)
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    root = tmp_path_factory.mktemp("e2e")
-    config = write_config(
-        root / "hagil.yaml",
-        {
-            "server": {"grace_seconds": 3},
-            "storage": {"data_dir": str(root / "data")},
-            "training": {"workers": 2},
-            "model_defaults": {"strategy_params": {"epochs_first": 20, "epochs_incremental": 10}},
-            "models": {
-                "m1": {"strategy_params": {"epochs_first": 400}},  # long enough to overlap
-                "m2": {"strategy_params": {"epochs_first": 400}},
-                "busy": {"strategy_params": {"epochs_incremental": 1500}},
-                "slow": {"strategy_params": {"epochs_incremental": 20000}},
-            },
-        },
-    )
-    proc = ServerProcess(config, root / "server.log").start()
-    proc.root = root  # type: ignore[attr-defined]
-    yield proc
-    assert proc.stop() == 0
+    models = {
+        "m1": {"strategy_params": {"epochs_first": 400}},  # long enough to overlap
+        "m2": {"strategy_params": {"epochs_first": 400}},
+        "busy": {"strategy_params": {"epochs_incremental": 1500}},
+        "slow": {"strategy_params": {"epochs_incremental": 20000}},
+    }
+    yield from e2e_server(tmp_path_factory.mktemp("e2e"), workers=2, models=models)
 
 
 def cli(capsys, target: str, *args: str) -> dict:
@@ -60,7 +43,7 @@ def cli(capsys, target: str, *args: str) -> dict:
 
 
 def test_teach_from_photos_predict_evaluate_rollback(server, capsys):
-    root = server.root
+    root = server.config.parent
     train = photo_tree(root / "train", ["a", "b", "l"], TRAIN_SUBJECTS, 15)
     extra = photo_tree(root / "extra", ["y"], TRAIN_SUBJECTS, 15)
     test = photo_tree(root / "test", ["a", "b", "l", "y"], TEST_SUBJECT, 6)
@@ -155,22 +138,26 @@ def test_two_clients_teach_two_models_at_once(server):
         assert client.predict(landmarks=landmarks("5", TEST_SUBJECT, 3), model_id="m2").hands[0].label == "5"
 
 
+def _training(
+    client: HagilClient, classes: dict[str, np.ndarray], model_id: str
+) -> tuple[threading.Thread, dict[str, Any]]:
+    """An AddClass in a thread, returned once its training has begun: the thread, and the dict that
+    gets the new version (``"result"``) or the call's ``"error"``."""
+
+    def teach(began: Callable[[], None]) -> Any:
+        def seen(p) -> None:
+            if p.stage == "training" and p.epoch:
+                began()
+
+        return client.add_class(classes, model_id=model_id, on_progress=seen)
+
+    return started_in_thread(teach)
+
+
 def test_predict_is_answered_while_add_class_trains(server):
     with HagilClient(server.target, timeout=120) as client:
         client.add_class({c: landmarks(c) for c in ("a", "b", "l")}, model_id="busy")
-        training = threading.Event()
-        done: dict[str, object] = {}
-
-        def teach() -> None:
-            def seen(p) -> None:
-                if p.stage == "training" and p.epoch:
-                    training.set()
-
-            done["version"] = client.add_class({"y": landmarks("y")}, model_id="busy", on_progress=seen)
-
-        thread = threading.Thread(target=teach)
-        thread.start()
-        assert training.wait(60)
+        thread, done = _training(client, {"y": landmarks("y")}, "busy")
         probe = landmarks("l", TEST_SUBJECT, 1)
         versions, latencies = [], []
         while thread.is_alive() and len(latencies) < 400:
@@ -183,7 +170,7 @@ def test_predict_is_answered_while_add_class_trains(server):
         assert set(versions) <= {1, 2} and versions[0] == 1
         assert sorted(versions) == versions  # never back to the old version after the swap
         assert float(np.median(latencies)) < 0.05
-        assert client.predict(landmarks=probe, model_id="busy").model_version == done["version"].version == 2
+        assert client.predict(landmarks=probe, model_id="busy").model_version == done["result"].version == 2
 
 
 def test_sigterm_stops_training_cleanly_and_restart_serves_the_same_state(server):
@@ -193,24 +180,7 @@ def test_sigterm_stops_training_cleanly_and_restart_serves_the_same_state(server
         hashes = [v.content_hash for v in client.list_versions("default")]
         scores = [h.top_k for h in client.predict(landmarks=probe).hands]
         client.add_class({c: landmarks(c) for c in ("a", "b")}, model_id="slow")
-        training = threading.Event()
-        outcome: dict[str, object] = {}
-
-        def teach() -> None:
-            def seen(p) -> None:
-                if p.stage == "training" and p.epoch:
-                    training.set()
-
-            try:
-                outcome["version"] = client.add_class(
-                    {"l": landmarks("l")}, model_id="slow", on_progress=seen
-                )
-            except Exception as exc:
-                outcome["error"] = exc
-
-        thread = threading.Thread(target=teach)
-        thread.start()
-        assert training.wait(60)
+        thread, outcome = _training(client, {"l": landmarks("l")}, "slow")
         t0 = time.monotonic()
         assert server.stop(timeout=60) == 0
         assert time.monotonic() - t0 < 30  # grace is 3 s: training was stopped, not awaited

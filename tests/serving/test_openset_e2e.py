@@ -9,14 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from service_helpers import (
-    ServerProcess,
-    landmarks,
-    photos,
-    requires_landmarks,
-    requires_photos,
-    write_config,
-)
+from service_helpers import e2e_server, landmarks, photos, requires_landmarks, requires_photos
 
 from hagil_client import HagilClient
 from hagil_client.cli import main as client_main
@@ -27,23 +20,11 @@ pytestmark = [requires_photos, requires_landmarks, pytest.mark.slow]
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    root = tmp_path_factory.mktemp("openset")
-    config = write_config(
-        root / "hagil.yaml",
-        {
-            "server": {"grace_seconds": 3},
-            "storage": {"data_dir": str(root / "data")},
-            "training": {"workers": 1},
-            "model_defaults": {"strategy_params": {"epochs_first": 20, "epochs_incremental": 10}},
-            "models": {
-                "strict": {"teaching": {"on_confusable": "reject", "confusable_share": 0.3}},
-                "closed": {"open_set": {"enabled": False}},
-            },
-        },
-    )
-    proc = ServerProcess(config, root / "server.log").start()
-    yield proc
-    assert proc.stop() == 0
+    models = {
+        "strict": {"teaching": {"on_confusable": "reject", "confusable_share": 0.3}},
+        "closed": {"open_set": {"enabled": False}},
+    }
+    yield from e2e_server(tmp_path_factory.mktemp("openset"), workers=1, models=models)
 
 
 def test_three_classes_from_photos_then_a_fourth_is_unknown(server, capsys):
