@@ -15,16 +15,9 @@ directly, then the server is restarted, and:
 
 from __future__ import annotations
 
-import json
-import os
 import random
-import signal
-import subprocess
-import sys
-import textwrap
 import threading
 import time
-from pathlib import Path
 
 import pytest
 from hardening_helpers import FAST_TRAINING, hands
@@ -33,6 +26,7 @@ from service_helpers import write_config
 from hagil_client import NO_RETRY, HagilClient, HagilRpcError
 from hagil_service.registry import ModelRegistry
 from hagil_service.registry.registry import LEARNER
+from hagil_tools.bench.replicas import Launcher, Replica
 
 TRIALS = 24
 MODES = ("in-transaction", "random", "after-files", "random")
@@ -41,87 +35,6 @@ MARKERS = {
     "in-transaction": "hagil-fault: catalogue.commit",
     "after-files": "hagil-fault: commit.after_blobs",
 }
-
-# Importing torch takes seconds on this machine, 25 server starts would be minutes: a launcher
-# imports everything once and forks each server from it. The children run the real `hagil serve`
-# and are killed with SIGKILL like any process; nothing is shared with them but imported code.
-LAUNCHER = textwrap.dedent(
-    """
-    import json, os, sys
-    import hagil_service.cli.main as cli
-    import hagil_service.server.server  # noqa: F401 - torch, grpc: imported once, before forking
-    for line in sys.stdin:
-        cmd, arg = line.split(" ", 1)
-        if cmd == "start":
-            argv, log = json.loads(arg)
-            pid = os.fork()
-            if pid == 0:
-                fd = os.open(log, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
-                os.dup2(fd, 1)
-                os.dup2(fd, 2)
-                os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
-                os._exit(cli.main(argv))
-            print(pid, flush=True)
-        elif cmd == "wait":
-            print(os.waitpid(int(arg), 0)[1], flush=True)
-    """
-)
-
-
-class ForkedServer:
-    """`hagil serve` processes forked from one warm launcher; ``kill`` sends SIGKILL."""
-
-    def __init__(self, config: Path, log: Path) -> None:
-        self.config, self.log = config, log
-        self.port_file = config.with_suffix(".port")
-        self.launcher = subprocess.Popen(
-            [sys.executable, "-c", LAUNCHER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
-        )
-        self.pid = 0
-        self.port = 0
-
-    @property
-    def target(self) -> str:
-        return f"127.0.0.1:{self.port}"
-
-    def _ask(self, line: str) -> str:
-        assert self.launcher.stdin is not None and self.launcher.stdout is not None
-        self.launcher.stdin.write(line + "\n")
-        self.launcher.stdin.flush()
-        return self.launcher.stdout.readline().strip()
-
-    def alive(self) -> bool:
-        try:
-            with open(f"/proc/{self.pid}/stat") as f:
-                return f.read().rsplit(")", 1)[-1].split()[0] != "Z"
-        except FileNotFoundError:
-            return False
-
-    def start(self, timeout: float = 120.0) -> ForkedServer:
-        self.port_file.unlink(missing_ok=True)
-        argv = ["serve", "--config", str(self.config), "--port", "0", "--port-file", str(self.port_file)]
-        self.pid = int(self._ask("start " + json.dumps([argv, str(self.log)])))
-        deadline = time.monotonic() + timeout
-        while not self.port_file.exists():
-            assert self.alive(), f"server exited:\n{self.log.read_text()[-3000:]}"
-            assert time.monotonic() < deadline, f"server not ready:\n{self.log.read_text()[-3000:]}"
-            time.sleep(0.05)
-        self.port = json.loads(self.port_file.read_text())["port"]
-        return self
-
-    def kill(self) -> None:
-        os.kill(self.pid, signal.SIGKILL)
-        self._ask(f"wait {self.pid}")
-        self.pid = 0
-
-    def close(self) -> None:
-        if self.pid:
-            os.kill(self.pid, signal.SIGTERM)
-            self._ask(f"wait {self.pid}")
-            self.pid = 0
-        assert self.launcher.stdin is not None
-        self.launcher.stdin.close()
-        self.launcher.wait(30)
 
 
 def check_registry(data) -> tuple[int, list[str]]:
@@ -141,7 +54,7 @@ def check_registry(data) -> tuple[int, list[str]]:
         reg.close()
 
 
-def wait_for(log, offset: int, marker: str, server: ForkedServer, timeout: float = 60.0) -> bool:
+def wait_for(log, offset: int, marker: str, server: Replica, timeout: float = 60.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and server.alive():
         with log.open("rb") as f:
@@ -166,8 +79,12 @@ def test_sigkill_during_add_class(tmp_path, monkeypatch):
             "log_level": "WARNING",
         },
     )
-    log = tmp_path / "server.log"
-    server = ForkedServer(config, log).start()
+    # Importing torch takes seconds, 25 server starts would be minutes: a warm launcher imports
+    # everything once and forks each server from it (replicas.py). The children run the real
+    # `hagil serve` and are killed with SIGKILL like any process.
+    launcher = Launcher()
+    server = launcher.replica("server", config).start()
+    log = server.log  # tmp_path / "server.log"
     rng = random.Random(6)
     try:
         t0 = time.monotonic()
@@ -235,4 +152,4 @@ def test_sigkill_during_add_class(tmp_path, monkeypatch):
         # The random kills covered both outcomes: some commits landed, some did not.
         assert 0 < landed["random"] < MODES.count("random") * TRIALS // len(MODES)
     finally:
-        server.close()
+        launcher.close()
