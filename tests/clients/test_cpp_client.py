@@ -13,14 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from service_helpers import (
-    ServerProcess,
-    landmarks,
-    photos,
-    requires_landmarks,
-    requires_photos,
-    write_config,
-)
+from service_helpers import landmarks, photos, requires_landmarks, requires_photos, serve
 
 from hagil_client import HagilClient
 from hagil_service.cli.main import main
@@ -71,16 +64,12 @@ def example() -> Path:
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cpp")
-    config = write_config(
-        tmp / "serve.yaml",
-        {
-            "storage": {"data_dir": str(tmp / "data")},
-            "training": {"isolation": "thread"},
-            "model_defaults": {"strategy_params": {"epochs_first": 20}},
-            "security": {"tokens": [{"name": "robot", "token": TEACH_TOKEN, "roles": ["teach"]}]},
-        },
+    proc = serve(
+        tmp,
+        training={"isolation": "thread"},
+        model_defaults={"strategy_params": {"epochs_first": 20}},
+        security={"tokens": [{"name": "robot", "token": TEACH_TOKEN, "roles": ["teach"]}]},
     )
-    proc = ServerProcess(config, tmp / "serve.log").start()
     proc.data_dir = tmp / "data"
     try:
         yield proc
