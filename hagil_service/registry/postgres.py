@@ -226,14 +226,11 @@ class PostgresCatalogue(SQLCatalogue):
         return gone + super().sweep_jobs(stale_seconds)
 
     # ----- replicas --------------------------------------------------------------------------------
-    def watch(
-        self,
-        on_change: OnChange,
-        interval: float = 5.0,
-        on_rewrite: OnChange | None = None,
-        on_delete: OnDelete | None = None,
+    def _watcher(
+        self, on_change: OnChange, interval: float, on_rewrite: OnChange | None, on_delete: OnDelete | None
     ) -> CatalogueWatcher:
-        return PostgresWatcher(self, on_change, interval, on_rewrite, on_delete).start()
+        """LISTEN/NOTIFY: another replica's commit is reported at once (pg_sessions.PostgresWatcher)."""
+        return PostgresWatcher(self, on_change, interval, on_rewrite, on_delete)
 
     def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:
         """Yields the lock's database session (its backend pid), which the job table records."""

@@ -150,12 +150,8 @@ class SQLiteCatalogue(SQLCatalogue):
         with self._lock:
             return int(self._db.execute("PRAGMA data_version").fetchone()[0])
 
-    def watch(
-        self,
-        on_change: OnChange,
-        interval: float = 5.0,
-        on_rewrite: OnChange | None = None,
-        on_delete: OnDelete | None = None,
+    def _watcher(
+        self, on_change: OnChange, interval: float, on_rewrite: OnChange | None, on_delete: OnDelete | None
     ) -> CatalogueWatcher:
         """A re-check as soon as another process commits (``PRAGMA data_version``, polled), and
         every ``interval`` seconds."""
@@ -167,7 +163,7 @@ class SQLiteCatalogue(SQLCatalogue):
             rewrites=self.rewrites,
             on_rewrite=on_rewrite,
             on_delete=on_delete,
-        ).start()
+        )
 
     def rewrites(self) -> dict[str, int]:
         return super().rewrites() if self._counts_rewrites else {}

@@ -192,9 +192,16 @@ class Catalogue(ABC):
         ``on_rewrite(model_id, rewrites)`` when older versions of it were rewritten or deleted, and
         ``on_delete(model_id)`` when the model itself was deleted.
 
-        This default re-checks every ``interval`` seconds (fine for one SQLite file shared by
-        processes on one machine); shared catalogues override it with something faster.
+        Which watcher is ``_watcher``'s choice.
         """
+        return self._watcher(on_change, interval, on_rewrite, on_delete).start()
+
+    def _watcher(
+        self, on_change: OnChange, interval: float, on_rewrite: OnChange | None, on_delete: OnDelete | None
+    ) -> CatalogueWatcher:
+        """The watcher ``watch`` starts. This default re-checks every ``interval`` seconds (fine for
+        one SQLite file shared by processes on one machine); shared catalogues override it with
+        something faster."""
         return CatalogueWatcher(
             self.current_versions,
             on_change,
@@ -202,7 +209,7 @@ class Catalogue(ABC):
             rewrites=self.rewrites,
             on_rewrite=on_rewrite,
             on_delete=on_delete,
-        ).start()
+        )
 
     def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:
         """Held while a version of ``model_id`` is trained and committed: one trainer per model.
