@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import ipaddress
+import threading
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -18,8 +19,15 @@ from typing import Any
 import numpy as np
 
 from hagil_service.config import HagilSettings, load_settings
+from hagil_service.training.workers import InlineExecutor
 
-FAST_TRAINING = {"strategy_params": {"epochs_first": 6, "epochs_incremental": 3}}
+
+def epochs(first: int, incremental: int) -> dict[str, Any]:
+    """``model_defaults`` training ``first`` epochs on a model's first task, ``incremental`` after."""
+    return {"strategy_params": {"epochs_first": first, "epochs_incremental": incremental}}
+
+
+FAST_TRAINING = epochs(6, 3)
 
 
 def hands(cls: str, n: int = 12, seed: int = 0, dims: int = 3) -> np.ndarray:
@@ -42,9 +50,30 @@ def settings(tmp_path: Path, **overrides: Any) -> HagilSettings:
     return load_settings(None, **base)
 
 
+class GatedExecutor(InlineExecutor):
+    """Inline training that waits at ``gate``: a job stays "training" until the test opens it
+    (``seconds`` at most; ``strict``: a gate that never opened fails the job, else it trains then).
+    ``entered`` is set, and ``started`` released, by each job that reaches the gate."""
+
+    def __init__(self, seconds: float = 30.0, strict: bool = True) -> None:
+        super().__init__()
+        self.gate = threading.Event()
+        self.entered = threading.Event()
+        self.started = threading.Semaphore(0)
+        self.seconds, self.strict = seconds, strict
+
+    def train(self, request: Any, progress: Any = None) -> Any:
+        self.entered.set()
+        self.started.release()
+        opened = self.gate.wait(self.seconds)
+        assert opened or not self.strict, "gate never opened"
+        return super().train(request, progress)
+
+
 @contextlib.contextmanager
-def running(config: HagilSettings, **kwargs: Any) -> Iterator[Any]:
-    """A started HagilServer (in this process), stopped on exit; yields it (``.port``)."""
+def running(config: HagilSettings, grace: float = 1.0, **kwargs: Any) -> Iterator[Any]:
+    """A started HagilServer (in this process), stopped on exit with ``grace`` seconds for what
+    runs; yields it (``.port``)."""
     from hagil_service.server.server import HagilServer
 
     server = HagilServer(config, **kwargs)
@@ -52,7 +81,14 @@ def running(config: HagilSettings, **kwargs: Any) -> Iterator[Any]:
     try:
         yield server
     finally:
-        server.stop(1)
+        server.stop(grace)
+
+
+@contextlib.contextmanager
+def serving_at(tmp_path: Path, **overrides: Any) -> Iterator[str]:
+    """``running(settings(tmp_path, **overrides))``, yielding the address a client dials."""
+    with running(settings(tmp_path, **overrides)) as server:
+        yield f"127.0.0.1:{server.port}"
 
 
 @dataclass

@@ -192,9 +192,16 @@ class Catalogue(ABC):
         ``on_rewrite(model_id, rewrites)`` when older versions of it were rewritten or deleted, and
         ``on_delete(model_id)`` when the model itself was deleted.
 
-        This default re-checks every ``interval`` seconds (fine for one SQLite file shared by
-        processes on one machine); shared catalogues override it with something faster.
+        Which watcher is ``_watcher``'s choice.
         """
+        return self._watcher(on_change, interval, on_rewrite, on_delete).start()
+
+    def _watcher(
+        self, on_change: OnChange, interval: float, on_rewrite: OnChange | None, on_delete: OnDelete | None
+    ) -> CatalogueWatcher:
+        """The watcher ``watch`` starts. This default re-checks every ``interval`` seconds (fine for
+        one SQLite file shared by processes on one machine); shared catalogues override it with
+        something faster."""
         return CatalogueWatcher(
             self.current_versions,
             on_change,
@@ -202,7 +209,7 @@ class Catalogue(ABC):
             rewrites=self.rewrites,
             on_rewrite=on_rewrite,
             on_delete=on_delete,
-        ).start()
+        )
 
     def model_lock(self, model_id: str, timeout: float | None = None) -> AbstractContextManager[int | None]:
         """Held while a version of ``model_id`` is trained and committed: one trainer per model.
@@ -300,7 +307,7 @@ class LocalBlobStore(BlobStore):
         except BaseException:
             tmp.unlink(missing_ok=True)  # a failed write (ENOSPC) must not keep the disk full until gc
             raise
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
         return digest
 
     def get(self, digest: str) -> bytes:
@@ -339,7 +346,7 @@ class LocalBlobStore(BlobStore):
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
 
     def pending_deletions(self) -> dict[str, list[str]]:
         folder = self.root / JOURNAL_DIR
@@ -357,7 +364,7 @@ class LocalBlobStore(BlobStore):
         path = self._journal(key)
         if path.exists():
             path.unlink()
-            _fsync_dir(path.parent)
+            fsync_dir(path.parent)
 
     def clean_tmp(self, older_than: float) -> int:
         """Remove temporary files left by a crash mid-write; returns how many."""
@@ -369,7 +376,8 @@ class LocalBlobStore(BlobStore):
         return removed
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
+    """Make the entries of folder ``path`` durable (a new, renamed or deleted file in it)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)

@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+from pathlib import Path
 
 import numpy as np
 import onnx
 import pytest
 import torch
+from hardening_helpers import epochs, running, settings
 from service_helpers import LANDMARKS, requires_landmarks
 
 from hagil_client import HagilClient
 from hagil_service.cli.main import main
 from hagil_service.common.errors import ExportNotSupportedError, FailedPreconditionError, InvalidInputError
-from hagil_service.config import load_settings
 from hagil_service.learning.export.onnx_export import export_learner, export_version, read_metadata
 from hagil_service.learning.export.runtime import OnnxScorer
 from hagil_service.learning.learner import IncrementalLearner
@@ -21,7 +23,6 @@ from hagil_service.learning.nn import HagilNet, NetConfig
 from hagil_service.learning.openset.scores import temper
 from hagil_service.learning.strategies import Strategy
 from hagil_service.registry import ModelRegistry
-from hagil_service.server.server import HagilServer
 
 STRATEGIES = ("icarl", "il2m", "lwf", "joint", "finetune")
 FIRST, SECOND = [str(c) for c in "0123abcd"], ["e", "f", "g", "h"]
@@ -48,24 +49,16 @@ def synthetic(n: int, seed: int = 0) -> np.ndarray:
 def served(tmp_path_factory):
     """A real server that taught one model per built-in strategy, two tasks each, from real hands."""
     tmp = tmp_path_factory.mktemp("export")
-    settings = load_settings(
-        None,
-        server={"port": 0},
-        storage={"data_dir": tmp / "data"},
-        training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 15, "epochs_incremental": 8}},
+    config = settings(
+        tmp,
+        model_defaults=epochs(15, 8),
         models={f"m-{s}": {"strategy": s} for s in STRATEGIES},
     )
-    server = HagilServer(settings)
-    port = server.start()
-    try:
-        with HagilClient(f"127.0.0.1:{port}", timeout=600) as client:
-            for s in STRATEGIES:
-                client.add_class({n: v for n, v in task(FIRST).items()}, model_id=f"m-{s}")
-                client.add_class({n: v for n, v in task(SECOND).items()}, model_id=f"m-{s}")
-            yield client, tmp / "data"
-    finally:
-        server.stop(1)
+    with running(config) as server, HagilClient(f"127.0.0.1:{server.port}", timeout=600) as client:
+        for s in STRATEGIES:
+            client.add_class({n: v for n, v in task(FIRST).items()}, model_id=f"m-{s}")
+            client.add_class({n: v for n, v in task(SECOND).items()}, model_id=f"m-{s}")
+        yield client, tmp / "data"
 
 
 @requires_landmarks
@@ -73,12 +66,9 @@ def served(tmp_path_factory):
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, strategy):
     client, data_dir = served
-    registry = ModelRegistry.open(data_dir)
-    try:
+    with contextlib.closing(ModelRegistry.open(data_dir)) as registry:
         blob, record = export_version(registry, f"m-{strategy}")
         learner = IncrementalLearner.from_bytes(registry.read_artifact(record))
-    finally:
-        registry.close()
     assert record.version == 2 and learner.class_names == FIRST + SECOND
     hands = real_hands()[0][:2000]
     onnx_out = OnnxScorer(blob).run(hands)
@@ -131,39 +121,23 @@ def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, stra
         assert np.abs(onnx_scores - head).max() <= PARITY
 
 
+def _export(data_dir: Path, model: str, out: Path, *flags: str) -> int:
+    """``hagil export`` of ``model`` from the registry in ``data_dir`` to ``out``; its exit code."""
+    return main(["export", "--data-dir", str(data_dir), "--model", model, *flags, "--out", str(out)])
+
+
 @requires_landmarks
 @pytest.mark.slow
 def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_path):
     _, data_dir = served
     out = tmp_path / "icarl.onnx"
-    code = main(
-        ["export", "--data-dir", str(data_dir), "--model", "m-icarl", "--format", "onnx", "--out", str(out)]
-    )
-    assert code == 0
+    assert _export(data_dir, "m-icarl", out, "--format", "onnx") == 0
     again = tmp_path / "again.onnx"
-    assert (
-        main(
-            [
-                "export",
-                "--data-dir",
-                str(data_dir),
-                "--model",
-                "m-icarl",
-                "--version",
-                "2",
-                "--out",
-                str(again),
-            ]
-        )
-        == 0
-    )
+    assert _export(data_dir, "m-icarl", again, "--version", "2") == 0
     assert out.read_bytes() == again.read_bytes()
-    registry = ModelRegistry.open(data_dir)
-    try:
+    with contextlib.closing(ModelRegistry.open(data_dir)) as registry:
         v1, r1 = export_version(registry, "m-icarl", 1)
         record = registry.get("m-icarl", 2)
-    finally:
-        registry.close()
     assert v1 != out.read_bytes()
     meta = read_metadata(out.read_bytes())
     assert meta["class_names"] == FIRST + SECOND and read_metadata(v1)["class_names"] == FIRST
@@ -181,10 +155,7 @@ def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_p
     dims = [d.dim_param or d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim]
     assert dims == ["N", 21, 3]
     assert [o.name for o in model.graph.output] == ["scores", "labels", "knownness", "unknown"]
-    assert (
-        main(["export", "--data-dir", str(data_dir), "--model", "nope", "--out", str(tmp_path / "x.onnx")])
-        == 2
-    )
+    assert _export(data_dir, "nope", tmp_path / "x.onnx") == 2
     assert not (tmp_path / "x.onnx").exists()
 
 
@@ -193,29 +164,11 @@ def test_export_is_deterministic_and_carries_the_versions_metadata(served, tmp_p
 def test_edge_target_uses_opset_13_and_gives_the_same_scores(served, tmp_path):
     _, data_dir = served
     out = tmp_path / "il2m-edge.onnx"
-    assert (
-        main(
-            [
-                "export",
-                "--data-dir",
-                str(data_dir),
-                "--model",
-                "m-il2m",
-                "--target",
-                "edge",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert _export(data_dir, "m-il2m", out, "--target", "edge") == 0
     model = onnx.load(str(out))
     assert [o.version for o in model.opset_import] == [13] and model.ir_version == 7
-    registry = ModelRegistry.open(data_dir)
-    try:
+    with contextlib.closing(ModelRegistry.open(data_dir)) as registry:
         default, _ = export_version(registry, "m-il2m")
-    finally:
-        registry.close()
     hands = real_hands()[0][:300]
     assert np.abs(OnnxScorer(out).scores(hands) - OnnxScorer(default).scores(hands)).max() <= 1e-6
 
@@ -290,7 +243,7 @@ def test_export_version_rpc_returns_the_clis_bytes_and_refuses_bad_requests(serv
     client, data_dir = served
     reply = client.stub.ExportVersion(pb.ExportVersionRequest(model_id="m-il2m"), timeout=60)
     out = tmp_path / "cli.onnx"
-    assert main(["export", "--data-dir", str(data_dir), "--model", "m-il2m", "--out", str(out)]) == 0
+    assert _export(data_dir, "m-il2m", out) == 0
     assert reply.model == out.read_bytes()
     assert reply.sha256 == "sha256:" + hashlib.sha256(reply.model).hexdigest()
     assert (reply.model_id, reply.version, reply.format, reply.target) == ("m-il2m", 2, "onnx", "onnxruntime")
