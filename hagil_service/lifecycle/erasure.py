@@ -41,8 +41,6 @@ from hagil_service.learning.openset.calibration import (
     HOLDOUT,
     HoldoutSet,
     calibrate_version,
-    holdout_from_bytes,
-    holdout_subjects_from_bytes,
     holdout_to_bytes,
 )
 from hagil_service.learning.strategies import capabilities
@@ -56,6 +54,7 @@ from hagil_service.serving.cache import VersionCache
 from hagil_service.serving.errors import UnavailableError
 from hagil_service.serving.replication import RegistryFollower
 from hagil_service.serving.state import READY, ServiceState
+from hagil_service.training.add_class import unpack_holdout
 from hagil_service.training.runner import JobRunner
 
 ERASED = "<erased>"
@@ -84,7 +83,7 @@ def _erase_artifacts(
     has_exemplars = subject in (learner.solo_subjects or ()) or any(
         subject in learner.memory.subjects_of(c) for c in learner.memory.classes
     )
-    tags = holdout_subjects_from_bytes(artifacts[HOLDOUT]) if HOLDOUT in artifacts else {}
+    held, tags = unpack_holdout(artifacts.get(HOLDOUT))
     has_holdout = any(subject in t for t in tags.values())
     if not has_exemplars and not has_holdout:
         return None
@@ -94,7 +93,6 @@ def _erase_artifacts(
         report = erase_subject(learner, subject, remove_orphans=True)
         removed, orphans = report.exemplars_removed, report.removed_classes
     held_removed = 0
-    held = holdout_from_bytes(artifacts[HOLDOUT]) if HOLDOUT in artifacts else {}
     kept: HoldoutSet = {k: v for k, v in held.items() if k in learner.class_names}
     if has_holdout:
         kept, kept_tags = {}, {}

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,50 +24,32 @@ from hagil_service.learning.openset.calibration import (
     HOLDOUT,
     HoldoutSet,
     calibrate_version,
-    holdout_from_bytes,
-    holdout_subjects_from_bytes,
     holdout_to_bytes,
     split_holdout,
 )
 from hagil_service.lifecycle.operations import merge_classes, remove_class, rename_class, update_class
-from hagil_service.registry import VersionMeta, VersionRecord, validate_model_id
+from hagil_service.registry import VersionRecord, validate_model_id
 from hagil_service.registry.registry import LEARNER
-from hagil_service.registry.types import AccuracyFigures
-from hagil_service.serving.cache import VersionCache
-from hagil_service.serving.errors import UnavailableError
 from hagil_service.serving.input.decoding import extract_samples, report_skipped
 from hagil_service.serving.limits.deadline import NO_DEADLINE, CallDeadline
 from hagil_service.serving.limits.limits import check_class_names, check_note, check_subject
-from hagil_service.serving.predictor import Predictor
-from hagil_service.serving.state import READY, ServiceState
-from hagil_service.training.add_class import heldout_accuracy
+from hagil_service.serving.state import READY
+from hagil_service.training.add_class import (
+    ModelWork,
+    Tags,
+    dry_run_note,
+    heldout_accuracy,
+    holdout_fraction,
+    read_holdout,
+    version_meta,
+)
 from hagil_service.training.gate import GateRefusedError, check_gate
 from hagil_service.training.jobs import Job
-from hagil_service.training.runner import JobRunner
-from hagil_service.training.teaching import validate_spec
+from hagil_service.training.teaching import JobFront, validate_spec
 from hagil_service.training.workers import TrainRequest
 
 log = logging.getLogger("hagil.service")
 OPERATIONS = ("update", "remove", "rename", "merge", "erase")
-Tags = dict[str, list[str]]
-
-
-def version_meta(
-    learner: IncrementalLearner, parent: VersionRecord, figures: AccuracyFigures, **fields: Any
-) -> VersionMeta:
-    return VersionMeta(
-        kind="train",
-        parent_version=parent.version,
-        class_names=list(learner.class_names),
-        tasks=[list(t) for t in learner.tasks],
-        strategy=learner.config.strategy,
-        strategy_params=learner.strategy.params.model_dump(mode="json"),
-        features=learner.feature_spec.name,
-        feature_dims=learner.feature_spec.dims,
-        feature_normalization=learner.feature_spec.normalization,
-        accuracy=figures,
-        **fields,
-    )
 
 
 def refresh_calibration(
@@ -95,14 +76,8 @@ def _edit_holdout(holdout: HoldoutSet, tags: Tags, op: str, args: dict[str, Any]
             tags[args["into"]] = joined_tags
 
 
-@dataclass
-class LifecycleWork:
+class LifecycleWork(ModelWork):
     """The JobWork of update / remove / rename / merge / erase jobs."""
-
-    settings: HagilSettings
-    cache: VersionCache
-    predictor: Predictor
-    runner: JobRunner
 
     def __call__(self, job: Job) -> VersionRecord | None:
         t0 = time.perf_counter()
@@ -126,11 +101,7 @@ class LifecycleWork:
             raise FailedPreconditionError(f"model {spec.model_id!r} has no version yet")
         record, registry = current.record, self.cache.registry
         base_bytes = registry.read_artifact(record, LEARNER)
-        holdout: HoldoutSet = {}
-        tags: Tags = {}
-        if HOLDOUT in record.artifacts:
-            raw = registry.read_artifact(record, HOLDOUT)
-            holdout, tags = holdout_from_bytes(raw), holdout_subjects_from_bytes(raw)
+        holdout, tags = read_holdout(registry, record)
         args = dict(spec.arguments)
         job.deadline.check(spec.operation)  # the caller may have left while it was queued
         stats = {"train_seconds": 0.0, "epochs": 0, "samples": 0}
@@ -153,14 +124,12 @@ class LifecycleWork:
         holdout = {k: v for k, v in holdout.items() if k in learner.class_names}
         figures = heldout_accuracy(learner, holdout, new_classes)
         if spec.validate_only:
-            overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
-            message = f"dry run: held-out accuracy {overall}; nothing committed"
-            job.emit("validated", message=message, forgetting=rows)
+            job.emit("validated", message=dry_run_note(figures), forgetting=rows)
             return None
         open_set = refresh_calibration(self.settings, spec.model_id, learner, holdout)
         meta = version_meta(
             learner,
-            record,
+            record.version,
             figures,
             new_classes=new_classes,
             train_seconds=float(stats["train_seconds"]),
@@ -202,11 +171,7 @@ class LifecycleWork:
             report_skipped(job, c.name, bad, done[0], len(c.images))
         if arr is None:
             raise InvalidInputError(f"class {c.name!r}: no hand found in any of its {len(c.images)} images")
-        fraction = (
-            self.settings.training.holdout_fraction
-            if spec.holdout_fraction is None
-            else spec.holdout_fraction
-        )
+        fraction = holdout_fraction(self.settings, spec)
         seed = len(known) * 7919 + len(arr)
         train, held = split_holdout({c.name: arr}, fraction, np.random.default_rng(seed))
         subjects = {c.name: [c.subject] * len(train[c.name])} if c.subject else None
@@ -248,23 +213,11 @@ class LifecycleWork:
         return record
 
 
-class LifecycleFront:
+class LifecycleFront(JobFront):
     """Checks a lifecycle request and queues it on its model (all need an existing model)."""
 
-    def __init__(
-        self,
-        settings: HagilSettings,
-        cache: VersionCache,
-        runner: JobRunner,
-        state: ServiceState,
-        work: LifecycleWork,
-    ) -> None:
-        self.settings, self.cache, self.runner, self.state, self.work = settings, cache, runner, state, work
-
     def submit(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
-        self.state.require(READY)
-        if self.state.draining:
-            raise UnavailableError("server is draining: send the job to another replica")
+        self._require_open()
         validate_model_id(spec.model_id)
         if spec.operation not in OPERATIONS:
             raise InvalidInputError(f"unknown operation {spec.operation!r}")

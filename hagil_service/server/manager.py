@@ -86,20 +86,11 @@ class ModelManager:
         # the job table; each job's turn holds the cluster lock and catches up with other replicas
         self.journal = JobJournal(self.registry.catalogue, settings.registry, lock=self.follower.cluster_lock)
         self.runner = JobRunner(settings, self.registry, self.cache, self.executor, journal=self.journal)
-        self.teaching = TeachingFront(
-            settings,
-            self.cache,
-            self.runner,
-            self.state,
-            AddClassWork(settings, self.cache, self.predictor, self.runner),
-        )
-        self.lifecycle = LifecycleFront(
-            settings,
-            self.cache,
-            self.runner,
-            self.state,
-            LifecycleWork(settings, self.cache, self.predictor, self.runner),
-        )
+        # both fronts (training.teaching.JobFront) and the work of their jobs share these
+        front = (settings, self.cache, self.runner, self.state)
+        work = (settings, self.cache, self.predictor, self.runner)
+        self.teaching = TeachingFront(*front, AddClassWork(*work))
+        self.lifecycle = LifecycleFront(*front, LifecycleWork(*work))
         self.deleter = ModelDeleter(
             settings, self.registry, self.cache, self.runner, self.state, self.follower
         )

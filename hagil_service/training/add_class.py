@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from hagil_service.api.types import AddClassSpec
 from hagil_service.common.errors import AlreadyExistsError, InvalidInputError
 from hagil_service.config import HagilSettings
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
@@ -24,7 +26,7 @@ from hagil_service.learning.openset.calibration import (
     holdout_to_bytes,
     split_holdout,
 )
-from hagil_service.registry import VersionMeta, VersionRecord
+from hagil_service.registry import ModelRegistry, VersionMeta, VersionRecord
 from hagil_service.registry.registry import LEARNER
 from hagil_service.registry.types import AccuracyFigures
 from hagil_service.serving.cache import VersionCache
@@ -38,6 +40,53 @@ from hagil_service.training.runner import JobRunner
 from hagil_service.training.workers import TrainRequest
 
 log = logging.getLogger("hagil.service")
+Tags = dict[str, list[str]]
+
+
+def unpack_holdout(raw: bytes | None) -> tuple[HoldoutSet, Tags]:
+    """A version's held-out samples and their subject tags (both empty where it stored none)."""
+    if raw is None:
+        return {}, {}
+    return holdout_from_bytes(raw), holdout_subjects_from_bytes(raw)
+
+
+def read_holdout(registry: ModelRegistry, record: VersionRecord) -> tuple[HoldoutSet, Tags]:
+    """``unpack_holdout`` of the version's HOLDOUT artifact, read from the registry."""
+    has = HOLDOUT in record.artifacts
+    return unpack_holdout(registry.read_artifact(record, HOLDOUT) if has else None)
+
+
+def holdout_fraction(settings: HagilSettings, spec: AddClassSpec) -> float:
+    """The request's held-out fraction, or the server's default where it names none."""
+    if spec.holdout_fraction is None:
+        return settings.training.holdout_fraction
+    return spec.holdout_fraction
+
+
+def dry_run_note(figures: AccuracyFigures) -> str:
+    """What a validate-only job reports in place of a commit."""
+    overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
+    return f"dry run: held-out accuracy {overall}; nothing committed"
+
+
+def version_meta(
+    learner: IncrementalLearner, parent_version: int, figures: AccuracyFigures, **fields: Any
+) -> VersionMeta:
+    """The metadata of a version trained or edited from ``parent_version``, as far as the
+    learner itself tells it; ``fields`` add what the job knows (timings, extra, note)."""
+    return VersionMeta(
+        kind="train",
+        parent_version=parent_version,
+        class_names=list(learner.class_names),
+        tasks=[list(t) for t in learner.tasks],
+        strategy=learner.config.strategy,
+        strategy_params=learner.strategy.params.model_dump(mode="json"),
+        features=learner.feature_spec.name,
+        feature_dims=learner.feature_spec.dims,
+        feature_normalization=learner.feature_spec.normalization,
+        accuracy=figures,
+        **fields,
+    )
 
 
 def learner_config(settings: HagilSettings, model_id: str) -> dict[str, Any]:
@@ -51,16 +100,18 @@ def learner_config(settings: HagilSettings, model_id: str) -> dict[str, Any]:
     return config.model_dump(mode="json")
 
 
-class AddClassWork:
-    """Teaches ``job.spec``'s classes to the model's current version (or its base model)."""
+@dataclass(eq=False)  # jobs compare and hash their work by identity
+class ModelWork:
+    """What the work of a job on a model's versions reaches (AddClassWork, jobs.LifecycleWork)."""
 
-    def __init__(
-        self, settings: HagilSettings, cache: VersionCache, predictor: Predictor, runner: JobRunner
-    ) -> None:
-        self.settings = settings
-        self.cache = cache
-        self.predictor = predictor  # backends
-        self.runner = runner
+    settings: HagilSettings
+    cache: VersionCache
+    predictor: Predictor  # backends
+    runner: JobRunner
+
+
+class AddClassWork(ModelWork):
+    """Teaches ``job.spec``'s classes to the model's current version (or its base model)."""
 
     def __call__(self, job: Job) -> VersionRecord | None:
         t0 = time.perf_counter()
@@ -68,7 +119,7 @@ class AddClassWork:
         registry = self.cache.registry
         current = self.cache.current(spec.model_id)
         base_holdout: HoldoutSet = {}
-        base_tags: dict[str, list[str]] = {}
+        base_tags: Tags = {}
         parent_model = ""
         if current is not None:
             base_record: VersionRecord | None = current.record
@@ -84,9 +135,7 @@ class AddClassWork:
                 raise AlreadyExistsError(f"model {spec.model_id!r} already has class {c.name!r}")
         if base_record is not None:
             base_bytes: bytes | None = registry.read_artifact(base_record, LEARNER)
-            if HOLDOUT in base_record.artifacts:
-                raw = registry.read_artifact(base_record, HOLDOUT)
-                base_holdout, base_tags = holdout_from_bytes(raw), holdout_subjects_from_bytes(raw)
+            base_holdout, base_tags = read_holdout(registry, base_record)
             config: dict[str, Any] = {}
             dims = base_record.feature_dims
         else:
@@ -136,11 +185,7 @@ class AddClassWork:
                 job.emit("extracting", message="; ".join(warnings))
 
         # 2. held-out split, then training (in a worker process by default)
-        fraction = (
-            self.settings.training.holdout_fraction
-            if spec.holdout_fraction is None
-            else spec.holdout_fraction
-        )
+        fraction = holdout_fraction(self.settings, spec)
         seed = (base_record.version if base_record else 0) * 7919 + len(base_classes)
         train, held = split_holdout(samples, fraction, np.random.default_rng(seed))
         note = ""
@@ -168,14 +213,12 @@ class AddClassWork:
         rows = check_gate(job, self.settings, base_bytes, learner, holdout, exclude=set(samples))
         after = confusable(learner, held, "after", exclude=True)
         if spec.validate_only:
-            overall = "n/a" if figures.overall is None else f"{figures.overall:.1%}"
             looks = "; ".join(
                 f"{c.new_class!r} looks like {c.existing!r} ({c.share:.0%})" for c in before + after
             )
             job.emit(
                 "validated",
-                message=f"dry run: held-out accuracy {overall}; nothing committed"
-                + (f"; {looks}" if looks else ""),
+                message=dry_run_note(figures) + (f"; {looks}" if looks else ""),
                 forgetting=rows,
             )
             return None
@@ -185,25 +228,18 @@ class AddClassWork:
 
         # 4. commit and swap
         report = result.report
-        meta = VersionMeta(
-            kind="train",
+        meta = version_meta(
+            learner,
+            base_record.version if base_record else 0,
+            figures,
             parent_model_id=parent_model,
-            parent_version=base_record.version if base_record else 0,
-            class_names=list(learner.class_names),
             new_classes=list(samples),
-            tasks=[list(t) for t in learner.tasks],
-            strategy=learner.config.strategy,
-            strategy_params=learner.strategy.params.model_dump(mode="json"),
-            features=learner.feature_spec.name,
-            feature_dims=learner.feature_spec.dims,
-            feature_normalization=learner.feature_spec.normalization,
             backend=self.predictor.backend_settings(spec.model_id).name if images_total else "",
             backend_version=str(getattr(backend, "version", "")) if images_total else "",
             train_seconds=float(report["train_seconds"]),
             total_seconds=time.perf_counter() - t0,
             epochs=int(report["epochs"]),
             train_samples=int(report["samples"]),
-            accuracy=figures,
             note=spec.note,
             extra={
                 "job_id": job.id,

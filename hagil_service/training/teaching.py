@@ -33,10 +33,12 @@ from hagil_service.training.runner import JobRunner, JobWork
 
 log = logging.getLogger("hagil.service")
 
-__all__ = ["MAX_CLASS_NAME", "TeachingFront", "validate_spec"]
+__all__ = ["MAX_CLASS_NAME", "JobFront", "TeachingFront", "validate_spec"]
 
 
-class TeachingFront:
+class JobFront:
+    """What every front that queues jobs holds, and the check it makes before anything else."""
+
     def __init__(
         self,
         settings: HagilSettings,
@@ -49,13 +51,19 @@ class TeachingFront:
         self.cache = cache
         self.runner = runner
         self.state = state
-        self.work = work  # what an admitted AddClass job does (add_class.AddClassWork)
+        self.work = work  # what an admitted job does (add_class.AddClassWork, jobs.LifecycleWork)
 
-    def submit_add_class(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
-        """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED."""
+    def _require_open(self) -> None:
+        """UNAVAILABLE while the server starts, stops or drains (jobs then go to another replica)."""
         self.state.require(READY)
         if self.state.draining:
             raise UnavailableError("server is draining: send the job to another replica")
+
+
+class TeachingFront(JobFront):
+    def submit_add_class(self, spec: AddClassSpec, deadline: CallDeadline = NO_DEADLINE) -> Job:
+        """Validate, queue, and return the job; its events stream QUEUED ... COMMITTED."""
+        self._require_open()
         validate_spec(self.settings, spec)
         slot = self.cache.slot(spec.model_id, create=True)
         try:
