@@ -175,15 +175,7 @@ def update_class(
         learner.tasks = [[n for n in t if n != name] for t in learner.tasks] + [[name]]
         if name in learner.class_shots:
             learner.class_shots[name] += len(arr)
-        report = TaskReport(
-            task_index=ctx.task_index,
-            new_classes=[name],
-            samples=stats.samples,
-            epochs=stats.epochs,
-            train_seconds=stats.seconds,
-            total_seconds=time.perf_counter() - start,
-            final_loss=stats.final_loss,
-        )
+        report = TaskReport.of_training(ctx.task_index, [name], stats, start)
         learner.reports.append(report)
         return OperationReport(
             "update",

@@ -239,15 +239,7 @@ class IncrementalLearner:
             self.class_shots[n] = int((ys == new_idx[names.index(n)]).sum())
         self.class_names.extend(names)
         self.tasks.append(list(names))
-        report = TaskReport(
-            task_index=task_index,
-            new_classes=list(names),
-            samples=stats.samples,
-            epochs=stats.epochs,
-            train_seconds=stats.seconds,
-            total_seconds=time.perf_counter() - start,
-            final_loss=stats.final_loss,
-        )
+        report = TaskReport.of_training(task_index, list(names), stats, start)
         self.reports.append(report)
         return report
 

@@ -3,9 +3,10 @@ its state is made storable (torch tensors only, so it loads with ``weights_only=
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
@@ -17,6 +18,9 @@ from hagil_service.learning.features import (
 )
 from hagil_service.learning.memory import MemoryConfig
 from hagil_service.learning.nn import NetConfig
+
+if TYPE_CHECKING:
+    from hagil_service.learning.strategies.base import TrainStats
 
 
 class LearnerConfig(BaseModel):
@@ -64,6 +68,21 @@ class TaskReport:
     train_seconds: float
     total_seconds: float
     final_loss: float
+
+    @classmethod
+    def of_training(
+        cls, task_index: int, new_classes: list[str], stats: TrainStats, start: float
+    ) -> TaskReport:
+        """What a strategy's training loop reports, with the time since ``start`` (perf_counter)."""
+        return cls(
+            task_index=task_index,
+            new_classes=new_classes,
+            samples=stats.samples,
+            epochs=stats.epochs,
+            train_seconds=stats.seconds,
+            total_seconds=time.perf_counter() - start,
+            final_loss=stats.final_loss,
+        )
 
 
 @dataclass
