@@ -8,6 +8,7 @@ they are made, so the same learner always gives the same graph, byte for byte.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -94,24 +95,24 @@ class ScoreGraph:
         norm = self.op("ReduceL2", x, axes=[1], keepdims=1)
         return self.op("Div", x, self.op("Max", norm, self.const(np.float32(eps))))
 
+    def relu_layers(self, x: str, layers: Sequence[tuple[np.ndarray, np.ndarray | None]], what: str) -> str:
+        """``x`` through linear layers with a ReLU after each, named ``what`` 0, 1, ..."""
+        for i, (weight_t, bias) in enumerate(layers):
+            x = self.op("Relu", self.linear(x, weight_t, bias, what=f"{what}{i}"))
+        return x
+
     # ----- shared parts --------------------------------------------------------------------------
     def features(self) -> str:
         """The body's input: the feature spec as one matrix product plus grouped norms (and, frozen, the
         embedding's layers on top)."""
         if self._features is None:
-            x = self._build_features()
-            for i, (weight_t, bias) in enumerate(self.embedding_layers):
-                x = self.op("Relu", self.linear(x, weight_t, bias, what=f"embedding{i}"))
-            self._features = x
+            self._features = self.relu_layers(self._build_features(), self.embedding_layers, "embedding")
         return self._features
 
     def penultimate(self) -> str:
         """HagilNet's eval-mode body (batch norm folded): what NEM and known-ness scores work on."""
         if self._penultimate is None:
-            x = self.features()
-            for i, (weight_t, bias) in enumerate(self._body_layers):
-                x = self.op("Relu", self.linear(x, weight_t, bias, what=f"body{i}"))
-            self._penultimate = x
+            self._penultimate = self.relu_layers(self.features(), self._body_layers, "body")
         return self._penultimate
 
     def logits(self) -> str:
