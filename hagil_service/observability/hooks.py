@@ -50,6 +50,19 @@ class ServiceObserver:
         "refused" (the forgetting gate) or "failed"."""
 
 
+def _fan_out(hook: str) -> Any:
+    """The ``ObserverGroup`` method of ``hook``: its arguments passed on, as they came, to each observer
+    (so the signature, its defaults and docstring stay ``ServiceObserver``'s alone)."""
+
+    def call(self: ObserverGroup, *args: Any, **kwargs: Any) -> None:
+        self._each(hook, *args, **kwargs)
+
+    call.__name__ = hook
+    call.__qualname__ = f"ObserverGroup.{hook}"
+    call.__doc__ = getattr(ServiceObserver, hook).__doc__
+    return call
+
+
 class ObserverGroup(ServiceObserver):
     """Fans each call out to several observers; one that raises is logged and the rest still run."""
 
@@ -59,33 +72,17 @@ class ObserverGroup(ServiceObserver):
     def add(self, observer: ServiceObserver) -> None:
         self.observers.append(observer)
 
-    def _each(self, hook: str, *args: Any) -> None:
-        """``hook(*args)`` of every observer; one that raises is logged and the rest still run."""
+    def _each(self, hook: str, *args: Any, **kwargs: Any) -> None:
+        """``hook(*args, **kwargs)`` of every observer; one that raises is logged and the rest still run."""
         for o in self.observers:
             try:
-                getattr(o, hook)(*args)
+                getattr(o, hook)(*args, **kwargs)
             except Exception:
                 log.exception("observer %s failed in %s()", type(o).__name__, hook)
 
-    def predicted(
-        self,
-        result: PredictResult,
-        images: Sequence[ImageData] = (),
-        landmarks: np.ndarray | None = None,
-    ) -> None:
-        self._each("predicted", result, images, landmarks)
-
-    def scored(self, feature_seconds: float, inference_seconds: float) -> None:
-        self._each("scored", feature_seconds, inference_seconds)
-
-    def evaluated(self, result: EvaluationResult, tasks: Sequence[Sequence[str]]) -> None:
-        self._each("evaluated", result, tasks)
-
-    def job_started(self, model_id: str) -> None:
-        self._each("job_started", model_id)
-
-    def job_finished(self, model_id: str, outcome: str, seconds: float) -> None:
-        self._each("job_finished", model_id, outcome, seconds)
-
-    def class_operation(self, model_id: str, operation: str, outcome: str, seconds: float) -> None:
-        self._each("class_operation", model_id, operation, outcome, seconds)
+    predicted = _fan_out("predicted")
+    scored = _fan_out("scored")
+    evaluated = _fan_out("evaluated")
+    job_started = _fan_out("job_started")
+    job_finished = _fan_out("job_finished")
+    class_operation = _fan_out("class_operation")
