@@ -4,13 +4,14 @@ and Evaluate's figures (fractions in [0, 1])."""
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, TypeVar
 
 from hagil_proto.hagil.v1 import gesture_service_pb2 as pb
 
 STAGE_NAMES = {v: k.lower() for k, v in pb.AddClassProgress.Stage.items()}
+R = TypeVar("R")
 
 
 @dataclass
@@ -44,6 +45,13 @@ def _dict_with_time(record: Any, when: str) -> dict[str, Any]:
     t = getattr(record, when)
     d[when] = t.isoformat() if t else None
     return d
+
+
+def _by_name(cls: type[R], m: Any, **converted: Any) -> R:
+    """A ``cls`` record: the fields ``converted`` gives, and every other one read from the message
+    ``m`` under the same name (the records whose plain fields are the message's own)."""
+    plain = {f.name: getattr(m, f.name) for f in fields(cls) if f.name not in converted}  # type: ignore[arg-type]
+    return cls(**plain, **converted)
 
 
 def _whole_numbers(params: dict[str, Any]) -> dict[str, Any]:
@@ -87,33 +95,14 @@ class VersionInfo:
     def from_proto(cls, m: pb.VersionInfo) -> VersionInfo:
         from google.protobuf.json_format import MessageToDict
 
-        return cls(
-            model_id=m.model_id,
-            version=m.version,
-            kind=m.kind,
-            parent_version=m.parent_version,
-            parent_model_id=m.parent_model_id,
+        return _by_name(
+            cls,
+            m,
             created_at=_time(m.created_at),
-            content_hash=m.content_hash,
-            size_bytes=m.size_bytes,
             class_names=list(m.class_names),
             new_classes=list(m.new_classes),
-            num_tasks=m.num_tasks,
-            strategy=m.strategy,
             strategy_params=_whole_numbers(MessageToDict(m.strategy_params)),
-            features=m.features,
-            feature_dims=m.feature_dims,
-            feature_normalization=m.feature_normalization,
-            backend=m.backend,
-            backend_version=m.backend_version,
-            train_seconds=m.train_seconds,
-            total_seconds=m.total_seconds,
-            epochs=m.epochs,
-            train_samples=m.train_samples,
             accuracy=AccuracyFigures.from_proto(m.accuracy),
-            current=m.current,
-            note=m.note,
-            operation=m.operation,
             arguments=json.loads(m.arguments_json) if m.arguments_json else {},
             open_set=MessageToDict(m.open_set, preserving_proto_field_name=True)
             if m.HasField("open_set")
@@ -146,16 +135,10 @@ class Progress:
 
     @classmethod
     def from_proto(cls, m: pb.AddClassProgress) -> Progress:
-        return cls(
+        return _by_name(
+            cls,
+            m,
             stage=STAGE_NAMES.get(m.stage, "unknown"),
-            job_id=m.job_id,
-            queue_position=m.queue_position,
-            images_done=m.images_done,
-            images_total=m.images_total,
-            epoch=m.epoch,
-            epochs=m.epochs,
-            loss=m.loss,
-            message=m.message,
             version=VersionInfo.from_proto(m.version) if m.HasField("version") else None,
             forgetting=[(f.label, f.before, f.after) for f in m.forgetting],
             taken={f.label: (f.samples, f.taken) for f in m.forgetting},
@@ -206,12 +189,9 @@ class Evaluation:
     def from_proto(cls, m: pb.EvaluateResponse) -> Evaluation:
         n = len(m.confusion_labels)
         flat = list(m.confusion_matrix)
-        return cls(
-            model_id=m.model_id,
-            model_version=m.model_version,
-            samples=m.samples,
-            correct=m.correct,
-            accuracy=m.accuracy,
+        return _by_name(
+            cls,
+            m,
             per_class=[
                 ClassMetrics(c.label, c.samples, c.correct, c.accuracy, c.precision, c.recall, c.unknown)
                 for c in m.per_class
@@ -219,11 +199,7 @@ class Evaluation:
             labels=list(m.confusion_labels),
             confusion_matrix=[flat[i * n : (i + 1) * n] for i in range(n)],
             per_task=[TaskMetrics(t.task_index, list(t.classes), t.samples, t.accuracy) for t in m.per_task],
-            images_without_hand=m.images_without_hand,
-            unknown=m.unknown,
             confusion_unknown=list(m.confusion_unknown),
-            closed_set_correct=m.closed_set_correct,
-            closed_set_accuracy=m.closed_set_accuracy,
             sample_knownness=list(m.sample_knownness),
             sample_labels=list(m.sample_labels),
             unknown_threshold=m.unknown_threshold if m.HasField("unknown_threshold") else None,
@@ -243,16 +219,7 @@ class ModelInfo:
 
     @classmethod
     def from_proto(cls, m: pb.ModelInfo) -> ModelInfo:
-        return cls(
-            m.model_id,
-            m.current_version,
-            m.num_versions,
-            list(m.class_names),
-            m.strategy,
-            m.backend,
-            _time(m.updated_at),
-            m.pending_jobs,
-        )
+        return _by_name(cls, m, class_names=list(m.class_names), updated_at=_time(m.updated_at))
 
     def to_dict(self) -> dict[str, Any]:
         return _dict_with_time(self, "updated_at")
@@ -287,17 +254,5 @@ class JobInfo:
 
     @classmethod
     def from_proto(cls, m: pb.JobInfo) -> JobInfo:
-        return cls(
-            m.job_id,
-            m.model_id,
-            m.operation,
-            m.replica,
-            JOB_STATES.get(m.state, "state_unspecified"),
-            m.reason,
-            m.version,
-            m.seq,
-            _time(m.created_at),
-            _time(m.started_at),
-            _time(m.finished_at),
-            _time(m.heartbeat_at),
-        )
+        times = {t: _time(getattr(m, t)) for t in ("created_at", "started_at", "finished_at", "heartbeat_at")}
+        return _by_name(cls, m, state=JOB_STATES.get(m.state, "state_unspecified"), **times)
