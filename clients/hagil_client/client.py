@@ -31,6 +31,7 @@ from hagil_client.requests import (
     _image_input,
     _landmark_array,
     _samples,
+    _set_present,
     _several_servers,
 )
 from hagil_client.teaching import DEFAULT_MIN_CHANGE, FrameStats, frame_detector, select_frames
@@ -123,6 +124,13 @@ class HagilClient:
         finally:
             call.cancel()
 
+    def _progress(
+        self, method: Callable[..., Any], request: Any, timeout: float | None
+    ) -> Iterator[Progress]:
+        """A teaching job's progress (AddClass, UpdateClass), as the server streams it."""
+        for msg in self._server_stream(method, request, timeout):
+            yield Progress.from_proto(msg)
+
     # ----- health ----------------------------------------------------------------------------------
     def health(self, service: str = SERVICE_NAME, timeout: float | None = 5.0) -> str:
         """ "SERVING", "NOT_SERVING", ... of the service (grpc.health.v1)."""
@@ -162,8 +170,7 @@ class HagilClient:
         hand unknown below this known-ness (default: the version's).
         """
         req = pb.PredictRequest(model_id=model_id, version=version, top_k=top_k, strict=strict)
-        if unknown_threshold is not None:
-            req.unknown_threshold = unknown_threshold
+        _set_present(req, unknown_threshold=unknown_threshold)
         if images is not None:
             if isinstance(images, bytes | str | os.PathLike):
                 images = [images]
@@ -218,8 +225,7 @@ class HagilClient:
                 skip_bad_frames=skip_bad_frames,
                 hold_frames=hold_frames,
             )
-            if unknown_threshold is not None:
-                cfg.unknown_threshold = unknown_threshold
+            _set_present(cfg, unknown_threshold=unknown_threshold)
             yield pb.StreamPredictRequest(config=cfg)
             for item in frames:
                 frame, ts = item if isinstance(item, tuple) else (item, 0)
@@ -273,15 +279,11 @@ class HagilClient:
             forgetting_rule=forgetting_rule,
             skip_unreadable=skip_unreadable,
         )
-        if holdout_fraction is not None:
-            req.holdout_fraction = holdout_fraction
-        if max_forgetting_points is not None:
-            req.max_forgetting_points = max_forgetting_points
+        _set_present(req, holdout_fraction=holdout_fraction, max_forgetting_points=max_forgetting_points)
         for name, value in classes.items():
             c = req.classes.add(name=name, subject=subject)
             _fill(c, _samples(value))
-        for msg in self._server_stream(self.stub.AddClass, req, timeout):
-            yield Progress.from_proto(msg)
+        yield from self._progress(self.stub.AddClass, req, timeout)
 
     def add_class(
         self,

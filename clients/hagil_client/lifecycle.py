@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hagil_client.client import DEFAULT_MODEL, HagilClient, SamplesLike, _fill, _samples
+from hagil_client.requests import _set_present
 from hagil_client.types import Progress, VersionInfo
 from hagil_proto.hagil.v1 import gesture_service_pb2 as pb
 
@@ -40,12 +41,8 @@ def update_class_stream(
     )
     req.samples.name, req.samples.subject = name, subject
     _fill(req.samples, _samples(samples))
-    if holdout_fraction is not None:
-        req.holdout_fraction = holdout_fraction
-    if max_forgetting_points is not None:
-        req.max_forgetting_points = max_forgetting_points
-    for msg in client._server_stream(client.stub.UpdateClass, req, timeout):
-        yield Progress.from_proto(msg)
+    _set_present(req, holdout_fraction=holdout_fraction, max_forgetting_points=max_forgetting_points)
+    yield from client._progress(client.stub.UpdateClass, req, timeout)
 
 
 def update_class(

@@ -86,6 +86,13 @@ def _samples(value: SamplesLike) -> Samples:
     return Samples(images=list(value))
 
 
+def _set_present(message: Any, **values: Any) -> None:
+    """Set the optional fields that were given (None: left unset, so the server's default applies)."""
+    for name, value in values.items():
+        if value is not None:
+            setattr(message, name, value)
+
+
 def _fill(msg: Any, samples: Samples) -> None:
     msg.images.extend(_image_input(img, i) for i, img in enumerate(samples.images))
     if samples.landmarks is not None:
