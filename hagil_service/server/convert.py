@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from google.protobuf import struct_pb2, timestamp_pb2
+from google.protobuf.message import Message
 
 from hagil_service._proto.hagil.v1 import gesture_service_pb2 as pb
 from hagil_service.api.evaluation import EvaluationResult
@@ -30,8 +31,23 @@ from hagil_service.learning.openset.calibration import OpenSetCalibration
 from hagil_service.registry.jobs import JobRecord
 from hagil_service.registry.types import AccuracyFigures, VersionRecord
 
+if TYPE_CHECKING:
+    from hagil_service.lifecycle.erasure import ErasureReport  # torch: only for the type
+
 NUM_LANDMARKS = 21
+M = TypeVar("M", bound=Message)
 _STAGE = {name: pb.AddClassProgress.Stage.Value(name.upper()) for name in STAGES}
+
+
+def _by_name(message: type[M], source: object, **given: Any) -> M:
+    """A ``message``: the fields ``given``, and every other plain (not message-typed) field read from
+    ``source``'s attribute of the same name, where it has one (the core records name theirs alike)."""
+    plain = {
+        f.name: getattr(source, f.name)
+        for f in message.DESCRIPTOR.fields
+        if f.name not in given and f.type != f.TYPE_MESSAGE and hasattr(source, f.name)
+    }
+    return message(**plain, **given)
 
 
 def model_id_of(value: str) -> str:
@@ -167,12 +183,7 @@ def hand_to_proto(hand: HandResult, out: pb.HandPrediction) -> None:
 
 
 def predict_to_proto(result: PredictResult) -> pb.PredictResponse:
-    resp = pb.PredictResponse(
-        model_id=result.model_id,
-        model_version=result.model_version,
-        images_without_hand=result.images_without_hand,
-        backend=result.backend,
-    )
+    resp = _by_name(pb.PredictResponse, result)
     for hand in result.hands:
         hand_to_proto(hand, resp.hands.add())
     for index, reason in result.images_unreadable:
@@ -181,12 +192,7 @@ def predict_to_proto(result: PredictResult) -> pb.PredictResponse:
 
 
 def frame_to_proto(frame: FrameResult) -> pb.StreamPredictResponse:
-    resp = pb.StreamPredictResponse(
-        frame_index=frame.frame_index,
-        timestamp_ms=frame.timestamp_ms,
-        model_version=frame.model_version,
-        error=frame.error,
-    )
+    resp = _by_name(pb.StreamPredictResponse, frame)
     for hand in frame.hands:
         hand_to_proto(hand, resp.hands.add())
     return resp
@@ -200,15 +206,10 @@ def _timestamp(seconds: float) -> timestamp_pb2.Timestamp:
 
 
 def job_to_proto(job: JobRecord) -> pb.JobInfo:
-    return pb.JobInfo(
-        job_id=job.job_id,
-        model_id=job.model_id,
-        operation=job.operation,
-        replica=job.replica,
+    return _by_name(
+        pb.JobInfo,
+        job,
         state=pb.JobInfo.State.Value(job.state.upper()),
-        reason=job.reason,
-        version=job.version,
-        seq=job.seq,
         created_at=_timestamp(job.created_at),
         started_at=_timestamp(job.started_at or 0.0),
         finished_at=_timestamp(job.finished_at or 0.0),
@@ -229,31 +230,13 @@ def accuracy_to_proto(acc: AccuracyFigures, out: pb.AccuracyFigures) -> None:
 def version_to_proto(record: VersionRecord, current: int = 0) -> pb.VersionInfo:
     params = struct_pb2.Struct()
     params.update(record.strategy_params)
-    info = pb.VersionInfo(
-        model_id=record.model_id,
-        version=record.version,
-        kind=record.kind,
-        parent_version=record.parent_version,
-        parent_model_id=record.parent_model_id,
+    info = _by_name(
+        pb.VersionInfo,
+        record,
         created_at=_timestamp(record.created_at),
-        content_hash=record.content_hash,
-        size_bytes=record.size_bytes,
-        class_names=record.class_names,
-        new_classes=record.new_classes,
         num_tasks=len(record.tasks),
-        strategy=record.strategy,
         strategy_params=params,
-        features=record.features,
-        feature_dims=record.feature_dims,
-        feature_normalization=record.feature_normalization,
-        backend=record.backend,
-        backend_version=record.backend_version,
-        train_seconds=record.train_seconds,
-        total_seconds=record.total_seconds,
-        epochs=record.epochs,
-        train_samples=record.train_samples,
         current=record.version == current,
-        note=record.note,
         operation=str(record.extra.get("operation", "add" if record.kind == "train" else record.kind)),
         arguments_json=json.dumps(record.extra.get("arguments", {}), sort_keys=True),
     )
@@ -354,20 +337,19 @@ def evaluation_to_proto(result: EvaluationResult) -> pb.EvaluateResponse:
 
 
 def model_to_proto(model: ModelSummary) -> pb.ModelInfo:
-    return pb.ModelInfo(
-        model_id=model.model_id,
-        current_version=model.current_version,
-        num_versions=model.num_versions,
-        class_names=model.class_names,
-        strategy=model.strategy,
-        backend=model.backend,
-        updated_at=_timestamp(model.updated_at),
-        pending_jobs=model.pending_jobs,
-    )
+    return _by_name(pb.ModelInfo, model, updated_at=_timestamp(model.updated_at))
 
 
 def classes_to_proto(model_id: str, version: int, classes: list[ClassSummary]) -> pb.ListClassesResponse:
     resp = pb.ListClassesResponse(model_id=model_id, model_version=version)
     for c in classes:
         resp.classes.add(name=c.name, task_index=c.task_index, exemplars=c.exemplars)
+    return resp
+
+
+def erasure_to_proto(report: ErasureReport, record: VersionRecord) -> pb.EraseSubjectResponse:
+    """What EraseSubject answers; ``record`` (the model's current version) only when it made one."""
+    resp = _by_name(pb.EraseSubjectResponse, report, deleted_files=report.deleted_blobs)
+    if report.new_version is not None:
+        resp.version.CopyFrom(version_to_proto(record, record.version))
     return resp

@@ -29,6 +29,8 @@ CACHED = 4
 
 @dataclass(frozen=True)
 class ExportedVersion:
+    """An exported version; its fields are ExportVersionResponse's, by name (the servicer relies on it)."""
+
     model_id: str
     version: int
     format: str

@@ -8,6 +8,7 @@ with an error id that the server log repeats, so no client ever sees a bare UNKN
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
 import grpc
@@ -245,18 +246,7 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
         self, request: pb.EraseSubjectRequest, context: grpc.ServicerContext
     ) -> pb.EraseSubjectResponse:
         job, record = self._edit(request, context)
-        report = job.erasure
-        resp = pb.EraseSubjectResponse(
-            exemplars_removed=report.exemplars_removed,
-            holdout_removed=report.holdout_removed,
-            rewritten_versions=report.rewritten_versions,
-            deleted_versions=report.deleted_versions,
-            deleted_files=report.deleted_blobs,
-            removed_classes=report.removed_classes,
-        )
-        if report.new_version is not None:
-            resp.version.CopyFrom(convert.version_to_proto(record, record.version))
-        return resp
+        return convert.erasure_to_proto(job.erasure, record)
 
     @_guarded
     def DeleteModel(
@@ -289,16 +279,7 @@ class GestureServicer(pb_grpc.GestureServiceServicer):
 
         model_id = convert.model_id_of(request.model_id)
         out = export_served_version(self.manager, model_id, request.version, request.format, request.target)
-        return pb.ExportVersionResponse(
-            model_id=out.model_id,
-            version=out.version,
-            format=out.format,
-            target=out.target,
-            model=out.model,
-            sha256=out.sha256,
-            content_hash=out.content_hash,
-            class_names=list(out.class_names),
-        )
+        return pb.ExportVersionResponse(**asdict(out))  # its fields are the answer's, by name
 
     # ----- detection -------------------------------------------------------------------------------
     @_guarded
