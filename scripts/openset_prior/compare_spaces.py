@@ -21,10 +21,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 from hagil_service.learning.data import load_dataset  # noqa: E402
-from hagil_service.learning.embedding.evaluate import pretrained  # noqa: E402
+from hagil_service.learning.embedding.evaluate import pretrained_without  # noqa: E402
 from hagil_service.learning.embedding.shipped import hand_v1  # noqa: E402
-from hagil_service.learning.embedding.train import DATASETS as PRETRAIN  # noqa: E402
-from hagil_service.learning.embedding.train import TrainConfig  # noqa: E402
 from hagil_service.learning.features import FeatureExtractor, FeatureSpec  # noqa: E402
 from hagil_service.learning.openset import auroc  # noqa: E402
 from hagil_service.learning.openset.scores import PriorSpace, l2_normalize, prior_space  # noqa: E402
@@ -39,8 +37,7 @@ def spaces(lm: np.ndarray) -> dict[str, np.ndarray]:
     features = prior_space()
     raw = l2_normalize(FeatureExtractor(FeatureSpec.parse(invariance="none"))(lm))
     norot = FeatureExtractor(FeatureSpec.parse(invariance="mirror+scale"))(lm) - features.centre
-    others = tuple(d for d in PRETRAIN if d != "massey_asl_mediapipe")
-    held = pretrained(TrainConfig(datasets=others), DATASETS, CACHE, "hand-v1-without-massey")
+    held, _ = pretrained_without("massey_asl_mediapipe", DATASETS, CACHE, "hand-v1-without-massey")
     out = {
         "features": features.embed(lm),
         "features-norot": l2_normalize(norot),

@@ -90,13 +90,10 @@ def embedding_table(massey: LandmarkDataset, datasets: Path, cache: Path) -> dic
     """hand-v1's table, measured with the same recipe pretrained WITHOUT Massey (borisgraudt and
     kazuhito00 only): the shipped hand-v1 saw Massey's people, so their scores in it would say how
     far a person it was trained on falls, not a new one."""
-    from hagil_service.learning.embedding.evaluate import pretrained
+    from hagil_service.learning.embedding.evaluate import pretrained_without
     from hagil_service.learning.embedding.shipped import hand_v1
-    from hagil_service.learning.embedding.train import DATASETS as PRETRAIN
-    from hagil_service.learning.embedding.train import TrainConfig
 
-    others = tuple(d for d in PRETRAIN if d != "massey_asl_mediapipe")
-    emb = pretrained(TrainConfig(datasets=others), datasets, cache, "hand-v1-without-massey")
+    emb, others = pretrained_without("massey_asl_mediapipe", datasets, cache, "hand-v1-without-massey")
     return {
         **quantile_tables(PriorSpace.of_embedding(emb), massey),
         "space": "cosine to class means of the hand-v1 embedding of the canonical hand, centred on its "

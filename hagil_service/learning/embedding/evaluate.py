@@ -63,6 +63,13 @@ def pretrained(cfg: TrainConfig, root: Path, cache: Path, name: str) -> Embeddin
     return emb
 
 
+def pretrained_without(dataset: str, root: Path, cache: Path, name: str) -> tuple[Embedding, tuple[str, ...]]:
+    """hand-v1's recipe pretrained on every shipped data set but ``dataset`` (registered as ``name``),
+    and the sets it was pretrained on: the embedding of people it never saw."""
+    others = tuple(d for d in DATASETS if d != dataset)
+    return pretrained(TrainConfig(datasets=others), root, cache, name), others
+
+
 def splits(protocol: str, root: Path, seed: int) -> list[dict]:
     """Per fold: classes, the pretraining data sets and exclusions, and the teach/test pools."""
     if protocol == "lco" or protocol == "cross-massey":

@@ -22,10 +22,9 @@ import numpy as np
 from hagil_service.common.errors import InvalidInputError
 from hagil_service.config import HagilSettings, load_settings
 from hagil_service.learning.embedding import register_embedding
-from hagil_service.learning.embedding.evaluate import pretrained
+from hagil_service.learning.embedding.evaluate import pretrained_without
 from hagil_service.learning.embedding.shipped import hand_v1
 from hagil_service.learning.embedding.train import DATASETS as PRETRAINING
-from hagil_service.learning.embedding.train import TrainConfig
 from hagil_service.learning.openset import auroc
 from hagil_tools.bench.fewshot_methods import (
     MODEL_ID,
@@ -250,8 +249,7 @@ def embedding_for(dataset: str, mode: str, root: Path, cache: Path) -> Iterator[
     if mode == "shipped" or dataset not in PRETRAINING:
         yield {"hand-v1": "shipped", "weights_sha256": shipped.weights_hash[:16]}
         return
-    others = tuple(d for d in PRETRAINING if d != dataset)
-    emb = pretrained(TrainConfig(datasets=others), root, cache, "hand-v1")
+    emb, others = pretrained_without(dataset, root, cache, "hand-v1")
     try:
         yield {
             "hand-v1": f"pretrained without {dataset}: {', '.join(others)}",
