@@ -23,8 +23,12 @@ from hagil_service.training.workers import InlineExecutor
 
 
 def epochs(first: int, incremental: int) -> dict[str, Any]:
-    """``model_defaults`` training ``first`` epochs on a model's first task, ``incremental`` after."""
-    return {"strategy_params": {"epochs_first": first, "epochs_incremental": incremental}}
+    """``model_defaults`` training ``first`` epochs on a model's first task, ``incremental`` after:
+    iCaRL, which trains (the default, ncm, has no epochs to count, stop or watch)."""
+    return {
+        "strategy": "icarl",
+        "strategy_params": {"epochs_first": first, "epochs_incremental": incremental},
+    }
 
 
 FAST_TRAINING = epochs(6, 3)

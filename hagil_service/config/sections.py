@@ -8,7 +8,8 @@ from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from hagil_service.learning.features import DEFAULT_FEATURES
+from hagil_service.learning.embedding.registry import load_embedding
+from hagil_service.learning.features import DEFAULT_FEATURES, FeatureSpec
 from hagil_service.learning.features.canonical import Invariance
 from hagil_service.learning.openset.scores import prior_spaces
 from hagil_service.registry.types import RetentionPolicy
@@ -161,10 +162,19 @@ FORGETTING_RULES: tuple[str, ...] = get_args(ForgettingRule)
 """The forgetting gate's rules (hagil_service.training.gate.GATE_RULES)."""
 
 
+AUTO = "auto"
+AUTO_EMBEDDING = "hand-v1"
+"""The embedding 'auto' picks where the feature fields are its own."""
+
+
 class ModelSettings(_Section):
     """How a new model learns. Applied when a model is created; its versions then record it."""
 
-    strategy: str = Field("icarl", description="entry point in hagil.strategies")
+    strategy: str = Field(
+        AUTO,
+        description="entry point in hagil.strategies, or 'auto': 'ncm' (nearest class mean, no training) "
+        "on a frozen embedding, else 'icarl'",
+    )
     strategy_params: dict[str, Any] = Field(default_factory=dict)
     features: str = DEFAULT_FEATURES
     feature_dims: int = Field(2, ge=2, le=3)
@@ -186,7 +196,10 @@ class ModelSettings(_Section):
         "paper features; versions taught before hand-v1 was the default)",
     )
     embedding: str | None = Field(
-        None, description="a pretrained hand-shape embedding (hagil.embeddings, e.g. 'hand-v1'); unset: none"
+        AUTO,
+        description="a pretrained hand-shape embedding (hagil.embeddings, e.g. 'hand-v1'), none, or 'auto': "
+        "hand-v1 for strategy 'auto' or 'ncm' when the feature fields are its own (the defaults), none "
+        "otherwise (e.g. for feature_invariance 'none', a vocabulary that needs the hand)",
     )
     embedding_mode: Literal["frozen", "init"] = Field(
         "frozen",
@@ -225,9 +238,26 @@ class ModelSettings(_Section):
             raise ValueError(f"open_set_space {v!r}: the shipped prior has tables for {prior_spaces()}")
         return v
 
+    def resolved(self) -> ModelSettings:
+        """These settings with 'auto' replaced by what it means for the feature fields: the user's
+        regime (few photos, any hand, any camera) gets the nearest class mean on hand-v1 (docs/RESULTS.md,
+        section 15); a model whose features keep the hand or the camera's roll, iCaRL on them."""
+        embedding, strategy = self.embedding, self.strategy
+        if embedding == AUTO:
+            spec = FeatureSpec.parse(
+                self.features, self.feature_dims, self.feature_normalization, self.feature_invariance
+            )
+            wants = strategy in (AUTO, "ncm")  # an explicit strategy keeps the features it was built on
+            embedding = AUTO_EMBEDDING if wants and spec == load_embedding(AUTO_EMBEDDING).spec else None
+        if strategy == AUTO:
+            strategy = "ncm" if embedding is not None and self.embedding_mode == "frozen" else "icarl"
+        if (embedding, strategy) == (self.embedding, self.strategy):
+            return self
+        return self.model_copy(update={"embedding": embedding, "strategy": strategy})
+
     def learner_fields(self) -> dict[str, Any]:
         """The fields of ``LearnerConfig`` (validated there, where the strategy is known)."""
-        return self.model_dump(
+        return self.resolved().model_dump(
             exclude={"backend", "open_set", "teaching", "max_forgetting_points", "forgetting_rule"}
         )
 

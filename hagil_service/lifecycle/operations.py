@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from hagil_service.common.errors import FailedPreconditionError, InvalidInputError, NotFoundError
@@ -255,10 +254,9 @@ def _reherd(learner: IncrementalLearner, label: int, seed: int) -> None:
     if feats is None or len(feats) <= budget:
         return
     if mem.config.selection == "herding":
-        learner.net.eval()
-        with torch.no_grad():
-            f = F.normalize(learner.net.features(torch.from_numpy(feats)), dim=1).numpy()
-        order = herding_select(f, budget)
+        order = herding_select(
+            learner.strategy.herding_features(learner.net, torch.from_numpy(feats)), budget
+        )
     else:
         order = random_select(budget, len(feats), np.random.default_rng(seed))
     mem.take(label, order)

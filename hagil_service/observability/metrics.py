@@ -197,7 +197,7 @@ class MetricsObserver(ServiceObserver):
         try:
             return self.manager.serving(model_id).record.strategy
         except Exception:  # a new model: the strategy its config gives
-            return self.manager.settings.model_settings(model_id).strategy
+            return self.manager.settings.model_settings(model_id).resolved().strategy
 
     def predicted(
         self,

@@ -251,7 +251,7 @@ class ModelManager:
                     class_names=list(current.class_names) if current else [],
                     strategy=current.record.strategy
                     if current
-                    else self.settings.model_settings(model_id).strategy,
+                    else self.settings.model_settings(model_id).resolved().strategy,
                     backend=self.backend_settings(model_id).name,
                     updated_at=rec.updated_at if rec else 0.0,
                     pending_jobs=self.runner.pending(model_id),

@@ -12,10 +12,10 @@ Derived statistics, nothing else, go into the package:
    no single model's own photos can tell: how much farther a stranger's hand is than the teacher's.
    ``quantiles_by_shots`` the same for each number of photos per class: class means of more photos
    lie nearer everyone's hands, so the threshold can rise with them and reject more unknown hands.
-3. ``temperature``: per built-in strategy with a prior, the one temperature that makes the service
-   default model's class probabilities calibrated (least NLL) on those strangers' hands (Guo et
-   al. 2017, temperature scaling), since a version's held-out hands (its teachers') would call for
-   none.
+3. ``temperature``: per built-in strategy with a prior (iCaRL on the features, ncm on hand-v1), the
+   one temperature that makes that model's class probabilities calibrated (least NLL) on those
+   strangers' hands (Guo et al. 2017, temperature scaling), since a version's held-out hands (its
+   teachers') would call for none.
 4. ``spaces["hand-v1"]``: the quantile tables of (2) in the hand-v1 embedding's space (the service
    default), measured with hand-v1's recipe pretrained on borisgraudt and kazuhito00 only, since the
    shipped weights saw Massey's people (about 20 s to pretrain; cached under build/embeddings).
@@ -113,7 +113,7 @@ def fit(datasets: Path = DATASETS, cache: Path = CACHE) -> dict[str, object]:
     average = canonicalize(base, Invariance(True, True, True)).mean(axis=0).astype(np.float32)
     massey = load_dataset(datasets / "massey_asl_mediapipe")
     tables = quantile_tables(PriorSpace.of_average_hand(average), massey)
-    temperature = {"icarl": fit_temperature(massey, "icarl")}
+    temperature = {"icarl": fit_temperature(massey, "icarl"), "ncm": ncm_temperature(massey, datasets, cache)}
     return {
         "format": 1,
         "space": "cosine to class means of AllEuclidean+WristDiff+AllDiff (x, y) of the canonical hand, "
@@ -132,8 +132,24 @@ def fit(datasets: Path = DATASETS, cache: Path = CACHE) -> dict[str, object]:
     }
 
 
+def ncm_temperature(massey: LandmarkDataset, datasets: Path, cache: Path) -> float:
+    """ncm's temperature on frozen hand-v1 (the service default), with hand-v1's recipe pretrained
+    without Massey registered in its place while fitting: strangers, not people it was trained on."""
+    from hagil_service.learning.embedding.evaluate import pretrained_without
+    from hagil_service.learning.embedding.registry import register_embedding
+    from hagil_service.learning.embedding.shipped import hand_v1
+
+    shipped = hand_v1()
+    pretrained_without("massey_asl_mediapipe", datasets, cache, "hand-v1")
+    try:
+        return fit_temperature(massey, "ncm")
+    finally:
+        register_embedding(shipped)
+
+
 def fit_temperature(massey: LandmarkDataset, strategy: str) -> float:
-    """Least-NLL temperature of the service default model's probabilities on new people's hands."""
+    """Least-NLL temperature of ``strategy``'s probabilities on new people's hands, in the model
+    settings' defaults for it (ncm: on frozen hand-v1; iCaRL: on the canonical features)."""
     from hagil_service.config import ModelSettings
     from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
     from hagil_service.learning.openset import scores as temperature
@@ -151,7 +167,7 @@ def fit_temperature(massey: LandmarkDataset, strategy: str) -> float:
                 samples[massey.class_names[c]] = massey.landmarks[
                     rng.choice(idx, min(shots, len(idx)), replace=False)
                 ]
-            fields = {**ModelSettings().learner_fields(), "strategy": strategy, "seed": seed}
+            fields = {**ModelSettings(strategy=strategy).learner_fields(), "seed": seed}
             learner = IncrementalLearner(LearnerConfig.model_validate(fields))
             learner.learn(split_holdout(samples, 0.2, np.random.default_rng(seed))[0])
             test = np.flatnonzero((massey.subjects != teacher) & np.isin(massey.labels, classes))

@@ -67,7 +67,7 @@ def server(tmp_path_factory):
     proc = serve(
         tmp,
         training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 20}},
+        model_defaults={"strategy": "icarl", "strategy_params": {"epochs_first": 20}},  # epochs to show
         security={"tokens": [{"name": "robot", "token": TEACH_TOKEN, "roles": ["teach"]}]},
     )
     proc.data_dir = tmp / "data"

@@ -60,7 +60,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     server = serve(
         tmp,
         training={"isolation": "thread"},
-        model_defaults={"strategy_params": {"epochs_first": 8, "epochs_incremental": 4}},
+        model_defaults={"strategy": "icarl", "strategy_params": {"epochs_first": 8, "epochs_incremental": 4}},
         observability={"metrics_port": 0, "rerun": {"mode": "save", "path": str(rrd), "sample_every": 1}},
     )
     out: dict[str, Any] = {"rrd": rrd}

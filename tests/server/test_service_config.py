@@ -13,7 +13,8 @@ def test_defaults_need_no_file(monkeypatch):
     s = load_settings()
     assert (s.server.host, s.server.port) == ("127.0.0.1", 50051)
     assert str(s.storage.data_dir) == "data" and s.storage.kind == "sqlite"
-    assert s.model_defaults.strategy == "icarl" and s.model_defaults.backend.name == "mediapipe"
+    assert s.model_defaults.strategy == "auto" and s.model_defaults.backend.name == "mediapipe"
+    assert (s.model_defaults.resolved().strategy, s.model_defaults.resolved().embedding) == ("ncm", "hand-v1")
     assert s.training.isolation == "process"
 
 

@@ -28,11 +28,11 @@ TEST_SUBJECT = (5,)
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    models = {
-        "m1": {"strategy_params": {"epochs_first": 400}},  # long enough to overlap
-        "m2": {"strategy_params": {"epochs_first": 400}},
-        "busy": {"strategy_params": {"epochs_incremental": 1500}},
-        "slow": {"strategy_params": {"epochs_incremental": 20000}},
+    models = {  # iCaRL, which trains: these models' jobs must last (the default, ncm, has no epochs)
+        "m1": {"strategy": "icarl", "strategy_params": {"epochs_first": 400}},  # long enough to overlap
+        "m2": {"strategy": "icarl", "strategy_params": {"epochs_first": 400}},
+        "busy": {"strategy": "icarl", "strategy_params": {"epochs_incremental": 1500}},
+        "slow": {"strategy": "icarl", "strategy_params": {"epochs_incremental": 20000}},
     }
     yield from e2e_server(tmp_path_factory.mktemp("e2e"), workers=2, models=models)
 

@@ -173,8 +173,8 @@ def test_add_class_streams_progress_and_lists(served):
     assert version.open_set["threshold"] and 0 < version.open_set["accepted"] <= 1
     # known-ness in the shipped prior space (the service default), also for a detector
     assert version.open_set["score"] == "prior-cosine" and version.open_set["samples"] > 0
-    assert version.current and version.strategy == "icarl"
-    assert version.strategy_params["epochs_first"] == 8
+    assert version.current and version.strategy == "ncm"  # 'auto' on the default features: ncm on hand-v1
+    assert version.strategy_params["epochs_first"] == 8 and version.epochs == 0
     assert [m.model_id for m in client.list_models()] == ["default", "side"]
     assert client.get_version("side").version == 1
     number, classes = client.list_classes("side")

@@ -218,7 +218,8 @@ def test_quick_run_on_massey_writes_every_figure_in_plausible_ranges(tmp_path, c
         if c["shots"] == 5:
             assert c["methods"]["ncm-raw"]["top1"]["mean"] > 2 * chance
             assert c["methods"]["hagil"]["top1"]["mean"] > 2 * chance
-            assert c["methods"]["hagil"]["calibration"]["epochs"] == [50]  # the service's epochs, unshrunk
+            assert c["methods"]["hagil"]["calibration"]["epochs"] == [0]  # the default, ncm, trains nothing
+            assert c["methods"]["paper"]["calibration"]["epochs"] == [50]  # iCaRL's epochs, unshrunk
     # Mirror-invariant features lose (almost) nothing on mirrored hands; the paper's features do.
     big = next(c for c in cells if c["vocab"] == "all" and c["shots"] == 5)["methods"]
     assert big["inv"]["drop_mirrored"]["mean"] < big["paper"]["drop_mirrored"]["mean"]

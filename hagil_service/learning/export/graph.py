@@ -125,7 +125,8 @@ class ScoreGraph:
 
     def features_of(self, spec: FeatureSpec) -> str:
         """N x spec.size features of another spec (the open-set prior's space), or the shared ones."""
-        return self.features() if spec == self.spec else self._build_features(spec)
+        shared = spec == self.spec and not self.embedding_layers  # frozen: features() is the embedding
+        return self.features() if shared else self._build_features(spec)
 
     def _build_features(self, spec: FeatureSpec | None = None) -> str:
         spec = spec or self.spec

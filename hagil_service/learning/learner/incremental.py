@@ -43,7 +43,7 @@ from hagil_service.learning.openset.scoring import (
     open_scorer_for,
     open_set_kind,
 )
-from hagil_service.learning.strategies import TaskContext
+from hagil_service.learning.strategies import TaskContext, capabilities
 from hagil_service.learning.strategies.base import ProgressFn
 from hagil_service.learning.strategies.registry import load_strategy
 
@@ -83,6 +83,8 @@ class IncrementalLearner:
         if cfg.embedding is not None:  # the embedding's own features, then (frozen) the embedding
             self.embedding, self.feature_spec, self.extractor, width = embedding_input(cfg)
         self.strategy = load_strategy(cfg.strategy, cfg.strategy_params)
+        frozen = self.embedding is not None and isinstance(self.extractor, EmbeddedFeatures)
+        capabilities.bind_input(self.strategy, self.embedding.centre if frozen and self.embedding else None)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             self.net = HagilNet(width, 0, cfg.net)

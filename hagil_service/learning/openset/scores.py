@@ -150,6 +150,9 @@ class PriorSpace:
     centre: np.ndarray
     layers: Layers = field(default_factory=list)
     name: str = FEATURE_SPACE
+    weights_hash: str = ""
+    """The embedding's weights (empty for the paper features): a learner whose frozen extractor is
+    this very embedding hands its outputs over instead of its features."""
 
     def __post_init__(self) -> None:
         self.extractor = FeatureExtractor(self.spec)
@@ -165,12 +168,16 @@ class PriorSpace:
     @classmethod
     def of_embedding(cls, emb: Embedding) -> PriorSpace:
         """A pretrained embedding's space, centred on its pretraining mean."""
-        return cls(emb.spec, emb.centre, emb.numpy_layers(), emb.name)
+        return cls(emb.spec, emb.centre, emb.numpy_layers(), emb.name, emb.weights_hash)
 
     def unit_of_features(self, x: np.ndarray) -> np.ndarray:
         """Unit vectors of hands whose features (``spec``) are already extracted."""
         for w, b in self.layers:
             x = np.maximum(x @ w + b, 0.0)
+        return self.unit_of_embedding(x)
+
+    def unit_of_embedding(self, x: np.ndarray) -> np.ndarray:
+        """Unit vectors of hands already through the layers: centred, L2-normalised."""
         f = x - self.centre
         return f / np.maximum(np.sqrt(np.einsum("nf,nf->n", f, f)), 1e-12)[:, None]
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -54,20 +54,33 @@ def solo_scorer(features: np.ndarray) -> OpenScorer:
     return solo
 
 
+SpaceInput = Literal["embedding", "features", "landmarks"]
+"""What of a learner's inputs the prior space can start from: its frozen embedding's outputs (the
+space's own embedding), its features (the space's spec), or only the landmarks."""
+
+
+def space_input(learner: IncrementalLearner, space: PriorSpace) -> SpaceInput:
+    """How much of the learner's own pass the prior ``space`` reuses (one extraction a batch)."""
+    if isinstance(learner.extractor, EmbeddedFeatures):
+        emb = learner.extractor.embedding
+        return "embedding" if space.layers and emb.weights_hash == space.weights_hash else "landmarks"
+    return "features" if learner.feature_spec == space.spec else "landmarks"
+
+
 def prior_scorer(
     class_scores: Callable[[np.ndarray], np.ndarray],
     per_class: list[np.ndarray],
     space: PriorSpace,
-    shares_features: bool,
+    reuse: SpaceInput,
 ) -> OpenScorer:
-    """Class scores from the model, known-ness in the prior ``space`` against ``per_class`` landmarks.
-
-    When the model's own input features are the space's (the service default), they are reused:
-    one feature extraction a batch."""
+    """Class scores from the model, known-ness in the prior ``space`` against ``per_class`` landmarks;
+    ``reuse`` says what of the model's inputs the space starts from (``space_input``)."""
     means_t = space.class_means(per_class).T.copy()
 
     def unit(x: np.ndarray, lm: np.ndarray) -> np.ndarray:
-        return space.unit_of_features(x) if shares_features else space.embed(lm[:, :, :2])
+        if reuse == "embedding":
+            return space.unit_of_embedding(x)
+        return space.unit_of_features(x) if reuse == "features" else space.embed(lm[:, :, :2])
 
     def score(x: np.ndarray, lm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return class_scores(x), (unit(x, lm) @ means_t).max(axis=1)
@@ -125,9 +138,10 @@ def knownness_tensor(g: ScoreGraph, learner: IncrementalLearner) -> tuple[str, s
     if learner.open_set_kind == PRIOR_KIND:  # the fixed prior space (openset.scores)
         space = prior_space(learner.config.open_set_space)
         means_t = space.class_means(_prior_classes(learner)).T.copy()
-        x = g.features_of(space.spec)
-        for i, (weight_t, bias) in enumerate(space.layers):
-            x = g.op("Relu", g.linear(x, weight_t, bias, what=f"prior_space{i}"))
+        if space_input(learner, space) == "embedding":
+            x = g.features()  # the frozen embedding's output is the space's, before centring
+        else:
+            x = g.relu_layers(g.features_of(space.spec), space.layers, "prior_space")
         centred = g.op("Sub", x, g.const(space.centre, "prior_centre"))
         sims = g.op("MatMul", g.l2_normalize(centred), g.const(means_t, "prior_means"))
         return PRIOR_KIND, _max_over_classes(g, sims)
@@ -210,9 +224,7 @@ def open_scorer_for(learner: IncrementalLearner) -> OpenScorer:
         if learner.solo is None:
             class_scores = learner.strategy.numpy_scorer(learner.net) or learner.torch_scores
         space = prior_space(learner.config.open_set_space)
-        frozen = isinstance(learner.extractor, EmbeddedFeatures)  # x is the embedding, not features
-        shares = learner.feature_spec == space.spec and not frozen
-        return prior_scorer(class_scores, _prior_classes(learner), space, shares)
+        return prior_scorer(class_scores, _prior_classes(learner), space, space_input(learner, space))
     if learner.solo is not None:
         return solo_scorer(learner.extractor(learner.solo))
     return build_open_scorer(learner.strategy, learner.net, learner.memory, learner.torch_scores)

@@ -331,6 +331,13 @@ class Strategy:
         ctx.val_x, ctx.val_y = ctx.x[val], ctx.y[val]
         ctx.x, ctx.y, ctx.landmarks = ctx.x[keep], ctx.y[keep], ctx.landmarks[keep]
 
+    @torch.no_grad()
+    def herding_features(self, net: HagilNet, x: torch.Tensor) -> np.ndarray:
+        """The space herding picks exemplars in (iCaRL, alg. 4): the L2-normalised features of the
+        body the strategy classifies with."""
+        net.eval()
+        return F.normalize(net.features(x), dim=1).numpy()
+
     def update_memory(self, ctx: TaskContext) -> None:
         """Choose exemplars of each new class (herding on L2-normalised features, or random)."""
         cfg = ctx.memory.config
@@ -340,9 +347,7 @@ class Strategy:
             mask = (ctx.y == c).numpy()
             xc = ctx.x[mask]
             if cfg.selection == "herding":
-                with torch.no_grad():
-                    feats = F.normalize(ctx.net.features(xc), dim=1).numpy()
-                order = herding_select(feats, budget)
+                order = herding_select(self.herding_features(ctx.net, xc), budget)
             else:
                 order = random_select(budget, int(mask.sum()), ctx.rng)
             tags = ctx.extra.get("subjects")  # per-sample person tags, when the caller gave them

@@ -63,6 +63,11 @@ class SubjectForgetting(Protocol):
     def forget_subject(self, subject: str) -> int: ...
 
 
+@runtime_checkable
+class InputBinding(Protocol):
+    def bind_input(self, centre: np.ndarray | None) -> None: ...
+
+
 CAPABILITIES: dict[str, type] = {
     "open_set_fit": OpenSetFitting,
     "numpy_feature_scorer": FeatureScoring,
@@ -71,6 +76,7 @@ CAPABILITIES: dict[str, type] = {
     "rehearses": Rehearsing,
     "refresh": ExemplarRefresh,
     "forget_subject": SubjectForgetting,
+    "bind_input": InputBinding,
 }
 
 
@@ -166,6 +172,13 @@ def refresh(strategy: Strategy, net: HagilNet, memory: ExemplarMemory, num_class
 def forget_subject(strategy: Strategy, subject: str) -> int:
     """Drop samples of ``subject`` kept outside the exemplar memory; how many."""
     return strategy.forget_subject(subject) if isinstance(strategy, SubjectForgetting) else 0
+
+
+def bind_input(strategy: Strategy, centre: np.ndarray | None) -> None:
+    """Tell the strategy what the learner's inputs are centred on (a frozen embedding's pretraining
+    mean; None: the paper features, not centred)."""
+    if isinstance(strategy, InputBinding):
+        strategy.bind_input(centre)
 
 
 def check_strategy_class(cls: type) -> None:

@@ -1,0 +1,125 @@
+"""Nearest class mean on a frozen input space: no training, nothing to forget.
+
+SimpleShot (Wang et al. 2019, "SimpleShot: Revisiting Nearest-Neighbor Classification for
+Few-Shot Learning", sec. 3): a hand is centred on the pretraining mean of the space, L2-normalised
+(CL2N), and given the class whose mean of such vectors is nearest in cosine. On a pretrained
+embedding (``LearnerConfig.embedding``, frozen) this is the few-shot regime's strongest simple
+classifier, and a continual one by construction: a new class adds a mean and changes no other
+(Rebuffi et al. 2017 keep the same classifier, NEM, on a trained body; here the body never moves,
+so old means never go stale). The means are taken over the exemplars, herded in the same space
+(iCaRL, alg. 4), so removing, merging and erasing a person's hands act on them like on iCaRL's.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from hagil_service.learning.memory import ExemplarMemory
+from hagil_service.learning.nn import HagilNet
+from hagil_service.learning.strategies import Strategy, StrategyParams, TaskContext
+from hagil_service.learning.strategies.base import NumpyScorer, TrainStats, softmax_np
+from hagil_service.learning.strategies.relabel import first_sources
+
+if TYPE_CHECKING:
+    from hagil_service.learning.export.graph import ScoreGraph
+
+
+class NCMParams(StrategyParams):
+    temperature: float = Field(
+        0.05, gt=0, description="softmax temperature over the cosines (ranking unaffected; calibrated later)"
+    )
+
+
+class NCM(Strategy):
+    """Cosine to the class means of centred, L2-normalised inputs (SimpleShot's CL2N)."""
+
+    name = "ncm"
+    Params = NCMParams
+    params: NCMParams
+
+    def __init__(self, params: NCMParams | None = None) -> None:
+        super().__init__(params)
+        self.centre: np.ndarray | None = None  # the input space's pretraining mean (None: no centring)
+        self.class_means: np.ndarray | None = None  # C x D, unit rows (a class with no exemplar: zero)
+
+    def bind_input(self, centre: np.ndarray | None) -> None:
+        """The learner tells what its inputs are centred on: a frozen embedding's pretraining mean."""
+        self.centre = None if centre is None else np.asarray(centre, np.float32)
+
+    def unit(self, x: np.ndarray) -> np.ndarray:
+        """CL2N: x - centre, over its L2 norm (SimpleShot, sec. 3)."""
+        f = np.asarray(x, np.float32) if self.centre is None else np.asarray(x, np.float32) - self.centre
+        return f / np.maximum(np.sqrt(np.einsum("nf,nf->n", f, f)), 1e-12)[:, None]
+
+    # ----- learning: nothing to train ----------------------------------------------------------
+    def train_loop(self, ctx: TaskContext) -> TrainStats:
+        start = time.perf_counter()
+        if ctx.progress is not None:
+            ctx.progress(1, 1, 0.0)
+        return TrainStats(0, time.perf_counter() - start, 0.0, len(ctx.x))
+
+    def herding_features(self, net: HagilNet, x: torch.Tensor) -> np.ndarray:
+        return self.unit(x.numpy())
+
+    def after_task(self, ctx: TaskContext) -> None:
+        self.update_memory(ctx)
+        self.refresh(ctx.net, ctx.memory, ctx.num_classes)
+
+    def refresh(self, net: HagilNet, memory: ExemplarMemory, num_classes: int) -> None:
+        """Class means from the exemplars, re-normalised (iCaRL's NEM means, alg. 1)."""
+        width = net.in_features
+        sums = np.zeros((num_classes, width), np.float64)
+        x, y = memory.arrays()
+        if len(x):
+            np.add.at(sums, y, self.unit(x))
+        norms = np.maximum(np.linalg.norm(sums, axis=1, keepdims=True), 1e-12)
+        self.class_means = (sums / norms).astype(np.float32)
+
+    # ----- scores --------------------------------------------------------------------------------
+    def _cosines(self, x: np.ndarray) -> np.ndarray:
+        assert self.class_means is not None
+        return self.unit(x) @ self.class_means.T
+
+    @torch.no_grad()
+    def scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
+        return torch.from_numpy(self.numpy_scores(x.numpy()))
+
+    def numpy_scores(self, x: np.ndarray) -> np.ndarray:
+        return softmax_np(self._cosines(x) / self.params.temperature).astype(np.float32)
+
+    def numpy_scorer(self, net: HagilNet) -> NumpyScorer | None:
+        return self.numpy_scores
+
+    def numpy_feature_scorer(self, net: HagilNet) -> None:
+        return None  # scores come from the inputs, not HagilNet's body
+
+    def export_scores(self, graph: ScoreGraph) -> str:
+        """softmax(cos(x - centre, m_c) / T) over the graph's inputs (the frozen embedding's output)."""
+        assert self.class_means is not None
+        x = graph.features()
+        if self.centre is not None:
+            x = graph.op("Sub", x, graph.const(self.centre, "ncm_centre"))
+        sims = graph.op(
+            "MatMul", graph.l2_normalize(x), graph.const(self.class_means.T.copy(), "ncm_means_t")
+        )
+        return graph.softmax(graph.op("Div", sims, graph.const(np.float32(self.params.temperature))))
+
+    # ----- state and class lifecycle -------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"class_means": None if self.class_means is None else torch.from_numpy(self.class_means)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        means = state.get("class_means")
+        self.class_means = None if means is None else means.numpy().astype(np.float32)
+
+    def relabel_classes(self, mapping: np.ndarray, num_classes: int) -> None:
+        if self.class_means is not None:
+            self.class_means = self.class_means[first_sources(mapping, num_classes)]
+
+    def rehearses(self, operation: str) -> bool:
+        return False  # the classifier is the exemplar means, recomputed in ``refresh``

@@ -1,0 +1,103 @@
+"""The ncm strategy (nearest class mean on a frozen input space) and the 'auto' defaults that pick it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hagil_service.config import ModelSettings
+from hagil_service.learning.embedding.shipped import hand_v1
+from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
+from hagil_service.lifecycle.operations import erase_subject, remove_class
+from hagil_strategies.ncm import NCM
+
+from helpers_core import synthetic_gestures
+
+
+def _learner() -> IncrementalLearner:
+    return IncrementalLearner(strategy="ncm", embedding="hand-v1", embedding_mode="frozen")
+
+
+def _manual_means(learner: IncrementalLearner) -> np.ndarray:
+    """CL2N by hand: hand-v1 of each exemplar, minus its pretraining centre, unit length, averaged."""
+    emb = hand_v1()
+    rows = []
+    for c in range(learner.num_classes):
+        e = emb.embed(learner.memory.landmarks[c]) - emb.centre
+        e /= np.linalg.norm(e, axis=1, keepdims=True)
+        m = e.mean(axis=0)
+        rows.append(m / np.linalg.norm(m))
+    return np.stack(rows)
+
+
+def test_ncm_trains_nothing_and_answers_the_nearest_centred_mean():
+    learner = _learner()
+    before = {k: v.clone() for k, v in learner.net.state_dict().items()}
+    report = learner.learn(synthetic_gestures(4, 12, seed=1))
+    assert report.epochs == 0
+    assert all(torch.equal(before[k], v) for k, v in learner.net.state_dict().items() if k in before)
+    strategy = learner.strategy
+    assert isinstance(strategy, NCM) and strategy.class_means is not None
+    np.testing.assert_allclose(strategy.class_means, _manual_means(learner), atol=1e-5)
+
+    hands = np.concatenate(list(synthetic_gestures(4, 6, seed=2).values()))
+    emb = hand_v1()
+    unit = emb.embed(hands) - emb.centre
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    expected = (unit @ _manual_means(learner).T).argmax(axis=1)
+    assert np.array_equal(learner.predict(hands).labels, expected)
+
+
+def test_a_new_class_leaves_every_old_mean_as_it_was():
+    learner = _learner()
+    gestures = synthetic_gestures(5, 12, seed=3)
+    learner.learn({n: gestures[n] for n in ("g0", "g1", "g2")})
+    old = learner.strategy.class_means.copy()  # type: ignore[attr-defined]
+    learner.learn({n: gestures[n] for n in ("g3", "g4")})
+    means = learner.strategy.class_means  # type: ignore[attr-defined]
+    assert means.shape[0] == 5
+    np.testing.assert_array_equal(means[:3], old)  # nothing to forget: no weights moved
+
+
+def test_erasing_a_person_takes_their_hands_out_of_the_means():
+    learner = _learner()
+    gestures = synthetic_gestures(3, 8, seed=4)
+    tags = {n: ["alice"] * 4 + ["bob"] * 4 for n in gestures}
+    learner.learn(gestures, subjects=tags)
+    with_bob = learner.strategy.class_means.copy()  # type: ignore[attr-defined]
+    report = erase_subject(learner, "bob")
+    assert report.exemplars_removed > 0
+    assert all(set(learner.memory.subjects_of(c)) == {"alice"} for c in learner.memory.classes)
+    np.testing.assert_allclose(learner.strategy.class_means, _manual_means(learner), atol=1e-5)  # type: ignore[attr-defined]
+    assert not np.allclose(with_bob, learner.strategy.class_means)  # type: ignore[attr-defined]
+
+
+def test_removing_a_class_keeps_the_others_means_and_a_saved_version_scores_the_same():
+    learner = _learner()
+    learner.learn(synthetic_gestures(4, 10, seed=5))
+    old = learner.strategy.class_means.copy()  # type: ignore[attr-defined]
+    remove_class(learner, "g1")
+    np.testing.assert_array_equal(learner.strategy.class_means, old[[0, 2, 3]])  # type: ignore[attr-defined]
+    hands = np.concatenate(list(synthetic_gestures(4, 3, seed=6).values()))
+    twin = IncrementalLearner.from_bytes(learner.to_bytes())
+    np.testing.assert_allclose(twin.scores(hands), learner.scores(hands), atol=1e-6)
+    assert twin.class_names == ["g0", "g2", "g3"]
+
+
+@pytest.mark.parametrize(
+    ("fields", "strategy", "embedding"),
+    [
+        ({}, "ncm", "hand-v1"),  # the user's regime: any hand, any camera roll
+        ({"feature_invariance": "none"}, "icarl", None),  # a vocabulary that needs the hand
+        ({"feature_invariance": "mirror+scale"}, "icarl", None),  # ... or the camera's roll
+        ({"strategy": "il2m"}, "il2m", None),  # an explicit strategy keeps the features it was built on
+        ({"strategy": "ncm", "feature_invariance": "none"}, "ncm", None),
+        ({"embedding": None}, "icarl", None),
+        ({"embedding_mode": "init"}, "icarl", "hand-v1"),
+    ],
+)
+def test_auto_picks_ncm_on_hand_v1_only_where_the_features_are_its_own(fields, strategy, embedding):
+    learner = ModelSettings(**fields).learner_fields()
+    assert (learner["strategy"], learner["embedding"]) == (strategy, embedding)
+    IncrementalLearner(LearnerConfig.model_validate(learner))  # the learner takes what it resolved to
