@@ -73,10 +73,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # ----- server ---------------------------------------------------------------------------------------
+TRAINING_MODEL = "bench-training"
+"""The model AddClass trains while Predict is timed: iCaRL, whose epochs load the CPU (the default
+model, which Predict asks, is ncm: it never trains)."""
+
+
 def _Server(epochs: int, workers: int = 1) -> BenchServer:  # noqa: N802 (was a class)
     """`hagil serve` on a free loopback port with a temporary data dir."""
     defaults = {"strategy_params": {"epochs_first": 30, "epochs_incremental": epochs}}
-    return BenchServer({"model_defaults": defaults, "server": {"workers": workers}})
+    models = {TRAINING_MODEL: {"strategy": "icarl"}}
+    return BenchServer({"model_defaults": defaults, "models": models, "server": {"workers": workers}})
 
 
 class _NoopServer:
@@ -234,6 +240,8 @@ def run(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             client.add_class({c: rows(c, (1, 2), 30) for c in CLASSES}, model_id=model)
             results["first_addclass_s"] = time.perf_counter() - t0
+            if not args.skip_training:
+                client.add_class({c: rows(c, (1, 2), 30) for c in CLASSES}, model_id=TRAINING_MODEL)
             channel = grpc.insecure_channel(target)
             stub = pb_grpc.GestureServiceStub(channel)
             probe = np.concatenate([rows(c, (3, 4, 5), 40) for c in CLASSES])
@@ -317,7 +325,9 @@ def run(args: argparse.Namespace) -> int:
 
                 t0 = time.perf_counter()
                 client.add_class(
-                    {"q": rows("q", (1, 2), 30), "k": rows("k", (1, 2), 30)}, model_id=model, on_progress=seen
+                    {"q": rows("q", (1, 2), 30), "k": rows("k", (1, 2), 30)},
+                    model_id=TRAINING_MODEL,
+                    on_progress=seen,
                 )
                 stop.set()
                 t.join(60)
