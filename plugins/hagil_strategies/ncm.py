@@ -41,6 +41,7 @@ class NCM(Strategy):
     name = "ncm"
     Params = NCMParams
     params: NCMParams
+    trains_body = False  # known-ness is the prior space's cosine, whatever open_set_score says
 
     def __init__(self, params: NCMParams | None = None) -> None:
         super().__init__(params)

@@ -101,3 +101,22 @@ def test_auto_picks_ncm_on_hand_v1_only_where_the_features_are_its_own(fields, s
     learner = ModelSettings(**fields).learner_fields()
     assert (learner["strategy"], learner["embedding"]) == (strategy, embedding)
     IncrementalLearner(LearnerConfig.model_validate(learner))  # the learner takes what it resolved to
+
+
+def test_ncm_answers_known_ness_in_the_prior_space_even_when_asked_for_its_own_score():
+    """Its HagilNet body never trains: a score on it would be noise, so the prior's cosine it is."""
+    learner = IncrementalLearner(
+        strategy="ncm", embedding="hand-v1", open_set_score="strategy", open_set_space="hand-v1"
+    )
+    gestures = synthetic_gestures(3, 10, seed=7)
+    learner.learn(gestures)
+    assert learner.open_set_kind == "prior-cosine"
+    hands = np.concatenate(list(gestures.values()))
+    probs, known = learner.scores_open(hands)[:, :-1], learner.knownness(hands)
+    # in its own space the best class's cosine is the known-ness: one score, not two
+    assert np.array_equal(probs.argmax(axis=1), learner.predict(hands).labels)
+    np.testing.assert_allclose(
+        known,
+        (learner.strategy.unit(learner.extractor(hands)) @ learner.strategy.class_means.T).max(axis=1),
+        atol=1e-5,
+    )  # type: ignore[attr-defined]

@@ -202,7 +202,8 @@ def _one_class(x: np.ndarray) -> np.ndarray:
 
 def open_set_kind(learner: IncrementalLearner) -> str:
     """The known-ness score this model answers with (``hagil_service.learning.openset``)."""
-    if learner.config.open_set_score == "prior" and (learner.solo is not None or len(learner.memory)):
+    prior = learner.config.open_set_score == "prior" or not learner.strategy.trains_body
+    if prior and (learner.solo is not None or len(learner.memory)):
         return PRIOR_KIND
     if learner.solo is not None:
         return "cosine-input"

@@ -136,6 +136,9 @@ class Strategy:
     Params: ClassVar[type[StrategyParams]] = StrategyParams
     uses_memory: ClassVar[bool] = True
     """Whether the learner keeps exemplars for this strategy."""
+    trains_body: ClassVar[bool] = True
+    """False for a strategy that never trains HagilNet (ncm): a score on its body's features would
+    mean nothing, so its known-ness is always the prior space's (``openset.scoring.open_set_kind``)."""
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
