@@ -124,3 +124,13 @@ class NCM(Strategy):
 
     def rehearses(self, operation: str) -> bool:
         return False  # the classifier is the exemplar means, recomputed in ``refresh``
+
+    @classmethod
+    def describe_params(cls) -> list[dict[str, Any]]:
+        """The training loop's parameters are accepted (model defaults shared with iCaRL still
+        apply) but say that ncm ignores them."""
+        rows = super().describe_params()
+        for row in rows:
+            if row["name"] in StrategyParams.model_fields:
+                row["description"] = f"not used: ncm does not train ({row['description']})"
+        return rows

@@ -120,3 +120,9 @@ def test_ncm_answers_known_ness_in_the_prior_space_even_when_asked_for_its_own_s
         (learner.strategy.unit(learner.extractor(hands)) @ learner.strategy.class_means.T).max(axis=1),
         atol=1e-5,
     )  # type: ignore[attr-defined]
+
+
+def test_ncm_says_which_parameters_it_ignores():
+    rows = {r["name"]: r["description"] for r in NCM.describe_params()}
+    assert rows["epochs_first"].startswith("not used: ncm does not train")
+    assert not rows["temperature"].startswith("not used")
