@@ -126,3 +126,17 @@ def test_ncm_says_which_parameters_it_ignores():
     rows = {r["name"]: r["description"] for r in NCM.describe_params()}
     assert rows["epochs_first"].startswith("not used: ncm does not train")
     assert not rows["temperature"].startswith("not used")
+
+
+def test_a_one_class_detector_becomes_ncm_at_the_second_class():
+    """Teaching one gesture, then another (`hagil client teach` does): the detector's samples join
+    the second task, and both classes get a mean."""
+    learner = _learner()
+    gestures = synthetic_gestures(2, 8, seed=8)
+    learner.learn({"g0": gestures["g0"]})
+    assert learner.is_one_class and learner.strategy.class_means is None  # type: ignore[attr-defined]
+    learner.learn({"g1": gestures["g1"]})
+    assert not learner.is_one_class and learner.class_names == ["g0", "g1"]
+    np.testing.assert_allclose(learner.strategy.class_means, _manual_means(learner), atol=1e-5)  # type: ignore[attr-defined]
+    hands = np.concatenate([gestures["g0"], gestures["g1"]])
+    assert (learner.predict(hands).labels == np.repeat([0, 1], 8)).mean() >= 0.9
