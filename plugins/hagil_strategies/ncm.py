@@ -8,17 +8,26 @@ classifier, and a continual one by construction: a new class adds a mean and cha
 (Rebuffi et al. 2017 keep the same classifier, NEM, on a trained body; here the body never moves,
 so old means never go stale). The means are taken over the exemplars, herded in the same space
 (iCaRL, alg. 4), so removing, merging and erasing a person's hands act on them like on iCaRL's.
+
+The roll prior: a rotation-invariant space cannot tell shapes apart that differ only by a turn (ASL
+h and u, g and q). Each class also keeps the mean direction of its exemplars' palm axis (after the
+mirror by chirality), and a hand's cosine to a class loses ``roll_weight * max(0, cos(tol) - cos(d))``
+where ``d`` is the angle between the two axes: nothing while the camera rolls by less than
+``roll_tolerance``, so rotated hands of a class keep its score (scripts/fewshot/orientation_prior.py).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from pydantic import Field
 
+from hagil_service.learning.export.canonical import palm_axis_of
+from hagil_service.learning.features.canonical import INDEX_MCP, PALM_BASE, PINKY_MCP, WRIST
 from hagil_service.learning.memory import ExemplarMemory
 from hagil_service.learning.nn import HagilNet
 from hagil_service.learning.strategies import Strategy, StrategyParams, TaskContext
@@ -33,6 +42,26 @@ class NCMParams(StrategyParams):
     temperature: float = Field(
         0.05, gt=0, description="softmax temperature over the cosines (ranking unaffected; calibrated later)"
     )
+    roll_weight: float = Field(
+        0.8,
+        ge=0,
+        description="the roll prior's weight: how much a hand turned away from a class loses (0: off)",
+    )
+    roll_tolerance: float = Field(
+        45.0, ge=0, le=180, description="degrees a hand may be turned from a class's mean pose at no cost"
+    )
+
+
+def palm_axis(landmarks: np.ndarray) -> np.ndarray:
+    """N x 2 unit directions of the palm axis (wrist to the MCPs' mean), x flipped where the palm's
+    chirality is negative, as features.canonical turns a hand before it takes the rotation off."""
+    lm = np.asarray(landmarks, np.float64)
+    c = lm[:, :, :2] - lm[:, WRIST : WRIST + 1, :2]
+    a, b = c[:, INDEX_MCP], c[:, PINKY_MCP]
+    sign = np.where(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0] < 0, -1.0, 1.0)
+    v = c[:, list(PALM_BASE)].sum(axis=1)
+    v[:, 0] *= sign
+    return (v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-6)).astype(np.float32)
 
 
 class NCM(Strategy):
@@ -47,6 +76,7 @@ class NCM(Strategy):
         super().__init__(params)
         self.centre: np.ndarray | None = None  # the input space's pretraining mean (None: no centring)
         self.class_means: np.ndarray | None = None  # C x D, unit rows (a class with no exemplar: zero)
+        self.class_rolls: np.ndarray | None = None  # C x 2, unit mean palm axes (no exemplar: zero)
 
     def bind_input(self, centre: np.ndarray | None) -> None:
         """The learner tells what its inputs are centred on: a frozen embedding's pretraining mean."""
@@ -80,17 +110,39 @@ class NCM(Strategy):
             np.add.at(sums, y, self.unit(x))
         norms = np.maximum(np.linalg.norm(sums, axis=1, keepdims=True), 1e-12)
         self.class_means = (sums / norms).astype(np.float32)
+        rolls = np.zeros((num_classes, 2), np.float64)
+        for c in memory.classes:
+            if c < num_classes and len(memory.landmarks.get(c, ())):
+                rolls[c] = palm_axis(memory.landmarks[c]).sum(axis=0)
+        norms = np.maximum(np.linalg.norm(rolls, axis=1, keepdims=True), 1e-12)
+        self.class_rolls = (rolls / norms).astype(np.float32)
 
     # ----- scores --------------------------------------------------------------------------------
     def _cosines(self, x: np.ndarray) -> np.ndarray:
         assert self.class_means is not None
         return self.unit(x) @ self.class_means.T
 
+    def similarities(self, x: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+        """N x C: the cosines less the roll prior's cost (module doc)."""
+        sims = self._cosines(x)
+        if self.params.roll_weight > 0 and self.class_rolls is not None:
+            tolerance = np.float32(np.cos(np.deg2rad(self.params.roll_tolerance)))
+            turned = palm_axis(landmarks) @ self.class_rolls.T
+            sims = sims - np.float32(self.params.roll_weight) * np.maximum(tolerance - turned, 0.0)
+        return sims
+
+    def numpy_landmark_scorer(self, net: HagilNet) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """Class scores from the inputs and the hands' landmarks (the roll prior needs their pose)."""
+        temperature = self.params.temperature
+        return lambda x, lm: softmax_np(self.similarities(x, lm) / temperature).astype(np.float32)
+
     @torch.no_grad()
     def scores(self, net: HagilNet, x: torch.Tensor) -> torch.Tensor:
         return torch.from_numpy(self.numpy_scores(x.numpy()))
 
     def numpy_scores(self, x: np.ndarray) -> np.ndarray:
+        """Without the roll prior (no landmarks here); the learner scores through
+        ``numpy_landmark_scorer``."""
         return softmax_np(self._cosines(x) / self.params.temperature).astype(np.float32)
 
     def numpy_scorer(self, net: HagilNet) -> NumpyScorer | None:
@@ -108,19 +160,32 @@ class NCM(Strategy):
         sims = graph.op(
             "MatMul", graph.l2_normalize(x), graph.const(self.class_means.T.copy(), "ncm_means_t")
         )
+        if self.params.roll_weight > 0 and self.class_rolls is not None:
+            rolls_t = graph.const(self.class_rolls.T.copy(), "ncm_rolls_t")
+            turned = graph.op("MatMul", palm_axis_of(graph), rolls_t)
+            tolerance = graph.const(np.float32(np.cos(np.deg2rad(self.params.roll_tolerance))))
+            cost = graph.op("Relu", graph.op("Sub", tolerance, turned))
+            sims = graph.op(
+                "Sub", sims, graph.op("Mul", cost, graph.const(np.float32(self.params.roll_weight)))
+            )
         return graph.softmax(graph.op("Div", sims, graph.const(np.float32(self.params.temperature))))
 
     # ----- state and class lifecycle -------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"class_means": None if self.class_means is None else torch.from_numpy(self.class_means)}
+        arrays = {"class_means": self.class_means, "class_rolls": self.class_rolls}
+        return {k: None if v is None else torch.from_numpy(v) for k, v in arrays.items()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        means = state.get("class_means")
+        means, rolls = state.get("class_means"), state.get("class_rolls")
         self.class_means = None if means is None else means.numpy().astype(np.float32)
+        self.class_rolls = None if rolls is None else rolls.numpy().astype(np.float32)
 
     def relabel_classes(self, mapping: np.ndarray, num_classes: int) -> None:
+        sources = first_sources(mapping, num_classes)
         if self.class_means is not None:
-            self.class_means = self.class_means[first_sources(mapping, num_classes)]
+            self.class_means = self.class_means[sources]
+        if self.class_rolls is not None:
+            self.class_rolls = self.class_rolls[sources]
 
     def rehearses(self, operation: str) -> bool:
         return False  # the classifier is the exemplar means, recomputed in ``refresh``

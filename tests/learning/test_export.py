@@ -24,7 +24,7 @@ from hagil_service.learning.openset.scores import temper
 from hagil_service.learning.strategies import Strategy
 from hagil_service.registry import ModelRegistry
 
-STRATEGIES = ("icarl", "il2m", "lwf", "joint", "finetune")
+STRATEGIES = ("icarl", "il2m", "lwf", "joint", "finetune", "ncm")
 FIRST, SECOND = [str(c) for c in "0123abcd"], ["e", "f", "g", "h"]
 PARITY = 1e-5
 
@@ -106,14 +106,18 @@ def test_onnxruntime_matches_the_servers_predict_on_2000_real_hands(served, stra
     unknown = learner.predict(hands, open_set=True).unknown
     differ = (onnx_out["knownness"] < float(meta["unknown_threshold"])) != unknown
     assert np.all(np.abs(known[differ] - float(meta["unknown_threshold"])) <= tol)
-    if strategy in ("icarl", "il2m"):  # calibrated on exemplars: some untaught Massey signs are unknown
+    if strategy in (
+        "icarl",
+        "il2m",
+        "ncm",
+    ):  # calibrated on exemplars: some untaught Massey signs are unknown
         assert 0 < unknown.sum() < len(hands)
 
     # The strategy's own rule is what was exported, not a plain softmax of the head.
     with torch.no_grad():
         head = torch.softmax(learner.net(torch.from_numpy(learner.extractor(hands))), dim=1).numpy()
     head = temper(head, learner.temperature)  # the version's fitted temperature, as Predict answers
-    if strategy in ("icarl", "il2m"):
+    if strategy in ("icarl", "il2m", "ncm"):
         assert np.abs(onnx_scores - head).max() > 1e-3
         if strategy == "il2m":  # rows whose top class is new get old-class scores rectified
             assert learner.strategy.num_old == 8 and (head.argmax(axis=1) >= 8).sum() > 100

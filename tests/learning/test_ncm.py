@@ -8,15 +8,18 @@ import torch
 
 from hagil_service.config import ModelSettings
 from hagil_service.learning.embedding.shipped import hand_v1
+from hagil_service.learning.features.canonical import rotate_about_wrist
 from hagil_service.learning.learner import IncrementalLearner, LearnerConfig
 from hagil_service.lifecycle.operations import erase_subject, remove_class
-from hagil_strategies.ncm import NCM
+from hagil_strategies.ncm import NCM, palm_axis
 
 from helpers_core import synthetic_gestures
 
 
-def _learner() -> IncrementalLearner:
-    return IncrementalLearner(strategy="ncm", embedding="hand-v1", embedding_mode="frozen")
+def _learner(**params: float) -> IncrementalLearner:
+    return IncrementalLearner(
+        strategy="ncm", embedding="hand-v1", embedding_mode="frozen", strategy_params=params
+    )
 
 
 def _manual_means(learner: IncrementalLearner) -> np.ndarray:
@@ -32,7 +35,7 @@ def _manual_means(learner: IncrementalLearner) -> np.ndarray:
 
 
 def test_ncm_trains_nothing_and_answers_the_nearest_centred_mean():
-    learner = _learner()
+    learner = _learner(roll_weight=0.0)  # the cosines alone (the roll prior: below)
     before = {k: v.clone() for k, v in learner.net.state_dict().items()}
     report = learner.learn(synthetic_gestures(4, 12, seed=1))
     assert report.epochs == 0
@@ -140,3 +143,28 @@ def test_a_one_class_detector_becomes_ncm_at_the_second_class():
     np.testing.assert_allclose(learner.strategy.class_means, _manual_means(learner), atol=1e-5)  # type: ignore[attr-defined]
     hands = np.concatenate([gestures["g0"], gestures["g1"]])
     assert (learner.predict(hands).labels == np.repeat([0, 1], 8)).mean() >= 0.9
+
+
+def _turned(hands: np.ndarray, degrees: float) -> np.ndarray:
+    return rotate_about_wrist(hands, np.full(len(hands), degrees))
+
+
+def test_the_roll_prior_tells_apart_one_shape_turned_and_spares_a_rolling_camera():
+    """Two classes of one shape, one of them turned by 90 degrees (ASL h and u): the cosines in a
+    rotation-invariant space cannot tell them apart, the roll prior can; a hand of either turned by
+    less than the tolerance keeps its class."""
+    hands = synthetic_gestures(1, 24, seed=9)["g0"]  # one shape: 12 hands to teach, 12 to test
+    upright, sideways, test = hands[:12], _turned(hands[:12], 90.0), hands[12:]
+    plain, posed = _learner(roll_weight=0.0), _learner()
+    for learner in (plain, posed):
+        learner.learn({"up": upright, "side": sideways})
+    truth = np.repeat([0, 1], 12)
+    for degrees in (0.0, 30.0, -30.0):  # the camera rolls within the 45-degree tolerance
+        hands = np.concatenate([_turned(test, degrees), _turned(test, 90.0 + degrees)])
+        assert (posed.predict(hands).labels == truth).mean() == 1.0
+    hands = np.concatenate([test, _turned(test, 90.0)])
+    assert (plain.predict(hands).labels == truth).mean() < 0.8  # the same shape to the cosines
+    rolls = posed.strategy.class_rolls  # type: ignore[attr-defined]
+    assert abs(float(rolls[0] @ rolls[1])) < 0.1  # the two classes' palm axes lie 90 degrees apart
+    mean_up = palm_axis(posed.memory.landmarks[0]).mean(axis=0)  # over the exemplars, as the means
+    np.testing.assert_allclose(rolls[0], mean_up / np.linalg.norm(mean_up), atol=1e-5)

@@ -35,7 +35,7 @@ from hagil_service.training.gate import (
 from helpers_core import synthetic_gestures
 
 FAST = {"epochs_first": 20, "epochs_incremental": 10}
-STRATEGIES = ["icarl", "il2m", "finetune", "lwf", "joint"]
+STRATEGIES = ["icarl", "il2m", "finetune", "lwf", "joint", "ncm"]
 
 
 def _learner(strategy: str = "icarl", classes: int = 5, seed: int = 3):

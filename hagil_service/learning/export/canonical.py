@@ -58,3 +58,20 @@ def canonical_landmarks(g: ScoreGraph, lm: str, dims: int, invariance: Invarianc
         size = g.op("ReduceMean", g.op("ReduceL2", xy, axes=[2], keepdims=0), axes=[1], keepdims=1)
         c = g.op("Div", c, g.op("Unsqueeze", g.op("Max", size, g.const(_EPS)), g.const([2])))
     return c
+
+
+def palm_axis_of(g: ScoreGraph) -> str:
+    """N x 2 unit palm axes of the graph's input hands, x flipped by the palm's chirality: the
+    ``palm_axis`` the ncm strategy's roll prior compares (plugins/hagil_strategies/ncm.py)."""
+    from hagil_service.learning.export.graph import INPUT  # graph.py imports this module
+
+    xy = g.slice(INPUT, 2, 0, 2)
+    c = g.op("Sub", xy, g.slice(xy, 1, WRIST, WRIST + 1))
+    ax, ay = _landmark(g, c, INDEX_MCP)
+    bx, by = _landmark(g, c, PINKY_MCP)
+    cross = g.op("Squeeze", g.op("Sub", g.op("Mul", ax, by), g.op("Mul", ay, bx)), g.const([2]))  # N x 1
+    sign = g.op("Where", g.op("Less", cross, g.const(np.float32(0.0))), g.const(np.float32(-1.0)),
+                g.const(np.float32(1.0)))  # fmt: skip
+    v = g.op("ReduceSum", g.op("Gather", c, g.const(list(PALM_BASE)), axis=1), g.const([1]), keepdims=0)
+    v = g.op("Concat", g.op("Mul", g.slice(v, 1, 0, 1), sign), g.slice(v, 1, 1, 2), axis=1)  # N x 2
+    return g.op("Div", v, g.op("Max", g.op("ReduceL2", v, axes=[1], keepdims=1), g.const(_EPS)))

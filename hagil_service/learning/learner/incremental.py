@@ -264,6 +264,10 @@ class IncrementalLearner:
             raise FailedPreconditionError("the model has not learned any class yet")
         if self.solo is not None:
             return self._scores_and_knownness(landmarks, on_stages)[0]
+        posed = capabilities.numpy_landmark_scorer(self.strategy, self.net)
+        if posed is not None:  # the rule reads the hand's pose too (ncm's roll prior)
+            lm = validate_landmarks(landmarks, self.feature_spec.dims)
+            return _staged(self.extractor.of_valid, lambda x: posed(x, lm), lm, on_stages)
         scorer = self._scorer
         if scorer is None:
             scorer = self._scorer = self.strategy.numpy_scorer(self.net) or self.torch_scores

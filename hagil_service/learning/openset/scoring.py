@@ -40,6 +40,8 @@ if TYPE_CHECKING:
     from hagil_service.learning.learner import IncrementalLearner
 
 
+OpenClassScorer = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""(input features N x D, landmarks N x 21 x d) -> class scores N x C."""
 OpenScorer = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 """(input features N x D, landmarks N x 21 x d) -> (class scores N x C, known-ness N)."""
 
@@ -68,7 +70,7 @@ def space_input(learner: IncrementalLearner, space: PriorSpace) -> SpaceInput:
 
 
 def prior_scorer(
-    class_scores: Callable[[np.ndarray], np.ndarray],
+    class_scores: OpenClassScorer,
     per_class: list[np.ndarray],
     space: PriorSpace,
     reuse: SpaceInput,
@@ -83,7 +85,7 @@ def prior_scorer(
         return space.unit_of_features(x) if reuse == "features" else space.embed(lm[:, :, :2])
 
     def score(x: np.ndarray, lm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return class_scores(x), (unit(x, lm) @ means_t).max(axis=1)
+        return class_scores(x, lm), (unit(x, lm) @ means_t).max(axis=1)
 
     return score
 
@@ -196,8 +198,12 @@ def knownness_extras(
 
 
 # ----- a learner's open scorer ---------------------------------------------------------------------
-def _one_class(x: np.ndarray) -> np.ndarray:
+def _one_class(x: np.ndarray, _lm: np.ndarray) -> np.ndarray:
     return np.ones((len(x), 1), np.float32)
+
+
+def _of_features(scorer: Callable[[np.ndarray], np.ndarray]) -> OpenClassScorer:
+    return lambda x, _lm: scorer(x)
 
 
 def open_set_kind(learner: IncrementalLearner) -> str:
@@ -221,9 +227,11 @@ def _prior_classes(learner: IncrementalLearner) -> list[np.ndarray]:
 def open_scorer_for(learner: IncrementalLearner) -> OpenScorer:
     """The scoring pass of ``learner``'s current state: class scores and known-ness at once."""
     if open_set_kind(learner) == PRIOR_KIND:
-        class_scores: Callable[[np.ndarray], np.ndarray] = _one_class
+        class_scores: OpenClassScorer = _one_class
         if learner.solo is None:
-            class_scores = learner.strategy.numpy_scorer(learner.net) or learner.torch_scores
+            posed = capabilities.numpy_landmark_scorer(learner.strategy, learner.net)
+            plain = learner.strategy.numpy_scorer(learner.net) or learner.torch_scores
+            class_scores = posed or _of_features(plain)
         space = prior_space(learner.config.open_set_space)
         return prior_scorer(class_scores, _prior_classes(learner), space, space_input(learner, space))
     if learner.solo is not None:

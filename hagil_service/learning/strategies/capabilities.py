@@ -26,6 +26,9 @@ if TYPE_CHECKING:
 
 FeatureScorer = Callable[[np.ndarray], np.ndarray]
 """Penultimate features (N x H) -> class scores (N x C)."""
+LandmarkScorer = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""(input features N x D, landmarks N x 21 x d) -> class scores (N x C), for a rule that needs the
+hand's pose as well as its features (ncm's roll prior)."""
 
 
 @runtime_checkable
@@ -64,6 +67,11 @@ class SubjectForgetting(Protocol):
 
 
 @runtime_checkable
+class LandmarkScoring(Protocol):
+    def numpy_landmark_scorer(self, net: HagilNet) -> LandmarkScorer | None: ...
+
+
+@runtime_checkable
 class InputBinding(Protocol):
     def bind_input(self, centre: np.ndarray | None) -> None: ...
 
@@ -77,6 +85,7 @@ CAPABILITIES: dict[str, type] = {
     "refresh": ExemplarRefresh,
     "forget_subject": SubjectForgetting,
     "bind_input": InputBinding,
+    "numpy_landmark_scorer": LandmarkScoring,
 }
 
 
@@ -172,6 +181,12 @@ def refresh(strategy: Strategy, net: HagilNet, memory: ExemplarMemory, num_class
 def forget_subject(strategy: Strategy, subject: str) -> int:
     """Drop samples of ``subject`` kept outside the exemplar memory; how many."""
     return strategy.forget_subject(subject) if isinstance(strategy, SubjectForgetting) else 0
+
+
+def numpy_landmark_scorer(strategy: Strategy, net: HagilNet) -> LandmarkScorer | None:
+    """The class scores of a strategy that reads the landmarks too; None: its scores are of the
+    features alone (``Strategy.numpy_scorer``)."""
+    return strategy.numpy_landmark_scorer(net) if isinstance(strategy, LandmarkScoring) else None
 
 
 def bind_input(strategy: Strategy, centre: np.ndarray | None) -> None:
