@@ -14,6 +14,8 @@ h and u, g and q). Each class also keeps the mean direction of its exemplars' pa
 mirror by chirality), and a hand's cosine to a class loses ``roll_weight * max(0, cos(tol) - cos(d))``
 where ``d`` is the angle between the two axes: nothing while the camera rolls by less than
 ``roll_tolerance``, so rotated hands of a class keep its score (scripts/fewshot/orientation_prior.py).
+It is off by default: it helps where people show a gesture at a steady roll (Massey's letters) and
+costs where the roll drifts while a gesture is shown (kazuhito00's recording).
 """
 
 from __future__ import annotations
@@ -43,9 +45,10 @@ class NCMParams(StrategyParams):
         0.05, gt=0, description="softmax temperature over the cosines (ranking unaffected; calibrated later)"
     )
     roll_weight: float = Field(
-        0.8,
+        0.0,
         ge=0,
-        description="the roll prior's weight: how much a hand turned away from a class loses (0: off)",
+        description="the roll prior's weight: how much a hand turned away from a class loses; 0: off "
+        "(the default); 0.8 for a vocabulary shown at a steady roll, as ASL letters (RESULTS.md, sec. 15)",
     )
     roll_tolerance: float = Field(
         45.0, ge=0, le=180, description="degrees a hand may be turned from a class's mean pose at no cost"

@@ -155,7 +155,7 @@ def test_the_roll_prior_tells_apart_one_shape_turned_and_spares_a_rolling_camera
     less than the tolerance keeps its class."""
     hands = synthetic_gestures(1, 24, seed=9)["g0"]  # one shape: 12 hands to teach, 12 to test
     upright, sideways, test = hands[:12], _turned(hands[:12], 90.0), hands[12:]
-    plain, posed = _learner(roll_weight=0.0), _learner()
+    plain, posed = _learner(), _learner(roll_weight=0.8)  # the prior is off by default
     for learner in (plain, posed):
         learner.learn({"up": upright, "side": sideways})
     truth = np.repeat([0, 1], 12)
