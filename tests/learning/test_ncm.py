@@ -168,3 +168,21 @@ def test_the_roll_prior_tells_apart_one_shape_turned_and_spares_a_rolling_camera
     assert abs(float(rolls[0] @ rolls[1])) < 0.1  # the two classes' palm axes lie 90 degrees apart
     mean_up = palm_axis(posed.memory.landmarks[0]).mean(axis=0)  # over the exemplars, as the means
     np.testing.assert_allclose(rolls[0], mean_up / np.linalg.norm(mean_up), atol=1e-5)
+
+
+def test_the_roll_prior_is_exported_as_it_scores():
+    """ONNX Runtime gives the learner's own scores with the prior on, hands turned every way
+    included (the palm axis, the chirality flip and the tolerance are ops in the graph)."""
+    from hagil_service.learning.export.onnx_export import export_learner
+    from hagil_service.learning.export.runtime import OnnxScorer
+
+    learner = _learner(roll_weight=0.8)
+    gestures = synthetic_gestures(3, 10, seed=11, dims=3)  # the graph takes x, y, z
+    learner.learn({**gestures, "turned": _turned(gestures["g0"], 90.0)})
+    rng = np.random.default_rng(12)
+    hands = np.concatenate(list(synthetic_gestures(3, 20, seed=11, dims=3).values()))
+    hands = rotate_about_wrist(hands, rng.uniform(-180, 180, len(hands)))
+    hands[::2, :, 0] = 1.0 - hands[::2, :, 0]  # every other hand mirrored: the other hand
+    out = OnnxScorer(export_learner(learner)).run(hands)
+    np.testing.assert_allclose(out["scores"], learner.scores(hands), atol=1e-4)
+    assert np.array_equal(out["labels"], learner.predict(hands).labels)
