@@ -1,12 +1,13 @@
-"""Can ncm read the camera's roll without losing rotated hands? A measured next step (issue 21).
+"""Can ncm read the camera's roll without losing rotated hands? ncm's roll prior, measured (issue 21).
 
 ASL letters such as h/u, g/q, k/p are nearly one shape turned, so a rotation-invariant classifier
 confuses them and ncm-raw, which reads the roll, keeps 1-2 points of top-1 (and some AUROC) over
-ncm on hand-v1. This tries the roll as a soft prior: each class keeps the circular mean of its
-photos' palm-axis angle (after the mirror by chirality), and a hand's cosine to a class loses
-``lam`` per radian by which its angle is more than ``tau`` away from the class's. Within ``tau`` the
-score is rotation-invariant, so a camera that rolls by less costs nothing; beyond it, shapes that
-differ only by a turn come apart.
+ncm on hand-v1. This tries the roll as a soft prior: each class keeps the mean direction of its
+photos' palm axis (after the mirror by chirality), and a hand's cosine to a class loses
+``lam * max(0, cos(tau) - cos(d))``, ``d`` the angle between the two axes: the rule
+plugins/hagil_strategies/ncm.py applies with ``roll_weight`` and ``roll_tolerance``. Within ``tau``
+the score is rotation-invariant, so a camera that rolls by less costs nothing; beyond it, shapes
+that differ only by a turn come apart.
 
 Massey, one person teaching, tested on the other four, plain and rotated within +-45 degrees,
 hand-v1 pretrained without Massey (as the bench measures); 10 draws a cell. Prints top-1 and AUROC
@@ -34,7 +35,7 @@ from hagil_tools.bench.fewshot import embedding_for  # noqa: E402
 from hagil_tools.bench.fewshot_methods import holdout_rows  # noqa: E402
 from hagil_tools.cli.bench_fewshot import CACHE, DATASETS_DIR  # noqa: E402
 
-SETTINGS = ((0.0, 45), (0.3, 45), (0.6, 45), (0.6, 55), (1.0, 60))  # (lam, tau in degrees)
+SETTINGS = ((0.0, 45), (0.5, 45), (0.8, 45), (1.2, 45), (0.8, 35))  # (lam, tau in degrees)
 RUNS = 10
 
 
@@ -95,7 +96,7 @@ def main() -> None:
                     truth = np.searchsorted(classes, y[test][known])
                     for name, (z, angle, r) in copies.items():
                         off = np.abs(wrap(angle[test][:, None] - rolls[None, :]))
-                        score = z[test] @ means.T - lam * np.maximum(0.0, off - tau)
+                        score = z[test] @ means.T - lam * np.maximum(0.0, np.cos(tau) - np.cos(off))
                         figs.setdefault(f"{name} top-1", []).append(
                             100 * float((score[known].argmax(1) == truth).mean())
                         )
