@@ -97,6 +97,7 @@ class IncrementalLearner:
         self.reports: list[TaskReport] = []
         self._scorer: Callable[[np.ndarray], np.ndarray] | None = None  # built lazily, reset on change
         self._open_scorer: OpenScorer | None = None
+        self._posed: tuple[Callable[[np.ndarray, np.ndarray], np.ndarray] | None] | None = None
         self.solo: np.ndarray | None = None
         """Landmarks of the only class of a one-class model: a detector, trained on at the next task."""
         self.solo_subjects: list[str] | None = None
@@ -158,6 +159,7 @@ class IncrementalLearner:
 
     def _reset_scorers(self) -> None:
         self._scorer = None
+        self._posed = None
         self._open_scorer = None
         self.open_set = None  # a changed model needs a new threshold (``calibrate_open_set``)
         self.temperature = 1.0
@@ -264,7 +266,9 @@ class IncrementalLearner:
             raise FailedPreconditionError("the model has not learned any class yet")
         if self.solo is not None:
             return self._scores_and_knownness(landmarks, on_stages)[0]
-        posed = capabilities.numpy_landmark_scorer(self.strategy, self.net)
+        if self._posed is None:  # looked up once per state, like ``_scorer``
+            self._posed = (capabilities.numpy_landmark_scorer(self.strategy, self.net),)
+        posed = self._posed[0]
         if posed is not None:  # the rule reads the hand's pose too (ncm's roll prior)
             lm = validate_landmarks(landmarks, self.feature_spec.dims)
             return _staged(self.extractor.of_valid, lambda x: posed(x, lm), lm, on_stages)
@@ -365,6 +369,7 @@ class IncrementalLearner:
         """An independent copy (the service trains a clone while the original keeps serving)."""
         twin = copy.deepcopy(self)
         twin._scorer = None
+        twin._posed = None
         twin._open_scorer = None
         return twin
 
